@@ -1,0 +1,1 @@
+"""Batched tracking environment pieces: terminations (observations and rewards come later)."""

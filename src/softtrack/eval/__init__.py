@@ -1,0 +1,1 @@
+"""Evaluation protocol, metrics and (later) acceptance gates."""

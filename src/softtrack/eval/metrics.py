@@ -1,0 +1,110 @@
+"""Tracking metrics, report section 11.
+
+Root RMSE is the square root of the mean squared 3D pelvis/reference position error,
+failing trajectories included; planar-velocity RMSE uses the squared XY velocity-vector
+error. Clips are pooled through their squared errors, never by averaging RMSE values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from softtrack.env.terminations import FAILURE_CRITERIA, EpisodeEnd
+from softtrack.rotations import quat_apply_inverse
+
+
+def squared_root_error(robot_pos, ref_pos) -> np.ndarray:
+    return np.sum((robot_pos - ref_pos) ** 2, axis=-1)
+
+
+def squared_planar_velocity_error(robot_vel, ref_vel) -> np.ndarray:
+    return np.sum((robot_vel[..., :2] - ref_vel[..., :2]) ** 2, axis=-1)
+
+
+def local_body_error(robot_body_pos, robot_anchor_pos, robot_anchor_quat,
+                     ref_body_pos, ref_anchor_pos, ref_anchor_quat) -> np.ndarray:
+    """Mean distance (m) over tracked bodies between positions expressed in each one's own anchor frame."""
+    rl = quat_apply_inverse(robot_anchor_quat[..., None, :], robot_body_pos - robot_anchor_pos[..., None, :])
+    fl = quat_apply_inverse(ref_anchor_quat[..., None, :], ref_body_pos - ref_anchor_pos[..., None, :])
+    return np.linalg.norm(rl - fl, axis=-1).mean(axis=-1)
+
+
+def rmse(sq_sum: float, n: int) -> float:
+    return float(np.sqrt(sq_sum / n)) if n > 0 else float("nan")
+
+
+@dataclass
+class TrackingStats:
+    """Sums over evaluated control steps of one clip (or a pool of clips)."""
+    control_dt: float
+    steps: int = 0
+    sq_root_err: float = 0.0
+    sq_planar_vel_err: float = 0.0
+    local_body_err: float = 0.0
+    episodes: int = 0
+    task_failures: int = 0
+    failures_by_criterion: dict = field(default_factory=lambda: {c: 0 for c in FAILURE_CRITERIA})
+    reference_ends: int = 0
+    time_limits: int = 0
+    full_references: int = 0
+    failure_ages_s: list = field(default_factory=list)
+
+    def add_step(self, sq_root: float, sq_vel: float, local_err: float) -> None:
+        self.steps += 1
+        self.sq_root_err += float(sq_root)
+        self.sq_planar_vel_err += float(sq_vel)
+        self.local_body_err += float(local_err)
+
+    def add_end(self, end: EpisodeEnd, i: int, started_at_zero: bool, age_s: float) -> None:
+        if not end.done[i]:
+            return
+        self.episodes += 1
+        if end.failed[i]:
+            self.task_failures += 1
+            self.failure_ages_s.append(age_s)
+            for c, v in end.criteria.items():
+                self.failures_by_criterion[c] = self.failures_by_criterion.get(c, 0) + int(v[i])
+        elif end.reference_end[i]:
+            self.reference_ends += 1
+            self.full_references += int(started_at_zero)
+        else:
+            self.time_limits += 1
+
+    def merged(self, other: "TrackingStats") -> "TrackingStats":
+        crit = {c: self.failures_by_criterion.get(c, 0) + other.failures_by_criterion.get(c, 0)
+                for c in set(self.failures_by_criterion) | set(other.failures_by_criterion)}
+        return TrackingStats(
+            control_dt=self.control_dt, steps=self.steps + other.steps,
+            sq_root_err=self.sq_root_err + other.sq_root_err,
+            sq_planar_vel_err=self.sq_planar_vel_err + other.sq_planar_vel_err,
+            local_body_err=self.local_body_err + other.local_body_err,
+            episodes=self.episodes + other.episodes, task_failures=self.task_failures + other.task_failures,
+            failures_by_criterion=crit, reference_ends=self.reference_ends + other.reference_ends,
+            time_limits=self.time_limits + other.time_limits,
+            full_references=self.full_references + other.full_references,
+            failure_ages_s=self.failure_ages_s + other.failure_ages_s)
+
+    def summary(self) -> dict:
+        return {
+            "task_failures": self.task_failures,
+            "failures_by_criterion": dict(sorted(self.failures_by_criterion.items())),
+            "root_rmse_m": rmse(self.sq_root_err, self.steps),
+            "planar_velocity_rmse_mps": rmse(self.sq_planar_vel_err, self.steps),
+            "mean_local_body_error_m": self.local_body_err / self.steps if self.steps else float("nan"),
+            "full_references": self.full_references,
+            "reference_ends": self.reference_ends,
+            "time_limits": self.time_limits,
+            "episodes_ended": self.episodes,
+            "robot_seconds": round(self.steps * self.control_dt, 9),
+            "control_steps": self.steps,
+            "failure_ages_s": [round(a, 4) for a in self.failure_ages_s],
+        }
+
+
+def pool(stats: list[TrackingStats]) -> TrackingStats:
+    out = TrackingStats(control_dt=stats[0].control_dt)
+    for s in stats:
+        out = out.merged(s)
+    return out

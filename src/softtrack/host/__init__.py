@@ -1,0 +1,1 @@
+"""Articulated dynamics backends (MuJoCo on the CPU)."""

@@ -1,0 +1,196 @@
+"""MuJoCo CPU host: N environments, one MjData each, 200 Hz ticks, decimation 4.
+
+External per-link wrenches (the soil's) are queued with ``apply_link_wrenches`` and act
+during the next tick only, then are cleared: the report's one-tick explicit coupling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from softtrack.host.scene import DECIMATION, SceneConfig, build_model
+from softtrack.robot import JOINT_NAMES, G1Spec
+from softtrack.rotations import quat_apply_inverse, quat_from_rpy, quat_mul
+
+
+class NonFiniteStateError(RuntimeError):
+    """The simulation produced or was given a non-finite value."""
+
+
+@dataclass(frozen=True)
+class ResetNoise:
+    """Training reset noise, report section 8 (uniform, +- the given half-widths)."""
+    root_xy: float = 0.02
+    root_z: float = 0.0
+    root_roll_pitch: float = 0.03
+    root_yaw: float = 0.10
+    root_lin_vel_xy: float = 0.05
+    joint_pos: float = 0.03
+
+
+@dataclass
+class RobotState:
+    """Root and joint state of k environments (world frame, quaternions wxyz)."""
+    root_pos: np.ndarray  # (k, 3)
+    root_quat: np.ndarray  # (k, 4)
+    root_lin_vel: np.ndarray  # (k, 3) world
+    root_ang_vel: np.ndarray  # (k, 3) world
+    joint_pos: np.ndarray  # (k, 29) teacher order
+    joint_vel: np.ndarray  # (k, 29)
+
+    def take(self, idx) -> "RobotState":
+        return RobotState(*(np.atleast_2d(getattr(self, f))[idx] for f in self.__dataclass_fields__))
+
+
+def apply_reset_noise(state: RobotState, noise: ResetNoise, rng: np.random.Generator) -> RobotState:
+    k = len(state.root_pos)
+    u = lambda half, *shape: rng.uniform(-half, half, size=(k, *shape))
+    dpos = np.concatenate([u(noise.root_xy, 2), u(noise.root_z, 1)], axis=1)
+    dq = quat_from_rpy(u(noise.root_roll_pitch)[:, 0], u(noise.root_roll_pitch)[:, 0], u(noise.root_yaw)[:, 0])
+    dv = np.concatenate([u(noise.root_lin_vel_xy, 2), np.zeros((k, 1))], axis=1)
+    return RobotState(
+        root_pos=state.root_pos + dpos,
+        root_quat=quat_mul(dq, state.root_quat),
+        root_lin_vel=state.root_lin_vel + dv,
+        root_ang_vel=state.root_ang_vel.copy(),
+        joint_pos=state.joint_pos + u(noise.joint_pos, 29),
+        joint_vel=state.joint_vel.copy(),
+    )
+
+
+class MujocoHost:
+    def __init__(self, n_envs: int, cfg: SceneConfig = SceneConfig()):
+        self.cfg = cfg
+        self.model, self.robot = build_model(cfg)
+        self.robot: G1Spec
+        self.n_envs = n_envs
+        self.datas = [mujoco.MjData(self.model) for _ in range(n_envs)]
+        m = self.model
+        self.qpos_adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in JOINT_NAMES])
+        self.dof_adr = np.array([m.jnt_dofadr[m.joint(j).id] for j in JOINT_NAMES])
+        self.act_id = np.array([m.actuator(j).id for j in JOINT_NAMES])
+        self.root_body = m.body("pelvis").id
+        self._pending = np.zeros((n_envs, m.nbody, 6))
+        self._has_pending = np.zeros(n_envs, bool)
+        self.tick_count = np.zeros(n_envs, dtype=np.int64)
+        self.targets = np.tile(self.robot.default_pos, (n_envs, 1))
+        for d in self.datas:
+            mujoco.mj_forward(m, d)
+
+    # ---- control -------------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.cfg.physics_dt
+
+    @property
+    def control_dt(self) -> float:
+        return self.cfg.physics_dt * DECIMATION
+
+    def body_id(self, name: str) -> int:
+        return self.model.body(name).id
+
+    def set_command(self, command: np.ndarray) -> np.ndarray:
+        """Normalized combined command (N, 29) -> joint targets held for the control step."""
+        command = np.asarray(command, dtype=float)
+        if not np.all(np.isfinite(command)):
+            bad = np.argwhere(~np.isfinite(command))[0]
+            raise NonFiniteStateError(f"non-finite action for env {bad[0]}, joint {JOINT_NAMES[bad[1]]}")
+        self.targets = self.robot.action_to_target(command)
+        return self.targets
+
+    def apply_link_wrenches(self, env: int, bodies, wrenches: np.ndarray) -> None:
+        """Queue world-frame [force, torque about the body COM] per body for the next tick."""
+        wrenches = np.asarray(wrenches, dtype=float).reshape(-1, 6)
+        ids = [self.body_id(b) if isinstance(b, str) else int(b) for b in np.atleast_1d(bodies)]
+        if not np.all(np.isfinite(wrenches)):
+            raise NonFiniteStateError(f"non-finite external wrench for env {env}, bodies {ids}")
+        np.add.at(self._pending[env], ids, wrenches)
+        self._has_pending[env] = True
+
+    def tick(self) -> None:
+        """One physics tick for every environment; PD torques are recomputed inside mj_step."""
+        m = self.model
+        for e, d in enumerate(self.datas):
+            d.ctrl[self.act_id] = self.targets[e]
+            if self._has_pending[e]:
+                d.xfrc_applied[:] = self._pending[e]
+            mujoco.mj_step(m, d)
+            if self._has_pending[e]:
+                d.xfrc_applied[:] = 0.0
+                self._pending[e] = 0.0
+                self._has_pending[e] = False
+        self.tick_count += 1
+
+    def step(self, command: np.ndarray) -> None:
+        """One 50 Hz control step: set targets, DECIMATION ticks, refresh kinematics."""
+        self.set_command(command)
+        for _ in range(DECIMATION):
+            self.tick()
+        for e, d in enumerate(self.datas):
+            mujoco.mj_kinematics(self.model, d)
+            if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+                raise NonFiniteStateError(f"non-finite MuJoCo state in env {e} at tick {self.tick_count[e]}")
+
+    def applied_torque(self) -> np.ndarray:
+        """Actuator forces of the last tick (N, 29), already clipped to the effort limits."""
+        return np.stack([d.actuator_force[self.act_id] for d in self.datas])
+
+    # ---- state ---------------------------------------------------------------------------
+    def reset(self, env_ids, state: RobotState, noise: ResetNoise | None = None,
+              rng: np.random.Generator | None = None) -> RobotState:
+        """Reset a subset of environments to the given reference state (optionally noised)."""
+        env_ids = np.atleast_1d(env_ids)
+        if noise is not None:
+            state = apply_reset_noise(state, noise, rng or np.random.default_rng())
+        for f in state.__dataclass_fields__:
+            if not np.all(np.isfinite(getattr(state, f))):
+                raise NonFiniteStateError(f"non-finite reset state field {f}")
+        for k, e in enumerate(env_ids):
+            d = self.datas[e]
+            mujoco.mj_resetData(self.model, d)
+            q = state.root_quat[k] / np.linalg.norm(state.root_quat[k])
+            d.qpos[0:3] = state.root_pos[k]
+            d.qpos[3:7] = q
+            d.qpos[self.qpos_adr] = state.joint_pos[k]
+            d.qvel[0:3] = state.root_lin_vel[k]
+            d.qvel[3:6] = quat_apply_inverse(q, state.root_ang_vel[k])  # free joint: local frame
+            d.qvel[self.dof_adr] = state.joint_vel[k]
+            self._pending[e] = 0.0
+            self._has_pending[e] = False
+            self.targets[e] = state.joint_pos[k]
+            mujoco.mj_forward(self.model, d)
+        return state
+
+    def state(self) -> RobotState:
+        qp = np.stack([d.qpos for d in self.datas])
+        qv = np.stack([d.qvel for d in self.datas])
+        quat = qp[:, 3:7]
+        from softtrack.rotations import quat_apply
+        return RobotState(
+            root_pos=qp[:, 0:3].copy(), root_quat=quat.copy(), root_lin_vel=qv[:, 0:3].copy(),
+            root_ang_vel=quat_apply(quat, qv[:, 3:6]),
+            joint_pos=qp[:, self.qpos_adr], joint_vel=qv[:, self.dof_adr])
+
+    def body_pose(self, body_ids) -> tuple[np.ndarray, np.ndarray]:
+        """World positions (N, B, 3) and quaternions (N, B, 4) of bodies, from the last kinematics."""
+        return (np.stack([d.xpos[body_ids] for d in self.datas]),
+                np.stack([d.xquat[body_ids] for d in self.datas]))
+
+    def body_velocity(self, body_ids) -> tuple[np.ndarray, np.ndarray]:
+        """World-frame linear and angular velocity of body frames (N, B, 3) each."""
+        lin = np.zeros((self.n_envs, len(body_ids), 3))
+        ang = np.zeros_like(lin)
+        v6 = np.zeros(6)
+        for e, d in enumerate(self.datas):
+            mujoco.mj_comVel(self.model, d)
+            for k, b in enumerate(body_ids):
+                mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
+                ang[e, k], lin[e, k] = v6[:3], v6[3:]
+        return lin, ang
+
+    def local_ang_vel(self) -> np.ndarray:
+        """Pelvis angular velocity in the pelvis frame (N, 3)."""
+        return np.stack([d.qvel[3:6] for d in self.datas])

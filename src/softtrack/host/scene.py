@@ -1,0 +1,83 @@
+"""The MuJoCo scene: the G1 MJCF from the holosoma wheel plus the rigid ground.
+
+The MJCF's motors are turned into PD drives that MuJoCo evaluates inside every 5 ms tick
+(force = Kp (target - q) - Kd qdot, clipped to the training effort limits): the library
+computes the PD law in its C step, so there is no Python work per tick. The XML caps hip
+roll at 88 N*m while the teacher trained with 139 (ASSETS.md §2): the force ranges are
+set here from ``robot.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from softtrack import assets
+from softtrack.robot import JOINT_NAMES, G1Spec, read_spec_from_model
+
+PHYSICS_DT = 0.005  # 200 Hz (DESIGN.md: time contract)
+DECIMATION = 4  # 50 Hz policy
+RIGID_FRICTION = (0.8, 0.005, 0.0001)  # report section 4.1, nominal MuJoCo rigid geometry
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Host scene settings (every field ends up in the run's config.json)."""
+    physics_dt: float = PHYSICS_DT
+    """Host physics tick in seconds."""
+    integrator: str = "implicitfast"
+    """MuJoCo integrator; implicitfast treats the PD damping implicitly, like PhysX drives."""
+    joint_frictionloss: float = 0.0
+    """The MJCF sets 0.1; the teacher trained with zero joint friction (its config), so 0."""
+    ground: bool = True
+    """Add the infinite rigid floor at z = 0 (named `floor`, which the MJCF's foot pairs need)."""
+
+
+def build_spec(cfg: SceneConfig, mjcf: Path | None = None) -> mujoco.MjSpec:
+    mjcf = mjcf or assets.asset_path(assets.G1_MJCF)
+    spec = mujoco.MjSpec.from_file(str(mjcf))
+    spec.option.timestep = cfg.physics_dt
+    spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{cfg.integrator.upper()}")
+    if cfg.ground:
+        floor = spec.worldbody.add_geom()
+        floor.name = "floor"
+        floor.type = mujoco.mjtGeom.mjGEOM_PLANE
+        floor.size = [0.0, 0.0, 0.05]
+        floor.friction = list(RIGID_FRICTION)
+    else:
+        # the MJCF's foot/floor contact pairs name a floor; without one they must go
+        for pair in list(spec.pairs):
+            spec.delete(pair)
+    return spec
+
+
+def configure_drives(model: mujoco.MjModel, robot: G1Spec) -> None:
+    """Turn every motor into a PD position drive with the robot's gains and effort limits."""
+    for i, name in enumerate(JOINT_NAMES):
+        a = model.actuator(name).id
+        j = model.joint(name).id
+        if model.actuator_trnid[a, 0] != j:
+            raise ValueError(f"actuator {name} does not drive joint {name}")
+        kp, kd, effort = robot.kp[i], robot.kd[i], robot.effort_limit[i]
+        model.actuator_gaintype[a] = mujoco.mjtGain.mjGAIN_FIXED
+        model.actuator_gainprm[a, :] = 0.0
+        model.actuator_gainprm[a, 0] = kp
+        model.actuator_biastype[a] = mujoco.mjtBias.mjBIAS_AFFINE
+        model.actuator_biasprm[a, :] = 0.0
+        model.actuator_biasprm[a, 1] = -kp
+        model.actuator_biasprm[a, 2] = -kd
+        model.actuator_ctrllimited[a] = 0
+        model.actuator_forcelimited[a] = 1
+        model.actuator_forcerange[a] = (-effort, effort)
+
+
+def build_model(cfg: SceneConfig = SceneConfig(), mjcf: Path | None = None) -> tuple[mujoco.MjModel, G1Spec]:
+    spec = build_spec(cfg, mjcf)
+    model = spec.compile()
+    robot = read_spec_from_model(model)
+    configure_drives(model, robot)
+    model.dof_frictionloss[:] = np.where(np.arange(model.nv) >= 6, cfg.joint_frictionloss, 0.0)
+    return model, robot

@@ -1,0 +1,1 @@
+"""Reference motions: one npz clip format, validation, the teacher-embedded reference, windows."""

@@ -1,0 +1,1 @@
+"""Policies: the frozen teacher (ONNX + PyTorch mirror); residual and critic later."""

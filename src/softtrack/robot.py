@@ -183,7 +183,8 @@ class G1Spec:
 
     def action_to_target(self, command: np.ndarray) -> np.ndarray:
         """Normalized combined command -> joint position target (clip +-20, scale, offset)."""
-        return self.default_pos + self.action_scale * np.clip(command, -COMMAND_CLIP, COMMAND_CLIP)
+        # np.minimum/np.maximum rather than np.clip: same result, no Python wrapper in the 50 Hz loop
+        return self.default_pos + self.action_scale * np.minimum(np.maximum(command, -COMMAND_CLIP), COMMAND_CLIP)
 
 
 def read_spec_from_model(model) -> G1Spec:

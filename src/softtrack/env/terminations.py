@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 from softtrack.rotations import quat_error_angle
@@ -49,19 +51,31 @@ class AnchorPosTermination:
     def __call__(self, robot_pos, ref_pos, episode_age_s, dt) -> np.ndarray:
         c = self.cfg
         err = anchor_height_error(robot_pos, ref_pos)
-        nonfinite = ~np.all(np.isfinite(robot_pos), axis=-1)
-        err = np.where(nonfinite, np.inf, err)
+        if not math.isfinite(float(robot_pos.sum())):  # a non-finite coordinate fails at once
+            err = np.where(np.isfinite(robot_pos).all(axis=-1), err, np.inf)
         counting = (episode_age_s >= c.anchor_height_grace_s) & (err > c.anchor_height_threshold_m)
-        self.over_s = np.where(counting, self.over_s + dt, 0.0)
+        self.over_s += dt
+        self.over_s *= counting
         # small tolerance: 0.30 s is exactly 15 control steps of 0.02 s in floating point
         sustained = self.over_s >= c.anchor_height_sustain_s - 1e-9
-        return sustained | (err > c.anchor_height_immediate_m) | nonfinite
+        return sustained | ~(err <= c.anchor_height_immediate_m)
 
 
 def anchor_ori_full(robot_quat, ref_quat, cfg: TerminationConfig) -> np.ndarray:
-    """Squared full quaternion error angle > threshold^2 (0.8 rad ~ 45.84 deg)."""
-    angle = quat_error_angle(robot_quat, ref_quat)
-    return ~(angle ** 2 <= cfg.anchor_ori_threshold_rad ** 2)  # NaN fails too
+    """Squared full quaternion error angle > threshold^2 (0.8 rad ~ 45.84 deg).
+
+    Evaluated as |<q1, q2>| / (|q1| |q2|) < cos(threshold / 2), which is the same test
+    without an arccos in the 50 Hz loop; NaN fails too.
+    """
+    dot = (robot_quat * ref_quat).sum(axis=-1)
+    norms = (robot_quat * robot_quat).sum(axis=-1) * (ref_quat * ref_quat).sum(axis=-1)
+    # |dot| / sqrt(norms) >= cos(theta/2)  <=>  dot^2 >= cos^2(theta/2) * norms (both sides >= 0)
+    return ~(dot * dot >= math.cos(cfg.anchor_ori_threshold_rad / 2) ** 2 * norms)
+
+
+def anchor_ori_error_sq(robot_quat, ref_quat) -> np.ndarray:
+    """The squared full orientation error (rad^2) the criterion thresholds."""
+    return quat_error_angle(robot_quat, ref_quat) ** 2
 
 
 def tile_boundary(root_xy: np.ndarray, lower_xy: np.ndarray, upper_xy: np.ndarray) -> np.ndarray:

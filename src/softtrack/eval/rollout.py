@@ -3,6 +3,10 @@
 Each environment runs one (family, clip) pair for a fixed number of robot-seconds with
 automatic resets; a reset restarts the clip from time zero at the reference state (no
 reset noise unless asked: evaluation disables command reset jitter, report section 6).
+
+The loop is kept lean on purpose (the benchmark holds it within 1.5x of bare MuJoCo
+stepping + the ONNX call): reference quantities are tabulated per clip once, and robot
+rotations come from MuJoCo's own matrices.
 """
 
 from __future__ import annotations
@@ -14,11 +18,12 @@ import numpy as np
 
 from softtrack.env.terminations import (AnchorPosTermination, TerminationConfig, anchor_ori_full, episode_time_limit,
                                         resolve, tile_boundary, time_out)
-from softtrack.eval.metrics import TrackingStats, local_body_error, squared_planar_velocity_error, squared_root_error
+from softtrack.eval.metrics import TrackingStats, squared_planar_velocity_error, squared_root_error
 from softtrack.host.mujoco_host import MujocoHost, ResetNoise, RobotState
 from softtrack.motion.clip import MotionClip
-from softtrack.policy.teacher import OBS_CLIP, build_observation
-from softtrack.robot import ANCHOR_BODY, JOINT_NAMES, TEACHER_REF_BODY, TRACKED_BODIES
+from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
+from softtrack.robot import ANCHOR_BODY, TEACHER_REF_BODY, TRACKED_BODIES
+from softtrack.rotations import quat_apply_inverse, quat_to_matrix
 
 
 def reference_state(clip: MotionClip, frame: int) -> RobotState:
@@ -31,7 +36,7 @@ def reference_state(clip: MotionClip, frame: int) -> RobotState:
 
 @dataclass
 class EnvTask:
-    """One environment's job: a family label, a clip, and (later) a tile with bounds."""
+    """One environment's job: a family label, a clip, and (with terrain) tile bounds."""
     family: str
     clip: MotionClip
     tile_lower_xy: np.ndarray | None = None
@@ -47,6 +52,64 @@ class Trace:
     episode: list = field(default_factory=list)
 
 
+class StepLog:
+    """Growing per-step arrays (steps, N, ...) of what the metrics need."""
+
+    def __init__(self, n: int, n_bodies: int, nq: int, nv: int, capacity: int = 1024):
+        self.n, self.len, self.nq = n, 0, nq
+        shapes = {"frame": ((), np.int64), "episode": ((), np.int64), "qstate": ((nq + nv,), float),
+                  "body_pos": ((n_bodies, 3), float), "pelvis_rot": ((9,), float)}
+        self.arrays = {k: np.zeros((capacity, n, *shp), dt) for k, (shp, dt) in shapes.items()}
+        self._cap = capacity
+
+    def append(self, frame, episode, qstate, body_pos, pelvis_rot) -> None:
+        if self.len == self._cap:
+            self.arrays = {k: np.concatenate([v, np.zeros_like(v)]) for k, v in self.arrays.items()}
+            self._cap *= 2
+        k, a = self.len, self.arrays
+        a["frame"][k], a["episode"][k], a["qstate"][k] = frame, episode, qstate
+        a["body_pos"][k], a["pelvis_rot"][k] = body_pos, pelvis_rot
+        self.len += 1
+
+    def view(self) -> dict[str, np.ndarray]:
+        out = {k: v[:self.len] for k, v in self.arrays.items()}
+        out["root_pos"] = out["qstate"][..., 0:3]
+        out["root_vel"] = out["qstate"][..., self.nq:self.nq + 3]  # free joint: world-frame linear velocity
+        return out
+
+
+class ReferenceBank:
+    """Per-frame reference quantities of every environment's clip, computed once and stacked.
+
+    Row ``offset[e] + frame`` holds environment e's reference at that frame, so one fancy
+    index fetches all environments' references per step.
+    """
+
+    def __init__(self, clips: list[MotionClip]):
+        tables = {k: [] for k in ("root_pos", "root_quat", "root_vel", "torso_rot", "local_body", "command")}
+        self.offset = np.zeros(len(clips), dtype=np.int64)
+        self.last = np.zeros(len(clips), dtype=np.int64)
+        start = 0
+        for e, clip in enumerate(clips):
+            a, t = clip.body_index(ANCHOR_BODY), clip.body_index(TEACHER_REF_BODY)
+            tracked = clip.bodies(TRACKED_BODIES)
+            root_p, root_q = clip.body_pos_w[:, a], clip.body_quat_w[:, a]
+            tables["root_pos"].append(root_p)
+            tables["root_quat"].append(root_q)
+            tables["root_vel"].append(clip.body_lin_vel_w[:, a])
+            tables["torso_rot"].append(quat_to_matrix(clip.body_quat_w[:, t]))
+            tables["local_body"].append(quat_apply_inverse(root_q[:, None], clip.body_pos_w[:, tracked] - root_p[:, None]))
+            tables["command"].append(np.concatenate([clip.joint_pos, clip.joint_vel], axis=1))
+            self.offset[e], self.last[e] = start, clip.num_frames - 1
+            start += clip.num_frames
+        for k, v in tables.items():
+            setattr(self, k, np.concatenate(v))
+        self.torso_rot_2col = np.ascontiguousarray(self.torso_rot[:, :, :2])
+
+    def rows(self, frame: np.ndarray) -> np.ndarray:
+        return self.offset + frame
+
+
 class TeacherPolicy:
     """Mean action of the frozen teacher (the residual wraps this later)."""
 
@@ -60,114 +123,155 @@ class TeacherPolicy:
 class TrackingRunner:
     def __init__(self, tasks: list[EnvTask], policy: Callable[[np.ndarray], np.ndarray],
                  term_cfg: TerminationConfig = TerminationConfig(), reset_noise: ResetNoise | None = None,
-                 seed: int = 0, host: MujocoHost | None = None, record_trace: bool = True,
+                 seed: int = 0, host: MujocoHost | None = None,
                  on_episode_end: Callable[[dict], None] | None = None):
         self.tasks = tasks
-        self.n = len(tasks)
-        self.host = host or MujocoHost(self.n)
+        self.n = n = len(tasks)
+        self.host = h = host or MujocoHost(n)
         self.policy = policy
         self.term_cfg = term_cfg
         self.reset_noise = reset_noise
         self.rng = np.random.default_rng(seed)
-        self.anchor_term = AnchorPosTermination(self.n, term_cfg)
-        self.frame = np.zeros(self.n, dtype=np.int64)
-        self.ep_steps = np.zeros(self.n, dtype=np.int64)
-        self.ep_index = np.zeros(self.n, dtype=np.int64)
-        self.started_at_zero = np.ones(self.n, bool)
-        self.prev_action = np.zeros((self.n, 29))
-        self.stats = [TrackingStats(control_dt=self.host.control_dt) for _ in tasks]
-        self.traces = [Trace() for _ in tasks] if record_trace else None
+        self.anchor_term = AnchorPosTermination(n, term_cfg)
+        self.frame = np.zeros(n, dtype=np.int64)
+        self.ep_steps = np.zeros(n, dtype=np.int64)
+        self.ep_index = np.zeros(n, dtype=np.int64)
+        self.started_at_zero = np.ones(n, bool)
+        self.episode_stats = [TrackingStats(control_dt=h.control_dt) for _ in tasks]
+        self.log = StepLog(n, len(TRACKED_BODIES), h.model.nq, h.model.nv)
         self.on_episode_end = on_episode_end
-        h = self.host
         self.robot = h.robot
+        self.refs = ReferenceBank([t.clip for t in tasks])
+        self.last = self.refs.last
+        limit_steps = int(round(term_cfg.episode_time_limit_s / h.control_dt)) if np.isfinite(
+            term_cfg.episode_time_limit_s) else np.iinfo(np.int64).max
+        self.end_step = np.minimum(self.last, limit_steps)
         self.tracked_ids = np.array([h.body_id(b) for b in TRACKED_BODIES])
         self.torso_id = h.body_id(TEACHER_REF_BODY)
         self.anchor_id = h.body_id(ANCHOR_BODY)
-        # per-clip body index tables
-        self._clip_idx = [(t.clip.body_index(ANCHOR_BODY), t.clip.body_index(TEACHER_REF_BODY),
-                           t.clip.bodies(TRACKED_BODIES)) for t in tasks]
-        self._last = np.array([t.clip.num_frames - 1 for t in tasks])
-        for e in range(self.n):
+        self.has_tiles = tasks[0].tile_lower_xy is not None
+        if self.has_tiles:
+            self.tile_lo = np.stack([t.tile_lower_xy for t in tasks])
+            self.tile_hi = np.stack([t.tile_upper_xy for t in tasks])
+        self._buf = None
+        self._obs = np.zeros((n, OBS_SIZE), np.float32)  # the teacher's input dtype
+        nq = h.model.nq
+        qa = np.arange(nq)[h.qpos_adr]
+        da = np.arange(h.model.nv)[h.dof_adr]
+        self._proprio_idx = np.concatenate([nq + np.arange(3, 6), qa, nq + da])
+        self._proprio_offset = np.concatenate([np.zeros(3), self.robot.default_pos, np.zeros(29)])
+        self.prev_action = self._obs[:, 0:29]  # previous raw action, kept in place in the observation
+        for e in range(n):
             self._reset(e)
+        self._buf = h.gather(h.buffers)
 
     def _reset(self, e: int) -> None:
-        clip = self.tasks[e].clip
         self.frame[e] = 0
         self.ep_steps[e] = 0
         self.started_at_zero[e] = True
         self.prev_action[e] = 0.0
         self.anchor_term.reset([e])
-        self.host.reset([e], reference_state(clip, 0), self.reset_noise, self.rng)
-
-    def _ref(self, e: int, frame: int):
-        clip = self.tasks[e].clip
-        a, t, tr = self._clip_idx[e]
-        return clip, a, t, tr, frame
+        self.host.reset([e], reference_state(self.tasks[e].clip, 0), self.reset_noise, self.rng)
 
     def observation(self) -> np.ndarray:
-        h = self.host
-        st = h.state()
-        torso_q = np.stack([d.xquat[self.torso_id] for d in h.datas])
-        ref_jp = np.stack([t.clip.joint_pos[f] for t, f in zip(self.tasks, self.frame)])
-        ref_jv = np.stack([t.clip.joint_vel[f] for t, f in zip(self.tasks, self.frame)])
-        ref_tq = np.stack([t.clip.body_quat_w[f, ci[1]] for t, f, ci in zip(self.tasks, self.frame, self._clip_idx)])
-        return build_observation(self.prev_action, h.local_ang_vel(), st.joint_pos - self.robot.default_pos,
-                                 st.joint_vel, ref_jp, ref_jv, torso_q, ref_tq)
+        """The teacher's 154 values (layout in softtrack.policy.teacher) from the gathered state."""
+        b, h, obs = self._buf, self.host, self._obs
+        # obs[:, 0:29] is self.prev_action, written in place by step()
+        # base_ang_vel (the free joint's angular velocity is in the pelvis frame), dof_pos - default,
+        # dof_vel: one gather from [qpos, qvel]
+        obs[:, 29:90] = b["qstate"][:, self._proprio_idx] - self._proprio_offset
+        rows = self.refs.offset + self.frame
+        obs[:, 90:148] = self.refs.command[rows]
+        # R_robot^T R_ref, first two columns row-major: sum_k R_robot[k, i] R_ref[k, j] for j < 2
+        robot_torso = b["xmat"][:, self.torso_id].reshape(-1, 3, 3)
+        obs[:, 148:154] = np.einsum("nki,nkj->nij", robot_torso, self.refs.torso_rot_2col[rows]).reshape(-1, 6)
+        np.maximum(obs, -OBS_CLIP, out=obs)
+        return np.minimum(obs, OBS_CLIP, out=obs)
 
     def step(self) -> None:
-        obs = self.observation()
-        action = np.asarray(self.policy(obs), dtype=float)
-        self.host.step(action)
-        self.prev_action = np.clip(action, -OBS_CLIP, OBS_CLIP)
+        action = self.policy(self.observation())
+        h = self.host
+        b = self._buf = h.step(action)
+        np.minimum(np.maximum(action, -OBS_CLIP), OBS_CLIP, out=self.prev_action, casting="unsafe")
         self.frame += 1
         self.ep_steps += 1
-        age = self.ep_steps * self.host.control_dt
-        h = self.host
-        st = h.state()
-        body_p, _ = h.body_pose(self.tracked_ids)
-        ref_root_p = np.stack([t.clip.body_pos_w[f, ci[0]] for t, f, ci in zip(self.tasks, self.frame, self._clip_idx)])
-        ref_root_q = np.stack([t.clip.body_quat_w[f, ci[0]] for t, f, ci in zip(self.tasks, self.frame, self._clip_idx)])
-        ref_root_v = np.stack([t.clip.body_lin_vel_w[f, ci[0]] for t, f, ci in zip(self.tasks, self.frame, self._clip_idx)])
-        ref_body_p = np.stack([t.clip.body_pos_w[f, ci[2]] for t, f, ci in zip(self.tasks, self.frame, self._clip_idx)])
-        sq_root = squared_root_error(st.root_pos, ref_root_p)
-        sq_vel = squared_planar_velocity_error(st.root_lin_vel, ref_root_v)
-        local = local_body_error(body_p, st.root_pos, st.root_quat, ref_body_p, ref_root_p, ref_root_q)
-        criteria = {
-            "anchor_pos": self.anchor_term(st.root_pos, ref_root_p, age, h.control_dt),
-            "anchor_ori_full": anchor_ori_full(st.root_quat, ref_root_q, self.term_cfg),
+        age = self.ep_steps * h.control_dt
+        root_p, root_q = b["qpos"][:, 0:3], b["qpos"][:, 3:7]
+        refs, rows = self.refs, self.refs.rows(self.frame)
+        ref_p = refs.root_pos[rows]
+        # metrics are computed in bulk from this log (see `stats`), keeping the loop lean
+        self.log.append(self.frame, self.ep_index, b["qstate"], b["xpos"][:, self.tracked_ids],
+                        b["xmat"][:, self.anchor_id])
+        # terminations
+        anchor = self.anchor_term(root_p, ref_p, age, h.control_dt)
+        ori = anchor_ori_full(root_q, refs.root_quat[rows], self.term_cfg)
+        failed = anchor | ori
+        boundary = None
+        if self.has_tiles:
+            boundary = tile_boundary(root_p[:, :2], self.tile_lo, self.tile_hi)
+            failed = failed | boundary
+        # one cheap test for "anything ended": episodes start at frame 0, so the reference end and
+        # the time limit are both a step count (resolved properly below when something ended)
+        if not (failed | (self.ep_steps >= self.end_step)).any():
+            return
+        ref_end = time_out(self.frame, self.last)
+        limit = episode_time_limit(self.ep_steps, h.control_dt, self.term_cfg)
+        criteria = {"anchor_pos": anchor, "anchor_ori_full": ori}
+        if boundary is not None:
+            criteria["tile_boundary"] = boundary
+        end = resolve(criteria, ref_end, limit)
+        for e in np.flatnonzero(end.done):
+            self.episode_stats[e].add_end(end, e, bool(self.started_at_zero[e]), float(age[e]))
+            if self.on_episode_end:
+                kind = "failure" if end.failed[e] else "reference_end" if end.reference_end[e] else "time_limit"
+                self.on_episode_end({
+                    "family": self.tasks[e].family, "clip": self.tasks[e].clip.name,
+                    "episode": int(self.ep_index[e]), "end": kind, "age_s": float(age[e]),
+                    "criteria": [c for c, v in end.criteria.items() if v[e]]})
+            self.ep_index[e] += 1
+            self._reset(e)
+        self._buf = h.gather(h.buffers)
+
+    def step_errors(self) -> dict[str, np.ndarray]:
+        """Per-step, per-environment errors (steps, N) from the log, against the reference frames."""
+        lg = self.log.view()
+        rows = self.refs.offset[None, :] + lg["frame"]
+        ref_p = self.refs.root_pos[rows]
+        pel_R = lg["pelvis_rot"].reshape(*lg["pelvis_rot"].shape[:2], 3, 3)
+        local = np.matmul(lg["body_pos"] - lg["root_pos"][:, :, None], pel_R)  # R^T v, row-wise
+        return {
+            "sq_root": squared_root_error(lg["root_pos"], ref_p),
+            "sq_planar_vel": squared_planar_velocity_error(lg["root_vel"], self.refs.root_vel[rows]),
+            "local_body": np.linalg.norm(local - self.refs.local_body[rows], axis=-1).mean(axis=-1),
+            "root_pos": lg["root_pos"], "ref_root_pos": ref_p, "episode": lg["episode"],
         }
-        if self.tasks[0].tile_lower_xy is not None:
-            lo = np.stack([t.tile_lower_xy for t in self.tasks])
-            hi = np.stack([t.tile_upper_xy for t in self.tasks])
-            criteria["tile_boundary"] = tile_boundary(st.root_pos[:, :2], lo, hi)
-        end = resolve(criteria, time_out(self.frame, self._last),
-                      episode_time_limit(self.ep_steps, h.control_dt, self.term_cfg))
-        for e in range(self.n):
-            self.stats[e].add_step(sq_root[e], sq_vel[e], local[e])
-            if self.traces is not None:
-                tr = self.traces[e]
-                tr.t.append(float(self.stats[e].steps * h.control_dt))
-                tr.root.append(st.root_pos[e].copy())
-                tr.ref_root.append(ref_root_p[e].copy())
-                tr.episode.append(int(self.ep_index[e]))
-            if end.done[e]:
-                self.stats[e].add_end(end, e, bool(self.started_at_zero[e]), float(age[e]))
-                if self.on_episode_end:
-                    kind = ("failure" if end.failed[e] else "reference_end" if end.reference_end[e] else "time_limit")
-                    self.on_episode_end({
-                        "family": self.tasks[e].family, "clip": self.tasks[e].clip.name,
-                        "episode": int(self.ep_index[e]), "end": kind, "age_s": float(age[e]),
-                        "criteria": [c for c, v in end.criteria.items() if v[e]]})
-                self.ep_index[e] += 1
-                self._reset(e)
+
+    @property
+    def stats(self) -> list[TrackingStats]:
+        """Per-environment statistics: step sums from the log + episode ends."""
+        err = self.step_errors()
+        out = []
+        for e, ep in enumerate(self.episode_stats):
+            s = TrackingStats(**{**ep.__dict__, "failures_by_criterion": dict(ep.failures_by_criterion),
+                                 "failure_ages_s": list(ep.failure_ages_s)})
+            s.steps = len(err["sq_root"])
+            s.sq_root_err = float(err["sq_root"][:, e].sum())
+            s.sq_planar_vel_err = float(err["sq_planar_vel"][:, e].sum())
+            s.local_body_err = float(err["local_body"][:, e].sum())
+            out.append(s)
+        return out
+
+    @property
+    def traces(self) -> list[Trace]:
+        err = self.step_errors()
+        t = np.arange(1, len(err["sq_root"]) + 1) * self.host.control_dt
+        return [Trace(t=list(t), root=list(err["root_pos"][:, e]), ref_root=list(err["ref_root_pos"][:, e]),
+                      episode=list(err["episode"][:, e])) for e in range(self.n)]
 
     def run(self, duration_s: float, progress: Callable[[float], None] | None = None) -> list[TrackingStats]:
         steps = int(round(duration_s / self.host.control_dt))
-        for k in range(steps):
+        for _ in range(steps):
             self.step()
             if progress:
                 progress(self.n * self.host.control_dt)
         return self.stats
-
-
-__all__ = ["EnvTask", "TrackingRunner", "TeacherPolicy", "reference_state", "JOINT_NAMES"]

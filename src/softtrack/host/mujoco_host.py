@@ -6,6 +6,7 @@ during the next tick only, then are cleared: the report's one-tick explicit coup
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -61,6 +62,12 @@ def apply_reset_noise(state: RobotState, noise: ResetNoise, rng: np.random.Gener
     )
 
 
+def _as_slice(idx: np.ndarray):
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 class MujocoHost:
     def __init__(self, n_envs: int, cfg: SceneConfig = SceneConfig()):
         self.cfg = cfg
@@ -73,9 +80,12 @@ class MujocoHost:
         self.dof_adr = np.array([m.jnt_dofadr[m.joint(j).id] for j in JOINT_NAMES])
         self.act_id = np.array([m.actuator(j).id for j in JOINT_NAMES])
         self.root_body = m.body("pelvis").id
+        # index as slices when contiguous (they are for the holosoma G1): much cheaper per step
+        self.qpos_adr, self.dof_adr, self.act_id = (_as_slice(a) for a in (self.qpos_adr, self.dof_adr, self.act_id))
         self._pending = np.zeros((n_envs, m.nbody, 6))
-        self._has_pending = np.zeros(n_envs, bool)
-        self.tick_count = np.zeros(n_envs, dtype=np.int64)
+        self._has_pending = [False] * n_envs
+        self.ticks = 0  # ticks since construction (for error messages)
+        self.buffers: dict | None = None
         self.targets = np.tile(self.robot.default_pos, (n_envs, 1))
         for d in self.datas:
             mujoco.mj_forward(m, d)
@@ -95,10 +105,12 @@ class MujocoHost:
     def set_command(self, command: np.ndarray) -> np.ndarray:
         """Normalized combined command (N, 29) -> joint targets held for the control step."""
         command = np.asarray(command, dtype=float)
-        if not np.all(np.isfinite(command)):
+        if not np.isfinite(command).all():
             bad = np.argwhere(~np.isfinite(command))[0]
             raise NonFiniteStateError(f"non-finite action for env {bad[0]}, joint {JOINT_NAMES[bad[1]]}")
         self.targets = self.robot.action_to_target(command)
+        for e, d in enumerate(self.datas):
+            d.ctrl[self.act_id] = self.targets[e]
         return self.targets
 
     def apply_link_wrenches(self, env: int, bodies, wrenches: np.ndarray) -> None:
@@ -112,27 +124,34 @@ class MujocoHost:
 
     def tick(self) -> None:
         """One physics tick for every environment; PD torques are recomputed inside mj_step."""
-        m = self.model
+        m, pending = self.model, self._has_pending
         for e, d in enumerate(self.datas):
-            d.ctrl[self.act_id] = self.targets[e]
-            if self._has_pending[e]:
+            if pending[e]:
                 d.xfrc_applied[:] = self._pending[e]
             mujoco.mj_step(m, d)
-            if self._has_pending[e]:
+            if pending[e]:
                 d.xfrc_applied[:] = 0.0
                 self._pending[e] = 0.0
-                self._has_pending[e] = False
-        self.tick_count += 1
+                pending[e] = False
+        self.ticks += 1
 
-    def step(self, command: np.ndarray) -> None:
-        """One 50 Hz control step: set targets, DECIMATION ticks, refresh kinematics."""
+    def step(self, command: np.ndarray) -> dict:
+        """One 50 Hz control step: set targets, DECIMATION ticks, refresh kinematics.
+
+        Returns the gathered state arrays (also kept as ``self.buffers``); a non-finite
+        state stops the run naming the environment and tick.
+        """
         self.set_command(command)
         for _ in range(DECIMATION):
             self.tick()
-        for e, d in enumerate(self.datas):
+        for d in self.datas:
             mujoco.mj_kinematics(self.model, d)
-            if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-                raise NonFiniteStateError(f"non-finite MuJoCo state in env {e} at tick {self.tick_count[e]}")
+        b = self.gather(self.buffers)
+        # a sum is finite only if every term is: one reduction instead of a mask
+        if not math.isfinite(float(b["qstate"].sum())):
+            bad = np.flatnonzero(~(np.isfinite(b["qpos"]).all(1) & np.isfinite(b["qvel"]).all(1)))
+            raise NonFiniteStateError(f"non-finite MuJoCo state in env {bad[0]} at tick {self.ticks}")
+        return b
 
     def applied_torque(self) -> np.ndarray:
         """Actuator forces of the last tick (N, 29), already clipped to the effort limits."""
@@ -160,7 +179,9 @@ class MujocoHost:
             d.qvel[self.dof_adr] = state.joint_vel[k]
             self._pending[e] = 0.0
             self._has_pending[e] = False
+            d.xfrc_applied[:] = 0.0
             self.targets[e] = state.joint_pos[k]
+            d.ctrl[self.act_id] = self.targets[e]
             mujoco.mj_forward(self.model, d)
         return state
 
@@ -190,6 +211,21 @@ class MujocoHost:
                 mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
                 ang[e, k], lin[e, k] = v6[:3], v6[3:]
         return lin, ang
+
+    def gather(self, out: dict | None = None) -> dict:
+        """Copy qpos, qvel, body positions and rotation matrices of all environments into arrays."""
+        m, n = self.model, self.n_envs
+        if out is None:
+            qstate = np.zeros((n, m.nq + m.nv))  # qpos and qvel side by side (views below)
+            out = {"qstate": qstate, "qpos": qstate[:, :m.nq], "qvel": qstate[:, m.nq:],
+                   "xpos": np.zeros((n, m.nbody, 3)), "xmat": np.zeros((n, m.nbody, 9))}
+        for e, d in enumerate(self.datas):
+            out["qpos"][e] = d.qpos
+            out["qvel"][e] = d.qvel
+            out["xpos"][e] = d.xpos
+            out["xmat"][e] = d.xmat
+        self.buffers = out
+        return out
 
     def local_ang_vel(self) -> np.ndarray:
         """Pelvis angular velocity in the pelvis frame (N, 3)."""

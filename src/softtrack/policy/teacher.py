@@ -67,6 +67,7 @@ class OnnxTeacher:
         so.log_severity_level = 3
         self.session = ort.InferenceSession(str(self.path), so, providers=["CPUExecutionProvider"])
         self._ts = np.zeros((1, 1), np.float32)
+        self._out = ["actions"]
 
     @cached_property
     def metadata(self) -> dict:
@@ -82,9 +83,11 @@ class OnnxTeacher:
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Raw normalized action (N, 29) for observations (N, 154); the file takes batch 1."""
         obs = np.asarray(obs, np.float32).reshape(-1, OBS_SIZE)
+        if len(obs) == 1:
+            return self.session.run(self._out, {"obs": obs, "time_step": self._ts})[0]
         out = np.empty((len(obs), 29), np.float32)
         for i in range(len(obs)):
-            out[i] = self.session.run(["actions"], {"obs": obs[i:i + 1], "time_step": self._ts})[0][0]
+            out[i] = self.session.run(self._out, {"obs": obs[i:i + 1], "time_step": self._ts})[0][0]
         return out
 
     def embedded_reference(self, step: int) -> dict[str, np.ndarray]:

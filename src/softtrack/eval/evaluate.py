@@ -1,0 +1,147 @@
+"""`softtrack evaluate`: run each clip for `duration` robot-seconds per family, with resets.
+
+All inputs (policy, families, clips, assets) are checked before the run directory is made,
+so a bad input never leaves a partial ``evaluation.json``; results are written atomically
+only once the run completed.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from softtrack import assets
+from softtrack.env.terminations import TerminationConfig
+from softtrack.eval.metrics import pool
+from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+from softtrack.host.mujoco_host import ResetNoise
+from softtrack.motion.clip import ClipError, MotionClip, load_clip
+from softtrack.motion.library import WINDOW_SETS, window_set
+from softtrack.provenance import RunDir, write_json
+from softtrack.terrain.families import check_families
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """Evaluate a policy on reference clips (report sections 10.3 and 11)."""
+    policy: str = "teacher"
+    """`teacher` (the frozen PPO teacher); trained checkpoints come with the learning issue."""
+    families: tuple[str, ...] = ("ground",)
+    """Terrain families: ground, sand, mud, sand_mud, mixed_rocks."""
+    clips: tuple[str, ...] = ("dev",)
+    """A named window set (dev, train, reserved) or paths to npz clip files."""
+    seed: int = 23
+    """Evaluation seed (reset noise, if enabled, is drawn from it)."""
+    duration: float = 10.0
+    """Robot-seconds per clip and family; a reset restarts the clip from time zero."""
+    out: Path = Path("runs/evaluate")
+    """Run directory to write."""
+    reset_noise: bool = False
+    """Apply the report's training reset noise at every reset (evaluation disables it by default)."""
+    soil: str = "rigid"
+    """Soil backend; only `rigid` exists so far (soil families run on rigid ground)."""
+    terminations: TerminationConfig = field(default_factory=TerminationConfig)
+
+
+class EvaluationInputError(ValueError):
+    pass
+
+
+def resolve_clips(spec: tuple[str, ...]) -> list[MotionClip]:
+    if not spec:
+        raise EvaluationInputError("no clips given; use --clips dev|train|reserved or npz paths")
+    clips: list[MotionClip] = []
+    for s in spec:
+        if s in WINDOW_SETS:
+            clips.extend(window_set(s))
+        elif s.endswith(".npz") or Path(s).exists():
+            clips.append(load_clip(s))
+        else:
+            raise ClipError(f"--clips {s!r} is neither a window set ({', '.join(WINDOW_SETS)}) nor an npz file")
+    names = [c.name for c in clips]
+    if len(set(names)) != len(names):
+        raise ClipError(f"clip names must be unique, got {names}")
+    return clips
+
+
+def make_policy(name: str):
+    from softtrack.policy.teacher import OnnxTeacher
+
+    if name == "teacher":
+        teacher = OnnxTeacher()
+        return TeacherPolicy(teacher), {"policy": "teacher", "teacher_file": teacher.path.name,
+                                        "teacher_sha256": teacher.sha256}, teacher
+    raise EvaluationInputError(f"unknown policy {name!r}; only `teacher` is available until training lands")
+
+
+def prepare(cfg: EvaluateConfig):
+    """Everything that can fail on bad input, before anything is written."""
+    families = check_families(cfg.families)
+    if cfg.soil != "rigid":
+        raise EvaluationInputError(f"unknown soil backend {cfg.soil!r}; only `rigid` exists so far")
+    if not (cfg.duration > 0 and np.isfinite(cfg.duration)):
+        raise EvaluationInputError(f"--duration must be a positive number of seconds, got {cfg.duration}")
+    assets.asset_path(assets.G1_MJCF)
+    for a in (assets.G1_MJCF, assets.TEACHER_PPO):
+        assets.asset_path(a)
+    clips = resolve_clips(cfg.clips)
+    policy, policy_info, teacher = make_policy(cfg.policy)
+    return families, clips, policy, policy_info, teacher
+
+
+def run_evaluation(cfg: EvaluateConfig, progress: bool = True) -> dict:
+    families, clips, policy, policy_info, teacher = prepare(cfg)
+    run = RunDir(cfg.out, "evaluate", cfg)
+    tasks = [EnvTask(f, c) for f in families for c in clips]
+    episodes_log = open(run.log_path("episodes.jsonl"), "w")
+
+    def log_episode(rec):
+        episodes_log.write(json.dumps(rec) + "\n")
+        episodes_log.flush()
+
+    try:
+        runner = TrackingRunner(tasks, policy, cfg.terminations,
+                                ResetNoise() if cfg.reset_noise else None, cfg.seed, on_episode_end=log_episode)
+        total = len(tasks) * cfg.duration
+        if progress:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            with Progress(TextColumn("[bold]evaluate"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.0f} robot-s"),
+                          TimeRemainingColumn()) as bar:
+                tid = bar.add_task("eval", total=total)
+                runner.run(cfg.duration, lambda ds: bar.advance(tid, ds))
+        else:
+            runner.run(cfg.duration)
+        teacher.verify_unchanged()
+    except BaseException as e:
+        episodes_log.close()
+        run.finish("failed", error=f"{type(e).__name__}: {e}")
+        raise
+    episodes_log.close()
+    result = summarize(tasks, runner, families, cfg, policy_info)
+    write_json(run.path / "evaluation.json", result)
+    run.finish("ok", seed=cfg.seed, assets=assets.receipt(), policy=policy_info,
+               clips={c.name: c.source for c in clips})
+    result["_runner"] = runner
+    return result
+
+
+def summarize(tasks, runner, families, cfg, policy_info) -> dict:
+    fam_out = {}
+    for f in families:
+        idx = [i for i, t in enumerate(tasks) if t.family == f]
+        fam = pool([runner.stats[i] for i in idx]).summary()
+        fam["clips"] = {tasks[i].clip.name: runner.stats[i].summary() for i in idx}
+        fam_out[f] = fam
+    return {
+        "soil_backend": cfg.soil,
+        "policy": policy_info,
+        "seed": cfg.seed,
+        "duration_per_clip_s": cfg.duration,
+        "clips": {t.clip.name: {"duration_s": t.clip.duration, "source": t.clip.source} for t in tasks},
+        "families": fam_out,
+        "pooling": "per family, clips pooled through squared errors (sum of squared errors / steps)",
+    }

@@ -1,0 +1,129 @@
+"""Named windows over the teacher's reference, phase sampling and future frames.
+
+The report's development clips move at 0.8-1.3 m/s; the teacher's dance is slower (0.37 m/s
+on average), so the three development windows (5, 8 and 6 s, as the report's) are the
+highest-mean-planar-pelvis-speed windows of those lengths, chosen greedily without overlap.
+Reserved windows are the next such triple, disjoint from the development ones; the training
+pool is what remains, with a guard gap, cut into pieces. ``data/windows.json`` holds the
+result with its provenance; a test recomputes it from the clip.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from importlib import resources
+
+import numpy as np
+
+from softtrack.motion.clip import ClipError, MotionClip
+
+WINDOWS_FILE = "windows.json"
+DEV_DURATIONS_S = (5.0, 8.0, 6.0)
+WINDOW_GRID_S = 0.5
+GUARD_S = 1.0
+TRAIN_PIECE_MAX_S = 12.0
+TRAIN_PIECE_MIN_S = 4.0
+FUTURE_FRAMES = 10
+FUTURE_SPACING_S = 0.1
+PHASE_TAIL_S = 2.0
+WINDOW_SETS = ("dev", "train", "reserved")
+
+
+def mean_planar_speed(clip: MotionClip, start_s: float, duration_s: float) -> float:
+    a = int(round(start_s * clip.fps))
+    b = a + int(round(duration_s * clip.fps))
+    v = clip.body_lin_vel_w[a:b + 1, clip.body_index("pelvis"), :2]
+    return float(np.linalg.norm(v, axis=-1).mean())
+
+
+def _overlaps(a0, a1, spans, guard=0.0) -> bool:
+    return any(a0 < b1 + guard and b0 < a1 + guard for b0, b1 in spans)
+
+
+def _greedy(clip: MotionClip, durations, taken: list) -> list[dict]:
+    out = []
+    for dur in durations:
+        starts = np.arange(0.0, clip.duration - dur + 1e-9, WINDOW_GRID_S)
+        speeds = np.array([mean_planar_speed(clip, s, dur) for s in starts])
+        for k in np.argsort(-speeds, kind="stable"):
+            s = float(starts[k])
+            if not _overlaps(s, s + dur, taken, GUARD_S):
+                taken.append((s, s + dur))
+                out.append({"start_s": s, "duration_s": dur, "mean_planar_speed_mps": round(float(speeds[k]), 4)})
+                break
+        else:
+            raise ClipError(f"no free {dur} s window left in {clip.name}")
+    return out
+
+
+def choose_windows(clip: MotionClip) -> dict:
+    taken: list = []
+    dev = _greedy(clip, DEV_DURATIONS_S, taken)
+    reserved = _greedy(clip, DEV_DURATIONS_S, taken)
+    for k, w in enumerate(dev):
+        w["name"] = f"dev{k}_{int(w['duration_s'])}s"
+    for k, w in enumerate(reserved):
+        w["name"] = f"reserved{k}_{int(w['duration_s'])}s"
+    free, cursor = [], 0.0
+    for s0, s1 in sorted(taken):
+        if s0 - GUARD_S > cursor:
+            free.append((cursor, s0 - GUARD_S))
+        cursor = max(cursor, s1 + GUARD_S)
+    if cursor < clip.duration:
+        free.append((cursor, clip.duration))
+    train = []
+    for s0, s1 in free:
+        length = s1 - s0
+        if length < TRAIN_PIECE_MIN_S:
+            continue
+        pieces = math.ceil(length / TRAIN_PIECE_MAX_S)
+        step = math.floor(length / pieces / 0.02) * 0.02  # whole frames
+        for p in range(pieces):
+            a = round(s0 + p * step, 2)
+            train.append({"name": f"train{len(train):02d}", "start_s": a, "duration_s": round(step, 2),
+                          "mean_planar_speed_mps": round(mean_planar_speed(clip, a, step), 4)})
+    return {"dev": dev, "reserved": reserved, "train": train}
+
+
+def windows_document(clip: MotionClip) -> dict:
+    return {
+        "about": "Named windows over the reference embedded in the PPO teacher; regenerate with "
+                 "`softtrack clips --write-windows` (a test checks this file against the rule).",
+        "source": {"clip": clip.name, "teacher_sha256": clip.source.get("teacher_sha256"),
+                   "frames": clip.num_frames, "fps": clip.fps, "duration_s": clip.duration},
+        "rule": {"dev_durations_s": list(DEV_DURATIONS_S), "grid_s": WINDOW_GRID_S, "guard_s": GUARD_S,
+                 "selection": "greedy highest mean planar pelvis speed, no overlap (guard gap); reserved = "
+                              "next triple; train = the rest cut into pieces of at most "
+                              f"{TRAIN_PIECE_MAX_S} s (pieces under {TRAIN_PIECE_MIN_S} s dropped)"},
+        **choose_windows(clip),
+    }
+
+
+def load_windows_document() -> dict:
+    return json.loads(resources.files("softtrack").joinpath("data", WINDOWS_FILE).read_text())
+
+
+def window_set(name: str, clip: MotionClip | None = None) -> list[MotionClip]:
+    """The clips of a named window set (`dev`, `train`, `reserved`)."""
+    if name not in WINDOW_SETS:
+        raise ClipError(f"unknown window set {name!r}; choose one of {list(WINDOW_SETS)} or give npz paths")
+    from softtrack.motion.extract import load_embedded_clip
+
+    doc = load_windows_document()
+    clip = clip or load_embedded_clip()
+    if doc["source"]["teacher_sha256"] != clip.source.get("teacher_sha256"):
+        raise ClipError("windows.json was made from a different teacher file; regenerate it")
+    return [clip.window(w["start_s"], w["duration_s"], name=w["name"]) for w in doc[name]]
+
+
+def sample_start_frame(rng: np.random.Generator, length_s: float, fps: float) -> int:
+    """Report section 6: floor(U[0,1] * max(length - 2, 0) * fps); short clips start at zero."""
+    return int(math.floor(rng.uniform() * max(length_s - PHASE_TAIL_S, 0.0) * fps))
+
+
+def future_frames(frame, fps: float, last_frame, n: int = FUTURE_FRAMES, spacing_s: float = FUTURE_SPACING_S):
+    """Indices of n reference frames 0.1 s apart after ``frame`` (k = 1..n), held at the clip end."""
+    k = np.arange(1, n + 1)
+    idx = np.asarray(frame)[..., None] + np.round(k * spacing_s * fps).astype(int)
+    return np.minimum(idx, np.asarray(last_frame)[..., None])

@@ -53,7 +53,8 @@ class AnchorPosTermination:
         err = anchor_height_error(robot_pos, ref_pos)
         if not math.isfinite(float(robot_pos.sum())):  # a non-finite coordinate fails at once
             err = np.where(np.isfinite(robot_pos).all(axis=-1), err, np.inf)
-        counting = (episode_age_s >= c.anchor_height_grace_s) & (err > c.anchor_height_threshold_m)
+        # a sample at age t stands for the interval (t - dt, t]: count it only once that lies past the grace
+        counting = (episode_age_s > c.anchor_height_grace_s + 1e-9) & (err > c.anchor_height_threshold_m)
         self.over_s += dt
         self.over_s *= counting
         # small tolerance: 0.30 s is exactly 15 control steps of 0.02 s in floating point

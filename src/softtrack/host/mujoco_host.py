@@ -50,7 +50,7 @@ def apply_reset_noise(state: RobotState, noise: ResetNoise, rng: np.random.Gener
     k = len(state.root_pos)
     u = lambda half, *shape: rng.uniform(-half, half, size=(k, *shape))
     dpos = np.concatenate([u(noise.root_xy, 2), u(noise.root_z, 1)], axis=1)
-    dq = quat_from_rpy(u(noise.root_roll_pitch)[:, 0], u(noise.root_roll_pitch)[:, 0], u(noise.root_yaw)[:, 0])
+    dq = quat_from_rpy(u(noise.root_roll_pitch), u(noise.root_roll_pitch), u(noise.root_yaw))
     dv = np.concatenate([u(noise.root_lin_vel_xy, 2), np.zeros((k, 1))], axis=1)
     return RobotState(
         root_pos=state.root_pos + dpos,

@@ -1,0 +1,145 @@
+"""`softtrack evaluate` and `softtrack demo` end to end with the real teacher, MuJoCo and assets."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from softtrack.cli import main
+
+
+def _run(args):
+    return subprocess.run([sys.executable, "-m", "softtrack.cli", *args], capture_output=True, text=True)
+
+
+def test_teacher_on_rigid_ground_dev_clips(tmp_path):
+    out = tmp_path / "ev"
+    assert main(["evaluate", "--policy", "teacher", "--families", "ground", "--clips", "dev", "--seed", "23",
+                 "--duration", "10", "--out", str(out)]) == 0
+    res = json.loads((out / "evaluation.json").read_text())
+    fam = res["families"]["ground"]
+    assert res["soil_backend"] == "rigid"
+    for key in ("task_failures", "failures_by_criterion", "root_rmse_m", "planar_velocity_rmse_mps",
+                "full_references", "robot_seconds"):
+        assert key in fam
+    assert fam["task_failures"] == 0 and fam["robot_seconds"] == pytest.approx(30.0)
+    assert set(fam["clips"]) == {"dev0_5s", "dev1_8s", "dev2_6s"}
+    for name, c in fam["clips"].items():
+        assert c["task_failures"] == 0 and c["robot_seconds"] == pytest.approx(10.0)
+        assert c["full_references"] >= 1, name  # every dev clip completed in full from time zero
+    # pooled RMSE is the squared-error pool of the clips (equal durations: mean of squares)
+    sq = [c["root_rmse_m"] ** 2 for c in fam["clips"].values()]
+    assert fam["root_rmse_m"] == pytest.approx(np.sqrt(np.mean(sq)))
+    receipt = json.loads((out / "receipt.json").read_text())
+    assert receipt["exit_status"] == "ok" and receipt["seed"] == 23
+    assert receipt["policy"]["teacher_sha256"] and receipt["source_sha256"]
+    assert "holosoma==0.0.3" in receipt["assets"] and receipt["versions"]["mujoco"]
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["terminations"]["anchor_ori_threshold_rad"] == 0.8 and cfg["clips"] == ["dev"]
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == sum(c["episodes_ended"] for c in fam["clips"].values())
+
+
+def test_same_seed_same_numbers(tmp_path):
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"r{k}"
+        assert main(["evaluate", "--clips", "dev", "--duration", "2", "--reset-noise", "--out", str(out)]) == 0
+        outs.append(json.loads((out / "evaluation.json").read_text())["families"])
+    assert outs[0] == outs[1]
+
+
+def test_soil_families_run_on_rigid_and_say_so(tmp_path):
+    out = tmp_path / "fam"
+    assert main(["evaluate", "--families", "ground", "sand", "mud", "mixed_rocks", "--clips", "dev",
+                 "--duration", "1", "--out", str(out)]) == 0
+    res = json.loads((out / "evaluation.json").read_text())
+    assert res["soil_backend"] == "rigid" and list(res["families"]) == ["ground", "sand", "mud", "mixed_rocks"]
+
+
+@pytest.fixture()
+def bad_clips(tmp_path, holosoma_clip_path):
+    d = np.load(holosoma_clip_path)
+    raw = {k: d[k] for k in d.files}
+    j28 = dict(raw, joint_pos=raw["joint_pos"][:, :-1], joint_vel=raw["joint_vel"][:, :-1],
+               joint_names=raw["joint_names"][:-1])
+    np.savez(tmp_path / "j28.npz", **j28)
+    jp = raw["joint_pos"].copy()
+    jp[5, 10] = np.nan
+    np.savez(tmp_path / "nan.npz", **dict(raw, joint_pos=jp))
+    return tmp_path
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--clips", "{d}/j28.npz"], "28 joints"),
+    (["--clips", "{d}/nan.npz"], "NaN"),
+    (["--families", "lava"], "unknown terrain family 'lava'"),
+    (["--clips", "nothing"], "neither a window set"),
+    (["--policy", "ckpt.pt"], "unknown policy"),
+])
+def test_bad_input_one_line_error_no_result(bad_clips, args, needle):
+    out = bad_clips / "out"
+    args = [a.format(d=bad_clips) for a in args]
+    res = _run(["evaluate", *args, "--duration", "1", "--out", str(out)])
+    assert res.returncode != 0
+    err = res.stderr.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], res.stderr
+    assert not (out / "evaluation.json").exists()
+
+
+def test_missing_asset_one_line_error(tmp_path):
+    import os
+
+    env = dict(os.environ, SOFTTRACK_CACHE=str(tmp_path / "empty"))
+    out = tmp_path / "out"
+    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "evaluate", "--out", str(out)],
+                         capture_output=True, text=True, env=env)
+    assert res.returncode != 0
+    err = res.stderr.strip().splitlines()
+    assert len(err) == 1 and "asset missing" in err[0] and "softtrack assets --fetch" in err[0]
+    assert not (out / "evaluation.json").exists()
+
+
+def test_demo_writes_table_figure_and_page(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--duration", "3"]) == 0
+    for f in ("evaluation.json", "config.json", "receipt.json", "pelvis_tracking.png", "report.html"):
+        assert (out / f).is_file(), f
+    html = (out / "report.html").read_text()
+    assert "data:image/png;base64," in html and "dev1_8s" in html
+
+
+def test_help_for_every_command():
+    for cmd in ("demo", "evaluate", "assets", "clips"):
+        res = _run([cmd, "--help"])
+        assert res.returncode == 0 and "usage" in res.stdout.lower()
+
+
+def test_whole_reference_without_failure(teacher, embedded_clip):
+    """The PPO teacher tracks the entire 131.5 s embedded reference on rigid ground."""
+    from softtrack.env.terminations import TerminationConfig
+    from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+
+    r = TrackingRunner([EnvTask("ground", embedded_clip)], TeacherPolicy(teacher),
+                       TerminationConfig(episode_time_limit_s=float("inf")))
+    r.run(embedded_clip.duration)
+    s = r.stats[0].summary()
+    assert s["task_failures"] == 0 and s["full_references"] == 1
+    assert s["mean_local_body_error_m"] < 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_whole_reference_with_joint_noise(teacher, embedded_clip, seed):
+    from softtrack.env.terminations import TerminationConfig
+    from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+    from softtrack.host.mujoco_host import ResetNoise
+
+    noise = ResetNoise(root_xy=0, root_roll_pitch=0, root_yaw=0, root_lin_vel_xy=0, joint_pos=0.05)
+    r = TrackingRunner([EnvTask("ground", embedded_clip)], TeacherPolicy(teacher),
+                       TerminationConfig(episode_time_limit_s=float("inf")), reset_noise=noise, seed=seed)
+    r.run(embedded_clip.duration)
+    assert r.stats[0].summary()["task_failures"] == 0

@@ -1,0 +1,138 @@
+"""Clip format, validation, the teacher's embedded reference, windows, phase sampling."""
+
+import math
+
+import numpy as np
+import pytest
+
+from softtrack.motion import library as L
+from softtrack.motion.clip import ClipError, load_clip
+from softtrack.robot import JOINT_NAMES
+
+
+def _arrays(path):
+    d = np.load(path)
+    return {k: d[k] for k in d.files}
+
+
+def test_holosoma_clips_load_as_they_are(holosoma_clip_path):
+    from softtrack import assets
+
+    for a in (assets.CLIP_LARGEBOX, assets.CLIP_CRAWL_SLOPE):
+        clip = load_clip(assets.asset_path(a))
+        raw = _arrays(assets.asset_path(a))
+        assert clip.fps == 50.0
+        assert clip.joint_pos.shape == (len(raw["joint_pos"]), 29)
+        assert np.allclose(clip.root_pos, raw["joint_pos"][:, :3])  # root inside holosoma's joint_pos
+        assert np.allclose(clip.root_quat, raw["joint_pos"][:, 3:7])
+
+
+def test_joints_mapped_by_name(tmp_path, holosoma_clip_path):
+    raw = _arrays(holosoma_clip_path)
+    perm = np.random.default_rng(0).permutation(29)
+    shuffled = dict(raw, joint_pos=np.concatenate([raw["joint_pos"][:, :7], raw["joint_pos"][:, 7:][:, perm]], 1),
+                    joint_vel=np.concatenate([raw["joint_vel"][:, :6], raw["joint_vel"][:, 6:][:, perm]], 1),
+                    joint_names=raw["joint_names"][perm])
+    np.savez(tmp_path / "shuffled.npz", **shuffled)
+    a, b = load_clip(holosoma_clip_path), load_clip(tmp_path / "shuffled.npz")
+    assert np.array_equal(a.joint_pos, b.joint_pos) and np.array_equal(a.joint_vel, b.joint_vel)
+
+
+def test_beyondmimic_layout_roundtrip(tmp_path, embedded_clip):
+    w = embedded_clip.window(10.0, 2.0)
+    w.save(tmp_path / "w.npz")  # joints-only joint_pos, root in body_pos_w (BeyondMimic/mjlab)
+    back = load_clip(tmp_path / "w.npz")
+    assert back.joint_pos.shape == (101, 29)
+    assert np.array_equal(back.body_pos_w, w.body_pos_w)
+
+
+def test_28_joints_named(tmp_path, holosoma_clip_path):
+    raw = _arrays(holosoma_clip_path)
+    bad = dict(raw, joint_pos=raw["joint_pos"][:, :-1], joint_vel=raw["joint_vel"][:, :-1],
+               joint_names=raw["joint_names"][:-1])
+    np.savez(tmp_path / "j28.npz", **bad)
+    with pytest.raises(ClipError, match=r"28 joints.*right_wrist_yaw_joint"):
+        load_clip(tmp_path / "j28.npz")
+
+
+def test_nan_named(tmp_path, holosoma_clip_path):
+    raw = _arrays(holosoma_clip_path)
+    jp = raw["joint_pos"].copy()
+    jp[17, 12] = np.nan
+    np.savez(tmp_path / "nan.npz", **dict(raw, joint_pos=jp))
+    with pytest.raises(ClipError, match=r"joint_pos contains NaN.*frame 17"):
+        load_clip(tmp_path / "nan.npz")
+
+
+@pytest.mark.parametrize("change,match", [
+    (lambda r: r.pop("body_quat_w"), "missing keys"),
+    (lambda r: r.update(fps=np.array([0])), "fps"),
+    (lambda r: r.update(body_pos_w=r["body_pos_w"][:-1]), "body_pos_w has shape"),
+])
+def test_other_bad_clips(tmp_path, holosoma_clip_path, change, match):
+    raw = _arrays(holosoma_clip_path)
+    change(raw)
+    np.savez(tmp_path / "bad.npz", **raw)
+    with pytest.raises(ClipError, match=match):
+        load_clip(tmp_path / "bad.npz")
+
+
+def test_embedded_reference_matches_onnx(embedded_clip, teacher):
+    c = embedded_clip
+    assert c.num_frames == 6574 and c.fps == 50.0
+    assert c.duration == pytest.approx(131.46)
+    z = c.root_pos[:, 2]
+    assert 0.40 < z.min() < 0.42 and 0.84 < z.max() < 0.86
+    torso = c.body_index("torso_link")
+    for t in (0, 1234, 6573):
+        ref = teacher.embedded_reference(t)
+        assert np.allclose(c.joint_pos[t], ref["joint_pos"], atol=1e-6)
+        assert np.allclose(c.body_pos_w[t, torso], ref["ref_pos_xyz"], atol=1e-5)
+        q = ref["ref_quat_xyzw"][[3, 0, 1, 2]]
+        assert abs(abs(np.dot(c.body_quat_w[t, torso], q / np.linalg.norm(q))) - 1) < 1e-6
+    # body velocities agree with finite differences of body positions
+    k = c.body_index("left_wrist_yaw_link")
+    fd = (c.body_pos_w[2:, k] - c.body_pos_w[:-2, k]) * c.fps / 2
+    assert np.sqrt(np.mean((fd - c.body_lin_vel_w[1:-1, k]) ** 2)) < 0.05
+
+
+def test_windows_file_follows_its_rule(embedded_clip):
+    doc = L.load_windows_document()
+    fresh = L.windows_document(embedded_clip)
+    for s in L.WINDOW_SETS:
+        assert doc[s] == fresh[s], s
+    assert [w["duration_s"] for w in doc["dev"]] == [5.0, 8.0, 6.0]
+    spans = [(w["start_s"], w["start_s"] + w["duration_s"]) for s in L.WINDOW_SETS for w in doc[s]]
+    for i, (a0, a1) in enumerate(spans):
+        for b0, b1 in spans[i + 1:]:
+            assert a1 <= b0 or b1 <= a0, "windows overlap"
+    # the first development window is the fastest 5 s window of the clip
+    starts = np.arange(0, embedded_clip.duration - 5 + 1e-9, L.WINDOW_GRID_S)
+    best = max(L.mean_planar_speed(embedded_clip, s, 5.0) for s in starts)
+    assert doc["dev"][0]["mean_planar_speed_mps"] == pytest.approx(best, abs=1e-4)
+
+
+def test_window_sets_load(embedded_clip):
+    dev = L.window_set("dev", embedded_clip)
+    assert [round(c.duration, 6) for c in dev] == [5.0, 8.0, 6.0]
+    with pytest.raises(ClipError, match="unknown window set"):
+        L.window_set("holdout", embedded_clip)
+
+
+def test_phase_sampling_formula():
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    for length in (0.5, 2.0, 7.3, 131.46):
+        for _ in range(50):
+            got = L.sample_start_frame(rng_a, length, 50.0)
+            want = math.floor(rng_b.uniform() * max(length - 2.0, 0.0) * 50.0)
+            assert got == want
+            assert 0 <= got <= max(length - 2.0, 0.0) * 50.0
+    assert all(L.sample_start_frame(np.random.default_rng(s), 1.9, 50.0) == 0 for s in range(20))
+
+
+def test_future_frames():
+    idx = L.future_frames(np.array([0, 100]), 50.0, np.array([1000, 120]))
+    assert idx.shape == (2, 10)
+    assert list(idx[0]) == [5 * k for k in range(1, 11)]
+    assert idx[1].max() == 120 and list(idx[1][:4]) == [105, 110, 115, 120]
+    assert tuple(JOINT_NAMES)  # joint order import sanity

@@ -11,6 +11,7 @@ import tyro
 
 from softtrack.demo import DemoConfig
 from softtrack.eval.evaluate import EvaluateConfig
+from softtrack.terrain.describe import TerrainConfig
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,7 @@ Commands = Union[
     Annotated[EvaluateConfig, tyro.conf.subcommand("evaluate")],
     Annotated[AssetsConfig, tyro.conf.subcommand("assets")],
     Annotated[ClipsConfig, tyro.conf.subcommand("clips")],
+    Annotated[TerrainConfig, tyro.conf.subcommand("terrain")],
 ]
 
 
@@ -94,6 +96,11 @@ def dispatch(cfg) -> int:
         return _assets(cfg)
     if isinstance(cfg, ClipsConfig):
         return _clips(cfg)
+    if isinstance(cfg, TerrainConfig):
+        from softtrack.terrain.describe import run_terrain
+
+        run_terrain(cfg)
+        return 0
     raise TypeError(cfg)
 
 
@@ -105,13 +112,14 @@ def main(argv: list[str] | None = None) -> int:
     from softtrack.motion.clip import ClipError
     from softtrack.policy.teacher import TeacherIntegrityError
     from softtrack.terrain.families import UnknownFamilyError
+    from softtrack.terrain.geometry import DepthError
 
     cfg = tyro.cli(Commands, args=argv, prog="softtrack",
                    description="softtrack: G1 whole-body motion tracking on sand and mud.")
     try:
         return dispatch(cfg)
     except (AssetError, ClipError, EvaluationInputError, UnknownFamilyError, NonFiniteStateError,
-            TeacherIntegrityError) as e:
+            TeacherIntegrityError, DepthError) as e:
         print(f"softtrack: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -44,6 +44,11 @@ def write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
+def append_jsonl(f, obj) -> None:
+    f.write(json.dumps(_jsonable(obj)) + "\n")
+    f.flush()
+
+
 def versions() -> dict:
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
     for p in PACKAGES:

@@ -20,8 +20,10 @@ from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
 from softtrack.host.mujoco_host import ResetNoise
 from softtrack.motion.clip import ClipError, MotionClip, load_clip
 from softtrack.motion.library import WINDOW_SETS, window_set
-from softtrack.provenance import RunDir, write_json
+from softtrack.provenance import RunDir, append_jsonl, write_json
 from softtrack.terrain.families import check_families
+from softtrack.terrain.map import build_map
+from softtrack.terrain.placement import Placer, PlacementConfig
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,9 @@ class EvaluateConfig:
     soil: str = "rigid"
     """Soil backend; only `rigid` exists so far (soil families run on rigid ground)."""
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
+    terrain_seed: int = 0
+    """Seed of the tiled terrain map (families, levels, rocks)."""
+    placement: PlacementConfig = field(default_factory=PlacementConfig)
 
 
 class EvaluationInputError(ValueError):
@@ -96,35 +101,36 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True) -> dict:
     families, clips, policy, policy_info, teacher = prepare(cfg)
     run = RunDir(cfg.out, "evaluate", cfg)
     tasks = [EnvTask(f, c) for f in families for c in clips]
-    episodes_log = open(run.log_path("episodes.jsonl"), "w")
-
-    def log_episode(rec):
-        episodes_log.write(json.dumps(rec) + "\n")
-        episodes_log.flush()
-
+    terrain = build_map(cfg.terrain_seed)
+    placer = Placer(terrain, cfg.placement, seed=cfg.seed)
     try:
-        runner = TrackingRunner(tasks, policy, cfg.terminations,
-                                ResetNoise() if cfg.reset_noise else None, cfg.seed, on_episode_end=log_episode)
-        total = len(tasks) * cfg.duration
-        if progress:
-            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+        with open(run.log_path("episodes.jsonl"), "w") as episodes_log:
+            runner = TrackingRunner(tasks, policy, cfg.terminations, ResetNoise() if cfg.reset_noise else None,
+                                    cfg.seed, on_episode_end=lambda rec: append_jsonl(episodes_log, rec), placer=placer)
+            total = len(tasks) * cfg.duration
+            if progress:
+                from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-            with Progress(TextColumn("[bold]evaluate"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.0f} robot-s"),
-                          TimeRemainingColumn()) as bar:
-                tid = bar.add_task("eval", total=total)
-                runner.run(cfg.duration, lambda ds: bar.advance(tid, ds))
-        else:
-            runner.run(cfg.duration)
+                with Progress(TextColumn("[bold]evaluate"), BarColumn(),
+                              TextColumn("{task.completed:.1f}/{task.total:.0f} robot-s"), TimeRemainingColumn()) as bar:
+                    tid = bar.add_task("eval", total=total)
+                    runner.run(cfg.duration, lambda ds: bar.advance(tid, ds))
+            else:
+                runner.run(cfg.duration)
         teacher.verify_unchanged()
+        with open(run.log_path("placements.jsonl"), "w") as f:
+            for rec in placer.receipts:
+                append_jsonl(f, rec)
+        result = summarize(tasks, runner, families, cfg, policy_info)
+        result["terrain"] = {"seed": cfg.terrain_seed, "map_sha256": terrain.digest,
+                             "placements": len(placer.receipts),
+                             "fallback_fraction": float(np.mean([r["fallback"] for r in placer.receipts]))}
+        write_json(run.path / "evaluation.json", result)
     except BaseException as e:
-        episodes_log.close()
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
-    episodes_log.close()
-    result = summarize(tasks, runner, families, cfg, policy_info)
-    write_json(run.path / "evaluation.json", result)
     run.finish("ok", seed=cfg.seed, assets=assets.receipt(), policy=policy_info,
-               clips={c.name: c.source for c in clips})
+               clips={c.name: c.source for c in clips}, terrain_map_sha256=terrain.digest)
     result["_runner"] = runner
     return result
 
@@ -134,7 +140,11 @@ def summarize(tasks, runner, families, cfg, policy_info) -> dict:
     for f in families:
         idx = [i for i, t in enumerate(tasks) if t.family == f]
         fam = pool([runner.stats[i] for i in idx]).summary()
-        fam["clips"] = {tasks[i].clip.name: runner.stats[i].summary() for i in idx}
+        stats = runner.stats
+        fam["clips"] = {tasks[i].clip.name: stats[i].summary() for i in idx}
+        recs = [r for r in runner.placer.receipts if r["env"] in idx] if runner.placer else []
+        fam["placement"] = {"resets": len(recs), "fallbacks": sum(r["fallback"] for r in recs),
+                            "mean_soil_occupancy": float(np.mean([r["soil_occupancy"] for r in recs])) if recs else None}
         fam_out[f] = fam
     return {
         "soil_backend": cfg.soil,

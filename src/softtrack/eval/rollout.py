@@ -36,11 +36,9 @@ def reference_state(clip: MotionClip, frame: int) -> RobotState:
 
 @dataclass
 class EnvTask:
-    """One environment's job: a family label, a clip, and (with terrain) tile bounds."""
+    """One environment's job: a terrain family and a clip."""
     family: str
     clip: MotionClip
-    tile_lower_xy: np.ndarray | None = None
-    tile_upper_xy: np.ndarray | None = None
 
 
 @dataclass
@@ -58,17 +56,17 @@ class StepLog:
     def __init__(self, n: int, n_bodies: int, nq: int, nv: int, capacity: int = 1024):
         self.n, self.len, self.nq = n, 0, nq
         shapes = {"frame": ((), np.int64), "episode": ((), np.int64), "qstate": ((nq + nv,), float),
-                  "body_pos": ((n_bodies, 3), float), "pelvis_rot": ((9,), float)}
+                  "body_pos": ((n_bodies, 3), float), "pelvis_rot": ((9,), float), "ref_offset": ((3,), float)}
         self.arrays = {k: np.zeros((capacity, n, *shp), dt) for k, (shp, dt) in shapes.items()}
         self._cap = capacity
 
-    def append(self, frame, episode, qstate, body_pos, pelvis_rot) -> None:
+    def append(self, frame, episode, qstate, body_pos, pelvis_rot, ref_offset) -> None:
         if self.len == self._cap:
             self.arrays = {k: np.concatenate([v, np.zeros_like(v)]) for k, v in self.arrays.items()}
             self._cap *= 2
         k, a = self.len, self.arrays
         a["frame"][k], a["episode"][k], a["qstate"][k] = frame, episode, qstate
-        a["body_pos"][k], a["pelvis_rot"][k] = body_pos, pelvis_rot
+        a["body_pos"][k], a["pelvis_rot"][k], a["ref_offset"][k] = body_pos, pelvis_rot, ref_offset
         self.len += 1
 
     def view(self) -> dict[str, np.ndarray]:
@@ -124,7 +122,7 @@ class TrackingRunner:
     def __init__(self, tasks: list[EnvTask], policy: Callable[[np.ndarray], np.ndarray],
                  term_cfg: TerminationConfig = TerminationConfig(), reset_noise: ResetNoise | None = None,
                  seed: int = 0, host: MujocoHost | None = None,
-                 on_episode_end: Callable[[dict], None] | None = None):
+                 on_episode_end: Callable[[dict], None] | None = None, placer=None):
         self.tasks = tasks
         self.n = n = len(tasks)
         self.host = h = host or MujocoHost(n)
@@ -138,7 +136,7 @@ class TrackingRunner:
         self.ep_index = np.zeros(n, dtype=np.int64)
         self.started_at_zero = np.ones(n, bool)
         self.episode_stats = [TrackingStats(control_dt=h.control_dt) for _ in tasks]
-        self.log = StepLog(n, len(TRACKED_BODIES), h.model.nq, h.model.nv)
+        self.log = StepLog(n, h.model.nbody, h.model.nq, h.model.nv)
         self.on_episode_end = on_episode_end
         self.robot = h.robot
         self.refs = ReferenceBank([t.clip for t in tasks])
@@ -149,10 +147,12 @@ class TrackingRunner:
         self.tracked_ids = np.array([h.body_id(b) for b in TRACKED_BODIES])
         self.torso_id = h.body_id(TEACHER_REF_BODY)
         self.anchor_id = h.body_id(ANCHOR_BODY)
-        self.has_tiles = tasks[0].tile_lower_xy is not None
-        if self.has_tiles:
-            self.tile_lo = np.stack([t.tile_lower_xy for t in tasks])
-            self.tile_hi = np.stack([t.tile_upper_xy for t in tasks])
+        # terrain placement: robot and reference translated by the same XY; tile_boundary active
+        self.placer = placer
+        self.has_tiles = placer is not None
+        self.ref_offset = np.zeros((n, 3))
+        self.tile_lo, self.tile_hi = np.full((n, 2), -np.inf), np.full((n, 2), np.inf)
+        self.tiles = [None] * n
         self._buf = None
         self._obs = np.zeros((n, OBS_SIZE), np.float32)  # the teacher's input dtype
         nq = h.model.nq
@@ -171,7 +171,15 @@ class TrackingRunner:
         self.started_at_zero[e] = True
         self.prev_action[e] = 0.0
         self.anchor_term.reset([e])
-        self.host.reset([e], reference_state(self.tasks[e].clip, 0), self.reset_noise, self.rng)
+        clip = self.tasks[e].clip
+        state = reference_state(clip, 0)
+        if self.placer is not None:
+            dxy, tile, _ = self.placer(e, self.tasks[e].family, clip.root_pos[:, :2], 0, clip.fps)
+            self.ref_offset[e, :2] = dxy
+            self.tile_lo[e], self.tile_hi[e] = tile.walkable_lo, tile.walkable_hi
+            self.tiles[e] = tile
+            state.root_pos = state.root_pos + self.ref_offset[e]
+        self.host.reset([e], state, self.reset_noise, self.rng)
 
     def observation(self) -> np.ndarray:
         """The teacher's 154 values (layout in softtrack.policy.teacher) from the gathered state."""
@@ -198,10 +206,10 @@ class TrackingRunner:
         age = self.ep_steps * h.control_dt
         root_p, root_q = b["qpos"][:, 0:3], b["qpos"][:, 3:7]
         refs, rows = self.refs, self.refs.rows(self.frame)
-        ref_p = refs.root_pos[rows]
+        ref_p = refs.root_pos[rows] + self.ref_offset
         # metrics are computed in bulk from this log (see `stats`), keeping the loop lean
-        self.log.append(self.frame, self.ep_index, b["qstate"], b["xpos"][:, self.tracked_ids],
-                        b["xmat"][:, self.anchor_id])
+        self.log.append(self.frame, self.ep_index, b["qstate"], b["xpos"], b["xmat"][:, self.anchor_id],
+                        self.ref_offset)
         # terminations
         anchor = self.anchor_term(root_p, ref_p, age, h.control_dt)
         ori = anchor_ori_full(root_q, refs.root_quat[rows], self.term_cfg)
@@ -236,9 +244,9 @@ class TrackingRunner:
         """Per-step, per-environment errors (steps, N) from the log, against the reference frames."""
         lg = self.log.view()
         rows = self.refs.offset[None, :] + lg["frame"]
-        ref_p = self.refs.root_pos[rows]
+        ref_p = self.refs.root_pos[rows] + lg["ref_offset"]
         pel_R = lg["pelvis_rot"].reshape(*lg["pelvis_rot"].shape[:2], 3, 3)
-        local = np.matmul(lg["body_pos"] - lg["root_pos"][:, :, None], pel_R)  # R^T v, row-wise
+        local = np.matmul(lg["body_pos"][:, :, self.tracked_ids] - lg["root_pos"][:, :, None], pel_R)  # R^T v
         return {
             "sq_root": squared_root_error(lg["root_pos"], ref_p),
             "sq_planar_vel": squared_planar_velocity_error(lg["root_vel"], self.refs.root_vel[rows]),

@@ -104,8 +104,8 @@ class MujocoHost:
 
     def set_command(self, command: np.ndarray) -> np.ndarray:
         """Normalized combined command (N, 29) -> joint targets held for the control step."""
-        command = np.asarray(command, dtype=float)
-        if not np.isfinite(command).all():
+        command = np.asarray(command)
+        if not math.isfinite(float(command.sum())):  # a sum is finite only if every term is
             bad = np.argwhere(~np.isfinite(command))[0]
             raise NonFiniteStateError(f"non-finite action for env {bad[0]}, joint {JOINT_NAMES[bad[1]]}")
         self.targets = self.robot.action_to_target(command)

@@ -21,7 +21,7 @@ from softtrack.motion.library import window_set
 from softtrack.policy.teacher import OnnxTeacher
 
 STEPS = 390  # inside the 8 s development clip: no reset in the window
-REPEATS = 7
+REPEATS = 15
 
 
 def main() -> dict:

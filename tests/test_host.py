@@ -28,6 +28,7 @@ def test_pd_torque_recomputed_every_tick_and_clipped(command):
     st.joint_vel[:] = np.random.default_rng(1).uniform(-2, 2, (1, 29))
     h.reset([0], st)
     h.set_command(np.full((1, 29), command))
+    assert np.allclose(h.targets[0], h.robot.action_to_target(np.full(29, command)))
     d = h.datas[0]
     rob = h.robot
     for _ in range(4):

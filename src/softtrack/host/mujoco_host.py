@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from softtrack.host.scene import DECIMATION, SceneConfig, build_model
-from softtrack.robot import JOINT_NAMES, G1Spec
+from softtrack.robot import COMMAND_CLIP, JOINT_NAMES, G1Spec
 from softtrack.rotations import quat_apply_inverse, quat_from_rpy, quat_mul
 
 
@@ -88,7 +88,7 @@ class MujocoHost:
         self.buffers: dict | None = None
         self.targets = np.tile(self.robot.default_pos, (n_envs, 1))
         for d in self.datas:
-            mujoco.mj_forward(m, d)
+            mujoco.mj_forward(m, d)  # also the mj_step1 that every tick's mj_step2 expects
 
     # ---- control -------------------------------------------------------------------------
     @property
@@ -108,10 +108,15 @@ class MujocoHost:
         if not math.isfinite(float(command.sum())):  # a sum is finite only if every term is
             bad = np.argwhere(~np.isfinite(command))[0]
             raise NonFiniteStateError(f"non-finite action for env {bad[0]}, joint {JOINT_NAMES[bad[1]]}")
-        self.targets = self.robot.action_to_target(command)
+        # in place (no temporaries): clip +-20, scale, add the default offsets; = robot.action_to_target
+        t = self.targets
+        np.maximum(command, -COMMAND_CLIP, out=t)
+        np.minimum(t, COMMAND_CLIP, out=t)
+        t *= self.robot.action_scale
+        t += self.robot.default_pos
         for e, d in enumerate(self.datas):
-            d.ctrl[self.act_id] = self.targets[e]
-        return self.targets
+            d.ctrl[self.act_id] = t[e]
+        return t
 
     def apply_link_wrenches(self, env: int, bodies, wrenches: np.ndarray) -> None:
         """Queue world-frame [force, torque about the body COM] per body for the next tick."""
@@ -123,20 +128,27 @@ class MujocoHost:
         self._has_pending[env] = True
 
     def tick(self) -> None:
-        """One physics tick for every environment; PD torques are recomputed inside mj_step."""
+        """One physics tick for every environment; PD torques are recomputed inside the step.
+
+        MuJoCo's step is split: ``mj_step2`` (actuation, contacts, integration) finishes the
+        tick whose positions and velocities ``mj_step1`` prepared, then ``mj_step1`` prepares
+        the next one. So after a tick the kinematics (xpos, xmat, COM, velocities) describe
+        the current state without an extra pass, and queued wrenches act in exactly one tick.
+        """
         m, pending = self.model, self._has_pending
         for e, d in enumerate(self.datas):
             if pending[e]:
                 d.xfrc_applied[:] = self._pending[e]
-            mujoco.mj_step(m, d)
+            mujoco.mj_step2(m, d)
             if pending[e]:
                 d.xfrc_applied[:] = 0.0
                 self._pending[e] = 0.0
                 pending[e] = False
+            mujoco.mj_step1(m, d)
         self.ticks += 1
 
     def step(self, command: np.ndarray) -> dict:
-        """One 50 Hz control step: set targets, DECIMATION ticks, refresh kinematics.
+        """One 50 Hz control step: set targets, DECIMATION ticks, gather the state.
 
         Returns the gathered state arrays (also kept as ``self.buffers``); a non-finite
         state stops the run naming the environment and tick.
@@ -144,8 +156,6 @@ class MujocoHost:
         self.set_command(command)
         for _ in range(DECIMATION):
             self.tick()
-        for d in self.datas:
-            mujoco.mj_kinematics(self.model, d)
         b = self.gather(self.buffers)
         # a sum is finite only if every term is: one reduction instead of a mask
         if not math.isfinite(float(b["qstate"].sum())):

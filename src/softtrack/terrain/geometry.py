@@ -131,12 +131,13 @@ class StripParticles:
         return np.stack([a.ravel() for a in g], axis=1)
 
 
-def particle_layout(strips: tuple[Strip, ...], rocks: tuple[Rock, ...], bed: Bed, voxel: float) -> list[StripParticles]:
+def particle_layout(strips: tuple[Strip, ...], rocks: tuple[Rock, ...], bed: Bed, voxel: float,
+                    patch_y: tuple[float, float] = PATCH_Y) -> list[StripParticles]:
     """Per soil strip: counts per axis, spacing = extent / count, particles inside rocks omitted."""
     if not (voxel > 0 and math.isfinite(voxel)):
         raise ValueError(f"voxel size must be positive, got {voxel}")
     out = []
-    y0, y1 = PATCH_Y
+    y0, y1 = patch_y
     z0, z1 = bed.bottom_z, bed.top_z
     for s in strips:
         if s.material == "ground":

@@ -1,0 +1,339 @@
+"""Newton implicit-MPM soil: one independent material world per environment in one solver.
+
+Each world holds its tile's patch particles (terrain particle layout, sand/mud strips, rock
+particles omitted), the tile's rigid parts as static colliders (bed floor raised by the
+depth helper, the pit walls of the aprons, rock boxes) and one dynamic collider body per
+host link that can touch the material, posed every tick from the host. The solver runs
+with ``separate_worlds`` so all environments share one solve (report section 3 stepped its
+worlds sequentially). The coupling follows report section 4.3 (see ``softtrack.coupling``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from softtrack.coupling import (CouplingError, check_finite, free_velocity, impulses_to_wrenches,
+                                world_inverse_inertia)
+from softtrack.soil.materials import material, read_back
+from softtrack.terrain.geometry import PATCH_X, PATCH_Y, Bed, Rock, particle_layout
+
+WALL_THICKNESS_M = 0.20  # pit walls as boxes this thick around the patch
+
+
+@dataclass(frozen=True)
+class MPMConfig:
+    """Newton implicit-MPM settings; defaults are the report's (section 4.2)."""
+    voxel: float = 0.02
+    """Grid voxel size h (m); particles at target spacing h/2."""
+    solver: str = "auto"
+    warmstart_mode: str = "auto"
+    max_iterations: int = 50
+    tolerance: float = 1.0e-4
+    grid_type: str = "sparse"
+    """sparse (the report's), dense or fixed (CPU profile)."""
+    grid_padding: int = 0
+    transfer_scheme: str = "apic"
+    integration_scheme: str = "pic"
+    strain_basis: str = "P0"
+    velocity_basis: str = "Q1"
+    collider_basis: str = "S2"
+    collider_velocity_mode: str = "forward"
+    critical_fraction: float = 0.0
+    air_drag: float = 1.0
+    separate_worlds: bool = True
+    """One isolated material world per environment inside one solve."""
+    collider_mass: str = "isolated"
+    """`isolated` link mass/inertia (the report's approximation) or `articulated` effective mass."""
+    device: str = "cpu"
+    """Warp device; CUDA graph capture is used only on CUDA devices."""
+
+    def newton_config(self):
+        from newton.solvers import SolverImplicitMPM
+
+        c = SolverImplicitMPM.Config()
+        for k in ("solver", "warmstart_mode", "max_iterations", "tolerance", "grid_type", "grid_padding",
+                  "transfer_scheme", "integration_scheme", "strain_basis", "velocity_basis", "collider_basis",
+                  "collider_velocity_mode", "critical_fraction", "air_drag", "separate_worlds"):
+            setattr(c, k, getattr(self, k))
+        c.voxel_size = self.voxel
+        return c
+
+
+def cpu_profile(voxel: float = 0.08) -> MPMConfig:
+    """Coarse voxel on a fixed grid: what a 2-core CPU can step in tests (ASSETS.md §4 timings)."""
+    return MPMConfig(voxel=voxel, grid_type="fixed", grid_padding=2)
+
+
+@dataclass(frozen=True)
+class ColliderShape:
+    kind: str  # capsule | sphere | box
+    pos: tuple  # in the body frame
+    quat_wxyz: tuple
+    size: tuple  # capsule (radius, half_length); sphere (radius,); box (hx, hy, hz)
+
+
+@dataclass(frozen=True)
+class ColliderBody:
+    """A host body the material can push: its shapes, and the mass/inertia given to MPM and the coupling."""
+    name: str
+    shapes: tuple[ColliderShape, ...]
+    mass: float
+    com: tuple  # in the body frame
+    inertia: tuple  # principal moments
+    inertia_quat_wxyz: tuple  # principal frame in the body frame
+
+
+@dataclass
+class WorldSpec:
+    """One environment's material world: where its patch is and what it is made of."""
+    origin_xy: np.ndarray
+    strips: tuple
+    rocks: tuple[Rock, ...]
+    bed: Bed
+    patch_x: tuple = PATCH_X
+    patch_y: tuple = PATCH_Y
+
+
+@dataclass
+class LinkStates:
+    """Per environment and collider body: body-frame pose and COM velocity, world frame (N, B, ...)."""
+    pos: np.ndarray  # (N, B, 3) body frame origin
+    quat: np.ndarray  # (N, B, 4) wxyz
+    com_vel: np.ndarray  # (N, B, 3)
+    ang_vel: np.ndarray  # (N, B, 3)
+
+
+def static_boxes(spec: WorldSpec):
+    """The tile's rigid parts as the material sees them (same boxes as the host's contacts)."""
+    from softtrack.terrain.rigid import rigid_boxes
+
+    x0, x1 = spec.patch_x
+    y0, y1 = spec.patch_y
+    t = WALL_THICKNESS_M
+    return rigid_boxes(spec.origin_xy, spec.strips, spec.rocks, spec.bed, spec.patch_x, spec.patch_y,
+                       outer_lo=(x0 - t, y0 - t), outer_hi=(x1 + t, y1 + t))
+
+
+def _xyzw(q_wxyz) -> list[float]:
+    return [float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3]), float(q_wxyz[0])]
+
+
+class MPMSoil:
+    """SoilBackend on Newton implicit MPM for N environments (one material world each)."""
+
+    name = "mpm"
+
+    def __init__(self, worlds: list[WorldSpec], bodies: list[ColliderBody], cfg: MPMConfig = MPMConfig(),
+                 dt: float = 0.005):
+        import warp as wp
+
+        wp.config.quiet = True
+        import newton
+        from newton.solvers import SolverImplicitMPM
+
+        self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, worlds, bodies
+        self.n_envs, self.n_bodies = len(worlds), len(bodies)
+        self.body_names = [b.name for b in bodies]
+        self.tick = 0
+        b = newton.ModelBuilder()
+        SolverImplicitMPM.register_custom_attributes(b)
+        self.material_ranges: dict[str, list[tuple[int, int]]] = {"sand": [], "mud": []}
+        self.world_particles: list[tuple[int, int]] = []
+        self.body_index = np.zeros((self.n_envs, self.n_bodies), dtype=np.int64)
+        self.particle_counts = []
+        for e, spec in enumerate(worlds):
+            b.begin_world(label=f"env{e}")
+            start = b.particle_count
+            for strip in particle_layout(spec.strips, spec.rocks, spec.bed, cfg.voxel, patch_y=spec.patch_y):
+                mat = material(strip.material)
+                pts = strip.positions()
+                if spec.rocks:
+                    inside = np.zeros(len(pts), bool)
+                    for r in spec.rocks:
+                        inside |= r.contains_xy(pts[:, :2])
+                    pts = pts[~inside]
+                pts = pts + np.array([spec.origin_xy[0], spec.origin_xy[1], 0.0])
+                vol = float(np.prod(strip.spacing))
+                n = len(pts)
+                s0 = b.particle_count
+                b.add_particles(pos=[wp.vec3(*p) for p in pts], vel=[wp.vec3(0.0, 0.0, 0.0)] * n,
+                                mass=[mat.density * vol] * n, radius=[strip.radius] * n,
+                                custom_attributes=mat.attributes(n))
+                self.material_ranges[strip.material].append((s0, b.particle_count))
+            self.world_particles.append((start, b.particle_count))
+            self.particle_counts.append(b.particle_count - start)
+            for box in static_boxes(spec):
+                b.add_shape_box(-1, xform=wp.transform(wp.vec3(*box.centre), wp.quat_identity()),
+                                hx=box.half[0], hy=box.half[1], hz=box.half[2])
+            for k, body in enumerate(bodies):
+                I = np.linalg.inv(_body_inverse_inertia(body))
+                bid = b.add_body(xform=wp.transform(wp.vec3(0.0, 0.0, 5.0), wp.quat_identity()),
+                                 com=wp.vec3(*body.com), inertia=wp.mat33(*I.ravel()), mass=body.mass,
+                                 label=f"env{e}/{body.name}")
+                for s in body.shapes:
+                    xf = wp.transform(wp.vec3(*s.pos), wp.quat(*_xyzw(s.quat_wxyz)))
+                    if s.kind == "capsule":
+                        b.add_shape_capsule(bid, xform=xf, radius=s.size[0], half_height=s.size[1])
+                    elif s.kind == "sphere":
+                        b.add_shape_sphere(bid, xform=xf, radius=s.size[0])
+                    elif s.kind == "box":
+                        b.add_shape_box(bid, xform=xf, hx=s.size[0], hy=s.size[1], hz=s.size[2])
+                    else:
+                        raise ValueError(f"collider shape {s.kind} of {body.name} is not supported")
+                self.body_index[e, k] = bid
+            b.end_world()
+        if sum(self.particle_counts) == 0:
+            raise ValueError("MPM soil needs at least one soil particle (ground-only tiles have none)")
+        self.model = b.finalize(device=cfg.device)
+        self.solver = SolverImplicitMPM(self.model, cfg.newton_config())
+        # the collider mass given to MPM is the mass the free-velocity correction uses
+        self.mass = np.array([body.mass for body in bodies])
+        inv_I_body = np.stack([_body_inverse_inertia(body) for body in bodies])
+        nb = self.model.body_count
+        mass_all = np.zeros(nb, np.float32)
+        invI_all = np.zeros((nb, 3, 3), np.float32)
+        com_all = np.zeros((nb, 3), np.float32)
+        for e in range(self.n_envs):
+            mass_all[self.body_index[e]] = self.mass
+            invI_all[self.body_index[e]] = inv_I_body
+            com_all[self.body_index[e]] = [body.com for body in bodies]
+        dev = cfg.device
+        self.solver.setup_collider(model=self.model, body_mass=wp.array(mass_all, dtype=float, device=dev),
+                                   body_inv_inertia=wp.array(invI_all, dtype=wp.mat33, device=dev),
+                                   body_com=wp.array(com_all, dtype=wp.vec3, device=dev))
+        self.state = self.model.state()
+        self.initial_q = self.state.particle_q.numpy().copy()
+        self.initial_qd = self.state.particle_qd.numpy().copy()
+        self.collider_body = self.solver.collider_body_index.numpy()
+        self.world_of_body = {int(bid): (e, k) for e in range(self.n_envs) for k, bid in enumerate(self.body_index[e])}
+        self._mass_now = np.broadcast_to(self.mass, (self.n_envs, self.n_bodies)).copy()
+        self.wrench = np.zeros((self.n_envs, self.n_bodies, 6))
+        self.force_norm = np.zeros((self.n_envs, self.n_bodies))
+        self._wp = wp
+
+    # ---- the SoilBackend protocol ----------------------------------------------------------
+    def step(self, links: LinkStates, inv_inertia_world: np.ndarray | None = None,
+             collider_mass: np.ndarray | None = None) -> np.ndarray:
+        """One material step: free-velocity-corrected link states in, per-link wrenches (N, B, 6) out.
+
+        ``collider_mass`` (N, B), if given, replaces the links' isolated masses for this tick both
+        in the material solve and in the free-velocity correction (they must be the same number),
+        e.g. the articulated effective mass.
+        """
+        N, B, dt = self.n_envs, self.n_bodies, self.dt
+        for name, arr in (("position", links.pos), ("orientation", links.quat), ("velocity", links.com_vel),
+                          ("angular velocity", links.ang_vel)):
+            for e in range(N):
+                check_finite(f"link {name} input", arr[e], self.body_names, self.tick, env=e)
+        if inv_inertia_world is None:
+            inv_inertia_world = self.world_inverse_inertia(links.quat)
+        if collider_mass is not None:
+            self._set_collider_mass(np.broadcast_to(collider_mass, (N, B)))
+        mass = self._mass_now
+        v, w = free_velocity(links.com_vel.reshape(-1, 3), links.ang_vel.reshape(-1, 3), self.wrench.reshape(-1, 6),
+                             mass.reshape(-1), inv_inertia_world.reshape(-1, 3, 3), dt)
+        nb = self.model.body_count
+        q = np.zeros((nb, 7), np.float32)
+        qd = np.zeros((nb, 6), np.float32)
+        idx = self.body_index.reshape(-1)
+        q[idx, :3] = links.pos.reshape(-1, 3)
+        qw = links.quat.reshape(-1, 4)
+        q[idx, 3:] = qw[:, [1, 2, 3, 0]]
+        qd[idx, :3], qd[idx, 3:] = v, w
+        self.state.body_q.assign(q)
+        self.state.body_qd.assign(qd)
+        self.solver.step(self.state, self.state, None, None, dt)
+        J, p, cid = (a.numpy() for a in self.solver.collect_collider_impulses(self.state))
+        valid = (cid >= 0) & (cid < len(self.collider_body))
+        body = np.full(len(cid), -1)
+        body[valid] = self.collider_body[cid[valid]]
+        com_world = self._com_world(links)
+        W = impulses_to_wrenches(J.astype(float), p.astype(float), body, com_world, dt, nb)
+        out = W[self.body_index]  # (N, B, 6)
+        for e in range(N):
+            check_finite("returned wrench", out[e], self.body_names, self.tick, env=e)
+        self.wrench = out
+        self.force_norm = np.linalg.norm(out[..., :3], axis=-1)
+        self.tick += 1
+        return out
+
+    def contact_force(self) -> np.ndarray:
+        """Material force magnitude per environment and collider body (N, B), last tick."""
+        return self.force_norm
+
+    def reset(self, env_ids) -> None:
+        """Rebuild only these environments' material worlds; clear their wrenches and forces."""
+        wp = self._wp
+        env_ids = np.atleast_1d(env_ids)
+        q, qd = self.state.particle_q.numpy(), self.state.particle_qd.numpy()
+        mask = np.zeros(self.model.world_count + 1, bool)
+        for e in env_ids:
+            a, b = self.world_particles[e]
+            q[a:b], qd[a:b] = self.initial_q[a:b], self.initial_qd[a:b]
+            mask[e] = True
+            self.wrench[e] = 0.0
+            self.force_norm[e] = 0.0
+        self.state.particle_q.assign(q)
+        self.state.particle_qd.assign(qd)
+        self.solver.reset(self.state, world_mask=wp.array(mask, dtype=wp.bool, device=self.cfg.device))
+
+    def world_digest(self, env: int) -> str:
+        a, b = self.world_particles[env]
+        h = hashlib.sha256(self.state.particle_q.numpy()[a:b].tobytes())
+        h.update(self.state.particle_qd.numpy()[a:b].tobytes())
+        return h.hexdigest()
+
+    def particles_finite(self) -> bool:
+        return bool(np.isfinite(self.state.particle_q.numpy()).all() and np.isfinite(self.state.particle_qd.numpy()).all())
+
+    def describe(self) -> dict:
+        cfg = asdict(self.cfg)
+        return {"backend": "mpm", "engine": "newton.solvers.SolverImplicitMPM", "config": cfg,
+                "worlds": self.n_envs, "particles_per_world": self.particle_counts,
+                "collider_bodies": self.body_names, "collider_mass_kg": dict(zip(self.body_names, self.mass.tolist())),
+                "materials": read_back(self.model, self.material_ranges)}
+
+    # ---- helpers -----------------------------------------------------------------------------
+    def _set_collider_mass(self, mass: np.ndarray) -> None:
+        """Write per-environment collider masses into the solver (Newton keeps them in its MPM model)."""
+        if np.array_equal(mass, self._mass_now):
+            return
+        if not (np.isfinite(mass).all() and (mass > 0).all()):
+            raise CouplingError(f"collider masses must be positive and finite, got {mass}")
+        mm = self.solver._mpm_model  # private in newton 1.8: the array setup_collider stored
+        arr = mm.collider_body_mass.numpy()
+        arr[self.body_index] = mass
+        mm.collider_body_mass.assign(arr)
+        mm.notify_collider_changed(arr)
+        self._mass_now = np.array(mass, dtype=float)
+
+    def world_inverse_inertia(self, quat_wxyz: np.ndarray) -> np.ndarray:
+        principal = np.array([b.inertia for b in self.bodies])
+        iq = np.array([b.inertia_quat_wxyz for b in self.bodies])
+        N = quat_wxyz.shape[0]
+        return world_inverse_inertia(quat_wxyz.reshape(-1, 4), np.tile(principal, (N, 1)),
+                                     np.tile(iq, (N, 1))).reshape(N, self.n_bodies, 3, 3)
+
+    def _com_world(self, links: LinkStates) -> np.ndarray:
+        from softtrack.rotations import quat_apply
+
+        com_local = np.array([b.com for b in self.bodies])
+        com = links.pos + quat_apply(links.quat, np.broadcast_to(com_local, links.pos.shape))
+        out = np.zeros((self.model.body_count, 3))
+        out[self.body_index.reshape(-1)] = com.reshape(-1, 3)
+        return out
+
+
+def _body_inverse_inertia(body: ColliderBody) -> np.ndarray:
+    """Inverse inertia about the COM in body axes (Newton's convention for colliders)."""
+    from softtrack.rotations import quat_to_matrix
+
+    R = quat_to_matrix(np.asarray(body.inertia_quat_wxyz, float))
+    return R @ np.diag(1.0 / np.asarray(body.inertia, float)) @ R.T
+
+
+__all__ = ["MPMConfig", "MPMSoil", "ColliderBody", "ColliderShape", "WorldSpec", "LinkStates", "cpu_profile",
+           "CouplingError", "static_boxes"]

@@ -82,3 +82,108 @@ def articulated_vertical_effective_mass(model, data, body_id: int) -> float:
     x = np.zeros_like(jz)
     mujoco.mj_solveM(model, data, x.T, jz.T)
     return float(1.0 / (jacp[2] @ x[:, 0]))
+
+
+FOOT_LINK_PATTERN = "ankle"  # soil contact metric: foot/ankle links
+SOIL_CONTACT_THRESHOLD_N = 5.0
+
+
+def collider_bodies_from_mujoco(model, body_names=None):
+    """ColliderBody records for every host link with collision geometry (or the named ones)."""
+    import mujoco
+
+    from softtrack.soil.mpm import ColliderBody, ColliderShape
+
+    kinds = {mujoco.mjtGeom.mjGEOM_CAPSULE: "capsule", mujoco.mjtGeom.mjGEOM_SPHERE: "sphere",
+             mujoco.mjtGeom.mjGEOM_BOX: "box"}
+    shapes: dict[int, list] = {}
+    for g in range(model.ngeom):
+        b = int(model.geom_bodyid[g])
+        if b == 0 or not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        kind = kinds.get(int(model.geom_type[g]))
+        if kind is None:
+            continue
+        size = model.geom_size[g]
+        sz = {"capsule": (float(size[0]), float(size[1])), "sphere": (float(size[0]),),
+              "box": tuple(float(x) for x in size)}[kind]
+        shapes.setdefault(b, []).append(ColliderShape(kind, tuple(model.geom_pos[g]), tuple(model.geom_quat[g]), sz))
+    out = []
+    for b in sorted(shapes):
+        name = model.body(b).name
+        if body_names is not None and name not in body_names:
+            continue
+        out.append(ColliderBody(name, tuple(shapes[b]), float(model.body_mass[b]), tuple(model.body_ipos[b]),
+                                tuple(model.body_inertia[b]), tuple(model.body_iquat[b])))
+    return out
+
+
+class HostSoilCoupling:
+    """Runs the report's one-tick explicit scheme between a MuJoCo host and a soil backend.
+
+    After every host tick (positions and velocities of the new state are ready), the link
+    states of the soil environments go to the material, which steps once; the returned
+    wrenches are queued on the host for the next tick. Soil contact time is accumulated at
+    the tick rate (material force > 5 N on a foot/ankle link).
+    """
+
+    def __init__(self, host, soil, soil_envs: list[int], bodies, collider_mass: str = "isolated"):
+        self.host, self.soil, self.soil_envs = host, soil, list(soil_envs)
+        self.bodies = bodies
+        self.names = [b.name for b in bodies]
+        self.body_ids = np.array([host.body_id(n) for n in self.names])
+        self.foot = np.array([FOOT_LINK_PATTERN in n for n in self.names])
+        self.collider_mass = collider_mass
+        self.contact_ticks = np.zeros(host.n_envs, dtype=np.int64)
+        self.material_force = np.zeros((host.n_envs, host.model.nbody))  # per host body, last tick
+        self.tick = 0
+
+    def link_states(self):
+        from softtrack.soil.mpm import LinkStates
+        import mujoco
+
+        h = self.host
+        n, B = len(self.soil_envs), len(self.body_ids)
+        pos, quat = np.zeros((n, B, 3)), np.zeros((n, B, 4))
+        lin, ang = np.zeros((n, B, 3)), np.zeros((n, B, 3))
+        v6 = np.zeros(6)
+        for i, e in enumerate(self.soil_envs):
+            m, d = h.models[e], h.datas[e]
+            pos[i], quat[i] = d.xpos[self.body_ids], d.xquat[self.body_ids]
+            for k, b in enumerate(self.body_ids):
+                mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, b, v6, 0)  # at the COM, world axes
+                ang[i, k], lin[i, k] = v6[:3], v6[3:]
+        return LinkStates(pos=pos, quat=quat, com_vel=lin, ang_vel=ang)
+
+    def effective_masses(self) -> np.ndarray:
+        h = self.host
+        return np.array([[articulated_vertical_effective_mass(h.models[e], h.datas[e], b) for b in self.body_ids]
+                         for e in self.soil_envs])
+
+    def __call__(self, host) -> None:
+        links = self.link_states()
+        mass = self.effective_masses() if self.collider_mass == "articulated" else None
+        try:
+            W = self.soil.step(links, collider_mass=mass)
+        except CouplingError as err:
+            raise CouplingError(f"{err} (host tick {host.ticks})") from err
+        for i, e in enumerate(self.soil_envs):
+            host.apply_link_wrenches(e, self.body_ids, W[i])
+            f = np.linalg.norm(W[i, :, :3], axis=1)
+            self.material_force[e, self.body_ids] = f
+            self.contact_ticks[e] += int((f[self.foot] > SOIL_CONTACT_THRESHOLD_N).any())
+        self.tick += 1
+
+    def reset(self, env: int) -> None:
+        if env in self.soil_envs:
+            self.soil.reset([self.soil_envs.index(env)])
+        self.host._pending[env] = 0.0
+        self.host._has_pending[env] = False
+        self.material_force[env] = 0.0
+
+
+def undesired_contacts(host_force: np.ndarray, material_force: np.ndarray, selected: np.ndarray,
+                       threshold: float = SOIL_CONTACT_THRESHOLD_N) -> np.ndarray:
+    """Count of selected bodies above the threshold in host contact or material force; a body counts once."""
+    over = (host_force > threshold) | (material_force > threshold)
+    return (over & selected).sum(axis=-1)

@@ -21,7 +21,9 @@ from softtrack.host.mujoco_host import ResetNoise
 from softtrack.motion.clip import ClipError, MotionClip, load_clip
 from softtrack.motion.library import WINDOW_SETS, window_set
 from softtrack.provenance import RunDir, append_jsonl, write_json
+from softtrack.soil.mpm import MPMConfig
 from softtrack.terrain.families import check_families
+from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map
 from softtrack.terrain.placement import Placer, PlacementConfig
 
@@ -44,15 +46,48 @@ class EvaluateConfig:
     reset_noise: bool = False
     """Apply the report's training reset noise at every reset (evaluation disables it by default)."""
     soil: str = "rigid"
-    """Soil backend; only `rigid` exists so far (soil families run on rigid ground)."""
+    """Soil backend: `rigid` (flat rigid ground everywhere) or `mpm` (Newton implicit MPM in open pits)."""
+    depth: float = 0.14
+    """Bed depth (m) of the soil patches, in [0.02, 0.14]; used by soil backends."""
+    voxel: float = 0.02
+    """MPM voxel size (m); the report's 0.02 needs a GPU, use 0.08 on a CPU."""
+    mpm: MPMConfig = field(default_factory=MPMConfig)
+    """Newton implicit-MPM settings (the report's by default; --mpm.voxel is replaced by --voxel)."""
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     terrain_seed: int = 0
     """Seed of the tiled terrain map (families, levels, rocks)."""
     placement: PlacementConfig = field(default_factory=PlacementConfig)
 
 
+SOIL_BACKENDS = ("rigid", "mpm")
+
+
 class EvaluationInputError(ValueError):
     pass
+
+
+def build_soil(cfg: "EvaluateConfig", tasks, placer):
+    """Host with each environment's tile (open pits), MPM worlds for the soil tiles, and their coupling."""
+    from dataclasses import replace
+
+    from softtrack.coupling import HostSoilCoupling, collider_bodies_from_mujoco
+    from softtrack.host.mujoco_host import MujocoHost
+    from softtrack.soil.mpm import MPMSoil, WorldSpec
+    from softtrack.terrain.rigid import rigid_boxes
+
+    bed = bed_for_depth(cfg.depth)
+    tiles = [placer.assign(e, t.family) for e, t in enumerate(tasks)]
+    host = MujocoHost(len(tasks), rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles])
+    soil_envs = [e for e, t in enumerate(tiles) if any(s.material in ("sand", "mud") for s in t.strips)]
+    if not soil_envs:
+        return host, None
+    bodies = collider_bodies_from_mujoco(host.model)
+    worlds = [WorldSpec(origin_xy=tiles[e].origin, strips=tiles[e].strips, rocks=tiles[e].rocks, bed=bed)
+              for e in soil_envs]
+    soil = MPMSoil(worlds, bodies, replace(cfg.mpm, voxel=cfg.voxel), dt=host.dt)
+    coupling = HostSoilCoupling(host, soil, soil_envs, bodies, collider_mass=cfg.mpm.collider_mass)
+    host.on_tick = coupling
+    return host, coupling
 
 
 def resolve_clips(spec: tuple[str, ...]) -> list[MotionClip]:
@@ -85,8 +120,11 @@ def make_policy(name: str):
 def prepare(cfg: EvaluateConfig):
     """Everything that can fail on bad input, before anything is written."""
     families = check_families(cfg.families)
-    if cfg.soil != "rigid":
-        raise EvaluationInputError(f"unknown soil backend {cfg.soil!r}; only `rigid` exists so far")
+    if cfg.soil not in SOIL_BACKENDS:
+        raise EvaluationInputError(f"unknown soil backend {cfg.soil!r}; choose from {', '.join(SOIL_BACKENDS)}")
+    bed_for_depth(cfg.depth)
+    if not (cfg.voxel > 0 and np.isfinite(cfg.voxel)):
+        raise EvaluationInputError(f"--voxel must be a positive size in m, got {cfg.voxel}")
     if not (cfg.duration > 0 and np.isfinite(cfg.duration)):
         raise EvaluationInputError(f"--duration must be a positive number of seconds, got {cfg.duration}")
     assets.asset_path(assets.G1_MJCF)
@@ -102,11 +140,15 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True) -> dict:
     run = RunDir(cfg.out, "evaluate", cfg)
     tasks = [EnvTask(f, c) for f in families for c in clips]
     terrain = build_map(cfg.terrain_seed)
-    placer = Placer(terrain, cfg.placement, seed=cfg.seed)
+    placer = Placer(terrain, cfg.placement, seed=cfg.seed, fixed_tiles=cfg.soil != "rigid")
     try:
+        host, coupling = build_soil(cfg, tasks, placer) if cfg.soil == "mpm" else (None, None)
+        if coupling is not None:
+            write_json(run.path / "soil_readback.json", coupling.soil.describe())
         with open(run.log_path("episodes.jsonl"), "w") as episodes_log:
             runner = TrackingRunner(tasks, policy, cfg.terminations, ResetNoise() if cfg.reset_noise else None,
-                                    cfg.seed, on_episode_end=lambda rec: append_jsonl(episodes_log, rec), placer=placer)
+                                    cfg.seed, host=host, on_episode_end=lambda rec: append_jsonl(episodes_log, rec),
+                                    placer=placer, coupling=coupling)
             total = len(tasks) * cfg.duration
             if progress:
                 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -122,7 +164,9 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True) -> dict:
             for rec in placer.receipts:
                 append_jsonl(f, rec)
         result = summarize(tasks, runner, families, cfg, policy_info)
-        result["terrain"] = {"seed": cfg.terrain_seed, "map_sha256": terrain.digest,
+        if coupling is not None:
+            result["soil"] = coupling.soil.describe()
+        result["terrain"] = {"seed": cfg.terrain_seed, "map_sha256": terrain.digest, "depth_m": cfg.depth,
                              "placements": len(placer.receipts),
                              "fallback_fraction": float(np.mean([r["fallback"] for r in placer.receipts]))}
         write_json(run.path / "evaluation.json", result)

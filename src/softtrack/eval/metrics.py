@@ -50,6 +50,7 @@ class TrackingStats:
     time_limits: int = 0
     full_references: int = 0
     failure_ages_s: list = field(default_factory=list)
+    soil_contact_s: float = 0.0
 
     def add_step(self, sq_root: float, sq_vel: float, local_err: float) -> None:
         self.steps += 1
@@ -84,7 +85,8 @@ class TrackingStats:
             failures_by_criterion=crit, reference_ends=self.reference_ends + other.reference_ends,
             time_limits=self.time_limits + other.time_limits,
             full_references=self.full_references + other.full_references,
-            failure_ages_s=self.failure_ages_s + other.failure_ages_s)
+            failure_ages_s=self.failure_ages_s + other.failure_ages_s,
+            soil_contact_s=self.soil_contact_s + other.soil_contact_s)
 
     def summary(self) -> dict:
         return {
@@ -100,6 +102,7 @@ class TrackingStats:
             "robot_seconds": round(self.steps * self.control_dt, 9),
             "control_steps": self.steps,
             "failure_ages_s": [round(a, 4) for a in self.failure_ages_s],
+            "soil_contact_s": round(self.soil_contact_s, 9),
         }
 
 

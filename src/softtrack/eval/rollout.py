@@ -122,7 +122,7 @@ class TrackingRunner:
     def __init__(self, tasks: list[EnvTask], policy: Callable[[np.ndarray], np.ndarray],
                  term_cfg: TerminationConfig = TerminationConfig(), reset_noise: ResetNoise | None = None,
                  seed: int = 0, host: MujocoHost | None = None,
-                 on_episode_end: Callable[[dict], None] | None = None, placer=None):
+                 on_episode_end: Callable[[dict], None] | None = None, placer=None, coupling=None):
         self.tasks = tasks
         self.n = n = len(tasks)
         self.host = h = host or MujocoHost(n)
@@ -149,6 +149,7 @@ class TrackingRunner:
         self.anchor_id = h.body_id(ANCHOR_BODY)
         # terrain placement: robot and reference translated by the same XY; tile_boundary active
         self.placer = placer
+        self.coupling = coupling  # HostSoilCoupling (soil backends other than rigid), or None
         self.has_tiles = placer is not None
         self.ref_offset = np.zeros((n, 3))
         self.tile_lo, self.tile_hi = np.full((n, 2), -np.inf), np.full((n, 2), np.inf)
@@ -171,6 +172,8 @@ class TrackingRunner:
         self.started_at_zero[e] = True
         self.prev_action[e] = 0.0
         self.anchor_term.reset([e])
+        if self.coupling is not None:
+            self.coupling.reset(e)
         clip = self.tasks[e].clip
         state = reference_state(clip, 0)
         if self.placer is not None:
@@ -266,6 +269,8 @@ class TrackingRunner:
             s.sq_root_err = float(err["sq_root"][:, e].sum())
             s.sq_planar_vel_err = float(err["sq_planar_vel"][:, e].sum())
             s.local_body_err = float(err["local_body"][:, e].sum())
+            if self.coupling is not None:
+                s.soil_contact_s = float(self.coupling.contact_ticks[e] * self.host.dt)
             out.append(s)
         return out
 

@@ -6,13 +6,14 @@ during the next tick only, then are cleared: the report's one-tick explicit coup
 
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
 
-from softtrack.host.scene import DECIMATION, SceneConfig, build_model
+from softtrack.host.scene import DECIMATION, SceneConfig, build_model, set_terrain_slots
 from softtrack.robot import COMMAND_CLIP, JOINT_NAMES, G1Spec
 from softtrack.rotations import quat_apply_inverse, quat_from_rpy, quat_mul
 
@@ -69,12 +70,24 @@ def _as_slice(idx: np.ndarray):
 
 
 class MujocoHost:
-    def __init__(self, n_envs: int, cfg: SceneConfig = SceneConfig()):
+    def __init__(self, n_envs: int, cfg: SceneConfig = SceneConfig(), rigid_parts: list | None = None):
+        """``rigid_parts``: per environment, the tile's rigid boxes (terrain.rigid); each environment
+        then gets its own copy of the model with its tile in the terrain slots."""
+        if rigid_parts is not None:
+            if len(rigid_parts) != n_envs:
+                raise ValueError(f"{len(rigid_parts)} tiles for {n_envs} environments")
+            cfg = replace(cfg, terrain_slots=max(cfg.terrain_slots, max(len(b) for b in rigid_parts)))
         self.cfg = cfg
         self.model, self.robot = build_model(cfg)
         self.robot: G1Spec
         self.n_envs = n_envs
-        self.datas = [mujoco.MjData(self.model) for _ in range(n_envs)]
+        if rigid_parts is None:
+            self.models = [self.model] * n_envs
+        else:
+            self.models = [copy.copy(self.model) for _ in range(n_envs)]
+            for m_e, boxes in zip(self.models, rigid_parts):
+                set_terrain_slots(m_e, boxes)
+        self.datas = [mujoco.MjData(m_e) for m_e in self.models]
         m = self.model
         self.qpos_adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in JOINT_NAMES])
         self.dof_adr = np.array([m.jnt_dofadr[m.joint(j).id] for j in JOINT_NAMES])
@@ -86,9 +99,10 @@ class MujocoHost:
         self._has_pending = [False] * n_envs
         self.ticks = 0  # ticks since construction (for error messages)
         self.buffers: dict | None = None
+        self.on_tick = None  # soil exchange after every tick: on_tick(host) queues next tick's wrenches
         self.targets = np.tile(self.robot.default_pos, (n_envs, 1))
-        for d in self.datas:
-            mujoco.mj_forward(m, d)  # also the mj_step1 that every tick's mj_step2 expects
+        for m_e, d in zip(self.models, self.datas):
+            mujoco.mj_forward(m_e, d)  # also the mj_step1 that every tick's mj_step2 expects
 
     # ---- control -------------------------------------------------------------------------
     @property
@@ -135,8 +149,8 @@ class MujocoHost:
         the next one. So after a tick the kinematics (xpos, xmat, COM, velocities) describe
         the current state without an extra pass, and queued wrenches act in exactly one tick.
         """
-        m, pending = self.model, self._has_pending
-        for e, d in enumerate(self.datas):
+        pending = self._has_pending
+        for e, (m, d) in enumerate(zip(self.models, self.datas)):
             if pending[e]:
                 d.xfrc_applied[:] = self._pending[e]
             mujoco.mj_step2(m, d)
@@ -146,6 +160,8 @@ class MujocoHost:
                 pending[e] = False
             mujoco.mj_step1(m, d)
         self.ticks += 1
+        if self.on_tick is not None:
+            self.on_tick(self)
 
     def step(self, command: np.ndarray) -> dict:
         """One 50 Hz control step: set targets, DECIMATION ticks, gather the state.
@@ -178,8 +194,8 @@ class MujocoHost:
             if not np.all(np.isfinite(getattr(state, f))):
                 raise NonFiniteStateError(f"non-finite reset state field {f}")
         for k, e in enumerate(env_ids):
-            d = self.datas[e]
-            mujoco.mj_resetData(self.model, d)
+            d, m_e = self.datas[e], self.models[e]
+            mujoco.mj_resetData(m_e, d)
             q = state.root_quat[k] / np.linalg.norm(state.root_quat[k])
             d.qpos[0:3] = state.root_pos[k]
             d.qpos[3:7] = q
@@ -192,7 +208,7 @@ class MujocoHost:
             d.xfrc_applied[:] = 0.0
             self.targets[e] = state.joint_pos[k]
             d.ctrl[self.act_id] = self.targets[e]
-            mujoco.mj_forward(self.model, d)
+            mujoco.mj_forward(m_e, d)
         return state
 
     def state(self) -> RobotState:
@@ -215,10 +231,9 @@ class MujocoHost:
         lin = np.zeros((self.n_envs, len(body_ids), 3))
         ang = np.zeros_like(lin)
         v6 = np.zeros(6)
-        for e, d in enumerate(self.datas):
-            mujoco.mj_comVel(self.model, d)
+        for e, (m_e, d) in enumerate(zip(self.models, self.datas)):
             for k, b in enumerate(body_ids):
-                mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
+                mujoco.mj_objectVelocity(m_e, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
                 ang[e, k], lin[e, k] = v6[:3], v6[3:]
         return lin, ang
 

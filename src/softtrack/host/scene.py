@@ -34,6 +34,9 @@ class SceneConfig:
     """The MJCF sets 0.1; the teacher trained with zero joint friction (its config), so 0."""
     ground: bool = True
     """Add the infinite rigid floor at z = 0 (named `floor`, which the MJCF's foot pairs need)."""
+    terrain_slots: int = 0
+    """Box slots for a tile's rigid parts (aprons, bed, ground strips, rocks); with slots the
+    infinite floor drops to the box bottom (-0.20 m) and the slots carry the tile."""
 
 
 def build_spec(cfg: SceneConfig, mjcf: Path | None = None) -> mujoco.MjSpec:
@@ -47,6 +50,18 @@ def build_spec(cfg: SceneConfig, mjcf: Path | None = None) -> mujoco.MjSpec:
         floor.type = mujoco.mjtGeom.mjGEOM_PLANE
         floor.size = [0.0, 0.0, 0.05]
         floor.friction = list(RIGID_FRICTION)
+        if cfg.terrain_slots:
+            from softtrack.terrain.geometry import BOX_BOTTOM_Z
+
+            floor.pos = [0.0, 0.0, BOX_BOTTOM_Z]
+    for k in range(cfg.terrain_slots):
+        g = spec.worldbody.add_geom()
+        g.name = f"terrain_slot_{k}"
+        g.type = mujoco.mjtGeom.mjGEOM_BOX
+        g.size = [0.01, 0.01, 0.01]
+        g.pos = [0.0, 0.0, -100.0 - k]
+        g.friction = list(RIGID_FRICTION)
+        g.contype, g.conaffinity = 0, 0
     else:
         # the MJCF's foot/floor contact pairs name a floor; without one they must go
         for pair in list(spec.pairs):
@@ -72,6 +87,30 @@ def configure_drives(model: mujoco.MjModel, robot: G1Spec) -> None:
         model.actuator_ctrllimited[a] = 0
         model.actuator_forcelimited[a] = 1
         model.actuator_forcerange[a] = (-effort, effort)
+
+
+def set_terrain_slots(model: mujoco.MjModel, boxes) -> None:
+    """Put a tile's rigid boxes into the model's slots (unused slots disabled, far below)."""
+    slots = [i for i in range(model.ngeom) if (model.geom(i).name or "").startswith("terrain_slot_")]
+    # the world body's bounding-volume hierarchy was built at compile time from the empty slots:
+    # without midphase culling, the broadphase sees the moved slots through their geom_aabb
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+    if len(boxes) > len(slots):
+        raise ValueError(f"{len(boxes)} rigid boxes but only {len(slots)} terrain slots")
+    for k, g in enumerate(slots):
+        if k < len(boxes):
+            b = boxes[k]
+            model.geom_pos[g] = b.centre
+            model.geom_size[g] = b.half
+            model.geom_contype[g] = model.geom_conaffinity[g] = 1
+        else:
+            model.geom_pos[g] = (0.0, 0.0, -100.0 - k)
+            model.geom_size[g] = (0.01, 0.01, 0.01)
+            model.geom_contype[g] = model.geom_conaffinity[g] = 0
+        model.geom_quat[g] = (1.0, 0.0, 0.0, 0.0)
+        # broadphase data MuJoCo derived at compile time from the size
+        model.geom_rbound[g] = float(np.linalg.norm(model.geom_size[g]))
+        model.geom_aabb[g] = (0.0, 0.0, 0.0, *model.geom_size[g])
 
 
 def build_model(cfg: SceneConfig = SceneConfig(), mjcf: Path | None = None) -> tuple[mujoco.MjModel, G1Spec]:

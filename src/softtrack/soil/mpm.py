@@ -11,7 +11,7 @@ worlds sequentially). The coupling follows report section 4.3 (see ``softtrack.c
 from __future__ import annotations
 
 import hashlib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -60,6 +60,18 @@ class MPMConfig:
             setattr(c, k, getattr(self, k))
         c.voxel_size = self.voxel
         return c
+
+
+def for_device(cfg: MPMConfig) -> tuple[MPMConfig, list[str]]:
+    """The settings that can run on cfg.device, and a note for every change made."""
+    from dataclasses import replace
+
+    notes = []
+    if not cfg.device.startswith("cuda") and cfg.grid_type == "sparse":
+        # newton 1.8 builds multi-world sparse (NanoVDB) grids only on CUDA
+        cfg = replace(cfg, grid_type="fixed", grid_padding=max(cfg.grid_padding, 2))
+        notes.append("grid_type sparse needs CUDA in newton 1.8: using fixed (grid_padding >= 2) on the CPU")
+    return cfg, notes
 
 
 def cpu_profile(voxel: float = 0.08) -> MPMConfig:
@@ -134,6 +146,8 @@ class MPMSoil:
         import newton
         from newton.solvers import SolverImplicitMPM
 
+        self.requested_cfg = cfg
+        cfg, self.config_notes = for_device(cfg)
         self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, worlds, bodies
         self.n_envs, self.n_bodies = len(worlds), len(bodies)
         self.body_names = [b.name for b in bodies]
@@ -144,7 +158,11 @@ class MPMSoil:
         self.world_particles: list[tuple[int, int]] = []
         self.body_index = np.zeros((self.n_envs, self.n_bodies), dtype=np.int64)
         self.particle_counts = []
+        # each world lives in its own tile frame: the worlds are isolated, so they may overlap in
+        # space, which keeps one compact grid instead of one spanning every tile of the map
+        self.offset = np.array([[w.origin_xy[0], w.origin_xy[1], 0.0] for w in worlds])
         for e, spec in enumerate(worlds):
+            spec = replace(spec, origin_xy=np.zeros(2))
             b.begin_world(label=f"env{e}")
             start = b.particle_count
             for strip in particle_layout(spec.strips, spec.rocks, spec.bed, cfg.voxel, patch_y=spec.patch_y):
@@ -239,7 +257,8 @@ class MPMSoil:
         q = np.zeros((nb, 7), np.float32)
         qd = np.zeros((nb, 6), np.float32)
         idx = self.body_index.reshape(-1)
-        q[idx, :3] = links.pos.reshape(-1, 3)
+        local_pos = links.pos - self.offset[:, None, :]
+        q[idx, :3] = local_pos.reshape(-1, 3)
         qw = links.quat.reshape(-1, 4)
         q[idx, 3:] = qw[:, [1, 2, 3, 0]]
         qd[idx, :3], qd[idx, 3:] = v, w
@@ -250,7 +269,7 @@ class MPMSoil:
         valid = (cid >= 0) & (cid < len(self.collider_body))
         body = np.full(len(cid), -1)
         body[valid] = self.collider_body[cid[valid]]
-        com_world = self._com_world(links)
+        com_world = self._com_world(LinkStates(local_pos, links.quat, links.com_vel, links.ang_vel))  # tile frame
         W = impulses_to_wrenches(J.astype(float), p.astype(float), body, com_world, dt, nb)
         out = W[self.body_index]  # (N, B, 6)
         for e in range(N):
@@ -280,6 +299,10 @@ class MPMSoil:
         self.state.particle_qd.assign(qd)
         self.solver.reset(self.state, world_mask=wp.array(mask, dtype=wp.bool, device=self.cfg.device))
 
+    def particle_positions_world(self, env: int) -> np.ndarray:
+        a, b = self.world_particles[env]
+        return self.state.particle_q.numpy()[a:b] + self.offset[env]
+
     def world_digest(self, env: int) -> str:
         a, b = self.world_particles[env]
         h = hashlib.sha256(self.state.particle_q.numpy()[a:b].tobytes())
@@ -292,6 +315,7 @@ class MPMSoil:
     def describe(self) -> dict:
         cfg = asdict(self.cfg)
         return {"backend": "mpm", "engine": "newton.solvers.SolverImplicitMPM", "config": cfg,
+                "requested_config": asdict(self.requested_cfg), "config_notes": self.config_notes,
                 "worlds": self.n_envs, "particles_per_world": self.particle_counts,
                 "collider_bodies": self.body_names, "collider_mass_kg": dict(zip(self.body_names, self.mass.tolist())),
                 "materials": read_back(self.model, self.material_ranges)}

@@ -204,15 +204,28 @@ def lookahead_path(root_xy: np.ndarray, start_frame: int, fps: float, cfg: Place
 class Placer:
     """Tile allocation + placement for a batch of environments, with receipts."""
 
-    def __init__(self, terrain: TerrainMap, cfg: PlacementConfig = PlacementConfig(), seed: int = 0):
+    def __init__(self, terrain: TerrainMap, cfg: PlacementConfig = PlacementConfig(), seed: int = 0,
+                 fixed_tiles: bool = False):
+        """``fixed_tiles``: an environment keeps the first tile it gets (its material world and host
+        geometry are built for that tile); later resets re-place on it."""
         self.terrain = terrain
         self.cfg = cfg
         self.allocator = TileAllocator(terrain)
         self.rng = np.random.default_rng(seed)
         self.receipts: list[dict] = []
+        self.fixed_tiles = fixed_tiles
+        self.tile_of: dict[int, Tile] = {}
+
+    def assign(self, env: int, family: str) -> Tile:
+        """The environment's tile (a new free one unless tiles are fixed and it has one)."""
+        if self.fixed_tiles and env in self.tile_of:
+            return self.tile_of[env]
+        tile = self.allocator.acquire(env, family, self.rng)
+        self.tile_of[env] = tile
+        return tile
 
     def __call__(self, env: int, family: str, root_xy: np.ndarray, start_frame: int, fps: float) -> tuple[np.ndarray, Tile, dict]:
-        tile = self.allocator.acquire(env, family, self.rng)
+        tile = self.assign(env, family)
         rec = place(tile, lookahead_path(root_xy, start_frame, fps, self.cfg), self.rng, self.cfg)
         rec = {"env": int(env), "start_frame": int(start_frame), **rec}
         self.receipts.append(rec)

@@ -154,7 +154,7 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True) -> dict:
                 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
                 with Progress(TextColumn("[bold]evaluate"), BarColumn(),
-                              TextColumn("{task.completed:.1f}/{task.total:.0f} robot-s"), TimeRemainingColumn()) as bar:
+                              TextColumn("{task.completed:.1f}/{task.total:.1f} robot-s"), TimeRemainingColumn()) as bar:
                     tid = bar.add_task("eval", total=total)
                     runner.run(cfg.duration, lambda ds: bar.advance(tid, ds))
             else:

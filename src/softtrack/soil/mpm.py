@@ -142,7 +142,7 @@ class MPMSoil:
                  dt: float = 0.005):
         import warp as wp
 
-        wp.config.quiet = True
+        wp.config.log_level = wp.LOG_WARNING  # warp 1.19 prints its banner and module loads at INFO
         import newton
         from newton.solvers import SolverImplicitMPM
 

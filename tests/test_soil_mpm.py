@@ -1,0 +1,162 @@
+"""Newton implicit MPM soil at a coarse voxel on small beds: real engine, CPU-sized."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from softtrack.coupling import CouplingError
+from softtrack.soil import materials as Mat
+from softtrack.soil.mpm import ColliderBody, ColliderShape, LinkStates, MPMSoil, WorldSpec, cpu_profile
+from softtrack.terrain.geometry import Strip, bed_for_depth
+
+DT = 0.005
+
+
+def box_body(mass, hx=0.1, hz=0.05):
+    inertia = mass / 12 * np.array([4 * hx * hx + 4 * hz * hz] * 2 + [8 * hx * hx])
+    return ColliderBody("box", (ColliderShape("box", (0, 0, 0), (1, 0, 0, 0), (hx, hx, hz)),), mass, (0, 0, 0),
+                        tuple(inertia), (1, 0, 0, 0))
+
+
+def small_world(material="sand", depth=0.14, origin=(0.0, 0.0)):
+    return WorldSpec(origin_xy=np.array(origin), strips=(Strip(material, -0.3, 0.3),), rocks=(),
+                     bed=bed_for_depth(depth), patch_x=(-0.3, 0.3), patch_y=(-0.3, 0.3))
+
+
+def drop_boxes(soil, masses, steps, z0=0.052, lift_after=None, origins=None):
+    """Rotation-locked boxes under gravity and the material force; returns heights and forces per tick."""
+    n = len(masses)
+    masses = np.asarray(masses, float)
+    off = np.zeros((n, 3)) if origins is None else np.c_[origins, np.zeros(n)]
+    z, vz, F = np.full(n, z0), np.zeros(n), np.zeros(n)
+    zs, Fs = [], []
+    for k in range(steps):
+        vz += DT * (F / masses - 9.81)
+        z += DT * vz
+        links = LinkStates(pos=(off + np.c_[np.zeros((n, 2)), z])[:, None], quat=np.tile([1.0, 0, 0, 0], (n, 1, 1)),
+                           com_vel=np.c_[np.zeros((n, 2)), vz][:, None], ang_vel=np.zeros((n, 1, 3)))
+        W = soil.step(links, collider_mass=masses[:, None])
+        F = W[:, 0, 2]
+        zs.append(z.copy())
+        Fs.append(W[:, 0].copy())
+    return np.array(zs), np.array(Fs)
+
+
+@pytest.fixture(scope="module")
+def two_boxes():
+    soil = MPMSoil([small_world(), small_world()], [box_body(10.0)], cpu_profile(0.05))
+    zs, Fs = drop_boxes(soil, [10.0, 30.0], 160)
+    return soil, zs, Fs
+
+
+def test_resting_box_force_equals_weight(two_boxes):
+    soil, zs, Fs = two_boxes
+    settled = Fs[-40:, :, 2].mean(axis=0)
+    weight = np.array([10.0, 30.0]) * 9.81
+    assert np.all(np.abs(settled - weight) <= 0.10 * weight), (settled, weight)
+    assert np.all(np.isfinite(Fs)) and soil.particles_finite()
+
+
+def test_heavier_box_sinks_deeper(two_boxes):
+    _, zs, _ = two_boxes
+    assert zs[-1, 1] < zs[-1, 0]
+
+
+def test_material_readback_marks_explicit_and_defaults(two_boxes):
+    soil, _, _ = two_boxes
+    d = soil.describe()
+    sand = d["materials"]["sand"]
+    assert sand["friction"] == {"value": 0.75, "source": "explicit"}
+    assert sand["yield_pressure"]["source"] == "newton default" and sand["yield_pressure"]["value"] > 1e14
+    assert sand["density"]["value"] == pytest.approx(1600.0, rel=1e-5)
+    assert d["config"]["max_iterations"] == 50 and d["config"]["tolerance"] == 1e-4
+    assert d["config"]["strain_basis"] == "P0" and d["config"]["collider_basis"] == "S2"
+    json.dumps(d)  # JSON-ready
+
+
+def test_mud_preset_reads_back():
+    soil = MPMSoil([small_world("mud", depth=0.06)], [box_body(5.0)], cpu_profile(0.08))
+    mud = soil.describe()["materials"]["mud"]
+    for k, v in Mat.MUD.explicit.items():
+        assert mud[k]["source"] == "explicit" and mud[k]["value"] == pytest.approx(v, rel=1e-6), k
+    assert mud["density"]["value"] == pytest.approx(1500.0, rel=1e-5)
+    with pytest.raises(Mat.UnknownMaterialError):
+        Mat.material("clay")
+
+
+def test_one_world_alone_equals_the_same_world_in_a_batch():
+    origins = np.array([[k * 10.5, 0.0] for k in range(4)])
+    alone = MPMSoil([small_world()], [box_body(20.0)], cpu_profile(0.08))
+    _, F1 = drop_boxes(alone, [20.0], 40)
+    same = MPMSoil([small_world(origin=o) for o in origins], [box_body(20.0)], cpu_profile(0.08))
+    _, F4 = drop_boxes(same, [20.0] * 4, 40, origins=origins)
+    for e in range(4):  # worlds at different tiles, one solve: the same numbers as alone
+        assert np.allclose(F4[:, e], F1[:, 0], rtol=1e-5, atol=1e-4), e
+    # with different neighbours the shared solve's convergence test (tolerance 1e-4 over all worlds)
+    # ends at another iteration, so a world agrees with its lone run only to that tolerance's effect
+    mixed = MPMSoil([small_world(origin=o) for o in origins], [box_body(20.0)], cpu_profile(0.08))
+    _, Fm = drop_boxes(mixed, [20.0, 5.0, 40.0, 20.0], 40, origins=origins)
+    assert np.allclose(Fm[:10, 0], F1[:10, 0], rtol=1e-4, atol=1e-3)
+    assert np.abs(Fm[-10:, 0, 2].mean() - F1[-10:, 0, 2].mean()) < 0.05 * 20.0 * 9.81
+
+
+def test_selective_reset_leaves_other_worlds_unchanged():
+    soil = MPMSoil([small_world() for _ in range(3)], [box_body(20.0)], cpu_profile(0.08))
+    drop_boxes(soil, [20.0] * 3, 20)
+    before = [soil.world_digest(e) for e in range(3)]
+    initial = soil.initial_q[slice(*soil.world_particles[1])]
+    soil.reset([1])
+    after = [soil.world_digest(e) for e in range(3)]
+    assert after[0] == before[0] and after[2] == before[2] and after[1] != before[1]
+    assert np.array_equal(soil.state.particle_q.numpy()[slice(*soil.world_particles[1])], initial)
+    assert np.all(soil.wrench[1] == 0) and np.any(soil.wrench[0] != 0)
+
+
+def test_nan_pose_stops_naming_the_link():
+    soil = MPMSoil([small_world()], [box_body(20.0)], cpu_profile(0.08))
+    links = LinkStates(pos=np.array([[[0, 0, np.nan]]]), quat=np.array([[[1.0, 0, 0, 0]]]),
+                       com_vel=np.zeros((1, 1, 3)), ang_vel=np.zeros((1, 1, 3)))
+    with pytest.raises(CouplingError, match="link position input for env 0, link box at tick 0"):
+        soil.step(links)
+
+
+def test_pit_in_the_host_lets_feet_sink(g1_model):
+    from softtrack.host.mujoco_host import MujocoHost, RobotState
+    from softtrack.terrain.map import build_map
+    from softtrack.terrain.rigid import rigid_boxes
+
+    tile = build_map(0).tiles_of("sand")[0]
+    boxes = rigid_boxes(tile.origin, tile.strips, tile.rocks, bed_for_depth(0.14))
+    host = MujocoHost(2, rigid_parts=[boxes, boxes])
+    o = tile.origin
+    for e, (x, y) in enumerate(((1.3, 0.5), (-1.0, 0.5))):  # over the open pit / on the apron
+        host.reset([e], RobotState(root_pos=np.array([[o[0] + x, o[1] + y, 0.793]]), root_quat=np.array([[1.0, 0, 0, 0]]),
+                                   root_lin_vel=np.zeros((1, 3)), root_ang_vel=np.zeros((1, 3)),
+                                   joint_pos=host.robot.default_pos[None], joint_vel=np.zeros((1, 29))))
+    for _ in range(50):
+        host.step(np.zeros((2, 29)))
+    pit_z, apron_z = host.datas[0].qpos[2], host.datas[1].qpos[2]
+    assert 0.10 < apron_z - pit_z < 0.16  # the bed floor at -0.14 m holds the feet
+
+
+def test_evaluate_on_mpm_short(tmp_path):
+    out = tmp_path / "mpm"
+    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "evaluate", "--soil", "mpm", "--voxel", "0.08",
+                          "--families", "mud", "--clips", "dev", "--duration", "0.1", "--depth", "0.06",
+                          "--out", str(out)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]
+    r = json.loads((out / "evaluation.json").read_text())
+    assert r["soil_backend"] == "mpm" and r["families"]["mud"]["soil_contact_s"] > 0
+    assert r["soil"]["materials"]["mud"]["viscosity"]["value"] == 100.0
+    assert (out / "soil_readback.json").is_file()
+
+
+@pytest.mark.parametrize("depth", ["0.01", "0.2"])
+def test_bad_depth_refused(tmp_path, depth):
+    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "evaluate", "--soil", "mpm", "--depth", depth,
+                          "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert res.returncode == 2 and "outside [0.02, 0.14]" in res.stderr
+    assert not (tmp_path / "x" / "evaluation.json").exists()

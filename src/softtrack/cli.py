@@ -11,7 +11,22 @@ import tyro
 
 from softtrack.demo import DemoConfig
 from softtrack.eval.evaluate import EvaluateConfig
+from softtrack.probes.effective_mass import EffectiveMassConfig
+from softtrack.probes.force_depth import ForceDepthConfig
+from softtrack.probes.guided_foot import GuidedFootConfig
 from softtrack.terrain.describe import TerrainConfig
+
+ProbeKinds = Union[
+    Annotated[GuidedFootConfig, tyro.conf.subcommand("guided-foot")],
+    Annotated[ForceDepthConfig, tyro.conf.subcommand("force-depth")],
+    Annotated[EffectiveMassConfig, tyro.conf.subcommand("effective-mass")],
+]
+
+
+@dataclass(frozen=True)
+class ProbeConfig:
+    """Physical probes of the soil model: guided-foot, force-depth, effective-mass."""
+    probe: Annotated[ProbeKinds, tyro.conf.arg(name="")]
 
 
 @dataclass(frozen=True)
@@ -66,12 +81,54 @@ def _clips(cfg: ClipsConfig) -> int:
     return 0
 
 
+def _probe(cfg) -> int:
+    import json
+
+    from softtrack.terrain.geometry import bed_for_depth
+    from softtrack.soil.materials import material
+
+    if isinstance(cfg, EffectiveMassConfig):
+        from softtrack.probes.effective_mass import run_effective_mass
+
+        r = run_effective_mass(cfg)
+        for link, v in r["links"].items():
+            print(f"{link}: median {v['median_kg']:.3f} kg ({v['ratio_to_nominal']:.1f}x the isolated "
+                  f"{r['nominal_mass_kg'][link]:.3f} kg) over {v['samples']} states")
+        print(f"wrote {cfg.out / 'effective_mass.json'}")
+        return 0
+    for m in cfg.materials:
+        material(m)  # unknown materials fail before anything runs
+    for d in cfg.depths:
+        bed_for_depth(d)
+
+    def progress(m, d, case):
+        print(f"{m} {d * 100:.0f} cm done")
+
+    if isinstance(cfg, GuidedFootConfig):
+        from softtrack.probes.guided_foot import run_guided_foot
+
+        r = run_guided_foot(cfg, progress)
+        for c in r["cases"]:
+            for cy in c["cycles"]:
+                print(f"{c['material']:>4} {c['depth_m'] * 100:4.0f} cm cycle {cy['cycle']}: released "
+                      f"{cy['released']} ({cy['release_after_lift_s']}), work {cy['positive_actuator_work_j']:.1f} J, "
+                      f"peak {cy['peak_material_force_n']:.0f} N, floor penetration {cy['floor_penetration_m'] * 1000:.1f} mm")
+        print(f"wrote {cfg.out / 'guided_foot.json'}")
+        return 0
+    from softtrack.probes.force_depth import run_force_depth
+
+    run_force_depth(cfg, progress)
+    print(f"wrote {cfg.out / 'force_depth.json'}")
+    return 0
+
+
 Commands = Union[
     Annotated[DemoConfig, tyro.conf.subcommand("demo")],
     Annotated[EvaluateConfig, tyro.conf.subcommand("evaluate")],
     Annotated[AssetsConfig, tyro.conf.subcommand("assets")],
     Annotated[ClipsConfig, tyro.conf.subcommand("clips")],
     Annotated[TerrainConfig, tyro.conf.subcommand("terrain")],
+    Annotated[ProbeConfig, tyro.conf.subcommand("probe")],
 ]
 
 
@@ -96,6 +153,8 @@ def dispatch(cfg) -> int:
         return _assets(cfg)
     if isinstance(cfg, ClipsConfig):
         return _clips(cfg)
+    if isinstance(cfg, ProbeConfig):
+        return _probe(cfg.probe)
     if isinstance(cfg, TerrainConfig):
         from softtrack.terrain.describe import run_terrain
 
@@ -113,13 +172,15 @@ def main(argv: list[str] | None = None) -> int:
     from softtrack.policy.teacher import TeacherIntegrityError
     from softtrack.terrain.families import UnknownFamilyError
     from softtrack.terrain.geometry import DepthError
+    from softtrack.soil.materials import UnknownMaterialError
+    from softtrack.coupling import CouplingError
 
     cfg = tyro.cli(Commands, args=argv, prog="softtrack",
                    description="softtrack: G1 whole-body motion tracking on sand and mud.")
     try:
         return dispatch(cfg)
     except (AssetError, ClipError, EvaluationInputError, UnknownFamilyError, NonFiniteStateError,
-            TeacherIntegrityError, DepthError) as e:
+            TeacherIntegrityError, DepthError, UnknownMaterialError, CouplingError) as e:
         print(f"softtrack: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

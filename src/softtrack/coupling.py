@@ -127,7 +127,8 @@ class HostSoilCoupling:
     the tick rate (material force > 5 N on a foot/ankle link).
     """
 
-    def __init__(self, host, soil, soil_envs: list[int], bodies, collider_mass: str = "isolated"):
+    def __init__(self, host, soil, soil_envs: list[int], bodies, collider_mass: str = "isolated",
+                 record: bool = False):
         self.host, self.soil, self.soil_envs = host, soil, list(soil_envs)
         self.bodies = bodies
         self.names = [b.name for b in bodies]
@@ -137,6 +138,15 @@ class HostSoilCoupling:
         self.contact_ticks = np.zeros(host.n_envs, dtype=np.int64)
         self.material_force = np.zeros((host.n_envs, host.model.nbody))  # per host body, last tick
         self.tick = 0
+        self.record = record
+        self.trace: dict[str, list] = {"t": [], "foot_force_n": [], "sole_z_m": []}
+        import mujoco
+
+        m = host.model
+        self._foot_geoms = {side: [g for g in range(m.ngeom) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
+                                   .startswith(f"{side}_foot")] for side in ("left", "right")}
+        self._foot_bodies = [self.names.index(f"{side}_ankle_roll_link") for side in ("left", "right")
+                             if f"{side}_ankle_roll_link" in self.names]
 
     def link_states(self):
         from softtrack.soil.mpm import LinkStates
@@ -173,6 +183,20 @@ class HostSoilCoupling:
             self.material_force[e, self.body_ids] = f
             self.contact_ticks[e] += int((f[self.foot] > SOIL_CONTACT_THRESHOLD_N).any())
         self.tick += 1
+        if self.record:
+            self.trace["t"].append(self.tick * host.dt)
+            self.trace["foot_force_n"].append(np.linalg.norm(W[:, self._foot_bodies, :3], axis=-1))
+            self.trace["sole_z_m"].append(np.array([[self.sole_height(e, side) for side in ("left", "right")]
+                                                    for e in self.soil_envs]))
+
+    def sole_height(self, env: int, side: str) -> float:
+        """Lowest point of a foot's capsules (world z), from the host's current kinematics."""
+        m, d = self.host.models[env], self.host.datas[env]
+        z = np.inf
+        for g in self._foot_geoms[side]:
+            axis_z = d.geom_xmat[g].reshape(3, 3)[2, 2]
+            z = min(z, d.geom_xpos[g][2] - abs(axis_z) * m.geom_size[g][1] - m.geom_size[g][0])
+        return float(z)
 
     def reset(self, env: int) -> None:
         if env in self.soil_envs:

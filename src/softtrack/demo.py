@@ -30,6 +30,39 @@ class DemoConfig:
     """Evaluation seed."""
     duration: float = 10.0
     """Robot-seconds per development clip."""
+    soil_segment_s: float = 0.5
+    """Robot-seconds of the coarse-MPM sand segment (0 to skip)."""
+    soil_voxel: float = 0.08
+    """MPM voxel of the sand segment (coarse: CPU)."""
+
+
+def soil_segment(cfg: DemoConfig, console) -> str:
+    """The teacher's first steps of a development clip on a 14 cm sand patch, Newton MPM at a coarse voxel."""
+    from softtrack.report.figures import soil_segment_figure
+
+    out = cfg.out / "sand_segment"
+    console.print(f"coarse-MPM sand segment: {cfg.soil_segment_s} s at voxel {cfg.soil_voxel} m "
+                  "(the first run compiles Warp kernels, about a minute)")
+    ecfg = EvaluateConfig(policy="teacher", families=("sand",), clips=("dev",), seed=cfg.seed,
+                          duration=cfg.soil_segment_s, out=out, soil="mpm", voxel=cfg.soil_voxel, depth=0.14)
+    from softtrack.eval.evaluate import resolve_clips
+
+    first = resolve_clips(("dev",))[0]
+    path = out / "dev_clip.npz"
+    out.mkdir(parents=True, exist_ok=True)
+    first.save(path)
+    ecfg = EvaluateConfig(**{**ecfg.__dict__, "clips": (str(path),)})
+    res = run_evaluation(ecfg, record_soil=True)
+    coupling = res.pop("_coupling")
+    res.pop("_runner")
+    fam = res["families"]["sand"]
+    fig = soil_segment_figure(coupling.trace, cfg.out / "sand_segment.png",
+                              f"teacher on 14 cm sand, {first.name}, MPM voxel {cfg.soil_voxel} m")
+    console.print(f"sand segment: soil contact {fam['soil_contact_s']:.2f} s of {fam['robot_seconds']:.2f} s, "
+                  f"failures {fam['task_failures']}")
+    return (f"<p>{cfg.soil_segment_s} s of <code>{first.name}</code> on a 14 cm sand patch, Newton implicit MPM at "
+            f"{cfg.soil_voxel} m voxels (coarse, for a CPU), two-way coupled: soil contact {fam['soil_contact_s']:.2f} s, "
+            f"failures {fam['task_failures']}. Run directory <code>sand_segment/</code>.</p>" + image_tag(fig, "sand segment"))
 
 
 def rows(result: dict) -> list[list]:
@@ -57,10 +90,15 @@ def run_demo(cfg: DemoConfig) -> Path:
     for r in rows(result):
         t.add_row(*[str(x) for x in r])
     console.print(t)
+    result.pop("_coupling", None)
     fig = pelvis_tracking_figure(runner.tasks, runner.traces, cfg.out / "pelvis_tracking.png")
+    soil_section = []
+    if cfg.soil_segment_s > 0:
+        soil_section = [("Coarse-MPM sand segment", soil_segment(cfg, console))]
     html = page("softtrack demo: frozen teacher on rigid ground", [
         ("Tracking metrics (report section 11)", table(["family", "clip", *LABELS], rows(result))),
         ("Pelvis path and height", image_tag(fig, "pelvis tracking")),
+        *soil_section,
         ("Run", f"<p>Soil backend: <code>{result['soil_backend']}</code>; seed {result['seed']}; "
                 f"{result['duration_per_clip_s']} robot-seconds per clip. Files: <code>evaluation.json</code>, "
                 "<code>config.json</code>, <code>receipt.json</code>, <code>episodes.jsonl</code>.</p>"),

@@ -66,7 +66,7 @@ class EvaluationInputError(ValueError):
     pass
 
 
-def build_soil(cfg: "EvaluateConfig", tasks, placer):
+def build_soil(cfg: "EvaluateConfig", tasks, placer, record: bool = False):
     """Host with each environment's tile (open pits), MPM worlds for the soil tiles, and their coupling."""
     from dataclasses import replace
 
@@ -85,7 +85,7 @@ def build_soil(cfg: "EvaluateConfig", tasks, placer):
     worlds = [WorldSpec(origin_xy=tiles[e].origin, strips=tiles[e].strips, rocks=tiles[e].rocks, bed=bed)
               for e in soil_envs]
     soil = MPMSoil(worlds, bodies, replace(cfg.mpm, voxel=cfg.voxel), dt=host.dt)
-    coupling = HostSoilCoupling(host, soil, soil_envs, bodies, collider_mass=cfg.mpm.collider_mass)
+    coupling = HostSoilCoupling(host, soil, soil_envs, bodies, collider_mass=cfg.mpm.collider_mass, record=record)
     host.on_tick = coupling
     return host, coupling
 
@@ -135,14 +135,14 @@ def prepare(cfg: EvaluateConfig):
     return families, clips, policy, policy_info, teacher
 
 
-def run_evaluation(cfg: EvaluateConfig, progress: bool = True) -> dict:
+def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool = False) -> dict:
     families, clips, policy, policy_info, teacher = prepare(cfg)
     run = RunDir(cfg.out, "evaluate", cfg)
     tasks = [EnvTask(f, c) for f in families for c in clips]
     terrain = build_map(cfg.terrain_seed)
     placer = Placer(terrain, cfg.placement, seed=cfg.seed, fixed_tiles=cfg.soil != "rigid")
     try:
-        host, coupling = build_soil(cfg, tasks, placer) if cfg.soil == "mpm" else (None, None)
+        host, coupling = build_soil(cfg, tasks, placer, record_soil) if cfg.soil == "mpm" else (None, None)
         if coupling is not None:
             write_json(run.path / "soil_readback.json", coupling.soil.describe())
         with open(run.log_path("episodes.jsonl"), "w") as episodes_log:
@@ -176,6 +176,7 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True) -> dict:
     run.finish("ok", seed=cfg.seed, assets=assets.receipt(), policy=policy_info,
                clips={c.name: c.source for c in clips}, terrain_map_sha256=terrain.digest)
     result["_runner"] = runner
+    result["_coupling"] = coupling
     return result
 
 

@@ -39,3 +39,24 @@ def pelvis_tracking_figure(tasks, traces, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def soil_segment_figure(trace: dict, path: Path, title: str) -> Path:
+    """Foot sinkage (below the initial surface z = 0) and material force on the feet over time."""
+    t = np.array(trace["t"])
+    force = np.array(trace["foot_force_n"])[:, 0]  # first soil environment: (T, 2 feet)
+    sole = np.array(trace["sole_z_m"])[:, 0]
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for k, side in enumerate(("left", "right")):
+        axes[0].plot(t, -sole[:, k] * 100, label=f"{side} foot")
+        axes[1].plot(t, force[:, k], label=f"{side} foot")
+    axes[0].axhline(0, color="0.5", lw=0.8)
+    axes[0].set_ylabel("sole below z = 0 (cm; < 0: in the air)")
+    axes[1].set_ylabel("material force (N)")
+    axes[1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

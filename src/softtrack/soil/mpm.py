@@ -297,7 +297,10 @@ class MPMSoil:
             self.force_norm[e] = 0.0
         self.state.particle_q.assign(q)
         self.state.particle_qd.assign(qd)
-        self.solver.reset(self.state, world_mask=wp.array(mask, dtype=wp.bool, device=self.cfg.device))
+        if set(int(e) for e in env_ids) >= set(range(self.n_envs)):
+            self.solver.reset(self.state)  # every world: a full reset (also the only kind a single world has)
+        else:
+            self.solver.reset(self.state, world_mask=wp.array(mask, dtype=wp.bool, device=self.cfg.device))
 
     def particle_positions_world(self, env: int) -> np.ndarray:
         a, b = self.world_particles[env]

@@ -1,0 +1,143 @@
+"""`softtrack probe force-depth`: material force versus depth and displacement for a driven sole.
+
+The seven G1 left-foot capsules (or a plate), rotation locked and position-driven (a very
+heavy guided body, so the material cannot push it off its path), go down at a set speed to
+a set fraction of the bed depth and back up (loading and unloading curves), and are dragged
+sideways at set depths (drag curves). These curves calibrate the fast surrogate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from softtrack.probes.guided import BED_X, GuidedState, guided_soil, left_foot_shapes, material_step
+from softtrack.soil.mpm import ColliderShape, MPMConfig, cpu_profile
+
+DRIVEN_MASS_KG = 1.0e6  # effectively kinematic; the same mass goes to MPM and the correction
+
+
+@dataclass(frozen=True)
+class ForceDepthConfig:
+    """Force-depth, unloading and drag curves of a driven sole (report section 12.6)."""
+    materials: tuple[str, ...] = ("sand", "mud")
+    depths: tuple[float, ...] = (0.02, 0.06, 0.14)
+    voxel: float = 0.04
+    speeds_mps: tuple[float, ...] = (0.05,)
+    """Vertical drive speeds."""
+    max_depth_fraction: float = 0.7
+    """Deepest sole position as a fraction of the bed depth."""
+    drag_depths_fraction: tuple[float, ...] = (0.5,)
+    drag_speed_mps: float = 0.10
+    drag_distance_m: float = 0.10
+    sole: str = "foot"
+    """`foot` (the seven MJCF capsules) or `plate` (one box over the same footprint)."""
+    dt: float = 0.005
+    out: Path = Path("runs/probe-force-depth")
+    mpm: MPMConfig = field(default_factory=cpu_profile)
+
+
+def sole_shapes(kind: str):
+    shapes, sole = left_foot_shapes()
+    if kind == "foot":
+        return shapes, sole
+    if kind == "plate":
+        xs = [c for s in shapes for c in (s.pos[0] - s.size[1], s.pos[0] + s.size[1])]
+        ys = [s.pos[1] for s in shapes]
+        r = max(s.size[0] for s in shapes)
+        box = ColliderShape("box", ((max(xs) + min(xs)) / 2, 0.0, sole + r), (1.0, 0.0, 0.0, 0.0),
+                            ((max(xs) - min(xs)) / 2 + r, (max(ys) - min(ys)) / 2 + r, r))
+        return (box,), sole
+    raise ValueError(f"unknown sole {kind!r}; use foot or plate")
+
+
+def drive(soil, path_pos: np.ndarray, dt: float) -> np.ndarray:
+    """Drive the body along positions (T, 3); returns the material force (T, 3) on it."""
+    forces = np.zeros_like(path_pos)
+    prev = path_pos[0]
+    for k, p in enumerate(path_pos):
+        vel = (p - prev) / dt if k else np.zeros(3)
+        forces[k] = material_step(soil, GuidedState(pos=p, vel=vel))
+        prev = p
+    return forces
+
+
+def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
+    shapes, sole = sole_shapes(cfg.sole)
+    mpm = replace(cfg.mpm, voxel=cfg.voxel)
+    start = 0.01
+    bottom = -cfg.max_depth_fraction * depth
+    out = {"material": material, "depth_m": depth, "voxel_m": cfg.voxel, "sole": cfg.sole, "vertical": [], "drag": []}
+    for v in cfg.speeds_mps:
+        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes)
+        n = int(round((start - bottom) / (v * cfg.dt)))
+        down = np.linspace(start, bottom, n + 1)
+        z = np.concatenate([down, down[::-1][1:]])
+        pos = np.stack([np.zeros_like(z), np.zeros_like(z), z - sole], axis=1)
+        F = drive(soil, pos, cfg.dt)
+        out["vertical"].append({"speed_mps": v, "sole_z_m": z.tolist(), "force_z_n": F[:, 2].tolist(),
+                                "loading_samples": int(n + 1), "finite": bool(np.isfinite(F).all() and soil.particles_finite())})
+    for frac in cfg.drag_depths_fraction:
+        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes)
+        zd = -frac * depth
+        n_down = int(round((start - zd) / (0.05 * cfg.dt)))
+        n_drag = int(round(cfg.drag_distance_m / (cfg.drag_speed_mps * cfg.dt)))
+        z = np.concatenate([np.linspace(start, zd, n_down + 1), np.full(n_drag, zd)])
+        x = np.concatenate([np.zeros(n_down + 1), np.linspace(0, cfg.drag_distance_m, n_drag + 1)[1:]])
+        x = np.clip(x, None, BED_X[1] - 0.2)  # stay inside the small bed
+        pos = np.stack([x, np.zeros_like(z), z - sole], axis=1)
+        F = drive(soil, pos, cfg.dt)
+        out["drag"].append({"depth_fraction": frac, "sole_z_m": zd, "x_m": x[n_down:].tolist(),
+                            "force_x_n": F[n_down:, 0].tolist(), "force_z_n": F[n_down:, 2].tolist(),
+                            "finite": bool(np.isfinite(F).all())})
+    return out
+
+
+def run_force_depth(cfg: ForceDepthConfig, progress=None) -> dict:
+    from softtrack.provenance import RunDir, write_json
+
+    run = RunDir(cfg.out, "probe force-depth", cfg)
+    cases = []
+    try:
+        for m in cfg.materials:
+            for d in cfg.depths:
+                cases.append(run_case(cfg, m, d))
+                if progress:
+                    progress(m, d, cases[-1])
+        result = {"probe": "force-depth", "cases": cases}
+        write_json(cfg.out / "force_depth.json", result)
+        figure(cases, cfg.out / "force_depth.png")
+    except BaseException as e:
+        run.finish("failed", error=f"{type(e).__name__}: {e}")
+        raise
+    run.finish("ok")
+    return result
+
+
+def figure(cases, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for c in cases:
+        lab = f"{c['material']} {c['depth_m'] * 100:.0f} cm"
+        for v in c["vertical"]:
+            axes[0].plot(-np.array(v["sole_z_m"]) * 100, v["force_z_n"], label=f"{lab}, {v['speed_mps']} m/s")
+        for d in c["drag"]:
+            axes[1].plot(np.array(d["x_m"]) * 100, np.abs(d["force_x_n"]), label=f"{lab}, depth {d['sole_z_m'] * 100:.1f} cm")
+    axes[0].set_xlabel("sole depth below the surface (cm)")
+    axes[0].set_ylabel("vertical material force (N)")
+    axes[0].set_title("loading and unloading")
+    axes[1].set_xlabel("drag displacement (cm)")
+    axes[1].set_ylabel("|horizontal material force| (N)")
+    axes[1].set_title("drag")
+    for a in axes:
+        a.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,49 @@
+"""A rotation-locked body on a vertical (and optional sideways) guide over a small MPM bed.
+
+Shared by the guided-foot and force-depth probes: the seven G1 left-foot capsules (read
+from the MJCF), a guide actuator with a force cap, gravity, and the material force from
+the same MPM backend and coupling the robot uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from softtrack.soil.mpm import ColliderBody, LinkStates, MPMConfig, MPMSoil, WorldSpec
+from softtrack.terrain.geometry import Strip, bed_for_depth
+
+GRAVITY = 9.81
+BED_X = (-0.21, 0.29)  # a 0.5 x 0.4 m bed under the G1 sole (ASSETS.md §5)
+BED_Y = (-0.20, 0.20)
+LOCKED_INERTIA = 1.0e8  # rotation constrained, as the report's probe
+
+
+def left_foot_shapes():
+    from softtrack.coupling import collider_bodies_from_mujoco
+    from softtrack.host.scene import build_model
+
+    model, _ = build_model()
+    (foot,) = collider_bodies_from_mujoco(model, ["left_ankle_roll_link"])
+    sole = min(s.pos[2] - s.size[0] for s in foot.shapes)  # lowest capsule point in the link frame
+    return foot.shapes, sole
+
+
+def guided_soil(material: str, depth: float, cfg: MPMConfig, mass: float, shapes) -> MPMSoil:
+    world = WorldSpec(origin_xy=np.zeros(2), strips=(Strip(material, *BED_X),), rocks=(), bed=bed_for_depth(depth),
+                      patch_x=BED_X, patch_y=BED_Y)
+    body = ColliderBody("guided_foot", shapes, mass, (0.0, 0.0, 0.0), (LOCKED_INERTIA,) * 3, (1.0, 0.0, 0.0, 0.0))
+    return MPMSoil([world], [body], cfg)
+
+
+@dataclass
+class GuidedState:
+    pos: np.ndarray  # body frame origin (3,)
+    vel: np.ndarray  # (3,)
+
+
+def material_step(soil: MPMSoil, st: GuidedState) -> np.ndarray:
+    links = LinkStates(pos=st.pos[None, None], quat=np.array([[[1.0, 0.0, 0.0, 0.0]]]),
+                       com_vel=st.vel[None, None], ang_vel=np.zeros((1, 1, 3)))
+    return soil.step(links)[0, 0, :3]

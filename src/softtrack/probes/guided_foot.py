@@ -1,0 +1,137 @@
+"""`softtrack probe guided-foot`: the report's section 10.1 extraction probe.
+
+Seven G1 left-foot capsules on an 18 kg vertical mass, rotation locked, a PD guide
+(Kp 4000, Kd 160, gravity compensated) capped at 350 N. Each 1.5 s cycle loads for 0.75 s
+(sole target at the bed floor), lifts for 0.5 s to a sole target of +0.10 m and holds for
+0.25 s. Per cycle: release (material force < 5 N and sole above +0.02 m, held for 100 ms)
+and when it happened, positive actuator work, peak material force, floor penetration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from softtrack.probes.guided import GRAVITY, GuidedState, guided_soil, left_foot_shapes, material_step
+from softtrack.soil.mpm import MPMConfig, cpu_profile
+
+
+@dataclass(frozen=True)
+class GuidedFootConfig:
+    """Guided-foot extraction probe (report section 10.1)."""
+    materials: tuple[str, ...] = ("sand", "mud")
+    depths: tuple[float, ...] = (0.02, 0.04, 0.14)
+    voxel: float = 0.04
+    """MPM voxel (m); the report used 1 and 2 cm on a GPU."""
+    cycles: int = 2
+    mass_kg: float = 18.0
+    kp: float = 4000.0
+    kd: float = 160.0
+    force_cap_n: float = 350.0
+    load_s: float = 0.75
+    lift_s: float = 0.5
+    hold_s: float = 0.25
+    lift_target_m: float = 0.10
+    release_force_n: float = 5.0
+    release_height_m: float = 0.02
+    release_hold_s: float = 0.10
+    floor_tolerance_m: float = 0.01
+    dt: float = 0.005
+    out: Path = Path("runs/probe-guided-foot")
+    mpm: MPMConfig = field(default_factory=cpu_profile)
+
+
+def run_case(cfg: GuidedFootConfig, material: str, depth: float) -> dict:
+    shapes, sole_offset = left_foot_shapes()
+    soil = guided_soil(material, depth, replace(cfg.mpm, voxel=cfg.voxel), cfg.mass_kg, shapes)
+    st = GuidedState(pos=np.array([0.0, 0.0, 0.005 - sole_offset]), vel=np.zeros(3))
+    F_mat = np.zeros(3)
+    cycle_s = cfg.load_s + cfg.lift_s + cfg.hold_s
+    n = int(round(cfg.cycles * cycle_s / cfg.dt))
+    t_hist, sole_hist, f_hist, act_hist = [], [], [], []
+    for k in range(n):
+        t = k * cfg.dt
+        phase = t % cycle_s
+        target = -depth if phase < cfg.load_s else cfg.lift_target_m
+        sole = st.pos[2] + sole_offset
+        f_act = np.clip(cfg.kp * (target - sole) - cfg.kd * st.vel[2] + cfg.mass_kg * GRAVITY,
+                        -cfg.force_cap_n, cfg.force_cap_n)
+        acc = (f_act + F_mat[2]) / cfg.mass_kg - GRAVITY  # vertical guide: x, y held
+        st.vel = np.array([0.0, 0.0, st.vel[2] + cfg.dt * acc])
+        st.pos = st.pos + cfg.dt * st.vel
+        F_mat = material_step(soil, st)
+        t_hist.append(t + cfg.dt)
+        sole_hist.append(st.pos[2] + sole_offset)
+        f_hist.append(float(np.linalg.norm(F_mat)))
+        act_hist.append(f_act * st.vel[2])
+    t, sole, f, power = map(np.array, (t_hist, sole_hist, f_hist, act_hist))
+    cycles = []
+    for c in range(cfg.cycles):
+        c0 = c * cycle_s
+        lift0 = c0 + cfg.load_s
+        sel = (t > c0) & (t <= c0 + cycle_s)
+        after = (t > lift0) & sel
+        ok = (f < cfg.release_force_n) & (sole > cfg.release_height_m)
+        need = int(round(cfg.release_hold_s / cfg.dt))
+        release_t = None
+        run = 0
+        for i in np.flatnonzero(after):
+            run = run + 1 if ok[i] else 0
+            if run >= need:
+                release_t = float(t[i] - (need - 1) * cfg.dt - lift0)
+                break
+        pen = float(max(0.0, (-depth - sole[sel]).max()))
+        cycles.append({"cycle": c, "released": release_t is not None, "release_after_lift_s": release_t,
+                       "positive_actuator_work_j": float(np.sum(np.maximum(power[sel], 0.0)) * cfg.dt),
+                       "peak_material_force_n": float(f[sel].max()),
+                       "max_sinkage_m": float(max(0.0, -sole[sel].min())),
+                       "floor_penetration_m": pen, "within_floor_tolerance": pen <= cfg.floor_tolerance_m})
+    return {"material": material, "depth_m": depth, "voxel_m": cfg.voxel, "cycles": cycles,
+            "finite": bool(np.isfinite(f).all() and soil.particles_finite()),
+            "trace": {"t": t.tolist(), "sole_m": sole.tolist(), "material_force_n": f.tolist()},
+            "soil": soil.describe()}
+
+
+def run_guided_foot(cfg: GuidedFootConfig, progress=None) -> dict:
+    from softtrack.provenance import RunDir, write_json
+
+    run = RunDir(cfg.out, "probe guided-foot", cfg)
+    cases = []
+    try:
+        for m in cfg.materials:
+            for d in cfg.depths:
+                cases.append(run_case(cfg, m, d))
+                if progress:
+                    progress(m, d, cases[-1])
+        result = {"probe": "guided-foot", "cases": cases}
+        write_json(cfg.out / "guided_foot.json", result)
+        figure(cases, cfg.out / "guided_foot.png")
+    except BaseException as e:
+        run.finish("failed", error=f"{type(e).__name__}: {e}")
+        raise
+    run.finish("ok")
+    return result
+
+
+def figure(cases, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for c in cases:
+        lab = f"{c['material']} {c['depth_m'] * 100:.0f} cm"
+        axes[0].plot(c["trace"]["t"], c["trace"]["sole_m"], label=lab)
+        axes[1].plot(c["trace"]["t"], c["trace"]["material_force_n"], label=lab)
+    axes[0].set_ylabel("sole height (m)")
+    axes[1].set_ylabel("material force (N)")
+    axes[1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=7, ncol=2)
+    axes[0].set_title("guided-foot probe: 18 kg guided G1 sole, 350 N cap (load 0.75 s, lift 0.5 s, hold 0.25 s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

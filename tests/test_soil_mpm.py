@@ -160,3 +160,51 @@ def test_bad_depth_refused(tmp_path, depth):
                           "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert res.returncode == 2 and "outside [0.02, 0.14]" in res.stderr
     assert not (tmp_path / "x" / "evaluation.json").exists()
+
+
+def test_guided_foot_sand_and_mud_extraction_work_differ():
+    from softtrack.probes.guided_foot import GuidedFootConfig, run_case
+
+    cfg = GuidedFootConfig(voxel=0.08, cycles=1)
+    sand, mud = run_case(cfg, "sand", 0.06), run_case(cfg, "mud", 0.06)
+    ws, wm = sand["cycles"][0]["positive_actuator_work_j"], mud["cycles"][0]["positive_actuator_work_j"]
+    assert sand["finite"] and mud["finite"]
+    assert abs(ws - wm) > 0.05 * max(ws, wm), (ws, wm)
+    for c in (sand, mud):
+        cy = c["cycles"][0]
+        assert cy["peak_material_force_n"] > 0 and cy["floor_penetration_m"] >= 0
+
+
+def test_host_contact_forces_and_undesired_signal(g1_model):
+    from softtrack.coupling import undesired_contacts
+    from softtrack.host.mujoco_host import MujocoHost, RobotState
+
+    host = MujocoHost(1)
+    host.reset([0], RobotState(root_pos=np.array([[0, 0, 0.76]]), root_quat=np.array([[1.0, 0, 0, 0]]),
+                               root_lin_vel=np.zeros((1, 3)), root_ang_vel=np.zeros((1, 3)),
+                               joint_pos=host.robot.default_pos[None], joint_vel=np.zeros((1, 29))))
+    for _ in range(25):
+        host.step(np.zeros((1, 29)))
+    f = host.contact_force_per_body(0)
+    feet = [host.body_id(n) for n in ("left_ankle_roll_link", "right_ankle_roll_link")]
+    assert f[feet].sum() == pytest.approx(33.34 * 9.81, rel=0.25)  # standing: the feet carry the weight
+    selected = np.ones(host.model.nbody, bool)
+    selected[feet] = False  # foot assemblies are exempt from the penalty
+    assert undesired_contacts(f[None], np.zeros((1, host.model.nbody)), selected)[0] == 0
+    selected[feet] = True
+    assert undesired_contacts(f[None], np.zeros((1, host.model.nbody)), selected)[0] == 2
+
+
+def test_probe_cli(tmp_path):
+    out = tmp_path / "em"
+    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "effective-mass", "--samples-per-clip", "5",
+                          "--out", str(out)], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-1500:]
+    r = json.loads((out / "effective_mass.json").read_text())
+    for link, v in r["links"].items():
+        assert v["samples"] == 15 and v["median_kg"] > r["nominal_mass_kg"][link]
+    assert (out / "effective_mass.png").is_file() and (out / "receipt.json").is_file()
+    bad = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "guided-foot", "--materials", "clay",
+                          "--out", str(tmp_path / "gf")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "unknown material 'clay'" in bad.stderr
+    assert not (tmp_path / "gf" / "guided_foot.json").exists()

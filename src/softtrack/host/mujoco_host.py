@@ -252,6 +252,21 @@ class MujocoHost:
         self.buffers = out
         return out
 
+    def contact_force_per_body(self, env: int) -> np.ndarray:
+        """Magnitude of host (MuJoCo) contact force on every body (nbody,), from the last tick's contacts."""
+        m, d = self.models[env], self.datas[env]
+        out = np.zeros(m.nbody)
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            mujoco.mj_contactForce(m, d, i, f6)
+            c = d.contact[i]
+            mag = float(np.linalg.norm(f6[:3]))
+            for g in (c.geom1, c.geom2):
+                b = m.geom_bodyid[g]
+                if b:
+                    out[b] += mag
+        return out
+
     def local_ang_vel(self) -> np.ndarray:
         """Pelvis angular velocity in the pelvis frame (N, 3)."""
         return np.stack([d.qvel[3:6] for d in self.datas])

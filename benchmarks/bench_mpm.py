@@ -1,0 +1,84 @@
+"""Newton MPM soil: coupled tick vs a bare MPM step of the same world, and four worlds in one
+``separate_worlds`` solve vs four sequential single-world solves, measured in one run (CPU,
+coarse voxel). Targets (soil issue): coupling overhead <= 10 %; the batch ratio is printed.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from softtrack.coupling import HostSoilCoupling, collider_bodies_from_mujoco
+from softtrack.eval.rollout import reference_state
+from softtrack.host.mujoco_host import MujocoHost
+from softtrack.motion.library import window_set
+from softtrack.soil.mpm import MPMSoil, WorldSpec, cpu_profile
+from softtrack.terrain.geometry import bed_for_depth
+from softtrack.terrain.map import build_map
+from softtrack.terrain.rigid import rigid_boxes
+
+VOXEL = 0.08
+TICKS = 20
+
+
+def _setup(n_worlds: int, tiles):
+    bed = bed_for_depth(0.14)
+    host = MujocoHost(n_worlds, rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles])
+    clip = window_set("dev")[0]
+    bodies = collider_bodies_from_mujoco(host.model)
+    worlds = [WorldSpec(origin_xy=t.origin, strips=t.strips, rocks=t.rocks, bed=bed) for t in tiles]
+    soil = MPMSoil(worlds, bodies, cpu_profile(VOXEL), dt=host.dt)
+    for e, t in enumerate(tiles):
+        st = reference_state(clip, 0)
+        st.root_pos = st.root_pos + np.r_[t.origin + np.array([1.3, 0.5]) - clip.root_pos[0, :2], 0.0]
+        host.reset([e], st)
+    return host, soil, bodies
+
+
+def main() -> dict:
+    tiles = build_map(0).tiles_of("sand")[:4]
+    host, soil, bodies = _setup(1, tiles[:1])
+    coupling = HostSoilCoupling(host, soil, [0], bodies)
+    host.set_command(np.zeros((1, 29)))
+    for _ in range(3):
+        host.tick()
+        coupling(host)
+    coupled, bare = [], []
+    for _ in range(TICKS):
+        t = time.perf_counter()
+        host.tick()
+        coupling(host)
+        coupled.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        soil.solver.step(soil.state, soil.state, None, None, soil.dt)  # the same world, no coupling
+        bare.append(time.perf_counter() - t)
+    c, b = np.median(coupled), np.median(bare)
+    overhead = c / b - 1
+    print(f"coupled tick (host + link states + MPM + wrenches): {c * 1e3:.1f} ms; bare MPM step: {b * 1e3:.1f} ms; "
+          f"overhead {overhead * 100:.1f} % (target <= 10 %): {'PASS' if overhead <= 0.10 else 'FAIL'}")
+    # four worlds: one solve vs four sequential solves
+    _, batch, _ = _setup(4, tiles)
+    singles = [_setup(1, [t])[1] for t in tiles]
+    for s in [batch, *singles]:
+        s.solver.step(s.state, s.state, None, None, s.dt)
+    tb, ts = [], []
+    for _ in range(5):
+        t = time.perf_counter()
+        batch.solver.step(batch.state, batch.state, None, None, batch.dt)
+        tb.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        for s in singles:
+            s.solver.step(s.state, s.state, None, None, s.dt)
+        ts.append(time.perf_counter() - t)
+    ratio = np.median(ts) / np.median(tb)
+    print(f"4 worlds: one separate_worlds solve {np.median(tb) * 1e3:.0f} ms vs 4 sequential solves "
+          f"{np.median(ts) * 1e3:.0f} ms: sequential/batched = {ratio:.2f} (voxel {VOXEL} m, "
+          f"{soil.particle_counts[0]} particles per world, CPU)")
+    return {"coupled_tick_ms": c * 1e3, "bare_mpm_step_ms": b * 1e3, "coupling_overhead": overhead,
+            "batch4_ms": float(np.median(tb) * 1e3), "sequential4_ms": float(np.median(ts) * 1e3),
+            "sequential_over_batched": float(ratio), "pass": overhead <= 0.10}
+
+
+if __name__ == "__main__":
+    main()

@@ -157,9 +157,12 @@ class HostSoilCoupling:
         pos, quat = np.zeros((n, B, 3)), np.zeros((n, B, 4))
         lin, ang = np.zeros((n, B, 3)), np.zeros((n, B, 3))
         v6 = np.zeros(6)
+        needs_velocity = getattr(self.soil, "needs_velocity", True)
         for i, e in enumerate(self.soil_envs):
             m, d = h.models[e], h.datas[e]
             pos[i], quat[i] = d.xpos[self.body_ids], d.xquat[self.body_ids]
+            if not needs_velocity:
+                continue
             for k, b in enumerate(self.body_ids):
                 mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, b, v6, 0)  # at the COM, world axes
                 ang[i, k], lin[i, k] = v6[:3], v6[3:]

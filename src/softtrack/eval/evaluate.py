@@ -22,6 +22,7 @@ from softtrack.motion.clip import ClipError, MotionClip, load_clip
 from softtrack.motion.library import WINDOW_SETS, window_set
 from softtrack.provenance import RunDir, append_jsonl, write_json
 from softtrack.soil.mpm import MPMConfig
+from softtrack.soil.surrogate import SurrogateConfig
 from softtrack.terrain.families import check_families
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map
@@ -46,20 +47,23 @@ class EvaluateConfig:
     reset_noise: bool = False
     """Apply the report's training reset noise at every reset (evaluation disables it by default)."""
     soil: str = "rigid"
-    """Soil backend: `rigid` (flat rigid ground everywhere) or `mpm` (Newton implicit MPM in open pits)."""
+    """Soil backend: `rigid` (flat rigid ground everywhere), `mpm` (Newton implicit MPM in open pits) or
+    `surrogate` (the fast heightfield soil in the same pits)."""
     depth: float = 0.14
     """Bed depth (m) of the soil patches, in [0.02, 0.14]; used by soil backends."""
     voxel: float = 0.02
     """MPM voxel size (m); the report's 0.02 needs a GPU, use 0.08 on a CPU."""
     mpm: MPMConfig = field(default_factory=MPMConfig)
     """Newton implicit-MPM settings (the report's by default; --mpm.voxel is replaced by --voxel)."""
+    surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
+    """Fast heightfield soil surrogate settings (`--soil surrogate`)."""
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     terrain_seed: int = 0
     """Seed of the tiled terrain map (families, levels, rocks)."""
     placement: PlacementConfig = field(default_factory=PlacementConfig)
 
 
-SOIL_BACKENDS = ("rigid", "mpm")
+SOIL_BACKENDS = ("rigid", "mpm", "surrogate")
 
 
 class EvaluationInputError(ValueError):
@@ -84,7 +88,12 @@ def build_soil(cfg: "EvaluateConfig", tasks, placer, record: bool = False):
     bodies = collider_bodies_from_mujoco(host.model)
     worlds = [WorldSpec(origin_xy=tiles[e].origin, strips=tiles[e].strips, rocks=tiles[e].rocks, bed=bed)
               for e in soil_envs]
-    soil = MPMSoil(worlds, bodies, replace(cfg.mpm, voxel=cfg.voxel), dt=host.dt)
+    if cfg.soil == "surrogate":
+        from softtrack.soil.surrogate import SurrogateSoil
+
+        soil = SurrogateSoil(worlds, bodies, cfg.surrogate, dt=host.dt)
+    else:
+        soil = MPMSoil(worlds, bodies, replace(cfg.mpm, voxel=cfg.voxel), dt=host.dt)
     coupling = HostSoilCoupling(host, soil, soil_envs, bodies, collider_mass=cfg.mpm.collider_mass, record=record)
     host.on_tick = coupling
     return host, coupling
@@ -142,7 +151,7 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     terrain = build_map(cfg.terrain_seed)
     placer = Placer(terrain, cfg.placement, seed=cfg.seed, fixed_tiles=cfg.soil != "rigid")
     try:
-        host, coupling = build_soil(cfg, tasks, placer, record_soil) if cfg.soil == "mpm" else (None, None)
+        host, coupling = build_soil(cfg, tasks, placer, record_soil) if cfg.soil != "rigid" else (None, None)
         if coupling is not None:
             write_json(run.path / "soil_readback.json", coupling.soil.describe())
         with open(run.log_path("episodes.jsonl"), "w") as episodes_log:

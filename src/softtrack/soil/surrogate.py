@@ -1,0 +1,306 @@
+"""A fast, stateful deformable-terrain surrogate behind the same SoilBackend interface as MPM.
+
+Per environment a heightfield over the patch (1 cm cells by default) remembers the plastic
+surface: footprints stay; the displaced volume is piled on the neighbouring cells or lost
+(``pile_fraction``). Every colliding shape is sampled by points along its axis; each point
+carries a contact patch of width 2r and its share of the shape's length. Forces per point:
+
+- **Normal, loading/unloading** (Bekker 1956; Wong's unloading branch, Wong 2001
+  "Theory of Ground Vehicles"): the soil yields along the Bekker curve
+  p_y(s) = (k_c / b + k_phi) s^n at sinkage s below the original surface; below the
+  current plastic surface the response is elastic with a stiffer modulus k_u (Pa/m):
+  p = min(k_u * delta, p_y(s + delta)), and whenever the elastic pressure would exceed the
+  yield curve the surface is pushed down (plastic flow). Lifting the foot therefore follows
+  the steep elastic line back to zero pressure and leaves the footprint.
+  Departure: the elastic layer replaces Wong's exponential unloading fit; it needs no
+  per-point loading history.
+- **Shear** (Janosi & Hanamoto 1961): tau = (c + p tan(phi)) (1 - exp(-j / K)) against the
+  tangential velocity. Departure: the shear displacement j is replaced by |v_t| * t_K (a
+  rate form with time constant t_K = K / v_ref), so the model keeps no per-point j.
+- **Lateral bulldozing / drag** (resistive force theory, Li, Zhang & Goldman 2013):
+  horizontal stress alpha_lat * rho * g * z over the immersed side area, against the
+  horizontal velocity, rate independent for sand. Departure: one scalar alpha per material
+  instead of the angle-dependent RFT coefficient maps (orientation enters only through the
+  immersed area of the sampled shape).
+- **Viscous resistance and yield (mud)**: Bingham-like stress (tau_y + eta * |v| / h_v)
+  over the contact area against the velocity (rate dependent; sand has eta = tau_y = 0).
+- **Extraction resistance (mud suction)**: a point moving up below the current surface
+  feels -c_suction * A (downward) while immersed.
+
+The rigid bed floor and rocks stay MuJoCo contacts. Sand+mud strips use each material's
+parameters per cell. Point forces become per-link wrenches through the same
+``coupling.impulses_to_wrenches`` as MPM. Everything is vectorised over environments and
+sample points (NumPy): no Python loop per point or per cell.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from importlib import resources
+
+import numpy as np
+
+from softtrack.coupling import CouplingError, check_finite, impulses_to_wrenches
+from softtrack.rotations import quat_apply
+from softtrack.terrain.geometry import PATCH_X, PATCH_Y
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class SurrogateMaterial:
+    """Surrogate parameters of one material (SI units); the calibration fits them to MPM."""
+    density: float = 1600.0
+    k_c: float = 0.0  # cohesive modulus (N/m^(n+1))
+    k_phi: float = 2.0e6  # frictional modulus (N/m^(n+2))
+    n: float = 1.0  # sinkage exponent
+    k_unload: float = 2.0e7  # elastic (unloading) modulus, Pa/m
+    cohesion: float = 0.0  # c (Pa)
+    friction_angle: float = 0.64  # phi (rad), tan(phi) = 0.75 like the MPM friction parameter
+    shear_time: float = 0.02  # t_K (s)
+    alpha_lateral: float = 10.0  # RFT-style horizontal coefficient (dimensionless)
+    yield_stress: float = 0.0  # Bingham yield stress (Pa)
+    viscosity: float = 0.0  # Pa s
+    viscous_length: float = 0.02  # h_v (m): shear-layer thickness for eta * v / h_v
+    suction: float = 0.0  # extraction stress (Pa) while immersed and moving up
+
+
+DEFAULT_MATERIALS = {
+    "sand": SurrogateMaterial(density=1600.0),
+    "mud": SurrogateMaterial(density=1500.0, k_phi=8.0e5, friction_angle=0.0, alpha_lateral=2.0, yield_stress=300.0,
+                             viscosity=100.0, suction=800.0),
+}
+MATERIAL_INDEX = {"none": 0, "sand": 1, "mud": 2}
+
+
+@dataclass(frozen=True)
+class SurrogateConfig:
+    """Surrogate soil settings."""
+    cell: float = 0.01
+    """Heightfield cell size (m)."""
+    samples_per_shape: int = 5
+    """Points along each collision shape's axis."""
+    pile_fraction: float = 0.5
+    """Share of the displaced volume piled on the 4 neighbouring cells; the rest is lost (compaction)."""
+    preset: str = "default"
+    """`default` (hand-set, uncalibrated) or a calibrated preset name / JSON file."""
+
+
+def load_materials(preset: str) -> tuple[dict[str, SurrogateMaterial], dict]:
+    """Material parameters of a preset and its provenance."""
+    if preset == "default":
+        return dict(DEFAULT_MATERIALS), {"preset": "default", "calibrated": False}
+    from pathlib import Path
+
+    path = Path(preset)
+    if not path.is_file():
+        name = preset if preset.endswith(".json") else f"{preset}.json"
+        try:
+            text = resources.files("softtrack").joinpath("data", "surrogate", name).read_text()
+        except FileNotFoundError as e:
+            raise ValueError(f"unknown surrogate preset {preset!r}") from e
+    else:
+        text = path.read_text()
+    doc = json.loads(text)
+    mats = {k: SurrogateMaterial(**v) for k, v in doc["materials"].items()}
+    return mats, {k: v for k, v in doc.items() if k != "materials"}
+
+
+def sample_points(bodies, k: int):
+    """Per body, local sample points (P, 3), radii (P,), lengths (P,) and the body index of each point."""
+    pts, radii, lengths, owner = [], [], [], []
+    for b_i, body in enumerate(bodies):
+        for s in body.shapes:
+            q = np.asarray(s.quat_wxyz, float)
+            c = np.asarray(s.pos, float)
+            if s.kind == "capsule":
+                r, half = s.size
+                axis = quat_apply(q, np.array([0.0, 0.0, 1.0]))
+                u = np.linspace(-half, half, k)
+                seg = 2 * half / k + (2 * r / k)
+                for t in u:
+                    pts.append(c + t * axis)
+                    radii.append(r)
+                    lengths.append(seg)
+                    owner.append(b_i)
+            elif s.kind == "sphere":
+                pts.append(c)
+                radii.append(s.size[0])
+                lengths.append(2 * s.size[0])
+                owner.append(b_i)
+            elif s.kind == "box":
+                hx, hy, hz = s.size
+                for t in np.linspace(-hx, hx, k):
+                    pts.append(c + quat_apply(q, np.array([t, 0.0, 0.0])))
+                    radii.append(hz)
+                    lengths.append(2 * hx / k)
+                    owner.append(b_i)
+    return np.array(pts), np.array(radii), np.array(lengths), np.array(owner)
+
+
+class SurrogateSoil:
+    """Vectorised heightfield soil for N environments (the SoilBackend of ``--soil surrogate``)."""
+
+    name = "surrogate"
+    needs_velocity = False  # point velocities come from finite differences of the sample points
+
+    def __init__(self, worlds, bodies, cfg: SurrogateConfig = SurrogateConfig(), dt: float = 0.005):
+        self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, worlds, bodies
+        self.n_envs, self.n_bodies = len(worlds), len(bodies)
+        self.body_names = [b.name for b in bodies]
+        self.materials, self.preset_info = load_materials(cfg.preset)
+        self.tick = 0
+        # heightfield over the (largest) patch, in each environment's tile frame
+        px = worlds[0].patch_x if worlds else PATCH_X
+        py = worlds[0].patch_y if worlds else PATCH_Y
+        self.x0, self.y0 = px[0], py[0]
+        self.nx = int(round((px[1] - px[0]) / cfg.cell))
+        self.ny = int(round((py[1] - py[0]) / cfg.cell))
+        self.offset = np.array([[w.origin_xy[0], w.origin_xy[1], 0.0] for w in worlds])
+        self.bed = np.array([w.bed.bottom_z for w in worlds])
+        self.mat = np.zeros((self.n_envs, self.nx, self.ny), np.int8)
+        xc = self.x0 + (np.arange(self.nx) + 0.5) * cfg.cell
+        yc = self.y0 + (np.arange(self.ny) + 0.5) * cfg.cell
+        for e, w in enumerate(worlds):
+            for s in w.strips:
+                if s.material in ("sand", "mud"):
+                    self.mat[e][(xc >= s.x0) & (xc < s.x1)] = MATERIAL_INDEX[s.material]
+            X, Y = np.meshgrid(xc, yc, indexing="ij")
+            for r in w.rocks:
+                self.mat[e][(np.abs(X - r.cx) <= r.hx) & (np.abs(Y - r.cy) <= r.hy)] = 0
+        self.surface0 = np.zeros((self.n_envs, self.nx, self.ny))
+        self.height = self.surface0.copy()
+        self.local_pts, self.radii, self.lengths, self.owner = sample_points(bodies, cfg.samples_per_shape)
+        self._params = self._parameter_table()
+        self.prev_points = None
+        self.fresh = np.ones(self.n_envs, bool)
+        self.wrench = np.zeros((self.n_envs, self.n_bodies, 6))
+        self.force_norm = np.zeros((self.n_envs, self.n_bodies))
+
+    def _parameter_table(self) -> dict[str, np.ndarray]:
+        keys = [f.name for f in SurrogateMaterial.__dataclass_fields__.values()]
+        table = {k: np.zeros(len(MATERIAL_INDEX)) for k in keys}
+        for name, idx in MATERIAL_INDEX.items():
+            if name in self.materials:
+                for k in keys:
+                    table[k][idx] = getattr(self.materials[name], k)
+        return table
+
+    # ---- the SoilBackend protocol ------------------------------------------------------------
+    def step(self, links, collider_mass=None) -> np.ndarray:
+        """Point forces from the current link poses; velocities by finite differences of the points."""
+        N, dt = self.n_envs, self.dt
+        for e in range(N):
+            check_finite("link position input", links.pos[e], self.body_names, self.tick, env=e)
+            check_finite("link orientation input", links.quat[e], self.body_names, self.tick, env=e)
+        o = self.owner
+        local_pos = links.pos - self.offset[:, None, :]
+        pts = local_pos[:, o] + quat_apply(links.quat[:, o], np.broadcast_to(self.local_pts, (N, len(o), 3)))
+        vel = np.zeros_like(pts) if self.prev_points is None else (pts - self.prev_points) / dt
+        vel[self.fresh] = 0.0  # first tick after a reset: no previous points
+        self.fresh[:] = False
+        self.prev_points = pts
+        forces = self.point_forces(pts, vel)
+        com_local = np.array([b.com for b in self.bodies])
+        com = local_pos + quat_apply(links.quat, np.broadcast_to(com_local, local_pos.shape))
+        nb = N * self.n_bodies
+        body = (np.arange(N)[:, None] * self.n_bodies + o[None]).reshape(-1)
+        W = impulses_to_wrenches(forces.reshape(-1, 3) * dt, pts.reshape(-1, 3), body,
+                                 com.reshape(-1, 3), dt, nb).reshape(N, self.n_bodies, 6)
+        for e in range(N):
+            check_finite("returned wrench", W[e], self.body_names, self.tick, env=e)
+        self.wrench = W
+        self.force_norm = np.linalg.norm(W[..., :3], axis=-1)
+        self.tick += 1
+        return W
+
+    def point_forces(self, pts: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """Forces (N, P, 3) on sample points at pts (tile frame) moving with vel; updates the heightfield."""
+        N, P = pts.shape[:2]
+        cell = self.cfg.cell
+        ix = np.floor((pts[..., 0] - self.x0) / cell).astype(np.int64)
+        iy = np.floor((pts[..., 1] - self.y0) / cell).astype(np.int64)
+        inside = (ix >= 0) & (ix < self.nx) & (iy >= 0) & (iy < self.ny)
+        ixc, iyc = np.clip(ix, 0, self.nx - 1), np.clip(iy, 0, self.ny - 1)
+        env = np.broadcast_to(np.arange(N)[:, None], (N, P))
+        mat = np.where(inside, self.mat[env, ixc, iyc], 0)
+        surf = self.height[env, ixc, iyc]
+        r = self.radii[None]
+        bottom = pts[..., 2] - r
+        delta = surf - bottom  # elastic penetration below the current plastic surface
+        contact = (mat > 0) & (delta > 0)
+        prm = {k: v[mat] for k, v in self._params.items()}
+        width = 2 * r
+        area = width * self.lengths[None]
+        sink = np.maximum(self.surface0[env, ixc, iyc] - bottom, 0.0)  # below the original surface
+        p_yield = (prm["k_c"] / width + prm["k_phi"]) * sink ** prm["n"]
+        p_el = prm["k_unload"] * np.maximum(delta, 0.0)
+        p = np.where(contact, np.minimum(p_el, p_yield), 0.0)
+        # plastic flow: the surface follows the point down where the yield curve caps the pressure
+        flow = contact & (p_el > p_yield)
+        new_surf = np.where(flow, bottom + p_yield / np.maximum(prm["k_unload"], 1e-9), surf)
+        new_surf = np.maximum(new_surf, self.bed[:, None])  # never below the rigid bed
+        self._deform(env, ixc, iyc, surf, new_surf, flow)
+        Fz = p * area
+        # immersed: the point is below the original surface inside soil (walls of its footprint around it)
+        immersed = (mat > 0) & (sink > 0)
+        depth = np.where(immersed, sink, 0.0)
+        v_h = vel[..., :2]
+        speed_h = np.linalg.norm(v_h, axis=-1)
+        dir_h = np.divide(v_h, speed_h[..., None], out=np.zeros_like(v_h), where=speed_h[..., None] > 1e-9)
+        # Janosi-Hanamoto shear (rate form) under the pressed patch, against the horizontal motion
+        shear = (prm["cohesion"] + p * np.tan(prm["friction_angle"])) * (
+            1 - np.exp(-speed_h * prm["shear_time"] / self.cfg.cell)) * area
+        # RFT-style lateral resistance on the immersed side area, rate independent
+        lateral = prm["alpha_lateral"] * prm["density"] * GRAVITY * depth * np.minimum(depth, 2 * r) * self.lengths[None]
+        F_h = -dir_h * (np.where(contact, shear, 0.0) + np.where(speed_h > 1e-9, lateral, 0.0))[..., None]
+        # Bingham viscous resistance (mud) against the full velocity while immersed
+        speed = np.linalg.norm(vel, axis=-1)
+        visc = np.where(immersed, (prm["yield_stress"] * np.tanh(speed / 0.01)
+                                   + prm["viscosity"] * speed / prm["viscous_length"]) * area, 0.0)
+        v_dir = np.divide(vel, speed[..., None], out=np.zeros_like(vel), where=speed[..., None] > 1e-9)
+        F = np.concatenate([F_h, Fz[..., None]], axis=-1) - v_dir * visc[..., None]
+        # extraction resistance (mud suction) while immersed and moving up
+        F[..., 2] -= np.where(immersed & (vel[..., 2] > 0), prm["suction"] * area, 0.0)
+        return F
+
+    def _deform(self, env, ix, iy, old, new, mask) -> None:
+        """Lower the surface where the soil flowed; pile a share of the displaced volume on 4 neighbours."""
+        if not mask.any():
+            return
+        e, i, j = env[mask], ix[mask], iy[mask]
+        target = new[mask]
+        before = self.height[e, i, j].copy()
+        np.minimum.at(self.height, (e, i, j), target)
+        dv = np.maximum(before - self.height[e, i, j], 0.0)
+        share = self.cfg.pile_fraction * dv / 4
+        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            ii, jj = np.clip(i + di, 0, self.nx - 1), np.clip(j + dj, 0, self.ny - 1)
+            np.add.at(self.height, (e, ii, jj), share)
+
+    def contact_force(self) -> np.ndarray:
+        return self.force_norm
+
+    def reset(self, env_ids) -> None:
+        for e in np.atleast_1d(env_ids):
+            self.height[e] = self.surface0[e]
+            self.wrench[e] = 0.0
+            self.force_norm[e] = 0.0
+            self.fresh[e] = True
+
+    def world_digest(self, env: int) -> str:
+        return hashlib.sha256(self.height[env].tobytes()).hexdigest()
+
+    def particles_finite(self) -> bool:
+        return bool(np.isfinite(self.height).all())
+
+    def describe(self) -> dict:
+        return {"backend": "surrogate", "config": asdict(self.cfg), "preset": self.preset_info,
+                "materials": {k: asdict(v) for k, v in self.materials.items()},
+                "heightfield_cells": [self.nx, self.ny], "sample_points": int(len(self.owner)),
+                "collider_bodies": self.body_names, "worlds": self.n_envs}
+
+
+__all__ = ["SurrogateSoil", "SurrogateConfig", "SurrogateMaterial", "DEFAULT_MATERIALS", "CouplingError"]

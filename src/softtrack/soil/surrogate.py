@@ -15,8 +15,8 @@ carries a contact patch of width 2r and its share of the shape's length. Forces 
   Departure: the elastic layer replaces Wong's exponential unloading fit; it needs no
   per-point loading history.
 - **Shear** (Janosi & Hanamoto 1961): tau = (c + p tan(phi)) (1 - exp(-j / K)) against the
-  tangential velocity. Departure: the shear displacement j is replaced by |v_t| * t_K (a
-  rate form with time constant t_K = K / v_ref), so the model keeps no per-point j.
+  tangential velocity, j the tangential displacement accumulated by each sample point since
+  it last came into contact (kept per point).
 - **Lateral bulldozing / drag** (resistive force theory, Li, Zhang & Goldman 2013):
   horizontal stress alpha_lat * rho * g * z over the immersed side area, against the
   horizontal velocity, rate independent for sand. Departure: one scalar alpha per material
@@ -59,7 +59,7 @@ class SurrogateMaterial:
     k_unload: float = 2.0e7  # elastic (unloading) modulus, Pa/m
     cohesion: float = 0.0  # c (Pa)
     friction_angle: float = 0.64  # phi (rad), tan(phi) = 0.75 like the MPM friction parameter
-    shear_time: float = 0.02  # t_K (s)
+    shear_K: float = 0.01  # Janosi-Hanamoto shear deformation modulus K (m)
     alpha_lateral: float = 10.0  # RFT-style horizontal coefficient (dimensionless)
     yield_stress: float = 0.0  # Bingham yield stress (Pa)
     viscosity: float = 0.0  # Pa s
@@ -176,6 +176,7 @@ class SurrogateSoil:
         self._params = self._parameter_table()
         self.prev_points = None
         self.fresh = np.ones(self.n_envs, bool)
+        self.shear_j = np.zeros((self.n_envs, len(self.owner)))
         self.wrench = np.zeros((self.n_envs, self.n_bodies, 6))
         self.force_norm = np.zeros((self.n_envs, self.n_bodies))
 
@@ -251,8 +252,9 @@ class SurrogateSoil:
         speed_h = np.linalg.norm(v_h, axis=-1)
         dir_h = np.divide(v_h, speed_h[..., None], out=np.zeros_like(v_h), where=speed_h[..., None] > 1e-9)
         # Janosi-Hanamoto shear (rate form) under the pressed patch, against the horizontal motion
+        self.shear_j = np.where(contact, self.shear_j + speed_h * self.dt, 0.0)
         shear = (prm["cohesion"] + p * np.tan(prm["friction_angle"])) * (
-            1 - np.exp(-speed_h * prm["shear_time"] / self.cfg.cell)) * area
+            1 - np.exp(-self.shear_j / np.maximum(prm["shear_K"], 1e-9))) * area
         # RFT-style lateral resistance on the immersed side area, rate independent
         lateral = prm["alpha_lateral"] * prm["density"] * GRAVITY * depth * np.minimum(depth, 2 * r) * self.lengths[None]
         F_h = -dir_h * (np.where(contact, shear, 0.0) + np.where(speed_h > 1e-9, lateral, 0.0))[..., None]
@@ -289,9 +291,12 @@ class SurrogateSoil:
             self.wrench[e] = 0.0
             self.force_norm[e] = 0.0
             self.fresh[e] = True
+            self.shear_j[e] = 0.0
 
     def world_digest(self, env: int) -> str:
-        return hashlib.sha256(self.height[env].tobytes()).hexdigest()
+        h = hashlib.sha256(self.height[env].tobytes())
+        h.update(self.shear_j[env].tobytes())
+        return h.hexdigest()
 
     def particles_finite(self) -> bool:
         return bool(np.isfinite(self.height).all())

@@ -1,0 +1,112 @@
+"""The fast soil surrogate: load/unload, footprint memory, rate dependence, determinism, batching."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from softtrack.soil.mpm import ColliderBody, ColliderShape, LinkStates, WorldSpec
+from softtrack.soil.surrogate import SurrogateConfig, SurrogateSoil
+from softtrack.terrain.geometry import Strip, bed_for_depth
+
+# a horizontal 1 cm capsule 16 cm long (like one G1 sole capsule), axis along x
+CAPSULE = ColliderBody("capsule", (ColliderShape("capsule", (0, 0, 0), (0.7071068, 0, 0.7071068, 0), (0.01, 0.08)),),
+                       1.0, (0, 0, 0), (1e-3,) * 3, (1, 0, 0, 0))
+
+
+def world(material, depth=0.14):
+    return WorldSpec(origin_xy=np.zeros(2), strips=(Strip(material, -0.3, 0.3),), rocks=(), bed=bed_for_depth(depth),
+                     patch_x=(-0.3, 0.3), patch_y=(-0.3, 0.3))
+
+
+def links(xyz):
+    xyz = np.atleast_2d(xyz)
+    n = len(xyz)
+    return LinkStates(pos=xyz[:, None], quat=np.tile([1.0, 0, 0, 0], (n, 1, 1)), com_vel=np.zeros((n, 1, 3)),
+                      ang_vel=np.zeros((n, 1, 3)))
+
+
+def press(soil, zs, x=0.0):
+    """Drive the capsule bottom through the heights zs; returns the vertical force per step."""
+    return np.array([soil.step(links([x, 0.0, z + 0.01]))[0, 0, 2] for z in zs])
+
+
+@pytest.mark.parametrize("material", ["sand", "mud"])
+def test_force_rises_with_depth_and_unloads_stiffly(material):
+    soil = SurrogateSoil([world(material)], [CAPSULE])
+    down = np.linspace(0.005, -0.06, 66)
+    F = press(soil, down)
+    at = {d: F[np.argmin(np.abs(down + d))] for d in (0.01, 0.03, 0.05)}
+    assert 0 < at[0.01] < at[0.03] < at[0.05]
+    up = press(soil, np.linspace(-0.06, 0.01, 71))
+    assert up[5] < 0.5 * F[-1]  # unloading falls far faster than loading rose (stiffer branch)
+
+
+def test_footprint_persists_after_unloading():
+    soil = SurrogateSoil([world("sand")], [CAPSULE])
+    press(soil, np.linspace(0.005, -0.04, 46))
+    press(soil, np.linspace(-0.04, 0.05, 46))
+    assert soil.height[0].min() < -0.035  # the print stays
+    # pressing into the same print again meets no resistance until the old depth
+    F = press(soil, np.linspace(0.01, -0.03, 41))
+    assert np.abs(F[:30]).max() < 1.0
+
+
+def _drag_force(material, speed):
+    soil = SurrogateSoil([world(material)], [CAPSULE])
+    press(soil, np.linspace(0.005, -0.02, 26))
+    xs = np.arange(0.0, 0.06, speed * soil.dt)  # the same 6 cm of travel at either speed
+    F = np.array([soil.step(links([x, 0.0, -0.02 + 0.01]))[0, 0, 0] for x in xs])
+    return np.abs(F[xs > 0.03]).mean()  # the second half of the travel
+
+
+def test_mud_resistance_rises_with_speed_sand_much_less():
+    mud = _drag_force("mud", 0.5) / _drag_force("mud", 0.05)
+    sand = _drag_force("sand", 0.5) / _drag_force("sand", 0.05)
+    assert mud > 2.0, mud
+    assert sand < 1.5, sand
+
+
+def test_deterministic_and_finite():
+    runs = []
+    for _ in range(2):
+        soil = SurrogateSoil([world("mud")], [CAPSULE])
+        runs.append(press(soil, np.linspace(0.01, -0.05, 30)))
+        assert soil.particles_finite()
+    assert np.array_equal(runs[0], runs[1]) and np.isfinite(runs[0]).all()
+
+
+def test_one_env_equals_the_same_env_in_a_batch():
+    lone = SurrogateSoil([world("sand")], [CAPSULE])
+    batch = SurrogateSoil([world("sand"), world("mud"), world("sand")], [CAPSULE])
+    zs = np.linspace(0.01, -0.04, 30)
+    a = press(lone, zs)
+    b = []
+    for z in zs:
+        W = batch.step(links([[0, 0, z + 0.01], [0.05, 0.02, z], [0.1, 0.0, 0.5]]))
+        b.append(W[0, 0, 2])
+    assert np.array_equal(a, np.array(b))
+
+
+def test_reset_restores_one_env_only():
+    soil = SurrogateSoil([world("sand"), world("sand")], [CAPSULE])
+    for z in np.linspace(0.01, -0.04, 20):
+        soil.step(links([[0, 0, z + 0.01], [0, 0, z + 0.01]]))
+    other = soil.world_digest(1)
+    soil.reset([0])
+    assert soil.height[0].max() == 0 and soil.height[0].min() == 0 and soil.world_digest(1) == other
+
+
+def test_evaluate_with_surrogate(tmp_path):
+    out = tmp_path / "s"
+    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "evaluate", "--soil", "surrogate", "--families",
+                          "sand", "mud", "--clips", "dev", "--duration", "1", "--out", str(out)],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-1500:]
+    r = json.loads((out / "evaluation.json").read_text())
+    assert r["soil_backend"] == "surrogate"
+    for fam in ("sand", "mud"):
+        assert r["families"][fam]["soil_contact_s"] > 0.5
+    assert r["soil"]["materials"]["mud"]["viscosity"] > 0

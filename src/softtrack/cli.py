@@ -14,6 +14,7 @@ from softtrack.eval.evaluate import EvaluateConfig
 from softtrack.probes.effective_mass import EffectiveMassConfig
 from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.guided_foot import GuidedFootConfig
+from softtrack.soil.calibrate import CalibrateConfig
 from softtrack.terrain.describe import TerrainConfig
 
 ProbeKinds = Union[
@@ -122,6 +123,25 @@ def _probe(cfg) -> int:
     return 0
 
 
+def _calibrate(cfg: CalibrateConfig) -> int:
+    from softtrack.soil.calibrate import run_calibrate
+    from softtrack.soil.materials import material
+    from softtrack.terrain.geometry import bed_for_depth
+
+    for m in cfg.materials:
+        material(m)
+    for d in cfg.depths:
+        bed_for_depth(d)
+    r = run_calibrate(cfg)
+    rows = r["heldout"].items() if "heldout" in r else [
+        (f"{m}@{d}", e["heldout"]) for m, v in r["errors"].items() for d, e in v["errors"].items()]
+    print(f"{'case':>12}  held-out RMS rel. force error  sinkage error (m)")
+    for k, e in rows:
+        print(f"{k:>12}  {e['rms_relative_force_error']:29.3f}  {e.get('sinkage_error_m', float('nan')):.4f}")
+    print(f"wrote {cfg.out}")
+    return 0
+
+
 Commands = Union[
     Annotated[DemoConfig, tyro.conf.subcommand("demo")],
     Annotated[EvaluateConfig, tyro.conf.subcommand("evaluate")],
@@ -129,6 +149,7 @@ Commands = Union[
     Annotated[ClipsConfig, tyro.conf.subcommand("clips")],
     Annotated[TerrainConfig, tyro.conf.subcommand("terrain")],
     Annotated[ProbeConfig, tyro.conf.subcommand("probe")],
+    Annotated[CalibrateConfig, tyro.conf.subcommand("calibrate")],
 ]
 
 
@@ -155,6 +176,8 @@ def dispatch(cfg) -> int:
         return _clips(cfg)
     if isinstance(cfg, ProbeConfig):
         return _probe(cfg.probe)
+    if isinstance(cfg, CalibrateConfig):
+        return _calibrate(cfg)
     if isinstance(cfg, TerrainConfig):
         from softtrack.terrain.describe import run_terrain
 

@@ -1,0 +1,246 @@
+"""`softtrack calibrate`: fit the surrogate to Newton MPM probe curves, and validate a preset.
+
+For each material and bed depth, the MPM force-depth probe (driven G1 sole: vertical
+loading/unloading at the fit speed, and a sideways drag at half depth) gives reference
+curves; the surrogate replays exactly the same motions. scipy's least squares fits, per
+material, the Bekker modulus and exponent, the unloading modulus, the lateral coefficient
+and (mud) the viscosity and suction to the fit curves of all depths. The held-out curves are
+the vertical motions at another speed. MPM's force saw-tooths once per voxel (ASSETS.md §5),
+so its curve is averaged over one voxel of travel before comparing. Errors: RMS relative
+force error over the loaded phase (|F_mpm| > 10 % of its peak), and the sinkage error
+(depth at which each model first carries the load of the driven foot's weight share).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from softtrack.probes.force_depth import ForceDepthConfig
+from softtrack.probes.force_depth import run_case as mpm_force_depth
+from softtrack.soil.mpm import MPMConfig, cpu_profile
+from softtrack.soil.surrogate import DEFAULT_MATERIALS, SurrogateConfig, SurrogateMaterial, SurrogateSoil
+
+FIT_PARAMETERS = {"sand": ("k_phi", "n", "k_unload", "alpha_lateral"),
+                  "mud": ("k_phi", "n", "k_unload", "alpha_lateral", "viscosity", "suction")}
+BOUNDS = {"k_phi": (1e3, 1e9), "n": (0.3, 2.0), "k_unload": (1e5, 1e10), "alpha_lateral": (0.1, 200.0),
+          "viscosity": (1.0, 1e4), "suction": (1.0, 1e5)}  # physical ranges keep the fit off degenerate corners
+LOAD_N = 163.0  # half the G1's weight: the sinkage comparison load
+
+
+@dataclass(frozen=True)
+class CalibrateConfig:
+    """Fit the surrogate to MPM probe curves, or validate a preset (--validate)."""
+    materials: tuple[str, ...] = ("sand", "mud")
+    depths: tuple[float, ...] = (0.02, 0.06, 0.14)
+    voxel: float = 0.04
+    """MPM voxel of the reference curves: 0.04 is the finest a 2-core CPU fits in minutes on the
+    probe's small bed; 0.02 on a GPU (the command runs unchanged)."""
+    fit_speed_mps: float = 0.05
+    heldout_speed_mps: float = 0.10
+    out: Path = Path("runs/calibrate")
+    validate: Path | None = None
+    """A preset JSON to validate instead of fitting."""
+    mpm: MPMConfig = field(default_factory=cpu_profile)
+
+
+def voxel_average(x: np.ndarray, f: np.ndarray, voxel: float) -> np.ndarray:
+    """Average a force curve over one voxel of travel (a moving window in the travel coordinate)."""
+    s = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(x)))])
+    out = np.empty_like(f)
+    for i in range(len(f)):
+        sel = np.abs(s - s[i]) <= voxel / 2
+        out[i] = f[sel].mean()
+    return out
+
+
+def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, positions: np.ndarray, dt: float) -> np.ndarray:
+    """The surrogate's force on the same driven G1 sole along the same positions (T, 3)."""
+    from softtrack.probes.guided import BED_X, BED_Y, left_foot_shapes
+    from softtrack.soil.mpm import ColliderBody, LinkStates, WorldSpec
+    from softtrack.terrain.geometry import Strip, bed_for_depth
+
+    shapes, _ = left_foot_shapes()
+    body = ColliderBody("guided_foot", shapes, 1.0, (0, 0, 0), (1.0, 1.0, 1.0), (1, 0, 0, 0))
+    world = WorldSpec(origin_xy=np.zeros(2), strips=(Strip(material, *BED_X),), rocks=(), bed=bed_for_depth(depth),
+                      patch_x=BED_X, patch_y=BED_Y)
+    soil = SurrogateSoil([world], [body], SurrogateConfig(), dt=dt)
+    soil.materials = {material: params}
+    soil._params = soil._parameter_table()
+    F = np.zeros_like(positions)
+    for k, p in enumerate(positions):
+        W = soil.step(LinkStates(pos=p[None, None], quat=np.array([[[1.0, 0, 0, 0]]]), com_vel=np.zeros((1, 1, 3)),
+                                 ang_vel=np.zeros((1, 1, 3))))
+        F[k] = W[0, 0, :3]
+    return F
+
+
+def curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
+    """MPM reference curves (fit speed + drag, held-out speed) with the driven positions."""
+    from softtrack.probes.guided import left_foot_shapes
+
+    _, sole = left_foot_shapes()
+    fd = ForceDepthConfig(materials=(material,), depths=(depth,), voxel=cfg.voxel,
+                          speeds_mps=(cfg.fit_speed_mps, cfg.heldout_speed_mps), mpm=cfg.mpm)
+    case = mpm_force_depth(fd, material, depth)
+    out = {}
+    for v in case["vertical"]:
+        z = np.array(v["sole_z_m"])
+        pos = np.stack([np.zeros_like(z), np.zeros_like(z), z - sole], axis=1)
+        key = "fit" if v["speed_mps"] == cfg.fit_speed_mps else "heldout"
+        out[key] = {"pos": pos, "travel": z, "F": np.array(v["force_z_n"]), "axis": 2}
+    d = case["drag"][0]
+    x = np.array(d["x_m"])
+    pos = np.stack([x, np.zeros_like(x), np.full_like(x, d["sole_z_m"] - sole)], axis=1)
+    # the surrogate replays the whole drag motion including the descent (its memory matters)
+    n_down = int(round((0.01 - d["sole_z_m"]) / (0.05 * fd.dt)))
+    z_down = np.linspace(0.01, d["sole_z_m"], n_down + 1)
+    descent = np.stack([np.zeros_like(z_down), np.zeros_like(z_down), z_down - sole], axis=1)
+    out["drag"] = {"pos": pos, "prefix": descent, "travel": x, "F": np.array(d["force_x_n"]), "axis": 0}
+    return out
+
+
+def errors(mpm_curve: dict, sur_F: np.ndarray, voxel: float) -> dict:
+    ax = mpm_curve["axis"]
+    ref = voxel_average(mpm_curve["travel"], mpm_curve["F"], voxel)
+    got = sur_F[:, ax]
+    loaded = np.abs(ref) > 0.1 * np.abs(ref).max()
+    rel = np.sqrt(np.mean((got[loaded] - ref[loaded]) ** 2)) / max(np.sqrt(np.mean(ref[loaded] ** 2)), 1e-9)
+    out = {"rms_relative_force_error": float(rel)}
+    if ax == 2:
+        z = mpm_curve["travel"]
+        n = int(np.argmin(z)) + 1
+
+        def sink_at_load(F):
+            hit = np.flatnonzero(F[:n] >= LOAD_N)
+            return float(-z[hit[0]]) if len(hit) else float(-z[n - 1])
+
+        out["sinkage_at_163N_mpm_m"] = sink_at_load(ref)
+        out["sinkage_at_163N_surrogate_m"] = sink_at_load(got)
+        out["sinkage_error_m"] = abs(out["sinkage_at_163N_mpm_m"] - out["sinkage_at_163N_surrogate_m"])
+    return out
+
+
+def _replay(material, depth, params, curve, dt):
+    if "prefix" in curve:
+        F = surrogate_replay(material, depth, params, np.concatenate([curve["prefix"], curve["pos"]]), dt)
+        return F[len(curve["prefix"]):]
+    return surrogate_replay(material, depth, params, curve["pos"], dt)
+
+
+def fit_material(material: str, data: dict, voxel: float, dt: float) -> tuple[SurrogateMaterial, dict]:
+    from scipy.optimize import least_squares
+
+    base = DEFAULT_MATERIALS[material]
+    names = FIT_PARAMETERS[material]
+    lo = np.log([BOUNDS[k][0] for k in names])
+    hi = np.log([BOUNDS[k][1] for k in names])
+    x0 = np.clip(np.log([max(getattr(base, k), 1e-3) for k in names]), lo + 1e-6, hi - 1e-6)
+
+    def params(x):
+        return replace(base, **{k: float(np.exp(v)) for k, v in zip(names, x)})
+
+    def residuals(x):
+        p = params(x)
+        res = []
+        for depth, c in data.items():
+            for key in ("fit", "drag"):
+                cur = c[key]
+                ref = voxel_average(cur["travel"], cur["F"], voxel)
+                got = _replay(material, depth, p, cur, dt)[:, cur["axis"]]
+                res.append((got - ref) / max(np.abs(ref).max(), 1.0))
+        return np.concatenate(res)
+
+    sol = least_squares(residuals, x0, bounds=(lo, hi), method="trf", max_nfev=60, diff_step=0.05)
+    return params(sol.x), {"cost": float(sol.cost), "nfev": int(sol.nfev), "success": bool(sol.success)}
+
+
+def run_calibrate(cfg: CalibrateConfig, progress=print) -> dict:
+    from softtrack.provenance import RunDir, git_revision, write_json
+
+    run = RunDir(cfg.out, "calibrate", cfg)
+    try:
+        if cfg.validate is not None:
+            result = validate(cfg, progress)
+        else:
+            dt = 0.005
+            mats, report = {}, {}
+            for m in cfg.materials:
+                data = {}
+                for d in cfg.depths:
+                    progress(f"MPM force-depth probe: {m}, {d * 100:.0f} cm, voxel {cfg.voxel} m")
+                    data[d] = curves(cfg, m, d)
+                progress(f"fitting {m} ({', '.join(FIT_PARAMETERS[m])})")
+                mats[m], info = fit_material(m, data, cfg.voxel, dt)
+                per_depth = {}
+                for d, c in data.items():
+                    per_depth[f"{d:.2f}"] = {
+                        "fit": errors(c["fit"], _replay(m, d, mats[m], c["fit"], dt), cfg.voxel),
+                        "drag": errors(c["drag"], _replay(m, d, mats[m], c["drag"], dt), cfg.voxel),
+                        "heldout": errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt), cfg.voxel)}
+                report[m] = {"optimizer": info, "errors": per_depth}
+                figure(m, data, mats[m], cfg, cfg.out / f"calibration_{m}.png")
+            preset = {"materials": {k: asdict(v) for k, v in mats.items()}, "fitted_to": {
+                "engine": "newton implicit MPM", "voxel_m": cfg.voxel, "mpm_config": asdict(cfg.mpm),
+                "depths_m": list(cfg.depths), "fit_speed_mps": cfg.fit_speed_mps,
+                "heldout_speed_mps": cfg.heldout_speed_mps}, "errors": report,
+                "date": _dt.date.today().isoformat(), "code_revision": git_revision(), "calibrated": True}
+            write_json(cfg.out / "surrogate_preset.json", preset)
+            result = preset
+        write_json(cfg.out / "calibration.json", result)
+    except BaseException as e:
+        run.finish("failed", error=f"{type(e).__name__}: {e}")
+        raise
+    run.finish("ok")
+    return result
+
+
+def validate(cfg: CalibrateConfig, progress=print) -> dict:
+    from softtrack.soil.surrogate import load_materials
+
+    mats, info = load_materials(str(cfg.validate))
+    dt = 0.005
+    rows = {}
+    for m in cfg.materials:
+        for d in cfg.depths:
+            progress(f"held-out MPM probe: {m}, {d * 100:.0f} cm")
+            c = curves(cfg, m, d)
+            rows[f"{m}@{d:.2f}"] = errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt), cfg.voxel)
+    return {"validated_preset": str(cfg.validate), "preset_info": info, "voxel_m": cfg.voxel, "heldout": rows,
+            "bars": {"rms_relative_force_error": 0.20, "sinkage_error_m": 0.01}}
+
+
+def figure(material: str, data: dict, params: SurrogateMaterial, cfg: CalibrateConfig, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(data), 3, figsize=(13, 3.2 * len(data)), squeeze=False)
+    for r, (d, c) in enumerate(data.items()):
+        for k, key in enumerate(("fit", "heldout", "drag")):
+            cur = c[key]
+            ax = axes[r, k]
+            ref = voxel_average(cur["travel"], cur["F"], cfg.voxel)
+            got = _replay(material, d, params, cur, 0.005)[:, cur["axis"]]
+            xs = -cur["travel"] * 100 if key != "drag" else cur["travel"] * 100
+            ax.plot(xs, cur["F"], color="0.75", lw=0.8, label="MPM (raw)")
+            ax.plot(xs, ref, "k", lw=1.5, label="MPM, voxel-averaged")
+            ax.plot(xs, got, "tab:orange", lw=1.5, label="surrogate")
+            ax.set_title(f"{material} {d * 100:.0f} cm: {key}", fontsize=9)
+            ax.set_xlabel("sole depth (cm)" if key != "drag" else "drag travel (cm)")
+            ax.set_ylabel("force (N)")
+            if r == 0 and k == 0:
+                ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def preset_to_json(preset: dict) -> str:
+    return json.dumps(preset, indent=1)

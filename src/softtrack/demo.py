@@ -30,10 +30,37 @@ class DemoConfig:
     """Evaluation seed."""
     duration: float = 10.0
     """Robot-seconds per development clip."""
+    soil_families: tuple[str, ...] = ("sand", "mud", "mixed_rocks")
+    """Families evaluated on the fast surrogate soil (14 cm beds), the full duration per dev clip."""
     soil_segment_s: float = 0.5
     """Robot-seconds of the coarse-MPM sand segment (0 to skip)."""
     soil_voxel: float = 0.08
     """MPM voxel of the sand segment (coarse: CPU)."""
+
+
+def surrogate_soil(cfg: DemoConfig, console) -> str:
+    """The teacher on every soil family, full dev clips, on the surrogate (seconds on a CPU)."""
+    out = cfg.out / "surrogate"
+    ecfg = EvaluateConfig(policy="teacher", families=cfg.soil_families, clips=("dev",), seed=cfg.seed,
+                          duration=cfg.duration, out=out, soil="surrogate", depth=0.14)
+    res = run_evaluation(ecfg)
+    runner = res.pop("_runner")
+    res.pop("_coupling", None)
+    t = Table(title="Frozen teacher on 14 cm soil (surrogate, uncalibrated default preset unless stated)")
+    for h in ("family", "clip") + LABELS + ("soil contact s",):
+        t.add_column(h, justify="right")
+    body = []
+    for fam, r in res["families"].items():
+        for clip, c in list(r["clips"].items()) + [("pooled", r)]:
+            row = [fam, clip] + [_fmt(c[k]) for k in COLUMNS] + [_fmt(c["soil_contact_s"])]
+            t.add_row(*[str(x) for x in row])
+            body.append(row)
+    console.print(t)
+    fig = pelvis_tracking_figure(runner.tasks, runner.traces, cfg.out / "surrogate_tracking.png")
+    preset = res["soil"]["preset"]
+    return (f"<p>Soil backend <code>surrogate</code>, preset <code>{preset.get('preset', preset)}</code>; "
+            "run directory <code>surrogate/</code>.</p>"
+            + table(["family", "clip", *LABELS, "soil contact s"], body) + image_tag(fig, "surrogate tracking"))
 
 
 def soil_segment(cfg: DemoConfig, console) -> str:
@@ -92,12 +119,16 @@ def run_demo(cfg: DemoConfig) -> Path:
     console.print(t)
     result.pop("_coupling", None)
     fig = pelvis_tracking_figure(runner.tasks, runner.traces, cfg.out / "pelvis_tracking.png")
+    surrogate_section = []
+    if cfg.soil_families:
+        surrogate_section = [("Sand, mud and mixed + rocks on the fast surrogate soil", surrogate_soil(cfg, console))]
     soil_section = []
     if cfg.soil_segment_s > 0:
         soil_section = [("Coarse-MPM sand segment", soil_segment(cfg, console))]
     html = page("softtrack demo: frozen teacher on rigid ground", [
         ("Tracking metrics (report section 11)", table(["family", "clip", *LABELS], rows(result))),
         ("Pelvis path and height", image_tag(fig, "pelvis tracking")),
+        *surrogate_section,
         *soil_section,
         ("Run", f"<p>Soil backend: <code>{result['soil_backend']}</code>; seed {result['seed']}; "
                 f"{result['duration_per_clip_s']} robot-seconds per clip. Files: <code>evaluation.json</code>, "

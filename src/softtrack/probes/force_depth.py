@@ -96,24 +96,9 @@ def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
 
 
 def run_force_depth(cfg: ForceDepthConfig, progress=None) -> dict:
-    from softtrack.provenance import RunDir, write_json
+    from softtrack.probes.guided import run_material_depth_cases
 
-    run = RunDir(cfg.out, "probe force-depth", cfg)
-    cases = []
-    try:
-        for m in cfg.materials:
-            for d in cfg.depths:
-                cases.append(run_case(cfg, m, d))
-                if progress:
-                    progress(m, d, cases[-1])
-        result = {"probe": "force-depth", "cases": cases}
-        write_json(cfg.out / "force_depth.json", result)
-        figure(cases, cfg.out / "force_depth.png")
-    except BaseException as e:
-        run.finish("failed", error=f"{type(e).__name__}: {e}")
-        raise
-    run.finish("ok")
-    return result
+    return run_material_depth_cases(cfg, "force-depth", run_case, figure, progress)
 
 
 def figure(cases, path: Path) -> Path:

@@ -47,3 +47,26 @@ def material_step(soil: MPMSoil, st: GuidedState) -> np.ndarray:
     links = LinkStates(pos=st.pos[None, None], quat=np.array([[[1.0, 0.0, 0.0, 0.0]]]),
                        com_vel=st.vel[None, None], ang_vel=np.zeros((1, 1, 3)))
     return soil.step(links)[0, 0, :3]
+
+
+def run_material_depth_cases(cfg, probe: str, run_case, figure, progress=None) -> dict:
+    """Run a probe for every material and depth of cfg into cfg.out: JSON, figure and receipt."""
+    from softtrack.provenance import RunDir, write_json
+
+    stem = probe.replace("-", "_")
+    run = RunDir(cfg.out, f"probe {probe}", cfg)
+    cases = []
+    try:
+        for m in cfg.materials:
+            for d in cfg.depths:
+                cases.append(run_case(cfg, m, d))
+                if progress:
+                    progress(m, d, cases[-1])
+        result = {"probe": probe, "cases": cases}
+        write_json(cfg.out / f"{stem}.json", result)
+        figure(cases, cfg.out / f"{stem}.png")
+    except BaseException as e:
+        run.finish("failed", error=f"{type(e).__name__}: {e}")
+        raise
+    run.finish("ok")
+    return result

@@ -95,24 +95,9 @@ def run_case(cfg: GuidedFootConfig, material: str, depth: float) -> dict:
 
 
 def run_guided_foot(cfg: GuidedFootConfig, progress=None) -> dict:
-    from softtrack.provenance import RunDir, write_json
+    from softtrack.probes.guided import run_material_depth_cases
 
-    run = RunDir(cfg.out, "probe guided-foot", cfg)
-    cases = []
-    try:
-        for m in cfg.materials:
-            for d in cfg.depths:
-                cases.append(run_case(cfg, m, d))
-                if progress:
-                    progress(m, d, cases[-1])
-        result = {"probe": "guided-foot", "cases": cases}
-        write_json(cfg.out / "guided_foot.json", result)
-        figure(cases, cfg.out / "guided_foot.png")
-    except BaseException as e:
-        run.finish("failed", error=f"{type(e).__name__}: {e}")
-        raise
-    run.finish("ok")
-    return result
+    return run_material_depth_cases(cfg, "guided-foot", run_case, figure, progress)
 
 
 def figure(cases, path: Path) -> Path:

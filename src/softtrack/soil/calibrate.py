@@ -45,6 +45,8 @@ class CalibrateConfig:
     out: Path = Path("runs/calibrate")
     validate: Path | None = None
     """A preset JSON to validate instead of fitting."""
+    max_evaluations: int = 60
+    """Least-squares function evaluations per material."""
     mpm: MPMConfig = field(default_factory=cpu_profile)
 
 
@@ -132,7 +134,7 @@ def _replay(material, depth, params, curve, dt):
     return surrogate_replay(material, depth, params, curve["pos"], dt)
 
 
-def fit_material(material: str, data: dict, voxel: float, dt: float) -> tuple[SurrogateMaterial, dict]:
+def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: int = 60) -> tuple[SurrogateMaterial, dict]:
     from scipy.optimize import least_squares
 
     base = DEFAULT_MATERIALS[material]
@@ -155,7 +157,7 @@ def fit_material(material: str, data: dict, voxel: float, dt: float) -> tuple[Su
                 res.append((got - ref) / max(np.abs(ref).max(), 1.0))
         return np.concatenate(res)
 
-    sol = least_squares(residuals, x0, bounds=(lo, hi), method="trf", max_nfev=60, diff_step=0.05)
+    sol = least_squares(residuals, x0, bounds=(lo, hi), method="trf", max_nfev=max_nfev, diff_step=0.05)
     return params(sol.x), {"cost": float(sol.cost), "nfev": int(sol.nfev), "success": bool(sol.success)}
 
 
@@ -175,7 +177,7 @@ def run_calibrate(cfg: CalibrateConfig, progress=print) -> dict:
                     progress(f"MPM force-depth probe: {m}, {d * 100:.0f} cm, voxel {cfg.voxel} m")
                     data[d] = curves(cfg, m, d)
                 progress(f"fitting {m} ({', '.join(FIT_PARAMETERS[m])})")
-                mats[m], info = fit_material(m, data, cfg.voxel, dt)
+                mats[m], info = fit_material(m, data, cfg.voxel, dt, cfg.max_evaluations)
                 per_depth = {}
                 for d, c in data.items():
                     per_depth[f"{d:.2f}"] = {

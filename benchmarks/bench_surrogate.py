@@ -1,0 +1,115 @@
+"""Surrogate soil throughput, measured side by side in one run (CPU):
+
+(a) one environment on surrogate soil vs the same on rigid ground (target >= 50 % of the rigid rate);
+(b) the surrogate's own soil step for 64 environments vs 1, per environment (target >= 5x cheaper);
+(c) a 64-environment control step vs 64 sequential single-environment runs (target >= 1.5x);
+(d) the surrogate tick vs a coarse-MPM tick of the same world (ratio printed).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from softtrack.coupling import collider_bodies_from_mujoco
+from softtrack.eval.evaluate import EvaluateConfig, build_soil
+from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+from softtrack.host.scene import build_model
+from softtrack.motion.library import window_set
+from softtrack.policy.teacher import OnnxTeacher
+from softtrack.soil.mpm import LinkStates, MPMSoil, WorldSpec, cpu_profile
+from softtrack.soil.surrogate import SurrogateSoil
+from softtrack.terrain.geometry import bed_for_depth
+from softtrack.terrain.map import build_map
+from softtrack.terrain.placement import Placer
+
+STEPS = 100
+
+
+def _runner(tasks, soil: str, teacher):
+    placer = Placer(build_map(0), seed=0, fixed_tiles=soil != "rigid")
+    host, coupling = (None, None)
+    if soil != "rigid":
+        host, coupling = build_soil(EvaluateConfig(soil=soil), tasks, placer)
+    return TrackingRunner(tasks, TeacherPolicy(teacher), host=host, placer=placer, coupling=coupling)
+
+
+def _rate(runner, steps=STEPS) -> float:
+    for _ in range(5):
+        runner.step()
+    t = time.perf_counter()
+    for _ in range(steps):
+        runner.step()
+    return steps / (time.perf_counter() - t)
+
+
+def main() -> dict:
+    teacher = OnnxTeacher()
+    clip = window_set("dev")[0]
+    rigid = _rate(_runner([EnvTask("ground", clip)], "rigid", teacher))
+    sur = _rate(_runner([EnvTask("sand", clip)], "surrogate", teacher))
+    a = sur / rigid
+    print(f"(a) one environment: rigid {rigid:.0f} control steps/s, surrogate sand {sur:.0f}/s: "
+          f"{a * 100:.0f} % (target >= 50 %): {'PASS' if a >= 0.5 else 'FAIL'}")
+    # (b) the soil step alone, feet resting on the patch
+    model, _ = build_model()
+    bodies = collider_bodies_from_mujoco(model)
+    tiles = build_map(0).tiles_of("mixed_rocks")
+    bed = bed_for_depth(0.14)
+
+    def soil_step_cost(n):
+        worlds = [WorldSpec(origin_xy=tiles[k % len(tiles)].origin, strips=tiles[k % len(tiles)].strips,
+                            rocks=tiles[k % len(tiles)].rocks, bed=bed) for k in range(n)]
+        soil = SurrogateSoil(worlds, bodies)
+        pos = np.tile(np.array([1.3, 0.5, 0.03]), (n, len(bodies), 1)) + soil.offset[:, None]
+        links = LinkStates(pos=pos, quat=np.tile([1.0, 0, 0, 0], (n, len(bodies), 1)),
+                           com_vel=np.zeros((n, len(bodies), 3)), ang_vel=np.zeros((n, len(bodies), 3)))
+        soil.step(links)
+        t = time.perf_counter()
+        for _ in range(50):
+            links.pos[..., 2] -= 1e-4
+            soil.step(links)
+        return (time.perf_counter() - t) / 50, soil, links
+
+    t1, soil1, links1 = soil_step_cost(1)
+    t64, _, _ = soil_step_cost(64)
+    b = t1 / (t64 / 64)
+    print(f"(b) surrogate soil step: 1 env {t1 * 1e3:.3f} ms, 64 envs {t64 * 1e3:.2f} ms = {t64 / 64 * 1e3:.3f} ms "
+          f"per env: {b:.1f}x cheaper per env (target >= 5x): {'PASS' if b >= 5 else 'FAIL'}")
+    # (c) 64 environments in one batch vs 64 sequential single-environment runs
+    fams = ["sand"] * 16 + ["mud"] * 16 + ["mixed_rocks"] * 32
+    clips = window_set("dev")
+    tasks = [EnvTask(f, clips[k % 3]) for k, f in enumerate(fams)]
+    batch = _runner(tasks, "surrogate", teacher)
+    steps_c = 20
+    batch_rate = _rate(batch, steps_c) * len(tasks)  # env-steps per second
+    singles_time = 0.0
+    for task in tasks[:8]:  # 8 of the 64, timed, scaled: the single runs are identical in cost
+        r = _runner([task], "surrogate", teacher)
+        for _ in range(5):
+            r.step()
+        t = time.perf_counter()
+        for _ in range(steps_c):
+            r.step()
+        singles_time += time.perf_counter() - t
+    seq_rate = 8 * steps_c / singles_time
+    c = batch_rate / seq_rate
+    print(f"(c) 64-env batch {batch_rate:.0f} env-steps/s vs sequential single-env runs {seq_rate:.0f}: "
+          f"{c:.2f}x (target >= 1.5x): {'PASS' if c >= 1.5 else 'FAIL'}")
+    # (d) surrogate tick vs a coarse-MPM tick of one world
+    world = WorldSpec(origin_xy=tiles[0].origin, strips=tiles[0].strips, rocks=tiles[0].rocks, bed=bed)
+    mpm = MPMSoil([world], bodies, cpu_profile(0.08))
+    mpm.step(links1)
+    t = time.perf_counter()
+    for _ in range(5):
+        mpm.step(links1)
+    t_mpm = (time.perf_counter() - t) / 5
+    print(f"(d) one world, one tick: surrogate {t1 * 1e3:.3f} ms vs coarse MPM (8 cm) {t_mpm * 1e3:.0f} ms: "
+          f"{t_mpm / t1:.0f}x")
+    return {"a_surrogate_over_rigid_rate": a, "b_per_env_speedup_64": b, "c_batch_over_sequential": c,
+            "d_mpm_over_surrogate_tick": t_mpm / t1, "pass": a >= 0.5 and b >= 5 and c >= 1.5}
+
+
+if __name__ == "__main__":
+    main()

@@ -138,6 +138,12 @@ def _calibrate(cfg: CalibrateConfig) -> int:
     print(f"{'case':>12}  held-out RMS rel. force error  sinkage error (m)")
     for k, e in rows:
         print(f"{k:>12}  {e['rms_relative_force_error']:29.3f}  {e.get('sinkage_error_m', float('nan')):.4f}")
+    if r.get("closed_loop"):
+        print(f"{'family':>12} {'backend':>10} {'failures':>9} {'soil contact s':>15} {'mean sole depth m':>18}")
+        for fam, by in r["closed_loop"].items():
+            for backend, v in by.items():
+                print(f"{fam:>12} {backend:>10} {v['task_failures']:9d} {v['soil_contact_s']:15.3f} "
+                      f"{v['mean_sole_depth_m']:18.4f}")
     print(f"wrote {cfg.out}")
     return 0
 

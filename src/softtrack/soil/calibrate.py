@@ -47,6 +47,8 @@ class CalibrateConfig:
     """A preset JSON to validate instead of fitting."""
     max_evaluations: int = 60
     """Least-squares function evaluations per material."""
+    closed_loop_s: float = 0.5
+    """With --validate: robot-seconds of each dev clip run by the teacher under MPM and the surrogate."""
     mpm: MPMConfig = field(default_factory=cpu_profile)
 
 
@@ -212,8 +214,43 @@ def validate(cfg: CalibrateConfig, progress=print) -> dict:
             progress(f"held-out MPM probe: {m}, {d * 100:.0f} cm")
             c = curves(cfg, m, d)
             rows[f"{m}@{d:.2f}"] = errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt), cfg.voxel)
+    closed = closed_loop(cfg, progress) if cfg.closed_loop_s > 0 else {}
     return {"validated_preset": str(cfg.validate), "preset_info": info, "voxel_m": cfg.voxel, "heldout": rows,
-            "bars": {"rms_relative_force_error": 0.20, "sinkage_error_m": 0.01}}
+            "closed_loop": closed, "bars": {"rms_relative_force_error": 0.20, "sinkage_error_m": 0.01}}
+
+
+def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
+    """The teacher on short dev-clip segments of each material, under MPM and the surrogate, side by side."""
+    from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
+    from softtrack.soil.surrogate import SurrogateConfig
+
+    table = {}
+    for backend in ("mpm", "surrogate"):
+        progress(f"closed loop: teacher on {', '.join(cfg.materials)} under {backend}")
+        ecfg = EvaluateConfig(families=tuple(cfg.materials), clips=("dev",), duration=cfg.closed_loop_s,
+                              out=cfg.out / f"closed_loop_{backend}", soil=backend, voxel=cfg.voxel,
+                              depth=max(cfg.depths), mpm=replace(cfg.mpm, voxel=cfg.voxel),
+                              surrogate=SurrogateConfig(preset=str(cfg.validate)))
+        res = run_evaluation(ecfg, progress=False, record_soil=True)
+        coupling = res.pop("_coupling")
+        res.pop("_runner")
+        sole = np.array(coupling.trace["sole_z_m"])  # (ticks, soil envs, 2 feet)
+        fams = [t.family for t in ecfg_tasks(ecfg)]
+        for fam, r in res["families"].items():
+            idx = [i for i, e in enumerate(coupling.soil_envs) if fams[e] == fam]
+            depth = np.maximum(-sole[:, idx], 0.0) if len(idx) else np.zeros(1)
+            table.setdefault(fam, {})[backend] = {
+                "task_failures": r["task_failures"], "soil_contact_s": r["soil_contact_s"],
+                "robot_seconds": r["robot_seconds"], "mean_sole_depth_m": float(depth.mean()),
+                "max_sole_depth_m": float(depth.max()), "root_rmse_m": r["root_rmse_m"]}
+    return table
+
+
+def ecfg_tasks(ecfg):
+    from softtrack.eval.evaluate import resolve_clips
+    from softtrack.eval.rollout import EnvTask
+
+    return [EnvTask(f, c) for f in ecfg.families for c in resolve_clips(ecfg.clips)]
 
 
 def figure(material: str, data: dict, params: SurrogateMaterial, cfg: CalibrateConfig, path: Path) -> Path:

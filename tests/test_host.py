@@ -18,6 +18,11 @@ def _stand(n=1, z=0.793):
 def test_model_facts():
     h = MujocoHost(1)
     assert (h.model.nq, h.model.nv, h.model.nu) == (36, 35, 29)
+    # the MJCF's fourteen foot/floor contact pairs (friction 0.8, solref 0.01) are kept
+    assert h.model.npair == 14 and np.allclose(h.model.pair_friction[:, 0], 0.8)
+    from softtrack.host.scene import SceneConfig, build_model
+
+    assert build_model(SceneConfig(ground=False))[0].npair == 0
     assert h.dt == 0.005 and h.control_dt == pytest.approx(0.02)
 
 

@@ -70,7 +70,8 @@ def _as_slice(idx: np.ndarray):
 
 
 class MujocoHost:
-    def __init__(self, n_envs: int, cfg: SceneConfig = SceneConfig(), rigid_parts: list | None = None):
+    def __init__(self, n_envs: int, cfg: SceneConfig = SceneConfig(), rigid_parts: list | None = None,
+                 threads: int = 1):
         """``rigid_parts``: per environment, the tile's rigid boxes (terrain.rigid); each environment
         then gets its own copy of the model with its tile in the terrain slots."""
         if rigid_parts is not None:
@@ -100,6 +101,14 @@ class MujocoHost:
         self.ticks = 0  # ticks since construction (for error messages)
         self.buffers: dict | None = None
         self.on_tick = None  # soil exchange after every tick: on_tick(host) queues next tick's wrenches
+        # MuJoCo releases the GIL inside its step: environments can be stepped by a few threads
+        self.threads = max(1, min(int(threads), n_envs))
+        self._pool = None
+        if self.threads > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(self.threads)
+            self._chunks = [list(range(k, n_envs, self.threads)) for k in range(self.threads)]
         self.targets = np.tile(self.robot.default_pos, (n_envs, 1))
         for m_e, d in zip(self.models, self.datas):
             mujoco.mj_forward(m_e, d)  # also the mj_step1 that every tick's mj_step2 expects
@@ -149,8 +158,18 @@ class MujocoHost:
         the next one. So after a tick the kinematics (xpos, xmat, COM, velocities) describe
         the current state without an extra pass, and queued wrenches act in exactly one tick.
         """
+        if self._pool is None:
+            self._tick_envs(range(self.n_envs))
+        else:
+            list(self._pool.map(self._tick_envs, self._chunks))
+        self.ticks += 1
+        if self.on_tick is not None:
+            self.on_tick(self)
+
+    def _tick_envs(self, envs) -> None:
         pending = self._has_pending
-        for e, (m, d) in enumerate(zip(self.models, self.datas)):
+        for e in envs:
+            m, d = self.models[e], self.datas[e]
             if pending[e]:
                 d.xfrc_applied[:] = self._pending[e]
             mujoco.mj_step2(m, d)
@@ -159,9 +178,6 @@ class MujocoHost:
                 self._pending[e] = 0.0
                 pending[e] = False
             mujoco.mj_step1(m, d)
-        self.ticks += 1
-        if self.on_tick is not None:
-            self.on_tick(self)
 
     def step(self, command: np.ndarray) -> dict:
         """One 50 Hz control step: set targets, DECIMATION ticks, gather the state.

@@ -54,6 +54,10 @@ def build_spec(cfg: SceneConfig, mjcf: Path | None = None) -> mujoco.MjSpec:
             from softtrack.terrain.geometry import BOX_BOTTOM_Z
 
             floor.pos = [0.0, 0.0, BOX_BOTTOM_Z]
+    else:
+        # the MJCF's foot/floor contact pairs name a floor; without one they must go
+        for pair in list(spec.pairs):
+            spec.delete(pair)
     for k in range(cfg.terrain_slots):
         g = spec.worldbody.add_geom()
         g.name = f"terrain_slot_{k}"
@@ -62,10 +66,12 @@ def build_spec(cfg: SceneConfig, mjcf: Path | None = None) -> mujoco.MjSpec:
         g.pos = [0.0, 0.0, -100.0 - k]
         g.friction = list(RIGID_FRICTION)
         g.contype, g.conaffinity = 0, 0
-    else:
-        # the MJCF's foot/floor contact pairs name a floor; without one they must go
-        for pair in list(spec.pairs):
-            spec.delete(pair)
+    if cfg.terrain_slots:
+        # the foot/floor pairs (friction 0.8) do not cover the slots; MuJoCo combines friction by
+        # the maximum, so the sole capsules carry the rigid friction 0.8 themselves
+        for g in spec.geoms:
+            if g.name and g.name.endswith("_collision") and "_foot" in g.name:
+                g.friction = list(RIGID_FRICTION)
     return spec
 
 

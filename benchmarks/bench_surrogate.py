@@ -17,7 +17,7 @@ from softtrack.eval.evaluate import EvaluateConfig, build_soil
 from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
 from softtrack.host.scene import build_model
 from softtrack.motion.library import window_set
-from softtrack.policy.teacher import OnnxTeacher
+from softtrack.policy.teacher import BatchedTeacher, OnnxTeacher
 from softtrack.soil.mpm import LinkStates, MPMSoil, WorldSpec, cpu_profile
 from softtrack.soil.surrogate import SurrogateSoil
 from softtrack.terrain.geometry import bed_for_depth
@@ -27,11 +27,11 @@ from softtrack.terrain.placement import Placer
 STEPS = 100
 
 
-def _runner(tasks, soil: str, teacher):
+def _runner(tasks, soil: str, teacher, threads: int = 1):
     placer = Placer(build_map(0), seed=0, fixed_tiles=soil != "rigid")
     host, coupling = (None, None)
     if soil != "rigid":
-        host, coupling = build_soil(EvaluateConfig(soil=soil), tasks, placer)
+        host, coupling = build_soil(EvaluateConfig(soil=soil, host_threads=threads), tasks, placer)
     return TrackingRunner(tasks, TeacherPolicy(teacher), host=host, placer=placer, coupling=coupling)
 
 
@@ -81,9 +81,9 @@ def main() -> dict:
     fams = ["sand"] * 16 + ["mud"] * 16 + ["mixed_rocks"] * 32
     clips = window_set("dev")
     tasks = [EnvTask(f, clips[k % 3]) for k, f in enumerate(fams)]
-    batch = _runner(tasks, "surrogate", teacher)
     steps_c = 20
-    batch_rate = _rate(batch, steps_c) * len(tasks)  # env-steps per second
+    batch_onnx = _rate(_runner(tasks, "surrogate", teacher, threads=2), steps_c) * len(tasks)  # env-steps/s
+    batch_rate = _rate(_runner(tasks, "surrogate", BatchedTeacher(teacher), threads=2), steps_c) * len(tasks)
     singles_time = 0.0
     for task in tasks[:8]:  # 8 of the 64, timed, scaled: the single runs are identical in cost
         r = _runner([task], "surrogate", teacher)
@@ -95,7 +95,8 @@ def main() -> dict:
         singles_time += time.perf_counter() - t
     seq_rate = 8 * steps_c / singles_time
     c = batch_rate / seq_rate
-    print(f"(c) 64-env batch {batch_rate:.0f} env-steps/s vs sequential single-env runs {seq_rate:.0f}: "
+    print(f"(c) 64-env batch (2 host threads, batched PyTorch teacher) {batch_rate:.0f} env-steps/s "
+          f"[ONNX row by row: {batch_onnx:.0f}] vs sequential single-env runs {seq_rate:.0f}: "
           f"{c:.2f}x (target >= 1.5x): {'PASS' if c >= 1.5 else 'FAIL'}")
     # (d) surrogate tick vs a coarse-MPM tick of one world
     world = WorldSpec(origin_xy=tiles[0].origin, strips=tiles[0].strips, rocks=tiles[0].rocks, bed=bed)

@@ -143,3 +143,12 @@ def test_whole_reference_with_joint_noise(teacher, embedded_clip, seed):
                        TerminationConfig(episode_time_limit_s=float("inf")), reset_noise=noise, seed=seed)
     r.run(embedded_clip.duration)
     assert r.stats[0].summary()["task_failures"] == 0
+
+
+def test_host_threads_do_not_change_results(tmp_path):
+    res = []
+    for t in (1, 2):
+        out = tmp_path / f"t{t}"
+        assert main(["evaluate", "--clips", "dev", "--duration", "2", "--host-threads", str(t), "--out", str(out)]) == 0
+        res.append(json.loads((out / "evaluation.json").read_text())["families"])
+    assert res[0] == res[1]

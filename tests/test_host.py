@@ -114,3 +114,17 @@ def test_non_finite_command_stops():
     cmd[1, 3] = np.inf
     with pytest.raises(NonFiniteStateError, match="env 1, joint left_knee_joint"):
         h.step(cmd)
+
+
+def test_threaded_stepping_matches_serial(embedded_clip):
+    states = [reference_state(embedded_clip, f) for f in (100, 900, 2500, 4000)]
+    out = []
+    for threads in (1, 2):
+        h = MujocoHost(4, threads=threads)
+        for e, st in enumerate(states):
+            h.reset([e], st)
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            h.step(rng.uniform(-1, 1, (4, 29)))
+        out.append(np.stack([d.qpos.copy() for d in h.datas]))
+    assert np.array_equal(out[0], out[1])

@@ -91,3 +91,12 @@ def test_integrity_error_on_changed_file(teacher, tmp_path, monkeypatch):
     fake.write_bytes(fake.read_bytes() + b"x")
     with pytest.raises(TeacherIntegrityError):
         t.verify_unchanged()
+
+
+def test_batched_teacher_matches_onnx_rows(teacher):
+    from softtrack.policy.teacher import BatchedTeacher
+
+    obs = np.random.default_rng(3).normal(scale=0.5, size=(16, 154)).astype(np.float32)
+    got = BatchedTeacher(teacher).act(obs)
+    want = np.concatenate([teacher.act(o[None]) for o in obs])
+    assert got.shape == (16, 29) and np.abs(got - want).max() <= 1e-5

@@ -60,6 +60,8 @@ class EvaluateConfig:
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     terrain_seed: int = 0
     """Seed of the tiled terrain map (families, levels, rocks)."""
+    host_threads: int = 1
+    """Threads stepping the MuJoCo environments (results are identical for any count)."""
     placement: PlacementConfig = field(default_factory=PlacementConfig)
 
 
@@ -81,7 +83,8 @@ def build_soil(cfg: "EvaluateConfig", tasks, placer, record: bool = False):
 
     bed = bed_for_depth(cfg.depth)
     tiles = [placer.assign(e, t.family) for e, t in enumerate(tasks)]
-    host = MujocoHost(len(tasks), rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles])
+    host = MujocoHost(len(tasks), rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles],
+                      threads=cfg.host_threads)
     soil_envs = [e for e, t in enumerate(tiles) if any(s.material in ("sand", "mud") for s in t.strips)]
     if not soil_envs:
         return host, None
@@ -151,7 +154,12 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     terrain = build_map(cfg.terrain_seed)
     placer = Placer(terrain, cfg.placement, seed=cfg.seed, fixed_tiles=cfg.soil != "rigid")
     try:
-        host, coupling = build_soil(cfg, tasks, placer, record_soil) if cfg.soil != "rigid" else (None, None)
+        if cfg.soil != "rigid":
+            host, coupling = build_soil(cfg, tasks, placer, record_soil)
+        else:
+            from softtrack.host.mujoco_host import MujocoHost
+
+            host, coupling = MujocoHost(len(tasks), threads=cfg.host_threads), None
         if coupling is not None:
             write_json(run.path / "soil_readback.json", coupling.soil.describe())
         with open(run.log_path("episodes.jsonl"), "w") as episodes_log:

@@ -101,6 +101,29 @@ class OnnxTeacher:
             raise TeacherIntegrityError(f"teacher file {self.path} changed during the run")
 
 
+class BatchedTeacher:
+    """The same weights through the PyTorch mirror: one batched call for all environments.
+
+    Matches onnxruntime within 1e-5 (tested); evaluation uses the ONNX session itself so that
+    results never depend on how environments are batched.
+    """
+
+    def __init__(self, onnx_teacher: "OnnxTeacher"):
+        import torch
+
+        self.onnx = onnx_teacher
+        self.path, self.sha256 = onnx_teacher.path, onnx_teacher.sha256
+        self.module = torch_teacher_from_onnx(onnx_teacher.path)
+        self._torch = torch
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        with self._torch.no_grad():
+            return self.module(self._torch.from_numpy(np.asarray(obs, np.float32))).numpy()
+
+    def verify_unchanged(self) -> None:
+        self.onnx.verify_unchanged()
+
+
 def torch_teacher_from_onnx(path: Path):
     """A torch.nn.Module with the ONNX initializers: (x - mean) / std -> 3 x (Linear, ELU) -> Linear."""
     import onnx

@@ -135,9 +135,11 @@ def _calibrate(cfg: CalibrateConfig) -> int:
     r = run_calibrate(cfg)
     rows = r["heldout"].items() if "heldout" in r else [
         (f"{m}@{d}", e["heldout"]) for m, v in r["errors"].items() for d, e in v["errors"].items()]
-    print(f"{'case':>12}  held-out RMS rel. force error  sinkage error (m)")
+    print(f"{'case':>12}  held-out RMS rel. force error  (past first voxel)  sinkage error (m)")
     for k, e in rows:
-        print(f"{k:>12}  {e['rms_relative_force_error']:29.3f}  {e.get('sinkage_error_m', float('nan')):.4f}")
+        past = e.get("rms_relative_force_error_past_first_voxel")
+        print(f"{k:>12}  {e['rms_relative_force_error']:29.3f}  {past if past is None else round(past, 3)!s:>17}  "
+              f"{e.get('sinkage_error_m', float('nan')):.4f}")
     if r.get("closed_loop"):
         print(f"{'family':>12} {'backend':>10} {'failures':>9} {'soil contact s':>15} {'mean sole depth m':>18}")
         for fam, by in r["closed_loop"].items():

@@ -25,10 +25,10 @@ from softtrack.probes.force_depth import run_case as mpm_force_depth
 from softtrack.soil.mpm import MPMConfig, cpu_profile
 from softtrack.soil.surrogate import DEFAULT_MATERIALS, SurrogateConfig, SurrogateMaterial, SurrogateSoil
 
-FIT_PARAMETERS = {"sand": ("k_phi", "n", "k_unload", "alpha_lateral"),
+FIT_PARAMETERS = {"sand": ("k_phi", "n", "k_unload", "alpha_lateral", "friction_angle"),
                   "mud": ("k_phi", "n", "k_unload", "alpha_lateral", "viscosity", "suction")}
 BOUNDS = {"k_phi": (1e3, 1e9), "n": (0.3, 2.0), "k_unload": (1e5, 1e10), "alpha_lateral": (0.1, 200.0),
-          "viscosity": (1.0, 1e4), "suction": (1.0, 1e5)}  # physical ranges keep the fit off degenerate corners
+          "viscosity": (1.0, 1e4), "suction": (1.0, 1e5), "friction_angle": (0.005, 1.2)}  # physical ranges keep the fit off degenerate corners
 LOAD_N = 163.0  # half the G1's weight: the sinkage comparison load
 
 
@@ -47,18 +47,27 @@ class CalibrateConfig:
     """A preset JSON to validate instead of fitting."""
     max_evaluations: int = 60
     """Least-squares function evaluations per material."""
+    reuse_curves: Path | None = None
+    """A folder with MPM curves from an earlier run (same voxel and speeds) to fit again without MPM."""
     closed_loop_s: float = 0.5
     """With --validate: robot-seconds of each dev clip run by the teacher under MPM and the surrogate."""
     mpm: MPMConfig = field(default_factory=cpu_profile)
 
 
 def voxel_average(x: np.ndarray, f: np.ndarray, voxel: float) -> np.ndarray:
-    """Average a force curve over one voxel of travel (a moving window in the travel coordinate)."""
-    s = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(x)))])
+    """Average a force curve over one voxel of travel, branch by branch (a loading branch is never
+    averaged with the unloading branch that comes back through the same depths)."""
+    x, f = np.asarray(x, float), np.asarray(f, float)
+    dx = np.diff(x)
+    turns = np.flatnonzero(np.sign(dx[1:]) * np.sign(dx[:-1]) < 0) + 1
+    bounds = [0, *turns.tolist(), len(x) - 1]
     out = np.empty_like(f)
-    for i in range(len(f)):
-        sel = np.abs(s - s[i]) <= voxel / 2
-        out[i] = f[sel].mean()
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        seg = slice(a, b + 1)
+        s = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(x[seg])))])
+        fs = f[seg]
+        for i in range(len(s)):
+            out[a + i] = fs[np.abs(s - s[i]) <= voxel / 2].mean()
     return out
 
 
@@ -84,7 +93,20 @@ def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, pos
 
 
 def curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
-    """MPM reference curves (fit speed + drag, held-out speed) with the driven positions."""
+    """MPM reference curves (fit speed + drag, held-out speed), cached in cfg.out (or cfg.reuse_curves)."""
+    import pickle
+
+    name = f"mpm_curves_{material}_{depth:.2f}_voxel{cfg.voxel}_v{cfg.fit_speed_mps}_{cfg.heldout_speed_mps}.pkl"
+    for d in [p for p in (cfg.reuse_curves, cfg.out) if p is not None]:
+        if (Path(d) / name).is_file():
+            return pickle.loads((Path(d) / name).read_bytes())
+    out = _mpm_curves(cfg, material, depth)
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    (Path(cfg.out) / name).write_bytes(pickle.dumps(out))
+    return out
+
+
+def _mpm_curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
     from softtrack.probes.guided import left_foot_shapes
 
     _, sole = left_foot_shapes()
@@ -108,13 +130,36 @@ def curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
     return out
 
 
+def past_first_contact_voxel(curve: dict, voxel: float) -> np.ndarray:
+    """Loading-branch samples more than one voxel of travel past MPM's first contact.
+
+    MPM's contact activates a fraction of a voxel above the material and its first voxel of
+    penetration carries a large transient (ASSETS.md §5); this mask leaves that out.
+    """
+    z, F = curve["travel"], curve["F"]
+    n = int(np.argmin(z)) + 1 if curve["axis"] == 2 else len(z)
+    mask = np.zeros(len(z), bool)
+    hit = np.flatnonzero(np.abs(F[:n]) > 5.0)
+    if len(hit):
+        mask[hit[0]:n] = True
+        if curve["axis"] == 2:
+            mask &= z < z[hit[0]] - voxel
+    return mask
+
+
+def _rel_rms(got, ref, mask) -> float | None:
+    if not mask.any():
+        return None
+    return float(np.sqrt(np.mean((got[mask] - ref[mask]) ** 2)) / max(np.sqrt(np.mean(ref[mask] ** 2)), 1e-9))
+
+
 def errors(mpm_curve: dict, sur_F: np.ndarray, voxel: float) -> dict:
     ax = mpm_curve["axis"]
     ref = voxel_average(mpm_curve["travel"], mpm_curve["F"], voxel)
     got = sur_F[:, ax]
     loaded = np.abs(ref) > 0.1 * np.abs(ref).max()
-    rel = np.sqrt(np.mean((got[loaded] - ref[loaded]) ** 2)) / max(np.sqrt(np.mean(ref[loaded] ** 2)), 1e-9)
-    out = {"rms_relative_force_error": float(rel)}
+    out = {"rms_relative_force_error": _rel_rms(got, ref, loaded),
+           "rms_relative_force_error_past_first_voxel": _rel_rms(got, ref, loaded & past_first_contact_voxel(mpm_curve, voxel))}
     if ax == 2:
         z = mpm_curve["travel"]
         n = int(np.argmin(z)) + 1
@@ -143,7 +188,8 @@ def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: i
     names = FIT_PARAMETERS[material]
     lo = np.log([BOUNDS[k][0] for k in names])
     hi = np.log([BOUNDS[k][1] for k in names])
-    x0 = np.clip(np.log([max(getattr(base, k), 1e-3) for k in names]), lo + 1e-6, hi - 1e-6)
+    start = {"k_phi": 1e6, "n": 1.0, "k_unload": 1e7, "friction_angle": 0.3}
+    x0 = np.clip(np.log([start.get(k, max(getattr(base, k), 1e-3)) for k in names]), lo + 1e-6, hi - 1e-6)
 
     def params(x):
         return replace(base, **{k: float(np.exp(v)) for k, v in zip(names, x)})
@@ -156,7 +202,9 @@ def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: i
                 cur = c[key]
                 ref = voxel_average(cur["travel"], cur["F"], voxel)
                 got = _replay(material, depth, p, cur, dt)[:, cur["axis"]]
-                res.append((got - ref) / max(np.abs(ref).max(), 1.0))
+                mask = past_first_contact_voxel(cur, voxel) if key == "fit" else np.ones(len(ref), bool)
+                if mask.any():
+                    res.append((got[mask] - ref[mask]) / max(np.abs(ref[mask]).max(), 1.0))
         return np.concatenate(res)
 
     sol = least_squares(residuals, x0, bounds=(lo, hi), method="trf", max_nfev=max_nfev, diff_step=0.05)

@@ -110,3 +110,18 @@ def test_evaluate_with_surrogate(tmp_path):
     for fam in ("sand", "mud"):
         assert r["families"][fam]["soil_contact_s"] > 0.5
     assert r["soil"]["materials"]["mud"]["viscosity"] > 0
+
+
+def test_shipped_calibrated_preset_loads_and_records_its_fit():
+    from softtrack.soil.surrogate import load_materials
+
+    mats, info = load_materials("cpu_voxel0.04")
+    assert set(mats) == {"sand", "mud"} and info["calibrated"] and info["fitted_to"]["voxel_m"] == 0.04
+    for m in ("sand", "mud"):
+        for depth, e in info["errors"][m]["errors"].items():
+            assert np.isfinite(e["heldout"]["rms_relative_force_error"])
+    soil = SurrogateSoil([world("sand")], [CAPSULE], SurrogateConfig(preset="cpu_voxel0.04"))
+    F = press(soil, np.linspace(0.005, -0.04, 46))
+    assert np.isfinite(F).all() and F[-1] > 0
+    with pytest.raises(ValueError, match="unknown surrogate preset"):
+        load_materials("nope")

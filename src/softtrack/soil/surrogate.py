@@ -182,7 +182,8 @@ class SurrogateSoil:
 
     def _parameter_table(self) -> dict[str, np.ndarray]:
         keys = [f.name for f in SurrogateMaterial.__dataclass_fields__.values()]
-        table = {k: np.zeros(len(MATERIAL_INDEX)) for k in keys}
+        # row 0 ("none": apron, rock, rigid strip) holds harmless defaults; its forces are masked out
+        table = {k: np.full(len(MATERIAL_INDEX), float(getattr(SurrogateMaterial(), k))) for k in keys}
         for name, idx in MATERIAL_INDEX.items():
             if name in self.materials:
                 for k in keys:

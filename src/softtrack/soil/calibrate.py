@@ -82,8 +82,7 @@ def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, pos
     world = WorldSpec(origin_xy=np.zeros(2), strips=(Strip(material, *BED_X),), rocks=(), bed=bed_for_depth(depth),
                       patch_x=BED_X, patch_y=BED_Y)
     soil = SurrogateSoil([world], [body], SurrogateConfig(), dt=dt)
-    soil.materials = {material: params}
-    soil._params = soil._parameter_table()
+    soil.set_materials({material: params})
     F = np.zeros_like(positions)
     for k, p in enumerate(positions):
         W = soil.step(LinkStates(pos=p[None, None], quat=np.array([[[1.0, 0, 0, 0]]]), com_vel=np.zeros((1, 1, 3)),

@@ -43,7 +43,7 @@ from importlib import resources
 import numpy as np
 
 from softtrack.coupling import CouplingError, check_finite, impulses_to_wrenches
-from softtrack.rotations import quat_apply
+from softtrack.rotations import quat_apply, quat_to_matrix
 from softtrack.terrain.geometry import PATCH_X, PATCH_Y
 
 GRAVITY = 9.81
@@ -174,11 +174,20 @@ class SurrogateSoil:
         self.height = self.surface0.copy()
         self.local_pts, self.radii, self.lengths, self.owner = sample_points(bodies, cfg.samples_per_shape)
         self._params = self._parameter_table()
+        self._param_names = list(self._params)
+        self._param_rows = np.stack([self._params[k] for k in self._param_names], axis=1)  # (n_mat, n_params)
         self.prev_points = None
         self.fresh = np.ones(self.n_envs, bool)
         self.shear_j = np.zeros((self.n_envs, len(self.owner)))
         self.wrench = np.zeros((self.n_envs, self.n_bodies, 6))
         self.force_norm = np.zeros((self.n_envs, self.n_bodies))
+
+    def set_materials(self, materials: dict[str, SurrogateMaterial]) -> None:
+        """Replace material parameters (the calibration's trial values)."""
+        self.materials = dict(materials)
+        self._params = self._parameter_table()
+        self._param_names = list(self._params)
+        self._param_rows = np.stack([self._params[k] for k in self._param_names], axis=1)
 
     def _parameter_table(self) -> dict[str, np.ndarray]:
         keys = [f.name for f in SurrogateMaterial.__dataclass_fields__.values()]
@@ -194,27 +203,30 @@ class SurrogateSoil:
     def step(self, links, collider_mass=None) -> np.ndarray:
         """Point forces from the current link poses; velocities by finite differences of the points."""
         N, dt = self.n_envs, self.dt
-        for e in range(N):
-            check_finite("link position input", links.pos[e], self.body_names, self.tick, env=e)
-            check_finite("link orientation input", links.quat[e], self.body_names, self.tick, env=e)
+        if not (np.isfinite(links.pos).all() and np.isfinite(links.quat).all()):  # one test, detail on failure
+            for e in range(N):
+                check_finite("link position input", links.pos[e], self.body_names, self.tick, env=e)
+                check_finite("link orientation input", links.quat[e], self.body_names, self.tick, env=e)
         o = self.owner
         local_pos = links.pos - self.offset[:, None, :]
-        pts = local_pos[:, o] + quat_apply(links.quat[:, o], np.broadcast_to(self.local_pts, (N, len(o), 3)))
+        R = quat_to_matrix(links.quat)  # (N, B, 3, 3), once per tick
+        pts = local_pos[:, o] + np.einsum("npij,pj->npi", R[:, o], self.local_pts)
         vel = np.zeros_like(pts) if self.prev_points is None else (pts - self.prev_points) / dt
         vel[self.fresh] = 0.0  # first tick after a reset: no previous points
         self.fresh[:] = False
         self.prev_points = pts
         forces = self.point_forces(pts, vel)
         com_local = np.array([b.com for b in self.bodies])
-        com = local_pos + quat_apply(links.quat, np.broadcast_to(com_local, local_pos.shape))
+        com = local_pos + np.einsum("nbij,bj->nbi", R, com_local)
         nb = N * self.n_bodies
         body = (np.arange(N)[:, None] * self.n_bodies + o[None]).reshape(-1)
         W = impulses_to_wrenches(forces.reshape(-1, 3) * dt, pts.reshape(-1, 3), body,
                                  com.reshape(-1, 3), dt, nb).reshape(N, self.n_bodies, 6)
-        for e in range(N):
-            check_finite("returned wrench", W[e], self.body_names, self.tick, env=e)
+        if not np.isfinite(W).all():
+            for e in range(N):
+                check_finite("returned wrench", W[e], self.body_names, self.tick, env=e)
         self.wrench = W
-        self.force_norm = np.linalg.norm(W[..., :3], axis=-1)
+        self.force_norm = np.sqrt(np.einsum("nbi,nbi->nb", W[..., :3], W[..., :3]))
         self.tick += 1
         return W
 
@@ -225,7 +237,7 @@ class SurrogateSoil:
         ix = np.floor((pts[..., 0] - self.x0) / cell).astype(np.int64)
         iy = np.floor((pts[..., 1] - self.y0) / cell).astype(np.int64)
         inside = (ix >= 0) & (ix < self.nx) & (iy >= 0) & (iy < self.ny)
-        ixc, iyc = np.clip(ix, 0, self.nx - 1), np.clip(iy, 0, self.ny - 1)
+        ixc, iyc = np.minimum(np.maximum(ix, 0), self.nx - 1), np.minimum(np.maximum(iy, 0), self.ny - 1)
         env = np.broadcast_to(np.arange(N)[:, None], (N, P))
         mat = np.where(inside, self.mat[env, ixc, iyc], 0)
         surf = self.height[env, ixc, iyc]
@@ -233,7 +245,8 @@ class SurrogateSoil:
         bottom = pts[..., 2] - r
         delta = surf - bottom  # elastic penetration below the current plastic surface
         contact = (mat > 0) & (delta > 0)
-        prm = {k: v[mat] for k, v in self._params.items()}
+        rows = self._param_rows[mat]  # one gather of every parameter: (N, P, n_params)
+        prm = {k: rows[..., j] for j, k in enumerate(self._param_names)}
         width = 2 * r
         area = width * self.lengths[None]
         sink = np.maximum(self.surface0[env, ixc, iyc] - bottom, 0.0)  # below the original surface
@@ -250,7 +263,7 @@ class SurrogateSoil:
         immersed = (mat > 0) & (sink > 0)
         depth = np.where(immersed, sink, 0.0)
         v_h = vel[..., :2]
-        speed_h = np.linalg.norm(v_h, axis=-1)
+        speed_h = np.sqrt(np.einsum("npi,npi->np", v_h, v_h))
         dir_h = np.divide(v_h, speed_h[..., None], out=np.zeros_like(v_h), where=speed_h[..., None] > 1e-9)
         # Janosi-Hanamoto shear (rate form) under the pressed patch, against the horizontal motion
         self.shear_j = np.where(contact, self.shear_j + speed_h * self.dt, 0.0)
@@ -260,7 +273,7 @@ class SurrogateSoil:
         lateral = prm["alpha_lateral"] * prm["density"] * GRAVITY * depth * np.minimum(depth, 2 * r) * self.lengths[None]
         F_h = -dir_h * (np.where(contact, shear, 0.0) + np.where(speed_h > 1e-9, lateral, 0.0))[..., None]
         # Bingham viscous resistance (mud) against the full velocity while immersed
-        speed = np.linalg.norm(vel, axis=-1)
+        speed = np.sqrt(np.einsum("npi,npi->np", vel, vel))
         visc = np.where(immersed, (prm["yield_stress"] * np.tanh(speed / 0.01)
                                    + prm["viscosity"] * speed / prm["viscous_length"]) * area, 0.0)
         v_dir = np.divide(vel, speed[..., None], out=np.zeros_like(vel), where=speed[..., None] > 1e-9)

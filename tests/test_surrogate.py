@@ -125,3 +125,16 @@ def test_shipped_calibrated_preset_loads_and_records_its_fit():
     assert np.isfinite(F).all() and F[-1] > 0
     with pytest.raises(ValueError, match="unknown surrogate preset"):
         load_materials("nope")
+
+
+def test_both_soils_satisfy_the_backend_protocol():
+    from softtrack.soil.backend import SoilBackend
+    from softtrack.soil.mpm import MPMSoil, cpu_profile
+
+    sur = SurrogateSoil([world("sand")], [CAPSULE])
+    mpm = MPMSoil([world("sand", depth=0.06)], [CAPSULE], cpu_profile(0.08))
+    for soil in (sur, mpm):
+        assert isinstance(soil, SoilBackend), type(soil)
+        W = soil.step(links([0.0, 0.0, 0.02]))
+        assert W.shape == (1, 1, 6) and soil.contact_force().shape == (1, 1)
+        assert isinstance(soil.describe(), dict) and len(soil.world_digest(0)) == 64

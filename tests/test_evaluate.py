@@ -1,7 +1,6 @@
 """`softtrack evaluate` and `softtrack demo` end to end with the real teacher, MuJoCo and assets."""
 
 import json
-import shutil
 import subprocess
 import sys
 

@@ -83,7 +83,6 @@ def _clips(cfg: ClipsConfig) -> int:
 
 
 def _probe(cfg) -> int:
-    import json
 
     from softtrack.terrain.geometry import bed_for_depth
     from softtrack.soil.materials import material

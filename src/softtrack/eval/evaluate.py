@@ -7,7 +7,6 @@ only once the run completed.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 

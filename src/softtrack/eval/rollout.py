@@ -186,7 +186,7 @@ class TrackingRunner:
 
     def observation(self) -> np.ndarray:
         """The teacher's 154 values (layout in softtrack.policy.teacher) from the gathered state."""
-        b, h, obs = self._buf, self.host, self._obs
+        b, obs = self._buf, self._obs
         # obs[:, 0:29] is self.prev_action, written in place by step()
         # base_ang_vel (the free joint's angular velocity is in the pelvis frame), dof_pos - default,
         # dof_vel: one gather from [qpos, qvel]

@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
-from softtrack.terrain.geometry import PATCH_X, PATCH_Y, WALKABLE_HI, WALKABLE_LO  # noqa: E402
+from softtrack.terrain.geometry import PATCH_Y, WALKABLE_HI, WALKABLE_LO  # noqa: E402
 
 MATERIAL_COLOURS = {"ground": "#bdbdbd", "sand": "#e8c872", "mud": "#7a5230", "rock": "#4d4d4d"}
 

@@ -70,15 +70,14 @@ def soil_segment(cfg: DemoConfig, console) -> str:
     out = cfg.out / "sand_segment"
     console.print(f"coarse-MPM sand segment: {cfg.soil_segment_s} s at voxel {cfg.soil_voxel} m "
                   "(the first run compiles Warp kernels, about a minute)")
-    ecfg = EvaluateConfig(policy="teacher", families=("sand",), clips=("dev",), seed=cfg.seed,
-                          duration=cfg.soil_segment_s, out=out, soil="mpm", voxel=cfg.soil_voxel, depth=0.14)
     from softtrack.eval.evaluate import resolve_clips
 
-    first = resolve_clips(("dev",))[0]
+    first = resolve_clips(("dev",))[0]  # one clip only: MPM is slow on a CPU
     path = out / "dev_clip.npz"
     out.mkdir(parents=True, exist_ok=True)
     first.save(path)
-    ecfg = EvaluateConfig(**{**ecfg.__dict__, "clips": (str(path),)})
+    ecfg = EvaluateConfig(policy="teacher", families=("sand",), clips=(str(path),), seed=cfg.seed,
+                          duration=cfg.soil_segment_s, out=out, soil="mpm", voxel=cfg.soil_voxel, depth=0.14)
     res = run_evaluation(ecfg, record_soil=True)
     coupling = res.pop("_coupling")
     res.pop("_runner")

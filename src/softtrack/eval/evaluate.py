@@ -118,6 +118,11 @@ def resolve_clips(spec: tuple[str, ...]) -> list[MotionClip]:
     return clips
 
 
+def make_tasks(families, clips) -> list[EnvTask]:
+    """One environment per (family, clip), families outermost."""
+    return [EnvTask(f, c) for f in families for c in clips]
+
+
 def make_policy(name: str):
     from softtrack.policy.teacher import OnnxTeacher
 
@@ -149,7 +154,7 @@ def prepare(cfg: EvaluateConfig):
 def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool = False) -> dict:
     families, clips, policy, policy_info, teacher = prepare(cfg)
     run = RunDir(cfg.out, "evaluate", cfg)
-    tasks = [EnvTask(f, c) for f in families for c in clips]
+    tasks = make_tasks(families, clips)
     terrain = build_map(cfg.terrain_seed)
     placer = Placer(terrain, cfg.placement, seed=cfg.seed, fixed_tiles=cfg.soil != "rigid")
     try:

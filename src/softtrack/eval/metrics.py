@@ -23,12 +23,21 @@ def squared_planar_velocity_error(robot_vel, ref_vel) -> np.ndarray:
     return np.sum((robot_vel[..., :2] - ref_vel[..., :2]) ** 2, axis=-1)
 
 
+def in_anchor_frame(body_pos, anchor_pos, anchor_quat) -> np.ndarray:
+    """Body positions (..., B, 3) expressed in their anchor's frame (anchor quaternion wxyz)."""
+    return quat_apply_inverse(anchor_quat[..., None, :], body_pos - anchor_pos[..., None, :])
+
+
+def local_error_from_local(robot_local, ref_local) -> np.ndarray:
+    """Mean distance (m) over bodies between two sets of anchor-frame positions."""
+    return np.linalg.norm(robot_local - ref_local, axis=-1).mean(axis=-1)
+
+
 def local_body_error(robot_body_pos, robot_anchor_pos, robot_anchor_quat,
                      ref_body_pos, ref_anchor_pos, ref_anchor_quat) -> np.ndarray:
     """Mean distance (m) over tracked bodies between positions expressed in each one's own anchor frame."""
-    rl = quat_apply_inverse(robot_anchor_quat[..., None, :], robot_body_pos - robot_anchor_pos[..., None, :])
-    fl = quat_apply_inverse(ref_anchor_quat[..., None, :], ref_body_pos - ref_anchor_pos[..., None, :])
-    return np.linalg.norm(rl - fl, axis=-1).mean(axis=-1)
+    return local_error_from_local(in_anchor_frame(robot_body_pos, robot_anchor_pos, robot_anchor_quat),
+                                  in_anchor_frame(ref_body_pos, ref_anchor_pos, ref_anchor_quat))
 
 
 def rmse(sq_sum: float, n: int) -> float:

@@ -18,12 +18,13 @@ import numpy as np
 
 from softtrack.env.terminations import (AnchorPosTermination, TerminationConfig, anchor_ori_full, episode_time_limit,
                                         resolve, tile_boundary, time_out)
-from softtrack.eval.metrics import TrackingStats, squared_planar_velocity_error, squared_root_error
+from softtrack.eval.metrics import (TrackingStats, in_anchor_frame, local_error_from_local,
+                                    squared_planar_velocity_error, squared_root_error)
 from softtrack.host.mujoco_host import MujocoHost, ResetNoise, RobotState
 from softtrack.motion.clip import MotionClip
 from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
 from softtrack.robot import ANCHOR_BODY, TEACHER_REF_BODY, TRACKED_BODIES
-from softtrack.rotations import quat_apply_inverse, quat_to_matrix
+from softtrack.rotations import quat_to_matrix
 
 
 def reference_state(clip: MotionClip, frame: int) -> RobotState:
@@ -56,22 +57,23 @@ class StepLog:
     def __init__(self, n: int, n_bodies: int, nq: int, nv: int, capacity: int = 1024):
         self.n, self.len, self.nq = n, 0, nq
         shapes = {"frame": ((), np.int64), "episode": ((), np.int64), "qstate": ((nq + nv,), float),
-                  "body_pos": ((n_bodies, 3), float), "pelvis_rot": ((9,), float), "ref_offset": ((3,), float)}
+                  "body_pos": ((n_bodies, 3), float), "ref_offset": ((3,), float)}
         self.arrays = {k: np.zeros((capacity, n, *shp), dt) for k, (shp, dt) in shapes.items()}
         self._cap = capacity
 
-    def append(self, frame, episode, qstate, body_pos, pelvis_rot, ref_offset) -> None:
+    def append(self, frame, episode, qstate, body_pos, ref_offset) -> None:
         if self.len == self._cap:
             self.arrays = {k: np.concatenate([v, np.zeros_like(v)]) for k, v in self.arrays.items()}
             self._cap *= 2
         k, a = self.len, self.arrays
         a["frame"][k], a["episode"][k], a["qstate"][k] = frame, episode, qstate
-        a["body_pos"][k], a["pelvis_rot"][k], a["ref_offset"][k] = body_pos, pelvis_rot, ref_offset
+        a["body_pos"][k], a["ref_offset"][k] = body_pos, ref_offset
         self.len += 1
 
     def view(self) -> dict[str, np.ndarray]:
         out = {k: v[:self.len] for k, v in self.arrays.items()}
         out["root_pos"] = out["qstate"][..., 0:3]
+        out["root_quat"] = out["qstate"][..., 3:7]
         out["root_vel"] = out["qstate"][..., self.nq:self.nq + 3]  # free joint: world-frame linear velocity
         return out
 
@@ -96,7 +98,7 @@ class ReferenceBank:
             tables["root_quat"].append(root_q)
             tables["root_vel"].append(clip.body_lin_vel_w[:, a])
             tables["torso_rot"].append(quat_to_matrix(clip.body_quat_w[:, t]))
-            tables["local_body"].append(quat_apply_inverse(root_q[:, None], clip.body_pos_w[:, tracked] - root_p[:, None]))
+            tables["local_body"].append(in_anchor_frame(clip.body_pos_w[:, tracked], root_p, root_q))
             tables["command"].append(np.concatenate([clip.joint_pos, clip.joint_vel], axis=1))
             self.offset[e], self.last[e] = start, clip.num_frames - 1
             start += clip.num_frames
@@ -146,7 +148,6 @@ class TrackingRunner:
         self.end_step = np.minimum(self.last, limit_steps)
         self.tracked_ids = np.array([h.body_id(b) for b in TRACKED_BODIES])
         self.torso_id = h.body_id(TEACHER_REF_BODY)
-        self.anchor_id = h.body_id(ANCHOR_BODY)
         # terrain placement: robot and reference translated by the same XY; tile_boundary active
         self.placer = placer
         self.coupling = coupling  # HostSoilCoupling (soil backends other than rigid), or None
@@ -211,8 +212,7 @@ class TrackingRunner:
         refs, rows = self.refs, self.refs.rows(self.frame)
         ref_p = refs.root_pos[rows] + self.ref_offset
         # metrics are computed in bulk from this log (see `stats`), keeping the loop lean
-        self.log.append(self.frame, self.ep_index, b["qstate"], b["xpos"], b["xmat"][:, self.anchor_id],
-                        self.ref_offset)
+        self.log.append(self.frame, self.ep_index, b["qstate"], b["xpos"], self.ref_offset)
         # terminations
         anchor = self.anchor_term(root_p, ref_p, age, h.control_dt)
         ori = anchor_ori_full(root_q, refs.root_quat[rows], self.term_cfg)
@@ -248,12 +248,11 @@ class TrackingRunner:
         lg = self.log.view()
         rows = self.refs.offset[None, :] + lg["frame"]
         ref_p = self.refs.root_pos[rows] + lg["ref_offset"]
-        pel_R = lg["pelvis_rot"].reshape(*lg["pelvis_rot"].shape[:2], 3, 3)
-        local = np.matmul(lg["body_pos"][:, :, self.tracked_ids] - lg["root_pos"][:, :, None], pel_R)  # R^T v
+        local = in_anchor_frame(lg["body_pos"][:, :, self.tracked_ids], lg["root_pos"], lg["root_quat"])
         return {
             "sq_root": squared_root_error(lg["root_pos"], ref_p),
             "sq_planar_vel": squared_planar_velocity_error(lg["root_vel"], self.refs.root_vel[rows]),
-            "local_body": np.linalg.norm(local - self.refs.local_body[rows], axis=-1).mean(axis=-1),
+            "local_body": local_error_from_local(local, self.refs.local_body[rows]),
             "root_pos": lg["root_pos"], "ref_root_pos": ref_p, "episode": lg["episode"],
         }
 

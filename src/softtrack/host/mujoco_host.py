@@ -242,17 +242,6 @@ class MujocoHost:
         return (np.stack([d.xpos[body_ids] for d in self.datas]),
                 np.stack([d.xquat[body_ids] for d in self.datas]))
 
-    def body_velocity(self, body_ids) -> tuple[np.ndarray, np.ndarray]:
-        """World-frame linear and angular velocity of body frames (N, B, 3) each."""
-        lin = np.zeros((self.n_envs, len(body_ids), 3))
-        ang = np.zeros_like(lin)
-        v6 = np.zeros(6)
-        for e, (m_e, d) in enumerate(zip(self.models, self.datas)):
-            for k, b in enumerate(body_ids):
-                mujoco.mj_objectVelocity(m_e, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
-                ang[e, k], lin[e, k] = v6[:3], v6[3:]
-        return lin, ang
-
     def gather(self, out: dict | None = None) -> dict:
         """Copy qpos, qvel, body positions and rotation matrices of all environments into arrays."""
         m, n = self.model, self.n_envs

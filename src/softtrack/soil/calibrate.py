@@ -268,7 +268,7 @@ def validate(cfg: CalibrateConfig, progress=print) -> dict:
 
 def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
     """The teacher on short dev-clip segments of each material, under MPM and the surrogate, side by side."""
-    from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
+    from softtrack.eval.evaluate import EvaluateConfig, make_tasks, resolve_clips, run_evaluation
     from softtrack.soil.surrogate import SurrogateConfig
 
     table = {}
@@ -282,7 +282,7 @@ def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
         coupling = res.pop("_coupling")
         res.pop("_runner")
         sole = np.array(coupling.trace["sole_z_m"])  # (ticks, soil envs, 2 feet)
-        fams = [t.family for t in ecfg_tasks(ecfg)]
+        fams = [t.family for t in make_tasks(ecfg.families, resolve_clips(ecfg.clips))]
         for fam, r in res["families"].items():
             idx = [i for i, e in enumerate(coupling.soil_envs) if fams[e] == fam]
             depth = np.maximum(-sole[:, idx], 0.0) if len(idx) else np.zeros(1)
@@ -291,13 +291,6 @@ def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
                 "robot_seconds": r["robot_seconds"], "mean_sole_depth_m": float(depth.mean()),
                 "max_sole_depth_m": float(depth.max()), "root_rmse_m": r["root_rmse_m"]}
     return table
-
-
-def ecfg_tasks(ecfg):
-    from softtrack.eval.evaluate import resolve_clips
-    from softtrack.eval.rollout import EnvTask
-
-    return [EnvTask(f, c) for f in ecfg.families for c in resolve_clips(ecfg.clips)]
 
 
 def figure(material: str, data: dict, params: SurrogateMaterial, cfg: CalibrateConfig, path: Path) -> Path:

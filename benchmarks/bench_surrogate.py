@@ -13,7 +13,8 @@ import time
 import numpy as np
 
 from softtrack.coupling import collider_bodies_from_mujoco
-from softtrack.eval.evaluate import EvaluateConfig, build_soil
+from softtrack.eval.evaluate import EvaluateConfig
+from softtrack.soil.setup import build_soil
 from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
 from softtrack.host.scene import build_model
 from softtrack.motion.library import window_set

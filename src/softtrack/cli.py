@@ -14,6 +14,7 @@ from softtrack.eval.evaluate import EvaluateConfig
 from softtrack.probes.effective_mass import EffectiveMassConfig
 from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.guided_foot import GuidedFootConfig
+from softtrack.rl.config import TrainConfig
 from softtrack.soil.calibrate import CalibrateConfig
 from softtrack.terrain.describe import TerrainConfig
 
@@ -157,6 +158,7 @@ Commands = Union[
     Annotated[TerrainConfig, tyro.conf.subcommand("terrain")],
     Annotated[ProbeConfig, tyro.conf.subcommand("probe")],
     Annotated[CalibrateConfig, tyro.conf.subcommand("calibrate")],
+    Annotated[TrainConfig, tyro.conf.subcommand("train")],
 ]
 
 
@@ -185,6 +187,13 @@ def dispatch(cfg) -> int:
         return _probe(cfg.probe)
     if isinstance(cfg, CalibrateConfig):
         return _calibrate(cfg)
+    if isinstance(cfg, TrainConfig):
+        from softtrack.rl.train import run_training
+
+        r = run_training(cfg)
+        print(f"final checkpoint {r['final_checkpoint']} sha256 {r['final_sha256']} "
+              f"({r['rollouts']} rollouts, {r['transitions']} transitions)")
+        return 0
     if isinstance(cfg, TerrainConfig):
         from softtrack.terrain.describe import run_terrain
 
@@ -204,13 +213,15 @@ def main(argv: list[str] | None = None) -> int:
     from softtrack.terrain.geometry import DepthError
     from softtrack.soil.materials import UnknownMaterialError
     from softtrack.coupling import CouplingError
+    from softtrack.rl.errors import TrainInputError, TrainingGuardError
 
     cfg = tyro.cli(Commands, args=argv, prog="softtrack",
                    description="softtrack: G1 whole-body motion tracking on sand and mud.")
     try:
         return dispatch(cfg)
     except (AssetError, ClipError, EvaluationInputError, UnknownFamilyError, NonFiniteStateError,
-            TeacherIntegrityError, DepthError, UnknownMaterialError, CouplingError) as e:
+            TeacherIntegrityError, DepthError, UnknownMaterialError, CouplingError, TrainingGuardError,
+            TrainInputError) as e:
         print(f"softtrack: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -137,6 +137,7 @@ class HostSoilCoupling:
         self.collider_mass = collider_mass
         self.contact_ticks = np.zeros(host.n_envs, dtype=np.int64)
         self.material_force = np.zeros((host.n_envs, host.model.nbody))  # per host body, last tick
+        self.material_peak = np.zeros((host.n_envs, host.model.nbody))  # per host body, max since clear_peak()
         self.tick = 0
         self.record = record
         self.trace: dict[str, list] = {"t": [], "foot_force_n": [], "sole_z_m": []}
@@ -184,6 +185,7 @@ class HostSoilCoupling:
             host.apply_link_wrenches(e, self.body_ids, W[i])
             f = np.linalg.norm(W[i, :, :3], axis=1)
             self.material_force[e, self.body_ids] = f
+            self.material_peak[e, self.body_ids] = np.maximum(self.material_peak[e, self.body_ids], f)
             self.contact_ticks[e] += int((f[self.foot] > SOIL_CONTACT_THRESHOLD_N).any())
         self.tick += 1
         if self.record:
@@ -207,6 +209,22 @@ class HostSoilCoupling:
         self.host._pending[env] = 0.0
         self.host._has_pending[env] = False
         self.material_force[env] = 0.0
+        self.material_peak[env] = 0.0
+
+    def snapshot(self) -> dict:
+        snap = {"contact_ticks": self.contact_ticks.copy(), "material_force": self.material_force.copy(),
+                "material_peak": self.material_peak.copy(), "tick": self.tick}
+        if not hasattr(self.soil, "snapshot"):
+            raise NotImplementedError(f"soil backend {self.soil.name!r} cannot snapshot its state for an exact resume")
+        snap["soil"] = self.soil.snapshot()
+        return snap
+
+    def restore(self, snap: dict) -> None:
+        self.contact_ticks[:] = snap["contact_ticks"]
+        self.material_force[:] = snap["material_force"]
+        self.material_peak[:] = snap["material_peak"]
+        self.tick = snap["tick"]
+        self.soil.restore(snap["soil"])
 
 
 def undesired_contacts(host_force: np.ndarray, material_force: np.ndarray, selected: np.ndarray,

@@ -110,6 +110,8 @@ class MujocoHost:
             self._pool = ThreadPoolExecutor(self.threads)
             self._chunks = [list(range(k, n_envs, self.threads)) for k in range(self.threads)]
         self.targets = np.tile(self.robot.default_pos, (n_envs, 1))
+        self._watch = None  # bodies whose host contact force is tracked (see watch_contacts)
+        self.contact_peak = np.zeros((n_envs, m.nbody))
         for m_e, d in zip(self.models, self.datas):
             mujoco.mj_forward(m_e, d)  # also the mj_step1 that every tick's mj_step2 expects
 
@@ -173,11 +175,38 @@ class MujocoHost:
             if pending[e]:
                 d.xfrc_applied[:] = self._pending[e]
             mujoco.mj_step2(m, d)
+            if self._watch is not None:
+                self._record_contacts(e, m, d)
             if pending[e]:
                 d.xfrc_applied[:] = 0.0
                 self._pending[e] = 0.0
                 pending[e] = False
             mujoco.mj_step1(m, d)
+
+    def watch_contacts(self, body_mask: np.ndarray) -> None:
+        """Track, per body in the mask, the peak over a control step's ticks of its summed host
+        contact force (the 'native contact history' of the undesired-contact reward)."""
+        self._watch = np.asarray(body_mask, bool)
+
+    def _record_contacts(self, e: int, m, d) -> None:
+        # contact forces are only valid between mj_step2 and the next mj_step1; contacts of
+        # unwatched bodies (the feet, most of the time) are skipped without a Python loop
+        if not d.ncon:
+            return
+        bodies = m.geom_bodyid[d.contact.geom[:d.ncon]]
+        hit = np.flatnonzero(self._watch[bodies].any(axis=1))
+        if not len(hit):
+            return
+        f6, tick_force = np.zeros(6), {}
+        for i in hit:
+            mujoco.mj_contactForce(m, d, int(i), f6)
+            mag = float(np.linalg.norm(f6[:3]))
+            for b in set(bodies[i].tolist()):
+                tick_force[b] = tick_force.get(b, 0.0) + mag
+        peak = self.contact_peak[e]
+        for b, f in tick_force.items():
+            if self._watch[b] and f > peak[b]:
+                peak[b] = f
 
     def step(self, command: np.ndarray) -> dict:
         """One 50 Hz control step: set targets, DECIMATION ticks, gather the state.
@@ -186,6 +215,8 @@ class MujocoHost:
         state stops the run naming the environment and tick.
         """
         self.set_command(command)
+        if self._watch is not None:
+            self.contact_peak[:] = 0.0
         for _ in range(DECIMATION):
             self.tick()
         b = self.gather(self.buffers)
@@ -226,6 +257,29 @@ class MujocoHost:
             d.ctrl[self.act_id] = self.targets[e]
             mujoco.mj_forward(m_e, d)
         return state
+
+    def snapshot(self) -> dict:
+        """Everything a later tick depends on (exact resume): MuJoCo integration state per environment."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        states = []
+        for m_e, d in zip(self.models, self.datas):
+            buf = np.zeros(mujoco.mj_stateSize(m_e, spec))
+            mujoco.mj_getState(m_e, d, buf, spec)
+            states.append(buf)
+        return {"mj": states, "targets": self.targets.copy(), "pending": self._pending.copy(),
+                "has_pending": list(self._has_pending), "ticks": self.ticks, "contact_peak": self.contact_peak.copy()}
+
+    def restore(self, snap: dict) -> None:
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        for m_e, d, buf in zip(self.models, self.datas, snap["mj"]):
+            mujoco.mj_setState(m_e, d, buf, spec)
+            mujoco.mj_step1(m_e, d)  # the derived quantities every tick's mj_step2 expects
+        self.targets[:] = snap["targets"]
+        self._pending[:] = snap["pending"]
+        self._has_pending[:] = snap["has_pending"]
+        self.ticks = snap["ticks"]
+        self.contact_peak[:] = snap["contact_peak"]
+        self.gather(self.buffers)
 
     def state(self) -> RobotState:
         qp = np.stack([d.qpos for d in self.datas])

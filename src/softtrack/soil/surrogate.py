@@ -307,6 +307,20 @@ class SurrogateSoil:
             self.fresh[e] = True
             self.shear_j[e] = 0.0
 
+    _STATE = ("height", "wrench", "force_norm", "fresh", "shear_j", "prev_points", "tick")
+
+    def snapshot(self) -> dict:
+        """The mutable soil state (exact resume of a training run)."""
+        import copy
+
+        return {k: copy.deepcopy(getattr(self, k)) for k in self._STATE}
+
+    def restore(self, snap: dict) -> None:
+        import copy
+
+        for k in self._STATE:
+            setattr(self, k, copy.deepcopy(snap[k]))
+
     def world_digest(self, env: int) -> str:
         h = hashlib.sha256(self.height[env].tobytes())
         h.update(self.shear_j[env].tobytes())

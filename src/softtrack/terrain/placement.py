@@ -216,6 +216,17 @@ class Placer:
         self.fixed_tiles = fixed_tiles
         self.tile_of: dict[int, Tile] = {}
 
+    def snapshot(self) -> dict:
+        return {"rng": self.rng.bit_generator.state, "held": dict(self.allocator.held),
+                "tile_of": {e: t.index for e, t in self.tile_of.items()}, "receipts": list(self.receipts)}
+
+    def restore(self, snap: dict) -> None:
+        by_index = {t.index: t for t in self.terrain.tiles}
+        self.rng.bit_generator.state = snap["rng"]
+        self.allocator.held = dict(snap["held"])
+        self.tile_of = {int(e): by_index[i] for e, i in snap["tile_of"].items()}
+        self.receipts = list(snap["receipts"])
+
     def assign(self, env: int, family: str) -> Tile:
         """The environment's tile (a new free one unless tiles are fixed and it has one)."""
         if self.fixed_tiles and env in self.tile_of:

@@ -1,0 +1,157 @@
+"""The terrain recovery reward profile, report section 7: twelve terms, each a small pure function.
+
+reward = 0.02 * sum_i(weight_i * raw_term_i), no clipping of the total. Every raw term takes
+batched arrays (N, ...) and returns (N,). Positions are world-frame metres, quaternions wxyz.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from softtrack.coupling import undesired_contacts  # the fused host/material count, one copy
+from softtrack.rotations import quat_apply, quat_apply_inverse, quat_error_angle, quat_mul, yaw_of
+
+REWARD_SCALE = 0.02  # the report's factor: one 50 Hz control step
+VR_TORSO_OFFSET = np.array([0.0, 0.0, 0.5])  # local reward point on the torso (section 6)
+ANTI_SHAKE_THRESHOLD = 1.5  # rad/s
+
+WEIGHTS = {
+    "tracking_anchor_pos": 0.5,
+    "tracking_anchor_ori": 0.5,
+    "tracking_relative_body_pos": 1.0,
+    "tracking_relative_body_ori": 1.0,
+    "tracking_body_linvel": 0.75,
+    "tracking_body_angvel": 0.75,
+    "tracking_vr_5point_local": 2.0,
+    "action_rate_l2": -0.1,
+    "joint_limit": -10.0,
+    "undesired_contacts": -0.1,
+    "anti_shake_ang_vel": -0.005,
+    "feet_acc": -2.5e-6,
+}
+
+
+@dataclass(frozen=True)
+class KernelWidths:
+    anchor_xy: float = 0.30
+    anchor_z: float = 0.45
+    anchor_ori: float = 0.40
+    body_pos: float = 0.30
+    body_ori: float = 0.40
+    body_linvel: float = 1.50
+    body_angvel: float = 3.14
+    vr_local: float = 0.10
+
+
+W = KernelWidths()
+
+
+def tracking_anchor_pos(robot_anchor, ref_anchor, w: KernelWidths = W):
+    d = robot_anchor - ref_anchor
+    return np.exp(-d[:, 0] ** 2 / w.anchor_xy ** 2 - d[:, 1] ** 2 / w.anchor_xy ** 2 - d[:, 2] ** 2 / w.anchor_z ** 2)
+
+
+def tracking_anchor_ori(robot_quat, ref_quat, w: KernelWidths = W):
+    return np.exp(-quat_error_angle(robot_quat, ref_quat) ** 2 / w.anchor_ori ** 2)
+
+
+def _yaw_quat(yaw):
+    q = np.zeros((*np.shape(yaw), 4))
+    q[..., 0], q[..., 3] = np.cos(yaw / 2), np.sin(yaw / 2)
+    return q
+
+
+def relative_reference(robot_anchor_pos, robot_anchor_quat, ref_anchor_pos, ref_anchor_quat, ref_body_pos,
+                       ref_body_quat):
+    """The native relative-body reference: reference bodies translated to the robot's XY anchor
+    (keeping the reference anchor height) and rotated by the robot/reference heading difference."""
+    dq = _yaw_quat(yaw_of(robot_anchor_quat) - yaw_of(ref_anchor_quat))  # (N, 4)
+    base = robot_anchor_pos.copy()
+    base[:, 2] = ref_anchor_pos[:, 2]
+    B = ref_body_pos.shape[1]
+    dqb = np.repeat(dq[:, None], B, axis=1)
+    pos = base[:, None] + quat_apply(dqb, ref_body_pos - ref_anchor_pos[:, None])
+    return pos, quat_mul(dqb, ref_body_quat)
+
+
+def tracking_relative_body_pos(body_pos, rel_ref_pos, w: KernelWidths = W):
+    return np.exp(-np.mean(np.sum((body_pos - rel_ref_pos) ** 2, axis=-1), axis=-1) / w.body_pos ** 2)
+
+
+def tracking_relative_body_ori(body_quat, rel_ref_quat, w: KernelWidths = W):
+    return np.exp(-np.mean(quat_error_angle(body_quat, rel_ref_quat) ** 2, axis=-1) / w.body_ori ** 2)
+
+
+def tracking_body_linvel(body_vel, ref_body_vel, w: KernelWidths = W):
+    return np.exp(-np.mean(np.sum((body_vel - ref_body_vel) ** 2, axis=-1), axis=-1) / w.body_linvel ** 2)
+
+
+def tracking_body_angvel(body_angvel, ref_body_angvel, w: KernelWidths = W):
+    return np.exp(-np.mean(np.sum((body_angvel - ref_body_angvel) ** 2, axis=-1), axis=-1) / w.body_angvel ** 2)
+
+
+def vr_points(torso_pos, torso_quat, wrist_pos, anchor_pos, anchor_quat):
+    """The three local reward points (torso + R_torso [0, 0, 0.5], both wrist-yaw origins) in the anchor frame."""
+    torso_pt = torso_pos + quat_apply(torso_quat, np.broadcast_to(VR_TORSO_OFFSET, torso_pos.shape))
+    pts = np.concatenate([torso_pt[:, None], wrist_pos], axis=1)  # (N, 3, 3)
+    aq = np.repeat(anchor_quat[:, None], pts.shape[1], axis=1)
+    return quat_apply_inverse(aq, pts - anchor_pos[:, None])
+
+
+def tracking_vr_5point_local(robot_local_pts, ref_local_pts, w: KernelWidths = W):
+    return np.exp(-np.mean(np.sum((robot_local_pts - ref_local_pts) ** 2, axis=-1), axis=-1) / w.vr_local ** 2)
+
+
+def action_rate_l2(action, prev_action):
+    """Squared change of the applied (+-20-clipped) normalized command, summed over the 29 joints."""
+    return np.sum((action - prev_action) ** 2, axis=-1)
+
+
+def joint_limit(joint_pos, soft_lower, soft_upper):
+    """Sum of joint-position excess beyond the soft limits (not squared)."""
+    return np.sum(np.maximum(soft_lower - joint_pos, 0.0) + np.maximum(joint_pos - soft_upper, 0.0), axis=-1)
+
+
+def anti_shake_ang_vel(link_angvel, threshold: float = ANTI_SHAKE_THRESHOLD):
+    """Mean over the selected links (the two wrists) of max(|omega| - 1.5, 0)^2."""
+    return np.mean(np.maximum(np.linalg.norm(link_angvel, axis=-1) - threshold, 0.0) ** 2, axis=-1)
+
+
+def feet_acc(ankle_joint_acc):
+    """Sum of squared ankle-joint accelerations (joint space, not Cartesian)."""
+    return np.sum(ankle_joint_acc ** 2, axis=-1)
+
+
+def total_reward(raw: dict[str, np.ndarray], weights: dict[str, float] = WEIGHTS) -> tuple[np.ndarray, dict]:
+    """0.02 * sum(weight * raw); also each weighted term (what the logs show)."""
+    weighted = {k: REWARD_SCALE * weights[k] * raw[k] for k in weights}
+    total = np.zeros_like(next(iter(raw.values())), dtype=float)
+    for v in weighted.values():
+        total = total + v
+    return total, weighted
+
+
+def compute_raw_terms(s: dict) -> dict[str, np.ndarray]:
+    """All twelve raw terms from one step's gathered state ``s`` (see TrackingEnv._reward_state)."""
+    rel_pos, rel_quat = relative_reference(s["anchor_pos"], s["anchor_quat"], s["ref_anchor_pos"],
+                                           s["ref_anchor_quat"], s["ref_body_pos"], s["ref_body_quat"])
+    robot_pts = vr_points(s["torso_pos"], s["torso_quat"], s["wrist_pos"], s["anchor_pos"], s["anchor_quat"])
+    ref_pts = vr_points(s["ref_torso_pos"], s["ref_torso_quat"], s["ref_wrist_pos"], s["ref_anchor_pos"],
+                        s["ref_anchor_quat"])
+    return {
+        "tracking_anchor_pos": tracking_anchor_pos(s["anchor_pos"], s["ref_anchor_pos"]),
+        "tracking_anchor_ori": tracking_anchor_ori(s["anchor_quat"], s["ref_anchor_quat"]),
+        "tracking_relative_body_pos": tracking_relative_body_pos(s["body_pos"], rel_pos),
+        "tracking_relative_body_ori": tracking_relative_body_ori(s["body_quat"], rel_quat),
+        "tracking_body_linvel": tracking_body_linvel(s["body_vel"], s["ref_body_vel"]),
+        "tracking_body_angvel": tracking_body_angvel(s["body_angvel"], s["ref_body_angvel"]),
+        "tracking_vr_5point_local": tracking_vr_5point_local(robot_pts, ref_pts),
+        "action_rate_l2": action_rate_l2(s["action"], s["prev_action"]),
+        "joint_limit": joint_limit(s["joint_pos"], s["soft_lower"], s["soft_upper"]),
+        "undesired_contacts": undesired_contacts(s["host_force"], s["material_force"], s["contact_selected"]),
+        "anti_shake_ang_vel": anti_shake_ang_vel(s["wrist_angvel"]),
+        "feet_acc": feet_acc(s["ankle_acc"]),
+    }
+

@@ -1,0 +1,365 @@
+"""Batched training environment: N robots on one MuJoCo host and one soil backend.
+
+Per control step (``step``): the action goes to the host (clip +-20, scale, offset, PD inside
+every tick, soil exchanged after every tick), then the twelve reward terms (section 7), the
+terminations (section 8), the truncation bootstrap observation, the selective resets of the
+finished environments only, and the next observation groups (section 6).
+
+Episode ends are kept apart: ``failed`` (task failure), ``reference_end`` (native time_out)
+and ``truncated`` (the 10 s episode limit, artificial); only truncation is bootstrapped, from the
+critic observation of the pre-reset successor state, computed on cloned histories.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from softtrack.coupling import FOOT_LINK_PATTERN
+from softtrack.env import observations as O
+from softtrack.env.rewards import compute_raw_terms, total_reward
+from softtrack.env.terminations import (AnchorPosTermination, TerminationConfig, anchor_ori_full, episode_time_limit,
+                                        resolve, tile_boundary, time_out)
+from softtrack.eval.metrics import in_anchor_frame
+from softtrack.eval.rollout import ReferenceBank, reference_state
+from softtrack.host.mujoco_host import MujocoHost, NonFiniteStateError, ResetNoise
+from softtrack.motion.clip import MotionClip
+from softtrack.motion.library import sample_start_frame
+from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
+from softtrack.robot import ANCHOR_BODY, TEACHER_REF_BODY, TRACKED_BODIES
+from softtrack.rotations import quat_mul, quat_conj, quat_to_matrix, yaw_of
+from softtrack.soil.mpm import MPMConfig
+from softtrack.soil.surrogate import SurrogateConfig
+from softtrack.terrain.placement import PlacementConfig
+
+# undesired-contact exemptions (section 7): ankle pitch/roll, wrist-yaw and elbow links
+CONTACT_EXEMPT = ("ankle_pitch_link", "ankle_roll_link", "wrist_yaw_link", "elbow_link", "foot_contact_point")
+WRISTS = ("left_wrist_yaw_link", "right_wrist_yaw_link")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The training environment (report sections 6-8)."""
+    families: tuple[str, ...] = ("ground", "sand", "mud", "sand_mud", "mixed_rocks")
+    """Terrain families; environment e keeps family e mod len(families)."""
+    clips: tuple[str, ...] = ("train",)
+    """Window set (dev, train, reserved) or npz paths; each reset samples one uniformly."""
+    soil: str = "surrogate"
+    """rigid | surrogate | mpm."""
+    depth: float = 0.14
+    """Bed depth of the soil patches (m)."""
+    voxel: float = 0.08
+    """MPM voxel (m) for --soil mpm."""
+    mpm: MPMConfig = field(default_factory=MPMConfig)
+    surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
+    terminations: TerminationConfig = field(default_factory=TerminationConfig)
+    reset_noise: bool = True
+    """Section 8's reset noise at every reset."""
+    obs_noise: bool = True
+    """Section 6's observation corruption (off for evaluation-style runs)."""
+    phase_sampling: bool = True
+    """Start at a sampled phase (section 6); off: always at time zero."""
+    terrain_seed: int = 0
+    host_threads: int = 1
+    placement: PlacementConfig = field(default_factory=PlacementConfig)
+
+
+@dataclass
+class StepResult:
+    reward: np.ndarray  # (N,)
+    terms: dict[str, np.ndarray]  # weighted terms (N,) each, what the logs show
+    failed: np.ndarray
+    reference_end: np.ndarray
+    truncated: np.ndarray
+    terminal_critic: np.ndarray | None  # (N, CRITIC_SIZE), rows valid where truncated
+    criteria: dict[str, np.ndarray]
+
+
+class BodyReference(ReferenceBank):
+    """The reference bank plus the tracked bodies' world pose and velocity tables."""
+
+    def __init__(self, clips: list[MotionClip]):
+        super().__init__(clips)
+        t = {k: [] for k in ("body_pos", "body_quat", "body_vel", "body_angvel", "joint_pos")}
+        for clip in clips:
+            idx = clip.bodies(TRACKED_BODIES)
+            t["body_pos"].append(clip.body_pos_w[:, idx])
+            t["body_quat"].append(clip.body_quat_w[:, idx])
+            t["body_vel"].append(clip.body_lin_vel_w[:, idx])
+            t["body_angvel"].append(clip.body_ang_vel_w[:, idx])
+            t["joint_pos"].append(clip.joint_pos)
+        for k, v in t.items():
+            setattr(self, k, np.concatenate(v))
+
+
+class TrackingEnv:
+    def __init__(self, cfg: EnvConfig, n_envs: int, teacher_mean, seed: int = 0, clips: list[MotionClip] | None = None):
+        """``teacher_mean``: callable (N, 154) float32 -> (N, 29), the frozen teacher's mean action."""
+        from softtrack.eval.evaluate import make_tasks, resolve_clips
+        from softtrack.soil.setup import build_soil
+        from softtrack.terrain.families import check_families
+        from softtrack.terrain.map import build_map
+        from softtrack.terrain.placement import Placer
+
+        self.cfg, self.n = cfg, n_envs
+        n = n_envs
+        self.teacher_mean = teacher_mean
+        self.rng = np.random.default_rng(seed)
+        families = check_families(cfg.families)
+        self.clips = clips if clips is not None else resolve_clips(cfg.clips)
+        self.families = [families[e % len(families)] for e in range(n)]
+        self.terrain = build_map(cfg.terrain_seed)
+        self.placer = Placer(self.terrain, cfg.placement, seed=seed, fixed_tiles=cfg.soil != "rigid")
+        tasks = [t for t in make_tasks(families, self.clips[:1])]
+        tasks = [tasks[e % len(tasks)] for e in range(n)]
+        if cfg.soil == "rigid":
+            self.host, self.coupling = MujocoHost(n, threads=cfg.host_threads), None
+        else:
+            self.host, self.coupling = build_soil(cfg, tasks, self.placer)
+        h = self.host
+        self.robot = h.robot
+        self.refs = BodyReference(self.clips)
+        self.clip_lengths = np.array([c.duration for c in self.clips])
+        self.fps = np.array([c.fps for c in self.clips])
+        m = h.model
+        self.tracked = np.array([h.body_id(b) for b in TRACKED_BODIES])
+        self.k_anchor = TRACKED_BODIES.index(ANCHOR_BODY)
+        self.k_torso = TRACKED_BODIES.index(TEACHER_REF_BODY)
+        self.k_wrists = np.array([TRACKED_BODIES.index(w) for w in WRISTS])
+        self.torso_id = h.body_id(TEACHER_REF_BODY)
+        names = [m.body(i).name for i in range(m.nbody)]
+        self.contact_selected = np.array([i > 0 and not any(x in nm for x in CONTACT_EXEMPT)
+                                          for i, nm in enumerate(names)])
+        self.foot_ids = np.array([i for i, nm in enumerate(names) if FOOT_LINK_PATTERN in nm and nm.endswith("roll_link")])
+        h.watch_contacts(self.contact_selected)
+        nq = m.nq
+        self._qa = np.arange(nq)[h.qpos_adr]
+        self._da = np.arange(m.nv)[h.dof_adr]
+        self._ankle_dofs = self._da[self.robot.ankle_mask]
+        # per-environment episode state
+        self.clip_of = np.zeros(n, np.int64)
+        self.frame = np.zeros(n, np.int64)
+        self.ep_steps = np.zeros(n, np.int64)
+        self.ref_offset = np.zeros((n, 3))
+        self.tile_lo, self.tile_hi = np.full((n, 2), -np.inf), np.full((n, 2), np.inf)
+        self.prev_action = np.zeros((n, 29))  # last command sent (raw), for the teacher's input
+        self.prev_applied = np.zeros((n, 29))  # last command after the +-20 clip, for action_rate
+        self.history = O.History(n)  # the actor's (corrupted when obs_noise)
+        self._clean_history = O.History(n)  # the critic's, noiseless
+        self.anchor_term = AnchorPosTermination(n, cfg.terminations)
+        limit = cfg.terminations.episode_time_limit_s
+        self.limit_steps = int(round(limit / h.control_dt)) if math.isfinite(limit) else np.iinfo(np.int64).max
+        self.noise = O.ObservationNoise() if cfg.obs_noise else None
+        self.reset_noise = ResetNoise() if cfg.reset_noise else None
+        self.episode_starts = []  # (env, clip, start_frame) of every reset: coverage receipts
+        self._reset(np.arange(n))
+        self.obs = self._observe()
+
+    # ---- resets --------------------------------------------------------------------------
+    def _reset(self, envs: np.ndarray) -> None:
+        h = self.host
+        for e in envs:
+            c = int(self.rng.integers(len(self.clips)))
+            clip = self.clips[c]
+            start = sample_start_frame(self.rng, clip.duration, clip.fps) if self.cfg.phase_sampling else 0
+            self.clip_of[e], self.frame[e], self.ep_steps[e] = c, start, 0
+            self.episode_starts.append((int(e), clip.name, int(start)))
+            dxy, tile, _ = self.placer(int(e), self.families[e], clip.root_pos[:, :2], start, clip.fps)
+            self.ref_offset[e, :2] = dxy
+            self.tile_lo[e], self.tile_hi[e] = tile.walkable_lo, tile.walkable_hi
+            if self.coupling is not None:
+                self.coupling.reset(int(e))
+            state = reference_state(clip, start)
+            state.root_pos = state.root_pos + self.ref_offset[e]
+            h.reset([e], state, self.reset_noise, self.rng)
+        self.prev_action[envs] = 0.0
+        self.prev_applied[envs] = 0.0
+        self.history.reset(envs)
+        self._clean_history.reset(envs)
+        self.anchor_term.reset(envs)
+
+    # ---- state ---------------------------------------------------------------------------
+    def _rows(self, frame=None):
+        return self.refs.offset[self.clip_of] + (self.frame if frame is None else frame)
+
+    def _read_state(self) -> dict:
+        """Robot state of all environments from the host (after mj_step1: kinematics are current)."""
+        h = self.host
+        b = h.gather(h.buffers)
+        n, B = self.n, len(self.tracked)
+        quat, cvel = np.zeros((n, B, 4)), np.zeros((n, B, 6))
+        com, acc = np.zeros((n, 3)), np.zeros((n, len(self._ankle_dofs)))
+        for e, d in enumerate(h.datas):
+            quat[e] = d.xquat[self.tracked]
+            cvel[e] = d.cvel[self.tracked]
+            com[e] = d.subtree_com[h.root_body]
+            acc[e] = d.qacc[self._ankle_dofs]
+        pos = b["xpos"][:, self.tracked]
+        ang = cvel[..., :3]
+        # cvel is [angular, linear] at the root's subtree COM: move the linear part to each body origin
+        lin = cvel[..., 3:] + np.cross(ang, pos - com[:, None])
+        qpos, qvel = b["qpos"], b["qvel"]
+        return {"qpos": qpos, "qvel": qvel, "root_pos": qpos[:, 0:3], "root_quat": qpos[:, 3:7],
+                "root_vel": qvel[:, 0:3], "ang_vel_b": qvel[:, 3:6], "joint_pos": qpos[:, self._qa],
+                "joint_vel": qvel[:, self._da], "body_pos": pos, "body_quat": quat, "body_vel": lin,
+                "body_angvel": ang, "ankle_acc": acc, "torso_xmat": b["xmat"][:, self.torso_id].reshape(-1, 3, 3)}
+
+    def _reference(self, rows) -> dict:
+        r = self.refs
+        return {"anchor_pos": r.root_pos[rows] + self.ref_offset, "anchor_quat": r.root_quat[rows],
+                "anchor_vel": r.root_vel[rows], "body_pos": r.body_pos[rows] + self.ref_offset[:, None],
+                "body_quat": r.body_quat[rows], "body_vel": r.body_vel[rows], "body_angvel": r.body_angvel[rows]}
+
+    def _sample(self, st: dict) -> dict:
+        return {"gravity": O.gravity_in_body(st["root_quat"]), "base_ang_vel": st["ang_vel_b"],
+                "joint_pos": st["joint_pos"] - self.robot.default_pos, "joint_vel": st["joint_vel"],
+                "prev_action": np.clip(self.prev_action, -O.PROPRIO_CLIP, O.PROPRIO_CLIP)}
+
+    def _critic(self, st: dict, ref: dict, history_flat: np.ndarray, rows: np.ndarray, idx) -> np.ndarray:
+        """Critic observation (rows ``idx``), layout observations.CRITIC_LAYOUT."""
+        g = lambda a: a[idx]  # noqa: E731
+        root_p, root_q, root_v = g(st["root_pos"]), g(st["root_quat"]), g(st["root_vel"])
+        ref_p, ref_q = g(ref["anchor_pos"]), g(ref["anchor_quat"])
+        yaw, ref_yaw = yaw_of(root_q), yaw_of(ref_q)
+        k = len(root_p)
+        rel = quat_to_matrix(quat_mul(quat_conj(root_q), ref_q))[:, :, :2].reshape(k, 6)
+        r = self.refs
+        last = (r.offset + r.last)[self.clip_of][idx]
+        fut = np.minimum(rows[idx, None] + np.round(np.arange(1, O.FUTURE_FRAMES + 1) * 0.1 * self.fps[self.clip_of][idx, None]).astype(int),
+                         last[:, None])
+        fut_anchor = r.root_pos[fut] + self.ref_offset[idx, None] - root_p[:, None]
+        mat_force = (self.coupling.material_force[idx][:, self.foot_ids] / 100.0 if self.coupling is not None
+                     else np.zeros((k, 2)))
+        parts = [
+            history_flat,
+            O.feedback_features(root_p, root_q, root_v, ref_p, g(ref["anchor_vel"])),
+            root_p[:, 2:3],
+            O.heading_rotate_inverse(yaw, root_v),
+            rel,
+            in_anchor_frame(g(st["body_pos"]), root_p, root_q).reshape(k, -1),
+            in_anchor_frame(g(ref["body_pos"]), ref_p, ref_q).reshape(k, -1),
+            O.heading_rotate_inverse(yaw, g(st["body_vel"])).reshape(k, -1),
+            O.heading_rotate_inverse(ref_yaw, g(ref["body_vel"])).reshape(k, -1),
+            r.command[rows[idx]],
+            r.joint_pos[fut].reshape(k, -1),
+            O.heading_rotate_inverse(yaw, fut_anchor).reshape(k, -1),
+            mat_force,
+        ]
+        return np.concatenate(parts, axis=1).astype(np.float32)
+
+    def _observe(self) -> dict:
+        """Push this step's sample and build the actor, teacher and critic groups for all environments."""
+        st = self._read_state()
+        rows = self._rows()
+        ref = self._reference(rows)
+        sample = self._sample(st)
+        noisy = O.corrupt(sample, self.noise, self.rng)
+        teacher_obs = np.empty((self.n, OBS_SIZE), np.float32)
+        teacher_obs[:, 0:29] = self.prev_action
+        teacher_obs[:, 29:32] = noisy["base_ang_vel"]
+        teacher_obs[:, 32:61] = noisy["joint_pos"]
+        teacher_obs[:, 61:90] = noisy["joint_vel"]
+        teacher_obs[:, 90:148] = self.refs.command[rows]
+        teacher_obs[:, 148:154] = np.einsum("nki,nkj->nij", st["torso_xmat"], self.refs.torso_rot_2col[rows]).reshape(-1, 6)
+        np.clip(teacher_obs, -OBS_CLIP, OBS_CLIP, out=teacher_obs)
+        self.history.push(noisy)
+        self._clean_history.push(sample)
+        mean = np.asarray(self.teacher_mean(teacher_obs), np.float32)
+        feedback = O.feedback_features(st["root_pos"], st["root_quat"], st["root_vel"], ref["anchor_pos"],
+                                       ref["anchor_vel"])
+        actor = O.actor_observation(self.history.flat(), mean, feedback)
+        critic = self._critic(st, ref, self._clean_history.flat(), rows, slice(None))
+        for name, x in (("actor", actor), ("teacher", teacher_obs), ("critic", critic)):
+            if not math.isfinite(float(x.sum())):
+                bad = np.argwhere(~np.isfinite(x))[0]
+                raise NonFiniteStateError(f"non-finite {name} observation, env {bad[0]}, index {bad[1]}")
+        return {"actor": actor, "teacher": teacher_obs, "teacher_mean": mean, "critic": critic}
+
+    # ---- step ----------------------------------------------------------------------------
+    def step(self, action: np.ndarray) -> StepResult:
+        h, cfg = self.host, self.cfg
+        action = np.asarray(action, dtype=float)
+        if self.coupling is not None:
+            self.coupling.material_peak[:] = 0.0
+        h.step(action)
+        applied = np.clip(action, -20.0, 20.0)
+        self.frame += 1
+        self.ep_steps += 1
+        st = self._read_state()
+        rows = self._rows()
+        ref = self._reference(rows)
+        s = {
+            "anchor_pos": st["root_pos"], "anchor_quat": st["root_quat"],
+            "ref_anchor_pos": ref["anchor_pos"], "ref_anchor_quat": ref["anchor_quat"],
+            "body_pos": st["body_pos"], "body_quat": st["body_quat"], "ref_body_pos": ref["body_pos"],
+            "ref_body_quat": ref["body_quat"], "body_vel": st["body_vel"], "ref_body_vel": ref["body_vel"],
+            "body_angvel": st["body_angvel"], "ref_body_angvel": ref["body_angvel"],
+            "torso_pos": st["body_pos"][:, self.k_torso], "torso_quat": st["body_quat"][:, self.k_torso],
+            "wrist_pos": st["body_pos"][:, self.k_wrists],
+            "ref_torso_pos": ref["body_pos"][:, self.k_torso], "ref_torso_quat": ref["body_quat"][:, self.k_torso],
+            "ref_wrist_pos": ref["body_pos"][:, self.k_wrists],
+            "action": applied, "prev_action": self.prev_applied,
+            "joint_pos": st["joint_pos"], "soft_lower": self.robot.soft_lower, "soft_upper": self.robot.soft_upper,
+            "host_force": h.contact_peak,
+            "material_force": self.coupling.material_peak if self.coupling is not None else np.zeros_like(h.contact_peak),
+            "contact_selected": self.contact_selected, "wrist_angvel": st["body_angvel"][:, self.k_wrists],
+            "ankle_acc": st["ankle_acc"],
+        }
+        raw = compute_raw_terms(s)
+        reward, weighted = total_reward(raw)
+        if not math.isfinite(float(reward.sum())):
+            bad = [k for k, v in raw.items() if not np.isfinite(v).all()]
+            raise NonFiniteStateError(f"non-finite reward terms {bad}")
+        self.prev_action[:] = action
+        self.prev_applied[:] = applied
+        # terminations (section 8)
+        age = self.ep_steps * h.control_dt
+        anchor = self.anchor_term(st["root_pos"], ref["anchor_pos"], age, h.control_dt)
+        ori = anchor_ori_full(st["root_quat"], ref["anchor_quat"], cfg.terminations)
+        boundary = tile_boundary(st["root_pos"][:, :2], self.tile_lo, self.tile_hi)
+        criteria = {"anchor_pos": anchor, "anchor_ori_full": ori, "tile_boundary": boundary}
+        end = resolve(criteria, time_out(self.frame, self.refs.last[self.clip_of]),
+                      episode_time_limit(self.ep_steps, h.control_dt, cfg.terminations))
+        terminal = None
+        trunc = np.flatnonzero(end.time_limit)
+        if len(trunc):
+            # successor value: the pre-reset state, its sample pushed onto a clone of the clean history
+            clone = O.History(self.n)
+            clone.load_state(self._clean_history.state())
+            clone.push(self._sample(st))
+            terminal = np.zeros((self.n, O.CRITIC_SIZE), np.float32)
+            terminal[trunc] = self._critic(st, ref, clone.flat()[trunc], rows, trunc)
+        done = np.flatnonzero(end.done)
+        if len(done):
+            self._reset(done)
+        self.obs = self._observe()
+        return StepResult(reward=reward, terms=weighted, failed=end.failed, reference_end=end.reference_end,
+                          truncated=end.time_limit, terminal_critic=terminal, criteria=criteria)
+
+    # ---- exact resume --------------------------------------------------------------------
+    def snapshot(self) -> dict:
+        snap = {"host": self.host.snapshot(), "placer": self.placer.snapshot(), "rng": self.rng.bit_generator.state,
+                "history": self.history.state(), "clean_history": self._clean_history.state(),
+                "anchor_over_s": self.anchor_term.over_s.copy(), "episode_starts": list(self.episode_starts),
+                "obs": {k: v.copy() for k, v in self.obs.items()}}
+        for k in ("clip_of", "frame", "ep_steps", "ref_offset", "tile_lo", "tile_hi", "prev_action", "prev_applied"):
+            snap[k] = getattr(self, k).copy()
+        if self.coupling is not None:
+            snap["coupling"] = self.coupling.snapshot()
+        return snap
+
+    def restore(self, snap: dict) -> None:
+        self.host.restore(snap["host"])
+        self.placer.restore(snap["placer"])
+        self.rng.bit_generator.state = snap["rng"]
+        self.history.load_state(snap["history"])
+        self._clean_history.load_state(snap["clean_history"])
+        self.anchor_term.over_s[:] = snap["anchor_over_s"]
+        self.episode_starts = list(snap["episode_starts"])
+        self.obs = {k: v.copy() for k, v in snap["obs"].items()}
+        for k in ("clip_of", "frame", "ep_steps", "ref_offset", "tile_lo", "tile_hi", "prev_action", "prev_applied"):
+            getattr(self, k)[:] = snap[k]
+        if self.coupling is not None:
+            self.coupling.restore(snap["coupling"])

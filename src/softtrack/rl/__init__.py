@@ -1,0 +1,1 @@
+"""PPO for the residual learner (report section 9)."""

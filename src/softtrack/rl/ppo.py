@@ -1,0 +1,193 @@
+"""Guarded PPO, report section 9 (settings in ``PPOConfig``; every number there is the report's).
+
+Written here rather than taken from rsl_rl because the report's safeguards change its core
+loop: the first-epoch replay check before any update, the post-update KL abort, separate
+gradient-norm limits for actor and critic, and truncation bootstrapping from the pre-reset
+successor state (not the preceding state, as rsl_rl's timeout handling does).
+"""
+
+from __future__ import annotations
+
+import math
+import torch
+from torch import nn
+
+from softtrack.policy.residual import ResidualActor
+from softtrack.rl.config import PPOConfig
+from softtrack.rl.errors import TrainingGuardError
+
+CRITIC_HIDDEN = (2048, 2048, 1024, 1024, 512, 512)
+
+
+def critic_mlp(n_in: int, hidden=CRITIC_HIDDEN) -> nn.Sequential:
+    layers, k = [], n_in
+    for h in hidden:
+        layers += [nn.Linear(k, h), nn.SiLU()]
+        k = h
+    layers.append(nn.Linear(k, 1))
+    return nn.Sequential(*layers)
+
+
+class RunningNorm(nn.Module):
+    """Running mean/variance normalisation of the critic input (parallel-variance update)."""
+
+    def __init__(self, n: int, eps: float = 1e-2):
+        super().__init__()
+        self.eps = eps
+        self.register_buffer("mean", torch.zeros(n, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(n, dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.to(torch.float64)
+        n = x.shape[0]
+        m, v = x.mean(0), x.var(0, unbiased=False)
+        tot = self.count + n
+        delta = m - self.mean
+        self.var.copy_((self.var * self.count + v * n + delta ** 2 * self.count * n / tot) / tot)
+        self.mean.add_(delta * n / tot)
+        self.count.copy_(tot)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + self.eps)).to(x.dtype)
+
+
+class Critic(nn.Module):
+    def __init__(self, n_in: int):
+        super().__init__()
+        self.norm = RunningNorm(n_in)
+        self.net = critic_mlp(n_in)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(self.norm(obs)).squeeze(-1)
+
+
+def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, std: float) -> torch.Tensor:
+    return (-((actions - mean) ** 2) / (2 * std * std) - math.log(std) - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+def gaussian_entropy(dim: int, std: float) -> float:
+    return dim * (0.5 + 0.5 * math.log(2 * math.pi) + math.log(std))
+
+
+def mean_kl(old_mean: torch.Tensor, new_mean: torch.Tensor, std: float) -> torch.Tensor:
+    """Mean over samples of KL(old || new) for diagonal Gaussians with the same fixed std."""
+    return (((new_mean - old_mean) ** 2) / (2 * std * std)).sum(-1).mean()
+
+
+def compute_gae(rewards, values, next_values, done, gamma: float, lam: float):
+    """GAE over (T, N) tensors.
+
+    ``next_values[t]`` is the value of the state after step t: the next step's value, or, where
+    the step ended in a truncation, the value of the pre-reset successor (already put there by
+    the caller); ``done[t]`` is 1 where the step ended an episode of any kind. Truncated steps
+    are therefore bootstrapped through ``rewards + gamma * V(successor)``; failure and reference
+    end contribute no bootstrap. Returns advantages and returns (T, N).
+    """
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(T)):
+        delta = rewards[t] + gamma * next_values[t] * (1 - done[t]) - values[t]
+        last = delta + gamma * lam * (1 - done[t]) * last
+        adv[t] = last
+    return adv, adv + values
+
+
+def bootstrap_truncation(rewards, truncated, successor_values, gamma: float):
+    """The report's timeout repair: add gamma * V(pre-reset successor) to truncated steps only."""
+    return rewards + gamma * successor_values * truncated
+
+
+def check_finite(name: str, x: torch.Tensor) -> None:
+    if not torch.isfinite(x).all():
+        raise TrainingGuardError(f"non-finite {name}")
+
+
+class PPO:
+    def __init__(self, actor: ResidualActor, critic: Critic, cfg: PPOConfig = PPOConfig()):
+        self.actor, self.critic, self.cfg = actor, critic, cfg
+        # a fresh optimizer each phase: separate AdamW groups, constant learning rate
+        self.optimizer = torch.optim.AdamW([
+            {"params": actor.residual_parameters(), "lr": cfg.actor_lr, "name": "actor"},
+            {"params": list(critic.net.parameters()), "lr": cfg.critic_lr, "name": "critic"},
+        ], betas=cfg.betas, eps=cfg.eps, weight_decay=cfg.weight_decay)
+
+    def replay_check(self, batch: dict) -> dict:
+        """Recompute the collected behaviour before any update; stop on mismatch (section 9)."""
+        cfg = self.cfg
+        with torch.no_grad():
+            mean = self.actor(batch["teacher_obs"], batch["actor_obs"])
+            logp = gaussian_log_prob(batch["actions"], mean, cfg.action_std)
+        mean_err = float((mean - batch["mean"]).abs().max())
+        logp_err = float((logp - batch["log_prob"]).abs().max())
+        if not (mean_err <= cfg.replay_mean_tol and logp_err <= cfg.replay_logp_tol):
+            raise TrainingGuardError(f"replay check failed: mean-action mismatch {mean_err:.3g} (limit "
+                                     f"{cfg.replay_mean_tol}), log-prob mismatch {logp_err:.3g} (limit {cfg.replay_logp_tol})")
+        return {"replay_mean_mismatch": mean_err, "replay_logp_mismatch": logp_err}
+
+    def update(self, batch: dict, generator: torch.Generator) -> dict:
+        """Four epochs of one shuffled minibatch over the flattened (T*N) batch."""
+        cfg = self.cfg
+        stats = self.replay_check(batch)
+        adv = batch["advantages"]
+        adv = (adv - adv.mean()) / (adv.std() + cfg.adv_eps)  # over time and environments
+        n = adv.shape[0]
+        actor_params = self.actor.residual_parameters()
+        critic_params = list(self.critic.net.parameters())
+        bound = self.actor.bound()
+        log = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clip_fraction": 0.0, "kl": 0.0,
+               "max_kl": 0.0, "actor_grad_norm": 0.0, "critic_grad_norm": 0.0}
+        steps = 0
+        with torch.no_grad():
+            teacher_mean = self.actor.teacher_mean(batch["teacher_obs"])
+        for epoch in range(cfg.epochs):
+            perm = torch.randperm(n, generator=generator)
+            for mb in perm.chunk(cfg.minibatches):
+                mean = teacher_mean[mb] + self.actor.correction(batch["actor_obs"][mb])
+                logp = gaussian_log_prob(batch["actions"][mb], mean, cfg.action_std)
+                ratio = torch.exp(logp - batch["log_prob"][mb])
+                a = adv[mb]
+                surrogate = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
+                value = self.critic(batch["critic_obs"][mb])
+                v_old, ret = batch["values"][mb], batch["returns"][mb]
+                v_clipped = v_old + torch.clamp(value - v_old, -cfg.value_clip, cfg.value_clip)
+                value_loss = torch.max((value - ret) ** 2, (v_clipped - ret) ** 2).mean()
+                # the std is fixed, so the entropy is a constant: logged, and it carries no gradient
+                entropy = torch.tensor(gaussian_entropy(mean.shape[-1], cfg.action_std))
+                loss = surrogate + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+                check_finite("loss", loss)
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                for name, params in (("actor", actor_params), ("critic", critic_params)):
+                    for p in params:
+                        if p.grad is not None:
+                            check_finite(f"{name} gradient", p.grad)
+                ga = nn.utils.clip_grad_norm_(actor_params, cfg.actor_grad_norm)
+                gc = nn.utils.clip_grad_norm_(critic_params, cfg.critic_grad_norm)
+                self.optimizer.step()
+                for name, params in (("actor", actor_params), ("critic", critic_params)):
+                    for p in params:
+                        check_finite(f"{name} parameter after the update", p.data)
+                with torch.no_grad():
+                    new_mean = teacher_mean + self.actor.correction(batch["actor_obs"])
+                    kl = float(mean_kl(batch["mean"], new_mean, cfg.action_std))
+                if not kl <= cfg.max_kl:
+                    raise TrainingGuardError(f"post-update mean KL {kl:.4g} exceeds {cfg.max_kl} (epoch {epoch})")
+                log["policy_loss"] += surrogate.item()
+                log["value_loss"] += value_loss.item()
+                log["entropy"] += float(entropy)
+                log["clip_fraction"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                log["kl"] += kl
+                log["max_kl"] = max(log["max_kl"], kl)
+                log["actor_grad_norm"] += float(ga)
+                log["critic_grad_norm"] += float(gc)
+                steps += 1
+        for k in log:
+            if k != "max_kl":
+                log[k] /= steps
+        with torch.no_grad():
+            corr = self.actor.correction(batch["actor_obs"])
+            log["max_normalized_correction"] = float((corr.abs() / bound).max())
+        return {**stats, **log}

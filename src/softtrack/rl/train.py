@@ -1,0 +1,352 @@
+"""`softtrack train`: guarded PPO of the bounded residual over the frozen teacher (sections 5.2, 9).
+
+A run directory holds config.json, receipt.json, train.jsonl (one line per rollout: weighted
+reward terms, episode ends, KL, clip fraction, max normalised correction, replay mismatch),
+TensorBoard event files under tb/, checkpoints/ (periodic and final weights with SHA256 in
+checkpoints.jsonl) and resume.pt (the exact state at the last checkpoint: weights, optimizer,
+random generators and the simulation, so ``--resume DIR`` continues bit for bit).
+
+SIGTERM or Ctrl-C finishes the rollout in progress, writes a checkpoint and resume.pt, and exits
+with status 128 + signal number; a second Ctrl-C stops at once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import signal
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE
+from softtrack.env.rewards import WEIGHTS
+from softtrack.env.tracking_env import TrackingEnv
+from softtrack.policy.residual import ResidualActor, check_start_preserved, parameter_count
+from softtrack.policy.teacher import TeacherIntegrityError
+from softtrack.provenance import RunDir, append_jsonl, write_json
+from softtrack.rl.config import TrainConfig
+from softtrack.rl.errors import TrainInputError, TrainingGuardError
+from softtrack.rl.ppo import PPO, Critic, bootstrap_truncation, compute_gae, gaussian_log_prob
+
+CHECKPOINT_FORMAT = "softtrack-residual-v1"
+
+
+class Interrupted(Exception):
+    def __init__(self, signum: int):
+        self.signum = signum
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def save_bytes(obj, path: Path) -> str:
+    """torch.save to memory, then an atomic write; returns the file's SHA256."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    data = buf.getvalue()
+    tmp = Path(path).with_suffix(".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+    return hashlib.sha256(data).hexdigest()
+
+
+def load_checkpoint(path: Path) -> dict:
+    ck = torch.load(path, map_location="cpu", weights_only=True)
+    if ck.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a softtrack residual checkpoint (format {ck.get('format')!r})")
+    return ck
+
+
+class HandicappedTeacher(torch.nn.Module):
+    """The frozen teacher with a constant added to its ankle-pitch outputs (a correctable handicap)."""
+
+    def __init__(self, teacher: torch.nn.Module, offset: float):
+        super().__init__()
+        from softtrack.robot import JOINT_NAMES
+
+        self.inner = teacher
+        mask = torch.tensor([j.endswith("ankle_pitch_joint") for j in JOINT_NAMES], dtype=torch.float32)
+        self.register_buffer("offset", mask * offset)
+
+    def forward(self, obs):
+        return self.inner(obs) + self.offset
+
+
+def build_actor(cfg: TrainConfig, teacher_module) -> ResidualActor:
+    teacher = HandicappedTeacher(teacher_module, cfg.teacher_ankle_offset) if cfg.teacher_ankle_offset else teacher_module
+    return ResidualActor(teacher, zero_base=True, seed=cfg.seed)
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, run: RunDir, progress: bool = True):
+        from softtrack.policy.teacher import OnnxTeacher, torch_teacher_from_onnx
+
+        self.cfg, self.run, self.progress = cfg, run, progress
+        torch.set_num_threads(cfg.torch_threads)
+        self.onnx = OnnxTeacher()
+        self.actor = build_actor(cfg, torch_teacher_from_onnx(self.onnx.path))
+        torch.manual_seed(cfg.seed + 1)
+        self.critic = Critic(CRITIC_SIZE)
+        self.start_reference = None
+        if cfg.init is not None:
+            ck = load_checkpoint(cfg.init)
+            self.actor.load_residual(ck["residual"])
+            self.critic.load_state_dict(ck["critic"], strict=True)
+            ref_actor = build_actor(cfg, torch_teacher_from_onnx(self.onnx.path))
+            ref_actor.load_residual(load_checkpoint(cfg.init)["residual"])
+            self.start_reference = ref_actor
+        self.ppo = PPO(self.actor, self.critic, cfg.ppo)
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        env_cfg = replace(cfg.env, soil=cfg.soil, depth=cfg.depth)
+        self.env = TrackingEnv(env_cfg, cfg.envs, self._teacher_mean, seed=cfg.seed)
+        self.rollout = 0
+        self.transitions = 0
+        self.stop_signal: int | None = None
+
+    def _teacher_mean(self, obs: np.ndarray) -> np.ndarray:
+        return self.actor.teacher_mean(torch.from_numpy(obs)).numpy()
+
+    def check_start(self) -> None:
+        """The first forward reproduces the starting policy exactly; the run stops if not."""
+        obs = self.env.obs
+        if self.start_reference is None:
+            reference = self._teacher_mean(obs["teacher"])
+        else:
+            with torch.no_grad():
+                reference = self.start_reference(torch.from_numpy(obs["teacher"]), torch.from_numpy(obs["actor"])).numpy()
+        check_start_preserved(self.actor, obs["teacher"], obs["actor"], reference)
+
+    # ---- collection ----------------------------------------------------------------------
+    def collect(self) -> tuple[dict, dict]:
+        cfg, env = self.cfg.ppo, self.env
+        T, N = cfg.steps_per_rollout, self.env.n
+        keys = {"teacher_obs": 154, "actor_obs": ACTOR_SIZE, "critic_obs": CRITIC_SIZE, "actions": 29, "mean": 29}
+        buf = {k: torch.zeros(T, N, d) for k, d in keys.items()}
+        buf["log_prob"], buf["rewards"] = torch.zeros(T, N), torch.zeros(T, N)
+        buf["done"], buf["truncated"] = torch.zeros(T, N), torch.zeros(T, N)
+        terminal = torch.zeros(T, N, CRITIC_SIZE)
+        terms = {k: 0.0 for k in WEIGHTS}
+        ends = {"failure": 0, "reference_end": 0, "time_limit": 0}
+        criteria: dict[str, int] = {}
+        for t in range(T):
+            o = env.obs
+            teacher_obs, actor_obs = torch.from_numpy(o["teacher"]), torch.from_numpy(o["actor"])
+            with torch.no_grad():
+                mean = torch.from_numpy(o["teacher_mean"]) + self.actor.correction(actor_obs)
+                action = mean + cfg.action_std * torch.randn(mean.shape, generator=self.gen)
+                logp = gaussian_log_prob(action, mean, cfg.action_std)
+            if not torch.isfinite(action).all():
+                raise TrainingGuardError(f"non-finite action at rollout {self.rollout}, step {t}")
+            r = env.step(action.numpy().astype(np.float64))
+            buf["teacher_obs"][t], buf["actor_obs"][t], buf["critic_obs"][t] = teacher_obs, actor_obs, torch.from_numpy(o["critic"])
+            buf["actions"][t], buf["mean"][t], buf["log_prob"][t] = action, mean, logp
+            buf["rewards"][t] = torch.from_numpy(r.reward.astype(np.float32))
+            buf["done"][t] = torch.from_numpy((r.failed | r.reference_end | r.truncated).astype(np.float32))
+            buf["truncated"][t] = torch.from_numpy(r.truncated.astype(np.float32))
+            if r.terminal_critic is not None:
+                terminal[t] = torch.from_numpy(r.terminal_critic)
+            for k, v in r.terms.items():
+                terms[k] += float(v.sum())
+            ends["failure"] += int(r.failed.sum())
+            ends["reference_end"] += int(r.reference_end.sum())
+            ends["time_limit"] += int(r.truncated.sum())
+            for k, v in r.criteria.items():
+                criteria[k] = criteria.get(k, 0) + int((v & r.failed).sum())
+        buf["last_critic_obs"] = torch.from_numpy(env.obs["critic"])
+        buf["terminal_critic_obs"] = terminal
+        info = {"reward_terms_per_step": {k: v / (T * N) for k, v in terms.items()},
+                "mean_reward_per_step": float(buf["rewards"].mean()), "ends": ends, "failure_criteria": criteria}
+        return buf, info
+
+    def advantages(self, buf: dict) -> dict:
+        """Normaliser update, values, the truncation bootstrap and GAE; then flatten (T*N)."""
+        cfg = self.cfg.ppo
+        T, N = buf["rewards"].shape
+        self.critic.norm.update(buf["critic_obs"].reshape(T * N, -1))
+        with torch.no_grad():
+            values = self.critic(buf["critic_obs"].reshape(T * N, -1)).reshape(T, N)
+            last = self.critic(buf["last_critic_obs"])
+            succ = torch.zeros(T, N)
+            if buf["truncated"].any():
+                idx = buf["truncated"].bool()
+                succ[idx] = self.critic(buf["terminal_critic_obs"][idx])
+        rewards = bootstrap_truncation(buf["rewards"], buf["truncated"], succ, cfg.gamma)
+        next_values = torch.cat([values[1:], last[None]])
+        adv, ret = compute_gae(rewards, values, next_values, buf["done"], cfg.gamma, cfg.lam)
+        flat = {k: buf[k].reshape(T * N, *buf[k].shape[2:]) for k in
+                ("teacher_obs", "actor_obs", "critic_obs", "actions", "mean", "log_prob")}
+        flat.update(values=values.reshape(-1), advantages=adv.reshape(-1), returns=ret.reshape(-1))
+        return flat
+
+    # ---- checkpoints ---------------------------------------------------------------------
+    def weights(self) -> dict:
+        return {"format": CHECKPOINT_FORMAT, "residual": self.actor.residual_state(), "critic": self.critic.state_dict(),
+                "rollout": self.rollout, "teacher_sha256": self.onnx.sha256, "teacher_tensor_digest": self.actor.teacher_digest,
+                "teacher_ankle_offset": self.cfg.teacher_ankle_offset, "actor_inputs": ACTOR_SIZE, "critic_inputs": CRITIC_SIZE}
+
+    def save_checkpoint(self, name: str) -> str:
+        d = self.run.path / "checkpoints"
+        d.mkdir(exist_ok=True)
+        sha = save_bytes(self.weights(), d / f"{name}.pt")
+        with open(self.run.path / "checkpoints.jsonl", "a") as f:
+            append_jsonl(f, {"name": f"{name}.pt", "rollout": self.rollout, "sha256": sha,
+                             "transitions": self.transitions, "time_unix": time.time()})
+        return sha
+
+    def save_resume(self) -> None:
+        state = {"config": self.cfg, "rollout": self.rollout, "transitions": self.transitions,
+                 "residual": self.actor.residual_state(), "critic": self.critic.state_dict(),
+                 "optimizer": self.ppo.optimizer.state_dict(), "generator": self.gen.get_state(),
+                 "torch_rng": torch.get_rng_state(), "env": self.env.snapshot()}
+        save_bytes(state, self.run.path / "resume.pt")
+
+    def load_resume(self, state: dict) -> None:
+        self.rollout, self.transitions = state["rollout"], state["transitions"]
+        self.actor.load_residual(state["residual"])
+        self.critic.load_state_dict(state["critic"], strict=True)
+        self.ppo.optimizer.load_state_dict(state["optimizer"])
+        self.gen.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        self.env.restore(state["env"])
+
+    # ---- the loop ------------------------------------------------------------------------
+    def train(self, log_file, tb=None) -> str:
+        cfg = self.cfg
+        if self.rollout == 0:
+            self.check_start()
+        self.actor.verify_teacher("phase start")
+        bar = None
+        if self.progress:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            bar = Progress(TextColumn("[bold]train"), BarColumn(), TextColumn("rollout {task.completed}/{task.total}"),
+                           TextColumn("{task.fields[info]}"), TimeRemainingColumn())
+            bar.start()
+            tid = bar.add_task("train", total=cfg.rollouts, completed=self.rollout, info="")
+        try:
+            while self.rollout < cfg.rollouts:
+                t0 = time.time()
+                buf, info = self.collect()
+                t1 = time.time()
+                flat = self.advantages(buf)
+                stats = self.ppo.update(flat, self.gen)
+                self.actor.verify_teacher(f"after rollout {self.rollout}")
+                self.rollout += 1
+                self.transitions += int(buf["rewards"].numel())
+                rec = {"rollout": self.rollout, "transitions": self.transitions, **info, **stats,
+                       "collect_s": round(t1 - t0, 3), "update_s": round(time.time() - t1, 3)}
+                append_jsonl(log_file, rec)
+                log_file.flush()
+                if tb is not None:
+                    for k, v in rec.items():
+                        if isinstance(v, (int, float)):
+                            tb.add_scalar(k, v, self.rollout)
+                    for k, v in info["reward_terms_per_step"].items():
+                        tb.add_scalar(f"reward/{k}", v, self.rollout)
+                if bar is not None:
+                    bar.update(tid, completed=self.rollout,
+                               info=f"reward/step {rec['mean_reward_per_step']:.4f} kl {stats['max_kl']:.4f}")
+                if self.rollout % cfg.checkpoint_every == 0 and self.rollout < cfg.rollouts:
+                    self.save_checkpoint(f"rollout_{self.rollout:05d}")
+                    self.save_resume()
+                if self.stop_signal is not None and self.rollout < cfg.rollouts:
+                    self.save_checkpoint(f"interrupted_{self.rollout:05d}")
+                    self.save_resume()
+                    raise Interrupted(self.stop_signal)
+        finally:
+            if bar is not None:
+                bar.stop()
+        self.actor.verify_teacher("phase end")
+        self.onnx.verify_unchanged()
+        return self.save_checkpoint("final")
+
+
+def _trim_jsonl(path: Path, rollout: int) -> None:
+    """Drop log lines past the resume point (work after the last checkpoint is redone)."""
+    if not path.exists():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln).get("rollout", 0) <= rollout]
+    path.write_text("".join(ln + "\n" for ln in keep))
+
+
+def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
+    resume_state = None
+    if cfg.resume is not None:
+        path = Path(cfg.resume) / "resume.pt"
+        if not path.exists():
+            raise TrainInputError(f"--resume {cfg.resume}: no resume.pt there (nothing to continue)")
+        resume_state = torch.load(path, map_location="cpu", weights_only=False)
+        cfg = replace(resume_state["config"], out=Path(cfg.resume))
+    if cfg.soil not in ("rigid", "surrogate", "mpm"):
+        raise TrainInputError(f"unknown soil backend {cfg.soil!r}; choose rigid, surrogate or mpm")
+    if cfg.rollouts < 1 or cfg.envs < 1:
+        raise TrainInputError("--rollouts and --envs must be positive")
+    if cfg.init is not None and not Path(cfg.init).exists():
+        raise TrainInputError(f"--init {cfg.init}: no such checkpoint")
+    run = RunDir(cfg.out, "train", cfg)
+    trainer = Trainer(cfg, run, progress)
+    if resume_state is not None:
+        trainer.load_resume(resume_state)
+        _trim_jsonl(run.path / "train.jsonl", trainer.rollout)
+        lines = run.path / "checkpoints.jsonl"
+        if lines.exists():
+            keep = [ln for ln in lines.read_text().splitlines() if json.loads(ln)["rollout"] <= trainer.rollout]
+            lines.write_text("".join(ln + "\n" for ln in keep))
+    info = {"actor_inputs": ACTOR_SIZE, "critic_inputs": CRITIC_SIZE,
+            "trainable_parameters": {"base": parameter_count(trainer.actor.base), "extra": parameter_count(trainer.actor.extra),
+                                     "critic": parameter_count(trainer.critic)},
+            "teacher_tensor_digest": trainer.actor.teacher_digest, "teacher_sha256": trainer.onnx.sha256,
+            "resumed_at_rollout": trainer.rollout if resume_state is not None else None}
+    if progress:
+        p = info["trainable_parameters"]
+        print(f"trainable parameters: base {p['base']:,}, extra {p['extra']:,}, critic {p['critic']:,}; "
+              f"actor inputs {ACTOR_SIZE}, critic inputs {CRITIC_SIZE}")
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+
+    def on_signal(signum, frame):
+        if trainer.stop_signal is not None:  # second request: stop now
+            raise KeyboardInterrupt
+        trainer.stop_signal = signum
+        print(f"\nsignal {signum}: finishing rollout {trainer.rollout + 1}, then writing a checkpoint "
+              f"(again to stop at once)", file=sys.stderr)
+
+    for s in previous:
+        signal.signal(s, on_signal)
+    tb = None
+    try:
+        try:
+            from tensorboardX import SummaryWriter
+
+            tb = SummaryWriter(str(run.path / "tb"), purge_step=trainer.rollout + 1 if resume_state else None)
+        except ImportError:
+            tb = None
+        with open(run.path / "train.jsonl", "a") as log_file:
+            final_sha = trainer.train(log_file, tb)
+    except Interrupted as e:
+        run.finish("interrupted", signal=e.signum, rollout=trainer.rollout, **info)
+        print(f"interrupted by signal {e.signum} after rollout {trainer.rollout}: checkpoint and resume.pt in "
+              f"{run.path}; continue with `softtrack train --resume {run.path}`", file=sys.stderr)
+        raise SystemExit(128 + e.signum)
+    except (TrainingGuardError, TeacherIntegrityError) as e:
+        run.finish("aborted", error=f"{type(e).__name__}: {e}", rollout=trainer.rollout, **info)
+        raise
+    except BaseException as e:
+        run.finish("failed", error=f"{type(e).__name__}: {e}", rollout=trainer.rollout, **info)
+        raise
+    finally:
+        if tb is not None:
+            tb.close()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    result = {"final_checkpoint": str(run.path / "checkpoints" / "final.pt"), "final_sha256": final_sha,
+              "rollouts": trainer.rollout, "transitions": trainer.transitions, **info}
+    write_json(run.path / "result.json", result)
+    run.finish("ok", **result)
+    return result

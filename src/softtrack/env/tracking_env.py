@@ -22,7 +22,7 @@ from softtrack.env import observations as O
 from softtrack.env.rewards import compute_raw_terms, total_reward
 from softtrack.env.terminations import (AnchorPosTermination, TerminationConfig, anchor_ori_full, episode_time_limit,
                                         resolve, tile_boundary, time_out)
-from softtrack.eval.metrics import in_anchor_frame
+from softtrack.eval.metrics import in_anchor_frame, squared_root_error
 from softtrack.eval.rollout import ReferenceBank, reference_state
 from softtrack.host.mujoco_host import MujocoHost, NonFiniteStateError, ResetNoise
 from softtrack.motion.clip import MotionClip
@@ -75,6 +75,7 @@ class StepResult:
     truncated: np.ndarray
     terminal_critic: np.ndarray | None  # (N, CRITIC_SIZE), rows valid where truncated
     criteria: dict[str, np.ndarray]
+    root_error_sq: np.ndarray  # (N,) squared 3D pelvis/reference distance after the step, before resets
 
 
 class BodyReference(ReferenceBank):
@@ -134,6 +135,7 @@ class TrackingEnv:
                                           for i, nm in enumerate(names)])
         self.foot_ids = np.array([i for i, nm in enumerate(names) if FOOT_LINK_PATTERN in nm and nm.endswith("roll_link")])
         h.watch_contacts(self.contact_selected)
+        h.qvel_before_last_tick = np.zeros((n, m.nv))
         nq = m.nq
         self._qa = np.arange(nq)[h.qpos_adr]
         self._da = np.arange(m.nv)[h.dof_adr]
@@ -190,12 +192,12 @@ class TrackingEnv:
         b = h.gather(h.buffers)
         n, B = self.n, len(self.tracked)
         quat, cvel = np.zeros((n, B, 4)), np.zeros((n, B, 6))
-        com, acc = np.zeros((n, 3)), np.zeros((n, len(self._ankle_dofs)))
+        com = np.zeros((n, 3))
         for e, d in enumerate(h.datas):
             quat[e] = d.xquat[self.tracked]
             cvel[e] = d.cvel[self.tracked]
             com[e] = d.subtree_com[h.root_body]
-            acc[e] = d.qacc[self._ankle_dofs]
+        acc = h.last_tick_acceleration()[:, self._ankle_dofs]
         pos = b["xpos"][:, self.tracked]
         ang = cvel[..., :3]
         # cvel is [angular, linear] at the root's subtree COM: move the linear part to each body origin
@@ -322,6 +324,8 @@ class TrackingEnv:
         criteria = {"anchor_pos": anchor, "anchor_ori_full": ori, "tile_boundary": boundary}
         end = resolve(criteria, time_out(self.frame, self.refs.last[self.clip_of]),
                       episode_time_limit(self.ep_steps, h.control_dt, cfg.terminations))
+        # st holds views of the host's gather buffers, which the resets below overwrite
+        root_error_sq = squared_root_error(st["root_pos"], ref["anchor_pos"])
         terminal = None
         trunc = np.flatnonzero(end.time_limit)
         if len(trunc):
@@ -336,7 +340,8 @@ class TrackingEnv:
             self._reset(done)
         self.obs = self._observe()
         return StepResult(reward=reward, terms=weighted, failed=end.failed, reference_end=end.reference_end,
-                          truncated=end.time_limit, terminal_critic=terminal, criteria=criteria)
+                          truncated=end.time_limit, terminal_critic=terminal, criteria=criteria,
+                          root_error_sq=root_error_sq)
 
     # ---- exact resume --------------------------------------------------------------------
     def snapshot(self) -> dict:

@@ -33,7 +33,7 @@ from softtrack.terrain.placement import Placer, PlacementConfig
 class EvaluateConfig:
     """Evaluate a policy on reference clips (report sections 10.3 and 11)."""
     policy: str = "teacher"
-    """`teacher` (the frozen PPO teacher); trained checkpoints come with the learning issue."""
+    """`teacher` (the frozen PPO teacher) or a checkpoint file from `softtrack train` (teacher + residual, mean actions)."""
     families: tuple[str, ...] = ("ground",)
     """Terrain families: ground, sand, mud, sand_mud, mixed_rocks."""
     clips: tuple[str, ...] = ("dev",)
@@ -101,7 +101,16 @@ def make_policy(name: str):
         teacher = OnnxTeacher()
         return TeacherPolicy(teacher), {"policy": "teacher", "teacher_file": teacher.path.name,
                                         "teacher_sha256": teacher.sha256}, teacher
-    raise EvaluationInputError(f"unknown policy {name!r}; only `teacher` is available until training lands")
+    if Path(name).is_file():
+        from softtrack.policy.deployed import ResidualPolicy
+
+        teacher = OnnxTeacher()
+        try:
+            policy = ResidualPolicy(Path(name), teacher)
+        except (ValueError, KeyError, RuntimeError) as e:
+            raise EvaluationInputError(f"--policy {name}: {e}") from e
+        return policy, policy.info, teacher
+    raise EvaluationInputError(f"unknown policy {name!r}: use `teacher` or the path of a checkpoint (.pt) from softtrack train")
 
 
 def prepare(cfg: EvaluateConfig):

@@ -163,6 +163,8 @@ class TrackingRunner:
         self._proprio_idx = np.concatenate([nq + np.arange(3, 6), qa, nq + da])
         self._proprio_offset = np.concatenate([np.zeros(3), self.robot.default_pos, np.zeros(29)])
         self.prev_action = self._obs[:, 0:29]  # previous raw action, kept in place in the observation
+        if hasattr(policy, "bind"):  # a policy with its own per-environment state (the residual's history)
+            policy.bind(self)
         for e in range(n):
             self._reset(e)
         self._buf = h.gather(h.buffers)
@@ -173,6 +175,8 @@ class TrackingRunner:
         self.started_at_zero[e] = True
         self.prev_action[e] = 0.0
         self.anchor_term.reset([e])
+        if hasattr(self.policy, "reset"):
+            self.policy.reset(e)
         if self.coupling is not None:
             self.coupling.reset(e)
         clip = self.tasks[e].clip

@@ -112,6 +112,7 @@ class MujocoHost:
         self.targets = np.tile(self.robot.default_pos, (n_envs, 1))
         self._watch = None  # bodies whose host contact force is tracked (see watch_contacts)
         self.contact_peak = np.zeros((n_envs, m.nbody))
+        self.qvel_before_last_tick = None  # set to an (N, nv) array to get last-tick accelerations
         for m_e, d in zip(self.models, self.datas):
             mujoco.mj_forward(m_e, d)  # also the mj_step1 that every tick's mj_step2 expects
 
@@ -188,6 +189,12 @@ class MujocoHost:
         contact force (the 'native contact history' of the undesired-contact reward)."""
         self._watch = np.asarray(body_mask, bool)
 
+    def last_tick_acceleration(self) -> np.ndarray:
+        """(qvel - qvel one tick earlier) / dt of the last control step's final tick (N, nv): the
+        finite-difference joint acceleration an articulation reports per physics step (MuJoCo's own
+        qacc differs from it under the implicit integrator's velocity update)."""
+        return (self.buffers["qvel"] - self.qvel_before_last_tick) / self.dt
+
     def _record_contacts(self, e: int, m, d) -> None:
         # contact forces are only valid between mj_step2 and the next mj_step1; contacts of
         # unwatched bodies (the feet, most of the time) are skipped without a Python loop
@@ -217,7 +224,10 @@ class MujocoHost:
         self.set_command(command)
         if self._watch is not None:
             self.contact_peak[:] = 0.0
-        for _ in range(DECIMATION):
+        for k in range(DECIMATION):
+            if k == DECIMATION - 1 and self.qvel_before_last_tick is not None:
+                for e, d in enumerate(self.datas):
+                    self.qvel_before_last_tick[e] = d.qvel
             self.tick()
         b = self.gather(self.buffers)
         # a sum is finite only if every term is: one reduction instead of a mask

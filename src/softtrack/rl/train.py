@@ -221,6 +221,7 @@ class Trainer:
         cfg = self.cfg
         if self.rollout == 0:
             self.check_start()
+            self.save_checkpoint("start")  # the starting policy, for evaluation against it
         self.actor.verify_teacher("phase start")
         bar = None
         if self.progress:

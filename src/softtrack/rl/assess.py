@@ -1,0 +1,44 @@
+"""Mean-action rollouts of a checkpoint in the training environment (learning checks, probes).
+
+Unlike `softtrack evaluate` (clips from time zero, the evaluation protocol), this measures what
+PPO optimises: the tracking part of the section-7 reward, the root error and the failures, with
+the noise switched off and a fixed seed, so two checkpoints are compared on identical starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softtrack.env.tracking_env import EnvConfig, TrackingEnv
+
+TRACKING_TERMS = ("tracking_anchor_pos", "tracking_anchor_ori", "tracking_relative_body_pos",
+                  "tracking_relative_body_ori", "tracking_body_linvel", "tracking_body_angvel", "tracking_vr_5point_local")
+
+
+def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: int, seed: int = 0) -> dict:
+    from softtrack.policy.teacher import OnnxTeacher, torch_teacher_from_onnx
+    from softtrack.rl.config import TrainConfig
+    from softtrack.rl.train import build_actor, load_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    onnx = OnnxTeacher()
+    actor = build_actor(TrainConfig(teacher_ankle_offset=ck["teacher_ankle_offset"]), torch_teacher_from_onnx(onnx.path))
+    actor.load_residual(ck["residual"])
+    env_cfg = replace(env_cfg, obs_noise=False, reset_noise=False)
+    env = TrackingEnv(env_cfg, n_envs, lambda o: actor.teacher_mean(torch.from_numpy(o)).numpy(), seed=seed)
+    tracking, root_sq, failures, steps_done = 0.0, 0.0, 0, 0
+    for _ in range(steps):
+        o = env.obs
+        with torch.no_grad():
+            mean = torch.from_numpy(o["teacher_mean"]) + actor.correction(torch.from_numpy(o["actor"]))
+        r = env.step(mean.numpy().astype(np.float64))
+        tracking += float(sum(r.terms[k].sum() for k in TRACKING_TERMS))
+        root_sq += float(r.root_error_sq.sum())
+        failures += int(r.failed.sum())
+        steps_done += n_envs
+    return {"checkpoint": str(checkpoint), "tracking_reward_per_step": tracking / steps_done,
+            "root_rmse_m": float(np.sqrt(root_sq / steps_done)), "failures": failures, "transitions": steps_done}

@@ -1,0 +1,110 @@
+"""Section 7 reward terms, each built from constructed states and compared with its formula."""
+
+import math
+
+import numpy as np
+import pytest
+
+from softtrack.env import rewards as R
+from softtrack.rotations import quat_from_rpy, quat_mul
+
+
+def test_anchor_pos_kernel_has_wider_vertical_tolerance():
+    robot = np.array([[0.1, -0.2, 0.9]])
+    ref = np.array([[0.0, 0.0, 0.6]])
+    got = R.tracking_anchor_pos(robot, ref)[0]
+    want = math.exp(-(0.1 ** 2) / 0.30 ** 2 - (0.2 ** 2) / 0.30 ** 2 - (0.3 ** 2) / 0.45 ** 2)
+    assert got == pytest.approx(want, rel=1e-12)
+
+
+def test_anchor_ori_kernel_on_a_known_angle():
+    q_ref = quat_from_rpy(np.array([0.0]), np.array([0.0]), np.array([0.3]))
+    q = quat_from_rpy(np.array([0.0]), np.array([0.25]), np.array([0.3]))
+    # a pure pitch of 0.25 rad on top of the same yaw: error angle 0.25 rad
+    assert R.tracking_anchor_ori(q, q_ref)[0] == pytest.approx(math.exp(-(0.25 ** 2) / 0.40 ** 2), rel=1e-9)
+    # sign invariance of the quaternion error
+    assert R.tracking_anchor_ori(-q, q_ref)[0] == pytest.approx(R.tracking_anchor_ori(q, q_ref)[0], rel=1e-12)
+
+
+def test_relative_reference_translates_to_robot_xy_keeps_ref_height_and_rotates_by_heading():
+    yaw_robot, yaw_ref = 0.7, -0.2
+    robot_anchor = np.array([[5.0, 3.0, 0.5]])
+    robot_q = quat_from_rpy(np.array([0.05]), np.array([0.0]), np.array([yaw_robot]))
+    ref_anchor = np.array([[1.0, 1.0, 0.8]])
+    ref_q = quat_from_rpy(np.array([0.0]), np.array([0.0]), np.array([yaw_ref]))
+    ref_body = ref_anchor[:, None] + np.array([[[1.0, 0.0, 0.2]]])
+    ref_body_q = ref_q[:, None]
+    pos, quat = R.relative_reference(robot_anchor, robot_q, ref_anchor, ref_q, ref_body, ref_body_q)
+    d = yaw_robot - yaw_ref
+    want = np.array([5.0 + math.cos(d), 3.0 + math.sin(d), 0.8 + 0.2])
+    np.testing.assert_allclose(pos[0, 0], want, atol=1e-9)
+    # orientation: the reference body rotated by the heading difference = yaw_robot, no roll
+    np.testing.assert_allclose(np.abs((quat[0, 0] * quat_from_rpy(0.0, 0.0, yaw_robot)).sum()), 1.0, atol=1e-9)
+
+
+def test_body_terms_are_means_over_bodies_of_squared_3d_errors():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 14, 3)), rng.normal(size=(2, 14, 3))
+    sq = ((a - b) ** 2).sum(-1).mean(-1)
+    np.testing.assert_allclose(R.tracking_relative_body_pos(a, b), np.exp(-sq / 0.30 ** 2))
+    np.testing.assert_allclose(R.tracking_body_linvel(a, b), np.exp(-sq / 1.50 ** 2))
+    np.testing.assert_allclose(R.tracking_body_angvel(a, b), np.exp(-sq / 3.14 ** 2))
+    qa = quat_from_rpy(rng.normal(size=(2, 14)) * 0.1, 0 * a[..., 0], 0 * a[..., 0])
+    qb = quat_from_rpy(0 * a[..., 0], 0 * a[..., 0], 0 * a[..., 0])
+    ang = 2 * np.arccos(np.clip(np.abs((qa * qb).sum(-1)), 0, 1))
+    np.testing.assert_allclose(R.tracking_relative_body_ori(qa, qb), np.exp(-(ang ** 2).mean(-1) / 0.40 ** 2))
+
+
+def test_vr_points_use_the_torso_offset_and_each_pose_in_its_own_anchor_frame():
+    anchor = np.array([[2.0, 0.0, 0.7]])
+    anchor_q = quat_from_rpy(np.array([0.0]), np.array([0.0]), np.array([math.pi / 2]))
+    torso_q = quat_from_rpy(np.array([0.0]), np.array([math.pi / 2]), np.array([0.0]))  # pitch 90: +z -> +x
+    torso = np.array([[2.0, 0.0, 1.0]])
+    wrists = np.array([[[2.0, 1.0, 0.7], [2.0, -1.0, 0.7]]])
+    pts = R.vr_points(torso, torso_q, wrists, anchor, anchor_q)
+    # torso point: (2.5, 0, 1.0) world -> relative (0.5, 0, 0.3) -> anchor yaw 90: (0, -0.5, 0.3)
+    np.testing.assert_allclose(pts[0, 0], [0.0, -0.5, 0.3], atol=1e-9)
+    np.testing.assert_allclose(pts[0, 1], [1.0, 0.0, 0.0], atol=1e-9)
+    # the same configuration moved rigidly gives the same local points: the term is 1
+    shift_q = quat_from_rpy(np.array([0.0]), np.array([0.0]), np.array([0.4]))
+    from softtrack.rotations import quat_apply
+
+    move = lambda p: quat_apply(np.broadcast_to(shift_q, (*p.shape[:-1], 4)), p) + np.array([3.0, -1.0, 0.1])  # noqa: E731
+    pts2 = R.vr_points(move(torso), quat_mul(shift_q, torso_q), move(wrists), move(anchor), quat_mul(shift_q, anchor_q))
+    assert R.tracking_vr_5point_local(pts, pts2)[0] == pytest.approx(1.0, abs=1e-12)
+    moved = pts2.copy()
+    moved[0, 2] += [0.05, 0.0, 0.0]
+    assert R.tracking_vr_5point_local(pts, moved)[0] == pytest.approx(math.exp(-(0.05 ** 2 / 3) / 0.10 ** 2))
+
+
+def test_penalty_terms():
+    a, p = np.zeros((1, 29)), np.zeros((1, 29))
+    a[0, 3], p[0, 3] = 0.5, -0.25
+    assert R.action_rate_l2(a, p)[0] == pytest.approx(0.75 ** 2)
+    lo, hi = -np.ones(29), np.ones(29)
+    q = np.zeros((1, 29))
+    q[0, 0], q[0, 1] = 1.2, -1.05
+    assert R.joint_limit(q, lo, hi)[0] == pytest.approx(0.2 + 0.05)  # excess, not squared
+    w = np.array([[[1.0, 0, 0], [0, 2.5, 0]]])
+    assert R.anti_shake_ang_vel(w)[0] == pytest.approx((0.0 + 1.0 ** 2) / 2)
+    assert R.feet_acc(np.array([[3.0, -4.0, 0.0, 1.0]]))[0] == pytest.approx(26.0)
+    host = np.array([[0.0, 6.0, 1.0, 7.0]])
+    mat = np.array([[6.0, 6.0, 0.0, 0.0]])
+    sel = np.array([True, True, True, False])
+    assert R.undesired_contacts(host, mat, sel)[0] == 2  # bodies 0 and 1; body 1 counted once; 3 exempt
+
+
+def test_total_is_scaled_weighted_sum_without_clipping():
+    raw = {k: np.array([1.0, 0.0]) for k in R.WEIGHTS}
+    total, weighted = R.total_reward(raw)
+    positive = sum(w for w in R.WEIGHTS.values() if w > 0)
+    # the report: the positive kernels sum to at most 6.5 per second, 0.13 per 20 ms step
+    assert positive == pytest.approx(6.5)
+    assert R.REWARD_SCALE * positive == pytest.approx(0.13)
+    assert total[0] == pytest.approx(R.REWARD_SCALE * sum(R.WEIGHTS.values()))
+    assert total[1] == 0.0
+    raw = {k: np.zeros(1) for k in R.WEIGHTS}
+    raw["joint_limit"] = np.array([1.0])
+    total, _ = R.total_reward(raw)
+    assert total[0] < 0  # a negative total is kept
+    assert set(weighted) == set(R.WEIGHTS) and len(R.WEIGHTS) == 12

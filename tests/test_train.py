@@ -1,0 +1,105 @@
+"""`softtrack train` end to end at a small scale: real MuJoCo host, ONNX teacher (torch mirror),
+surrogate soil, PyTorch PPO; checkpoints, logs, a SIGTERM and an exact resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from softtrack.rl.config import TrainConfig
+from softtrack.rl.train import file_sha256, load_checkpoint, run_training
+
+SOFTTRACK = [sys.executable, "-m", "softtrack.cli"]
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train")
+    cfg = TrainConfig(soil="surrogate", rollouts=3, envs=2, out=out, checkpoint_every=2)
+    return out, run_training(cfg, progress=False)
+
+
+def test_run_writes_checkpoints_logs_and_receipt(small_run):
+    out, res = small_run
+    lines = [json.loads(x) for x in (out / "checkpoints.jsonl").read_text().splitlines()]
+    names = [x["name"] for x in lines]
+    assert names == ["start.pt", "rollout_00002.pt", "final.pt"]
+    for x in lines:
+        assert file_sha256(out / "checkpoints" / x["name"]) == x["sha256"]
+    assert res["final_sha256"] == lines[-1]["sha256"]
+    log = [json.loads(x) for x in (out / "train.jsonl").read_text().splitlines()]
+    assert [x["rollout"] for x in log] == [1, 2, 3]
+    for x in log:
+        assert set(x["reward_terms_per_step"]) >= {"tracking_anchor_pos", "feet_acc", "undesired_contacts"}
+        assert 0 <= x["max_kl"] <= 0.10 and 0 <= x["clip_fraction"] <= 1
+        assert x["replay_mean_mismatch"] <= 5e-4 and x["replay_logp_mismatch"] <= 0.02
+        assert 0 <= x["max_normalized_correction"] <= 1
+        assert x["transitions"] == 24 * 2 * x["rollout"]
+    assert any(p.name.startswith("events.out.tfevents") for p in (out / "tb").iterdir())
+    receipt = json.loads((out / "receipt.json").read_text())
+    assert receipt["exit_status"] == "ok" and receipt["trainable_parameters"]["base"] == 144_157
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["ppo"]["steps_per_rollout"] == 24 and cfg["soil"] == "surrogate"
+    ck = load_checkpoint(out / "checkpoints" / "final.pt")
+    assert ck["rollout"] == 3 and ck["actor_inputs"] == 967
+
+
+def test_start_checkpoint_evaluates_exactly_like_the_teacher(small_run, tmp_path):
+    from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
+
+    out, _ = small_run
+    common = dict(families=("ground",), clips=("dev",), duration=1.0)
+    a = run_evaluation(EvaluateConfig(policy="teacher", out=tmp_path / "t", **common), progress=False)
+    b = run_evaluation(EvaluateConfig(policy=str(out / "checkpoints" / "start.pt"), out=tmp_path / "s", **common),
+                       progress=False)
+    assert a["families"]["ground"]["root_rmse_m"] == b["families"]["ground"]["root_rmse_m"]
+    assert b["policy"]["policy"] == "residual" and b["policy"]["checkpoint_sha256"]
+    c = run_evaluation(EvaluateConfig(policy=str(out / "checkpoints" / "final.pt"), out=tmp_path / "f", **common),
+                       progress=False)
+    assert c["families"]["ground"]["root_rmse_m"] != a["families"]["ground"]["root_rmse_m"]  # the residual acts
+
+
+def test_bad_arguments_fail_before_anything_is_written(tmp_path):
+    from softtrack.rl.errors import TrainInputError
+
+    with pytest.raises(TrainInputError):
+        run_training(TrainConfig(soil="lava", out=tmp_path / "x"), progress=False)
+    with pytest.raises(TrainInputError):
+        run_training(TrainConfig(init=tmp_path / "missing.pt", out=tmp_path / "y"), progress=False)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def _train_cmd(out: Path, rollouts: int = 4) -> list[str]:
+    return SOFTTRACK + ["train", "--soil", "surrogate", "--rollouts", str(rollouts), "--envs", "2",
+                        "--checkpoint-every", "16", "--out", str(out)]
+
+
+def test_sigterm_checkpoint_and_resume_end_bit_identical(tmp_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    a = subprocess.run(_train_cmd(tmp_path / "a"), capture_output=True, text=True, env=env, timeout=600)
+    assert a.returncode == 0, a.stderr[-2000:]
+    p = subprocess.Popen(_train_cmd(tmp_path / "b"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    log = tmp_path / "b" / "train.jsonl"
+    t0 = time.time()
+    while not (log.exists() and log.read_text().count("\n") >= 1):
+        assert p.poll() is None and time.time() - t0 < 600
+        time.sleep(0.1)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=600)
+    assert p.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert "--resume" in err
+    receipt = json.loads((tmp_path / "b" / "receipt.json").read_text())
+    assert receipt["exit_status"] == "interrupted" and receipt["rollout"] < 4
+    c = subprocess.run(SOFTTRACK + ["train", "--resume", str(tmp_path / "b")], capture_output=True, text=True,
+                       env=env, timeout=600)
+    assert c.returncode == 0, c.stderr[-2000:]
+    ra = json.loads((tmp_path / "a" / "result.json").read_text())
+    rb = json.loads((tmp_path / "b" / "result.json").read_text())
+    assert rb["resumed_at_rollout"] == receipt["rollout"]
+    assert ra["final_sha256"] == rb["final_sha256"]
+    assert [json.loads(x)["rollout"] for x in log.read_text().splitlines()] == [1, 2, 3, 4]

@@ -55,3 +55,22 @@ def test_local_body_error_is_frame_invariant():
     shifted = body.copy()
     shifted[0, 3] += [0.14, 0, 0]
     assert M.local_body_error(shifted, anchor, q, body, anchor, q)[0] == pytest.approx(0.01)
+
+
+def test_action_accounting_decomposes_command_variation_and_skips_resets():
+    from softtrack.eval.accounting import action_accounting
+
+    rng = np.random.default_rng(0)
+    T, R = rng.normal(size=(6, 2, 29)), 0.1 * rng.normal(size=(6, 2, 29))
+    ep = np.zeros((6, 2), int)
+    ep[3:, 1] = 1  # env 1 reset between steps 2 and 3
+    acc = action_accounting(T, R, ep)
+    assert acc["pairs"] == 5 + 4
+    a = T + R
+    want = sum(((a[k, e] - a[k - 1, e]) ** 2).sum() for e in range(2) for k in range(1, 6) if ep[k, e] == ep[k - 1, e])
+    assert acc["total"] == pytest.approx(want)
+    assert acc["clip_remainder"] == pytest.approx(0.0, abs=1e-9)
+    assert acc["teacher_part"] + acc["residual_part"] + acc["cross_term"] == pytest.approx(want)
+    big = T.copy()
+    big[2, 0, 0] = 50.0  # the +-20 clip is active: the remainder shows it
+    assert abs(action_accounting(big, R, ep)["clip_remainder"]) > 1.0

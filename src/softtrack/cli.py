@@ -15,6 +15,8 @@ from softtrack.probes.effective_mass import EffectiveMassConfig
 from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.guided_foot import GuidedFootConfig
 from softtrack.rl.config import TrainConfig
+from softtrack.study.report import ReportConfig
+from softtrack.study.runner import StudyConfig
 from softtrack.soil.calibrate import CalibrateConfig
 from softtrack.terrain.describe import TerrainConfig
 
@@ -159,6 +161,8 @@ Commands = Union[
     Annotated[ProbeConfig, tyro.conf.subcommand("probe")],
     Annotated[CalibrateConfig, tyro.conf.subcommand("calibrate")],
     Annotated[TrainConfig, tyro.conf.subcommand("train")],
+    Annotated[StudyConfig, tyro.conf.subcommand("study")],
+    Annotated[ReportConfig, tyro.conf.subcommand("report")],
 ]
 
 
@@ -194,6 +198,20 @@ def dispatch(cfg) -> int:
         print(f"final checkpoint {r['final_checkpoint']} sha256 {r['final_sha256']} "
               f"({r['rollouts']} rollouts, {r['transitions']} transitions)")
         return 0
+    if isinstance(cfg, StudyConfig):
+        from softtrack.study.runner import run_study
+
+        c = run_study(cfg)
+        for arm, a in c["arms"].items():
+            print(f"{arm}: {'passes every gate' if a['passes_all_gates'] else 'fails'} "
+                  f"({', '.join(g['gate'] for g in a['gates'] if not g['pass']) or 'all pass'})")
+        print(f"wrote {cfg.out / 'comparison.json'} and {cfg.out / 'report.html'}")
+        return 0
+    if isinstance(cfg, ReportConfig):
+        from softtrack.study.report import write_report
+
+        print(f"wrote {write_report(cfg.dir, cfg.previous)}")
+        return 0
     if isinstance(cfg, TerrainConfig):
         from softtrack.terrain.describe import run_terrain
 
@@ -214,6 +232,8 @@ def main(argv: list[str] | None = None) -> int:
     from softtrack.soil.materials import UnknownMaterialError
     from softtrack.coupling import CouplingError
     from softtrack.rl.errors import TrainInputError, TrainingGuardError
+    from softtrack.study.plan import PlanError
+    from softtrack.study.runner import StudyStepError
 
     cfg = tyro.cli(Commands, args=argv, prog="softtrack",
                    description="softtrack: G1 whole-body motion tracking on sand and mud.")
@@ -221,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         return dispatch(cfg)
     except (AssetError, ClipError, EvaluationInputError, UnknownFamilyError, NonFiniteStateError,
             TeacherIntegrityError, DepthError, UnknownMaterialError, CouplingError, TrainingGuardError,
-            TrainInputError) as e:
+            TrainInputError, PlanError, StudyStepError) as e:
         print(f"softtrack: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

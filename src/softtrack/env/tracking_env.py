@@ -61,6 +61,8 @@ class EnvConfig:
     """Section 6's observation corruption (off for evaluation-style runs)."""
     phase_sampling: bool = True
     """Start at a sampled phase (section 6); off: always at time zero."""
+    zero_start_fraction: float = 0.0
+    """Section 13 priority 1: this fraction of resets starts at reference time zero (full-reference starts)."""
     terrain_seed: int = 0
     host_threads: int = 1
     placement: PlacementConfig = field(default_factory=PlacementConfig)
@@ -166,6 +168,8 @@ class TrackingEnv:
             c = int(self.rng.integers(len(self.clips)))
             clip = self.clips[c]
             start = sample_start_frame(self.rng, clip.duration, clip.fps) if self.cfg.phase_sampling else 0
+            if self.cfg.zero_start_fraction > 0 and self.rng.uniform() < self.cfg.zero_start_fraction:
+                start = 0
             self.clip_of[e], self.frame[e], self.ep_steps[e] = c, start, 0
             self.episode_starts.append((int(e), clip.name, int(start)))
             dxy, tile, _ = self.placer(int(e), self.families[e], clip.root_pos[:, :2], start, clip.fps)

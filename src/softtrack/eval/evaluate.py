@@ -63,6 +63,8 @@ class EvaluateConfig:
     host_threads: int = 1
     """Threads stepping the MuJoCo environments (results are identical for any count)."""
     placement: PlacementConfig = field(default_factory=PlacementConfig)
+    record_soil: bool = False
+    """Write soil_trace.npz: per tick, material force on and sole height of each foot (soil backends)."""
 
 
 SOIL_BACKENDS = ("rigid", "mpm", "surrogate")
@@ -99,7 +101,7 @@ def make_policy(name: str):
 
     if name == "teacher":
         teacher = OnnxTeacher()
-        return TeacherPolicy(teacher), {"policy": "teacher", "teacher_file": teacher.path.name,
+        return TeacherPolicy(teacher, record=True), {"policy": "teacher", "teacher_file": teacher.path.name,
                                         "teacher_sha256": teacher.sha256}, teacher
     if Path(name).is_file():
         from softtrack.policy.deployed import ResidualPolicy
@@ -132,6 +134,7 @@ def prepare(cfg: EvaluateConfig):
 
 
 def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool = False) -> dict:
+    record_soil = record_soil or cfg.record_soil
     families, clips, policy, policy_info, teacher = prepare(cfg)
     run = RunDir(cfg.out, "evaluate", cfg)
     tasks = make_tasks(families, clips)
@@ -165,11 +168,26 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
             for rec in placer.receipts:
                 append_jsonl(f, rec)
         result = summarize(tasks, runner, families, cfg, policy_info)
+        if getattr(policy, "parts", None):
+            from softtrack.eval.accounting import action_accounting
+
+            T = np.stack([p[0] for p in policy.parts])
+            R = np.stack([p[1] for p in policy.parts])
+            ep = runner.log.view()["episode"]
+            for f in families:
+                idx = [i for i, t in enumerate(tasks) if t.family == f]
+                result["families"][f]["action_accounting"] = action_accounting(T[:, idx], R[:, idx], ep[:, idx])
         if coupling is not None:
             result["soil"] = coupling.soil.describe()
         result["terrain"] = {"seed": cfg.terrain_seed, "map_sha256": terrain.digest, "depth_m": cfg.depth,
                              "placements": len(placer.receipts),
                              "fallback_fraction": float(np.mean([r["fallback"] for r in placer.receipts]))}
+        if coupling is not None and record_soil:
+            tr = coupling.trace
+            np.savez_compressed(run.path / "soil_trace.npz", t=np.array(tr["t"]), foot_force_n=np.array(tr["foot_force_n"]),
+                                sole_z_m=np.array(tr["sole_z_m"]),
+                                family=np.array([tasks[e].family for e in coupling.soil_envs]),
+                                clip=np.array([tasks[e].clip.name for e in coupling.soil_envs]))
         write_json(run.path / "evaluation.json", result)
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")

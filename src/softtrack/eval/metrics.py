@@ -44,6 +44,9 @@ def rmse(sq_sum: float, n: int) -> float:
     return float(np.sqrt(sq_sum / n)) if n > 0 else float("nan")
 
 
+FULL_REFERENCE_CONTACT_S = 1.0  # section 10.3 gate 5: a full reference with >= 1 s material contact
+
+
 @dataclass
 class TrackingStats:
     """Sums over evaluated control steps of one clip (or a pool of clips)."""
@@ -60,6 +63,8 @@ class TrackingStats:
     full_references: int = 0
     failure_ages_s: list = field(default_factory=list)
     soil_contact_s: float = 0.0
+    full_references_with_contact: int = 0  # full references with >= 1 s material contact (gate 5)
+    failure_tilts_rad: list = field(default_factory=list)  # pelvis tilt from world vertical at failure
 
     def add_step(self, sq_root: float, sq_vel: float, local_err: float) -> None:
         self.steps += 1
@@ -67,18 +72,21 @@ class TrackingStats:
         self.sq_planar_vel_err += float(sq_vel)
         self.local_body_err += float(local_err)
 
-    def add_end(self, end: EpisodeEnd, i: int, started_at_zero: bool, age_s: float) -> None:
+    def add_end(self, end: EpisodeEnd, i: int, started_at_zero: bool, age_s: float, contact_s: float = 0.0,
+                tilt_rad: float = float("nan")) -> None:
         if not end.done[i]:
             return
         self.episodes += 1
         if end.failed[i]:
             self.task_failures += 1
             self.failure_ages_s.append(age_s)
+            self.failure_tilts_rad.append(tilt_rad)
             for c, v in end.criteria.items():
                 self.failures_by_criterion[c] = self.failures_by_criterion.get(c, 0) + int(v[i])
         elif end.reference_end[i]:
             self.reference_ends += 1
             self.full_references += int(started_at_zero)
+            self.full_references_with_contact += int(started_at_zero and contact_s >= FULL_REFERENCE_CONTACT_S - 1e-9)
         else:
             self.time_limits += 1
 
@@ -95,7 +103,9 @@ class TrackingStats:
             time_limits=self.time_limits + other.time_limits,
             full_references=self.full_references + other.full_references,
             failure_ages_s=self.failure_ages_s + other.failure_ages_s,
-            soil_contact_s=self.soil_contact_s + other.soil_contact_s)
+            soil_contact_s=self.soil_contact_s + other.soil_contact_s,
+            full_references_with_contact=self.full_references_with_contact + other.full_references_with_contact,
+            failure_tilts_rad=self.failure_tilts_rad + other.failure_tilts_rad)
 
     def summary(self) -> dict:
         return {
@@ -112,6 +122,8 @@ class TrackingStats:
             "control_steps": self.steps,
             "failure_ages_s": [round(a, 4) for a in self.failure_ages_s],
             "soil_contact_s": round(self.soil_contact_s, 9),
+            "full_references_with_contact": self.full_references_with_contact,
+            "failure_tilts_rad": [round(a, 4) for a in self.failure_tilts_rad],
         }
 
 

@@ -27,6 +27,11 @@ from softtrack.robot import ANCHOR_BODY, TEACHER_REF_BODY, TRACKED_BODIES
 from softtrack.rotations import quat_to_matrix
 
 
+def pelvis_tilt(xmat_row: np.ndarray) -> float:
+    """Angle (rad) between the pelvis z axis and world vertical, from a row-major rotation matrix."""
+    return float(np.arccos(np.clip(xmat_row[8], -1.0, 1.0)))
+
+
 def reference_state(clip: MotionClip, frame: int) -> RobotState:
     r = clip.body_index(ANCHOR_BODY)
     return RobotState(
@@ -113,11 +118,15 @@ class ReferenceBank:
 class TeacherPolicy:
     """Mean action of the frozen teacher (the residual wraps this later)."""
 
-    def __init__(self, teacher):
+    def __init__(self, teacher, record: bool = False):
         self.teacher = teacher
+        self.parts = [] if record else None  # (teacher mean, zero correction) per step, for action accounting
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.teacher.act(obs)
+        a = self.teacher.act(obs)
+        if self.parts is not None:
+            self.parts.append((a.copy(), np.zeros_like(a)))
+        return a
 
 
 class TrackingRunner:
@@ -137,6 +146,7 @@ class TrackingRunner:
         self.ep_steps = np.zeros(n, dtype=np.int64)
         self.ep_index = np.zeros(n, dtype=np.int64)
         self.started_at_zero = np.ones(n, bool)
+        self.contact_at_start = np.zeros(n, dtype=np.int64)  # soil contact ticks when the episode began
         self.episode_stats = [TrackingStats(control_dt=h.control_dt) for _ in tasks]
         self.log = StepLog(n, h.model.nbody, h.model.nq, h.model.nv)
         self.on_episode_end = on_episode_end
@@ -179,6 +189,7 @@ class TrackingRunner:
             self.policy.reset(e)
         if self.coupling is not None:
             self.coupling.reset(e)
+            self.contact_at_start[e] = self.coupling.contact_ticks[e]
         clip = self.tasks[e].clip
         state = reference_state(clip, 0)
         if self.placer is not None:
@@ -236,13 +247,17 @@ class TrackingRunner:
             criteria["tile_boundary"] = boundary
         end = resolve(criteria, ref_end, limit)
         for e in np.flatnonzero(end.done):
-            self.episode_stats[e].add_end(end, e, bool(self.started_at_zero[e]), float(age[e]))
+            contact_s = (float((self.coupling.contact_ticks[e] - self.contact_at_start[e]) * h.dt)
+                         if self.coupling is not None else 0.0)
+            tilt = pelvis_tilt(b["xmat"][e, h.root_body])
+            self.episode_stats[e].add_end(end, e, bool(self.started_at_zero[e]), float(age[e]), contact_s, tilt)
             if self.on_episode_end:
                 kind = "failure" if end.failed[e] else "reference_end" if end.reference_end[e] else "time_limit"
                 self.on_episode_end({
                     "family": self.tasks[e].family, "clip": self.tasks[e].clip.name,
                     "episode": int(self.ep_index[e]), "end": kind, "age_s": float(age[e]),
-                    "criteria": [c for c, v in end.criteria.items() if v[e]]})
+                    "criteria": [c for c, v in end.criteria.items() if v[e]], "pelvis_tilt_rad": tilt,
+                    "soil_contact_s": contact_s, "started_at_zero": bool(self.started_at_zero[e])})
             self.ep_index[e] += 1
             self._reset(e)
         self._buf = h.gather(h.buffers)

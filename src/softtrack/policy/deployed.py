@@ -41,6 +41,7 @@ class ResidualPolicy:
                      "rollout": ck["rollout"], "teacher_file": onnx_teacher.path.name,
                      "teacher_sha256": onnx_teacher.sha256, "teacher_ankle_offset": self.offset}
         self.runner = None
+        self.parts: list[tuple[np.ndarray, np.ndarray]] = []  # (teacher mean, correction) per step
 
     def bind(self, runner) -> None:
         self.runner = runner
@@ -63,4 +64,5 @@ class ResidualPolicy:
         feats = O.actor_observation(self.history.flat(), mean, feedback)
         with self._torch.no_grad():
             corr = self.actor.correction(self._torch.from_numpy(feats)).numpy()
+        self.parts.append((mean.copy(), corr))
         return mean + corr

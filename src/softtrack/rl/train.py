@@ -89,6 +89,8 @@ class Trainer:
         from softtrack.policy.teacher import OnnxTeacher, torch_teacher_from_onnx
 
         self.cfg, self.run, self.progress = cfg, run, progress
+        # wall time per part (benchmarks/bench_train.py prints the shares)
+        self.timers = {"simulation": 0.0, "teacher": 0.0, "residual": 0.0, "critic": 0.0, "optimizer": 0.0}
         torch.set_num_threads(cfg.torch_threads)
         self.onnx = OnnxTeacher()
         self.actor = build_actor(cfg, torch_teacher_from_onnx(self.onnx.path))
@@ -109,9 +111,13 @@ class Trainer:
         self.rollout = 0
         self.transitions = 0
         self.stop_signal: int | None = None
+        self.resume_note: str | None = None
 
     def _teacher_mean(self, obs: np.ndarray) -> np.ndarray:
-        return self.actor.teacher_mean(torch.from_numpy(obs)).numpy()
+        t = time.perf_counter()
+        out = self.actor.teacher_mean(torch.from_numpy(obs)).numpy()
+        self.timers["teacher"] += time.perf_counter() - t
+        return out
 
     def check_start(self) -> None:
         """The first forward reproduces the starting policy exactly; the run stops if not."""
@@ -135,16 +141,22 @@ class Trainer:
         terms = {k: 0.0 for k in WEIGHTS}
         ends = {"failure": 0, "reference_end": 0, "time_limit": 0}
         criteria: dict[str, int] = {}
+        starts_before = len(env.episode_starts)
         for t in range(T):
             o = env.obs
             teacher_obs, actor_obs = torch.from_numpy(o["teacher"]), torch.from_numpy(o["actor"])
+            t0 = time.perf_counter()
             with torch.no_grad():
                 mean = torch.from_numpy(o["teacher_mean"]) + self.actor.correction(actor_obs)
                 action = mean + cfg.action_std * torch.randn(mean.shape, generator=self.gen)
                 logp = gaussian_log_prob(action, mean, cfg.action_std)
             if not torch.isfinite(action).all():
                 raise TrainingGuardError(f"non-finite action at rollout {self.rollout}, step {t}")
+            t1 = time.perf_counter()
+            teacher_before = self.timers["teacher"]
             r = env.step(action.numpy().astype(np.float64))
+            self.timers["residual"] += t1 - t0
+            self.timers["simulation"] += time.perf_counter() - t1 - (self.timers["teacher"] - teacher_before)
             buf["teacher_obs"][t], buf["actor_obs"][t], buf["critic_obs"][t] = teacher_obs, actor_obs, torch.from_numpy(o["critic"])
             buf["actions"][t], buf["mean"][t], buf["log_prob"][t] = action, mean, logp
             buf["rewards"][t] = torch.from_numpy(r.reward.astype(np.float32))
@@ -162,13 +174,18 @@ class Trainer:
         buf["last_critic_obs"] = torch.from_numpy(env.obs["critic"])
         buf["terminal_critic_obs"] = terminal
         info = {"reward_terms_per_step": {k: v / (T * N) for k, v in terms.items()},
-                "mean_reward_per_step": float(buf["rewards"].mean()), "ends": ends, "failure_criteria": criteria}
+                "mean_reward_per_step": float(buf["rewards"].mean()),
+                "negative_reward_fraction": float((buf["rewards"] < 0).float().mean()),
+                "ends": ends, "failure_criteria": criteria,
+                "episode_starts_at_zero": sum(1 for _, _, f in env.episode_starts[starts_before:] if f == 0),
+                "episode_starts": len(env.episode_starts) - starts_before}
         return buf, info
 
     def advantages(self, buf: dict) -> dict:
         """Normaliser update, values, the truncation bootstrap and GAE; then flatten (T*N)."""
         cfg = self.cfg.ppo
         T, N = buf["rewards"].shape
+        t0 = time.perf_counter()
         self.critic.norm.update(buf["critic_obs"].reshape(T * N, -1))
         with torch.no_grad():
             values = self.critic(buf["critic_obs"].reshape(T * N, -1)).reshape(T, N)
@@ -177,6 +194,7 @@ class Trainer:
             if buf["truncated"].any():
                 idx = buf["truncated"].bool()
                 succ[idx] = self.critic(buf["terminal_critic_obs"][idx])
+        self.timers["critic"] += time.perf_counter() - t0
         rewards = bootstrap_truncation(buf["rewards"], buf["truncated"], succ, cfg.gamma)
         next_values = torch.cat([values[1:], last[None]])
         adv, ret = compute_gae(rewards, values, next_values, buf["done"], cfg.gamma, cfg.lam)
@@ -200,12 +218,19 @@ class Trainer:
                              "transitions": self.transitions, "time_unix": time.time()})
         return sha
 
-    def save_resume(self) -> None:
+    def save_resume(self) -> bool:
+        """Write resume.pt; False (and a note in the receipt) where the soil cannot snapshot its state."""
+        try:
+            env_state = self.env.snapshot()
+        except NotImplementedError as e:
+            self.resume_note = f"no resume.pt: {e}; the checkpoints are weight warm starts"
+            return False
         state = {"config": self.cfg, "rollout": self.rollout, "transitions": self.transitions,
                  "residual": self.actor.residual_state(), "critic": self.critic.state_dict(),
                  "optimizer": self.ppo.optimizer.state_dict(), "generator": self.gen.get_state(),
-                 "torch_rng": torch.get_rng_state(), "env": self.env.snapshot()}
+                 "torch_rng": torch.get_rng_state(), "env": env_state}
         save_bytes(state, self.run.path / "resume.pt")
+        return True
 
     def load_resume(self, state: dict) -> None:
         self.rollout, self.transitions = state["rollout"], state["transitions"]
@@ -237,7 +262,9 @@ class Trainer:
                 buf, info = self.collect()
                 t1 = time.time()
                 flat = self.advantages(buf)
+                t2 = time.perf_counter()
                 stats = self.ppo.update(flat, self.gen)
+                self.timers["optimizer"] += time.perf_counter() - t2
                 self.actor.verify_teacher(f"after rollout {self.rollout}")
                 self.rollout += 1
                 self.transitions += int(buf["rewards"].numel())
@@ -331,9 +358,11 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
         with open(run.path / "train.jsonl", "a") as log_file:
             final_sha = trainer.train(log_file, tb)
     except Interrupted as e:
-        run.finish("interrupted", signal=e.signum, rollout=trainer.rollout, **info)
-        print(f"interrupted by signal {e.signum} after rollout {trainer.rollout}: checkpoint and resume.pt in "
-              f"{run.path}; continue with `softtrack train --resume {run.path}`", file=sys.stderr)
+        run.finish("interrupted", signal=e.signum, rollout=trainer.rollout, resume_note=trainer.resume_note, **info)
+        how = (f"continue with `softtrack train --resume {run.path}`" if trainer.resume_note is None
+               else trainer.resume_note)
+        print(f"interrupted by signal {e.signum} after rollout {trainer.rollout}: checkpoint in {run.path}; {how}",
+              file=sys.stderr)
         raise SystemExit(128 + e.signum)
     except (TrainingGuardError, TeacherIntegrityError) as e:
         run.finish("aborted", error=f"{type(e).__name__}: {e}", rollout=trainer.rollout, **info)

@@ -1,0 +1,1 @@
+"""The depth study: pre-registration, practice admission, matched arms, gates, audits, report."""

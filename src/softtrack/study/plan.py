@@ -1,0 +1,82 @@
+"""Study plans (TOML) and their pre-registration.
+
+`--plan` takes a built-in name (`report`, `tiny`) or a TOML path. The plan, its hash and the
+hash of the file it came from go into DIR/preregistration.json before any training; every later
+step re-reads the plan file and refuses to run if either hash changed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+import tomllib
+from pathlib import Path
+
+PLANS_DIR = Path(__file__).resolve().parent.parent / "data" / "plans"
+BUILTIN = ("report", "tiny")
+REQUIRED = ("name", "soil", "voxel", "original_depth", "envs", "rollouts_per_phase", "phase_seeds", "arms",
+            "evaluation", "admission", "gates", "options", "train_families")
+
+
+class PlanError(ValueError):
+    """A bad plan, or a plan that changed after pre-registration."""
+
+
+def plan_path(spec: str) -> Path:
+    if spec in BUILTIN:
+        return PLANS_DIR / f"{spec}.toml"
+    p = Path(spec)
+    if not p.is_file():
+        raise PlanError(f"--plan {spec!r}: neither a built-in plan ({', '.join(BUILTIN)}) nor a TOML file")
+    return p
+
+
+def canonical_hash(plan: dict) -> str:
+    return hashlib.sha256(json.dumps(plan, sort_keys=True).encode()).hexdigest()
+
+
+def load_plan(spec: str, soil: str | None = None) -> tuple[dict, Path, str]:
+    """(plan, its file, the file's SHA256); ``soil`` overrides the plan's backend (recorded)."""
+    path = plan_path(spec)
+    raw = path.read_bytes()
+    try:
+        plan = tomllib.loads(raw.decode())
+    except tomllib.TOMLDecodeError as e:
+        raise PlanError(f"{path}: {e}") from e
+    missing = [k for k in REQUIRED if k not in plan]
+    if missing:
+        raise PlanError(f"{path}: missing {', '.join(missing)}")
+    if soil is not None:
+        plan["soil"] = soil
+    for arm, a in plan["arms"].items():
+        if len(a["depths"]) != len(plan["phase_seeds"]):
+            raise PlanError(f"arm {arm}: {len(a['depths'])} depths for {len(plan['phase_seeds'])} phase seeds")
+    return plan, path, hashlib.sha256(raw).hexdigest()
+
+
+def preregister(out: Path, spec: str, soil: str | None = None) -> dict:
+    """Write DIR/preregistration.json, or check an existing one against the plan (refuse on change)."""
+    plan, path, file_sha = load_plan(spec, soil)
+    record = {"plan": plan, "plan_sha256": canonical_hash(plan), "plan_file": str(path), "plan_file_sha256": file_sha,
+              "soil_override": soil}
+    target = out / "preregistration.json"
+    if target.exists():
+        old = json.loads(target.read_text())
+        if old["plan_sha256"] != record["plan_sha256"] or old["plan_file_sha256"] != file_sha:
+            raise PlanError(f"the plan changed after pre-registration ({target}: plan {old['plan_sha256'][:12]}, now "
+                            f"{record['plan_sha256'][:12]}); start a new study directory instead")
+        return old
+    out.mkdir(parents=True, exist_ok=True)
+    record["registered_unix"] = time.time()
+    target.write_text(json.dumps(record, indent=1, sort_keys=True))
+    return record
+
+
+def check_unchanged(out: Path) -> dict:
+    """Before every step: the pre-registered plan file must still hash the same."""
+    rec = json.loads((out / "preregistration.json").read_text())
+    path = Path(rec["plan_file"])
+    if not path.exists() or hashlib.sha256(path.read_bytes()).hexdigest() != rec["plan_file_sha256"]:
+        raise PlanError(f"the plan file {path} changed (or vanished) after pre-registration; refusing to continue")
+    return rec

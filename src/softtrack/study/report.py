@@ -1,0 +1,237 @@
+"""`softtrack report DIR`: the study as one self-contained HTML page (figures embedded).
+
+Sections: verification summary, headline (failures per family and policy, gate verdicts),
+admission, training curves, RMSE and contact per family, failure diagnostics (criteria, tilt
+histograms, ages), action accounting, contact and sinkage traces, reward-sign rates per phase,
+computation (retained and physical), the plan and what changed since a previous study.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from softtrack.report.html import image_tag, page, table  # noqa: E402
+
+SECTIONS = ("Verification summary", "Headline", "Practice admission", "Training curves", "RMSE and contact per family",
+            "Failure diagnostics", "Action accounting", "Contact and sinkage traces", "Reward-sign rates per phase",
+            "Computation", "The plan", "What changed since the last study")
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """Write DIR/report.html for a study directory."""
+    dir: Path
+    """The study directory (with comparison.json)."""
+    previous: Path | None = None
+    """An earlier study directory: list what changed in the plan since then."""
+
+
+def _fmt(v, nd=3):
+    if isinstance(v, float):
+        return "–" if v != v else f"{v:.{nd}f}"
+    return "–" if v is None else v
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _curves(out: Path, comp: dict, fig_dir: Path) -> Path:
+    fig, axes = plt.subplots(1, 4, figsize=(18, 3.8))
+    for arm, a in comp["arms"].items():
+        phases = sorted((out / "arms" / arm).glob("phase*[0-9]"), key=lambda p: int(p.name[5:]))
+        recs, bounds, k = [], [], 0
+        for ph in phases:
+            lines = [json.loads(x) for x in (ph / "train.jsonl").read_text().splitlines() if x.strip()]
+            recs += lines
+            k += len(lines)
+            bounds.append(k)
+        x = np.arange(1, len(recs) + 1)
+        tracking = [sum(v for t, v in r["reward_terms_per_step"].items() if t.startswith("tracking")) for r in recs]
+        for ax, ys, lab in zip(axes, ([r["mean_reward_per_step"] for r in recs], tracking,
+                                      [r["max_kl"] for r in recs], [r["max_normalized_correction"] for r in recs]),
+                               ("reward / step", "tracking reward / step", "max KL", "max normalised correction")):
+            ax.plot(x, ys, label=arm)
+            ax.set_title(lab, fontsize=10)
+            ax.set_xlabel("rollout (phases concatenated)")
+        for b in bounds[:-1]:
+            for ax in axes:
+                ax.axvline(b + 0.5, color="0.8", lw=0.8, ls=":")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    path = fig_dir / "training_curves.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _tilts(comp: dict, fig_dir: Path) -> Path:
+    pols = comp["policies"]
+    fams = list(next(iter(pols.values()))["families"])
+    fig, axes = plt.subplots(1, len(fams), figsize=(4.2 * len(fams), 3.4), squeeze=False)
+    bins = np.linspace(0, np.pi / 2, 19)
+    for ax, f in zip(axes[0], fams):
+        for name, p in pols.items():
+            t = [x for x in p["families"][f]["failure_tilts_rad"] if x == x]
+            if t:
+                ax.hist(np.degrees(t), bins=np.degrees(bins), alpha=0.5, label=f"{name} ({len(t)})")
+        ax.set_title(f"{f}: pelvis tilt at failure", fontsize=10)
+        ax.set_xlabel("tilt from vertical (deg)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = fig_dir / "failure_tilt.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _rmse_bars(comp: dict, fig_dir: Path) -> Path:
+    pols = comp["policies"]
+    fams = list(next(iter(pols.values()))["families"])
+    fig, axes = plt.subplots(1, 3, figsize=(15, 3.6))
+    w = 0.8 / len(pols)
+    for i, (name, p) in enumerate(pols.items()):
+        xs = np.arange(len(fams)) + i * w
+        fam = p["families"]
+        axes[0].bar(xs, [fam[f]["root_rmse_m"] for f in fams], w, label=name)
+        axes[1].bar(xs, [fam[f]["planar_velocity_rmse_mps"] for f in fams], w, label=name)
+        axes[2].bar(xs, [fam[f]["soil_contact_s"] / fam[f]["robot_seconds"] for f in fams], w, label=name)
+    for ax, t in zip(axes, ("root RMSE (m)", "planar velocity RMSE (m/s)", "material exposure (share of time)")):
+        ax.set_xticks(np.arange(len(fams)) + 0.4 - w / 2, fams)
+        ax.set_title(t, fontsize=10)
+    axes[2].axhline(0.25, color="k", ls="--", lw=0.8)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    path = fig_dir / "rmse_contact.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _traces(out: Path, comp: dict, fig_dir: Path) -> Path | None:
+    names = ["start_d14cm" if (out / "eval" / "start_d14cm").exists() else None] + [f"{a}_final" for a in comp["arms"]]
+    files = [(n, out / "eval" / n / "soil_trace.npz") for n in names if n and (out / "eval" / n / "soil_trace.npz").exists()]
+    if not files:
+        return None
+    fams = sorted({str(f) for _, p in files for f in np.load(p)["family"]})
+    fig, axes = plt.subplots(2, len(fams), figsize=(4.5 * len(fams), 6), squeeze=False)
+    for name, p in files:
+        z = np.load(p)
+        t = z["t"]
+        for j, f in enumerate(fams):
+            cols = np.flatnonzero(z["family"] == f)
+            if not len(cols) or not len(t):
+                continue
+            force = z["foot_force_n"][:, cols].max(axis=-1).mean(axis=1)  # the harder-pressed foot, mean over clips
+            sole = z["sole_z_m"][:, cols].min(axis=-1).mean(axis=1)
+            axes[0, j].plot(t, force, lw=0.8, label=name)
+            axes[1, j].plot(t, sole * 100, lw=0.8, label=name)
+            axes[0, j].set_title(f"{f}: material force on the feet", fontsize=10)
+            axes[1, j].set_title(f"{f}: lowest sole height (cm; surface at 0)", fontsize=10)
+            axes[1, j].set_xlabel("time (s, all clips' environments run together)")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    path = fig_dir / "contact_sinkage.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def write_report(out: Path, previous: Path | None = None) -> Path:
+    out = Path(out)
+    comp = json.loads((out / "comparison.json").read_text())
+    prov = json.loads((out / "provenance.json").read_text()) if (out / "provenance.json").exists() else {}
+    prereg = json.loads((out / "preregistration.json").read_text())
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    pols = comp["policies"]
+    fams = list(next(iter(pols.values()))["families"])
+    sec = {}
+    ver = prov.get("verification", [])
+    tests = prov.get("tests", {})
+    sec["Verification summary"] = table(["check", "verdict"], [[v["check"], "PASS" if v["pass"] else "FAIL"] for v in ver]) + \
+        f"<p>plan SHA256 <code>{prereg['plan_sha256']}</code>; git {html.escape(str(prov.get('git')))}; " \
+        f"test suite: {html.escape(str(tests.get('count')))} tests collected</p>"
+    rows = [[name, p["pooled_soil_failures"], *[p["families"][f]["task_failures"] for f in fams]] for name, p in pols.items()]
+    head = table(["policy", "pooled soil failures", *[f"{f} failures" for f in fams]], rows)
+    grows = []
+    for arm, a in comp["arms"].items():
+        for g in a["gates"]:
+            grows.append([arm, g["gate"], html.escape(json.dumps(g["value"]) if not isinstance(g["value"], float) else _fmt(g["value"])),
+                          g["threshold"], "PASS" if g["pass"] else "FAIL", g["note"]])
+    if "curriculum_benefit" in comp:
+        g = comp["curriculum_benefit"]
+        grows.append(["scheduled vs direct", g["gate"], _fmt(g["value"]), g["threshold"], "PASS" if g["pass"] else "FAIL", g["note"]])
+    paired = comp["paired_evaluation"]
+    sec["Headline"] = head + table(["arm", "gate", "value", "threshold", "verdict", "note"], grows) + \
+        f"<p>Paired seed-{paired['seed']} evaluation: {'run for ' + ', '.join(paired['candidates']) if paired['run'] else html.escape(paired.get('note', ''))}</p>"
+    adm = comp["admission"]
+    arows = [[r["depth_m"], r["role"], r["soil_failures"], r["ground_failures"],
+              json.dumps(r["full_references_with_contact"]), json.dumps({k: round(v, 3) for k, v in r["root_rmse_m"].items()}),
+              "baseline" if r["role"] == "original" else ("admitted" if r.get("admitted") else "rejected"), r.get("why", "")]
+             for r in adm["rows"]]
+    sec["Practice admission"] = table(["depth (m)", "role", "soil failures", "ground failures",
+                                       "full refs with ≥1 s contact", "root RMSE (m)", "result", "why"], arows) + \
+        f"<p>admitted depth: {adm['admitted_depth_m']}; practice depth used: {adm['practice_depth_m']} " \
+        f"(rule if none admitted: <code>{adm['if_none_admitted']}</code>)</p>"
+    sec["Training curves"] = image_tag(_curves(out, comp, fig_dir), "training curves") if comp["arms"] else "<p>no arms ran</p>"
+    rrows = [[name, f, _fmt(p["families"][f]["root_rmse_m"]), _fmt(p["families"][f]["planar_velocity_rmse_mps"]),
+              _fmt(p["families"][f]["soil_contact_s"], 2), _fmt(p["families"][f]["robot_seconds"], 1)]
+             for name, p in pols.items() for f in fams]
+    sec["RMSE and contact per family"] = image_tag(_rmse_bars(comp, fig_dir), "rmse") + \
+        table(["policy", "family", "root RMSE (m)", "planar vel. RMSE (m/s)", "material contact (s)", "robot-s"], rrows)
+    frows = [[name, f, json.dumps(p["families"][f]["failures_by_criterion"]),
+              ", ".join(f"{a:.2f}" for a in p["families"][f]["failure_ages_s"][:12])]
+             for name, p in pols.items() for f in fams]
+    sec["Failure diagnostics"] = table(["policy", "family", "criteria", "failing episode ages (s)"], frows) + \
+        image_tag(_tilts(comp, fig_dir), "tilt")
+    acc_rows = []
+    for name, p in pols.items():
+        for f in fams:
+            a = p["families"][f].get("action_accounting")
+            if a:
+                acc_rows.append([name, f, a["pairs"], _fmt(a["total"], 1), _fmt(a["teacher_part"], 1),
+                                 _fmt(a["residual_part"], 1), _fmt(a["cross_term"], 1), _fmt(a["clip_remainder"], 3)])
+    sec["Action accounting"] = "<p>Σ|Δclip(T+R)|² = Σ|ΔT|² + Σ|ΔR|² + 2ΣΔT·ΔR + clip remainder, reset boundaries excluded.</p>" + \
+        table(["policy", "family", "pairs", "total", "teacher", "residual", "cross", "clip remainder"], acc_rows)
+    tr = _traces(out, comp, fig_dir)
+    sec["Contact and sinkage traces"] = image_tag(tr, "traces") if tr else "<p>no soil traces (rigid backend)</p>"
+    srows = []
+    for arm in comp["arms"]:
+        for ph in sorted((out / "arms" / arm).glob("phase*[0-9]"), key=lambda p: int(p.name[5:])):
+            lines = [json.loads(x) for x in (ph / "train.jsonl").read_text().splitlines() if x.strip()]
+            neg = np.mean([x["negative_reward_fraction"] for x in lines]) if lines else float("nan")
+            srows.append([arm, ph.name, len(lines), _fmt(float(neg)), _fmt(float(1 - neg))])
+    sec["Reward-sign rates per phase"] = table(["arm", "phase", "rollouts", "negative-reward steps", "positive"], srows)
+    crows = [[arm, *[a["computation"][k] for k in ("retained_transitions", "discarded_transitions",
+                                                   "physical_transitions", "processes", "discarded_attempts")]]
+             for arm, a in comp["arms"].items()]
+    sec["Computation"] = table(["arm", "retained transitions", "discarded transitions", "physical transitions",
+                                "processes", "discarded attempts"], crows)
+    sec["The plan"] = f"<pre>{html.escape(json.dumps(prereg['plan'], indent=1, sort_keys=True))}</pre>"
+    if previous is not None and (Path(previous) / "preregistration.json").exists():
+        old = _flatten(json.loads((Path(previous) / "preregistration.json").read_text())["plan"])
+        new = _flatten(prereg["plan"])
+        diff = [[k, json.dumps(old.get(k)), json.dumps(new.get(k))] for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+        sec["What changed since the last study"] = table(["setting", "before", "now"], diff) if diff else "<p>nothing</p>"
+    else:
+        sec["What changed since the last study"] = "<p>no previous study given (<code>softtrack report DIR --previous OLD</code>)</p>"
+    doc = page(f"softtrack study: {comp['plan']} ({comp['soil']})", [(s, sec[s]) for s in SECTIONS])
+    target = out / "report.html"
+    target.write_text(doc)
+    return target

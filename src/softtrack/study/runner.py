@@ -1,0 +1,278 @@
+"""`softtrack study`: pre-registration -> practice admission -> matched arms -> final evaluation ->
+gates -> audits -> provenance -> report (report sections 10, 11, 12, 15).
+
+Every training phase and every evaluation is its own process (`softtrack train`, `softtrack
+evaluate`); phases load the previous phase's checkpoint strictly. The study keeps its progress
+in DIR/study_state.json, so running the same command again continues where it stopped: a phase
+interrupted by a signal (resume.pt, receipt "interrupted") is resumed exactly; a phase that
+crashed or was killed without a checkpoint is set aside as a discarded attempt and rerun from
+its start with the same seed. Retained and physical computation are both reported.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from softtrack.study import gates as G
+from softtrack.study.plan import check_unchanged, preregister
+
+CLI = [sys.executable, "-m", "softtrack.cli"]
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """Run a pre-registered depth study (report sections 10-12, 15)."""
+    plan: str = "tiny"
+    """Built-in plan (`report`, `tiny`) or a TOML file."""
+    out: Path = Path("runs/study")
+    """Study directory (re-running continues it; a changed plan is refused)."""
+    soil: str | None = None
+    """Override the plan's soil backend (e.g. `surrogate` to run the report plan on a CPU); recorded."""
+    parallel: bool = False
+    """Run the arms' processes at the same time (independent processes; on 2 cores, slower)."""
+    count_tests: bool = True
+    """Record the test-suite size (pytest --collect-only) in the provenance."""
+
+
+class StudyStepError(RuntimeError):
+    pass
+
+
+class Study:
+    def __init__(self, cfg: StudyConfig):
+        self.cfg, self.out = cfg, Path(cfg.out)
+        self.prereg = preregister(self.out, cfg.plan, cfg.soil)
+        self.plan = self.prereg["plan"]
+        self.state_path = self.out / "study_state.json"
+        self.state = json.loads(self.state_path.read_text()) if self.state_path.exists() else {"steps": {}}
+        self.lock = threading.Lock()
+
+    # ---- bookkeeping ---------------------------------------------------------------------
+    def _save(self) -> None:
+        with self.lock:
+            tmp = self.state_path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(self.state, indent=1, sort_keys=True))
+            tmp.replace(self.state_path)
+
+    def step(self, name: str, argv: list[str], outdir: Path, done_file: str, train: bool = False) -> dict:
+        """Run one process unless its result exists; handle an earlier interrupted or crashed attempt."""
+        check_unchanged(self.out)
+        with self.lock:
+            st = self.state["steps"].setdefault(name, {"status": "pending", "attempts": [], "discarded": []})
+        if st["status"] == "done" and (outdir / done_file).exists():
+            return st
+        run_argv = argv
+        if outdir.exists():
+            receipt = outdir / "receipt.json"
+            status = json.loads(receipt.read_text()).get("exit_status") if receipt.exists() else None
+            if train and status == "interrupted" and (outdir / "resume.pt").exists():
+                run_argv = CLI + ["train", "--resume", str(outdir)]
+            else:  # a crash or a kill without a checkpoint: set it aside, rerun the phase from its start
+                dest = outdir.with_name(f"{outdir.name}.discarded{len(st['discarded'])}")
+                shutil.move(str(outdir), dest)
+                st["discarded"].append({"dir": str(dest), "receipt_status": status, "transitions": _transitions(dest)})
+        t0 = time.time()
+        print(f"[study] {name}: {' '.join(run_argv[2:])}", flush=True)
+        proc = subprocess.run(run_argv)
+        att = {"argv": run_argv[2:], "exit_status": proc.returncode, "wall_s": round(time.time() - t0, 2),
+               "resumed": run_argv is not argv}
+        with self.lock:
+            st["attempts"].append(att)
+            st["status"] = "done" if proc.returncode == 0 else "failed"
+        self._save()
+        if proc.returncode != 0:
+            raise StudyStepError(f"step {name} exited with status {proc.returncode}; rerun the same study command "
+                                 f"to continue ({self.out})")
+        return st
+
+    # ---- pieces --------------------------------------------------------------------------
+    def evaluate(self, name: str, policy: str, depth: float, seed: int) -> dict:
+        p, e = self.plan, self.plan["evaluation"]
+        outdir = self.out / "eval" / name
+        argv = CLI + ["evaluate", "--policy", policy, "--families", *e["families"], "--clips", *e["clips"],
+                      "--seed", str(seed), "--duration", str(e["duration_s"]), "--soil", p["soil"],
+                      "--depth", str(depth), "--voxel", str(p["voxel"]), "--record-soil", "--out", str(outdir)]
+        self.step(f"eval:{name}", argv, outdir, "evaluation.json")
+        return json.loads((outdir / "evaluation.json").read_text())
+
+    def admission(self, start_policy: str) -> dict:
+        p, a = self.plan, self.plan["admission"]
+        original = self.evaluate(f"start_d{_cm(p['original_depth'])}", start_policy, p["original_depth"],
+                                 p["evaluation"]["seed"])
+        rows = [{"depth_m": p["original_depth"], "role": "original", **_admission_row(original)}]
+        admitted = None
+        for d in a["candidates"]:
+            ev = self.evaluate(f"start_d{_cm(d)}", start_policy, d, p["evaluation"]["seed"])
+            checks = G.admission_checks(original["families"], ev["families"], a)
+            ok = all(c["pass"] for c in checks)
+            rows.append({"depth_m": d, "role": "candidate", **_admission_row(ev), "checks": checks, "admitted": ok,
+                         "why": "passed all practice checks" if ok else
+                         "; ".join(f"{c['gate']} failed: {json.dumps(c['value'])} ({c['note']})" for c in checks
+                                   if not c["pass"])})
+            if ok:
+                admitted = d
+                break
+        rule = a.get("if_none_admitted", "skip")
+        used = admitted
+        if admitted is None and rule == "use_last_candidate":
+            used = a["candidates"][-1]
+        return {"rows": rows, "admitted_depth_m": admitted, "practice_depth_m": used, "if_none_admitted": rule,
+                "original": original}
+
+    def arm(self, arm: str, depths: list, start_ckpt: str | None, practice: float | None, extra: list[str]) -> dict:
+        p = self.plan
+        prev, phases = start_ckpt, []
+        for k, (depth, seed) in enumerate(zip(depths, p["phase_seeds"])):
+            depth = practice if depth == "admitted" else float(depth)
+            outdir = self.out / "arms" / arm / f"phase{k}"
+            argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(p["rollouts_per_phase"]),
+                          "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
+                          "--checkpoint-every", str(p["rollouts_per_phase"]), "--env.voxel", str(p["voxel"]),
+                          "--env.families", *p["train_families"], *extra]
+            if prev is not None:
+                argv += ["--init", prev]
+            st = self.step(f"train:{arm}:{k}", argv, outdir, "result.json", train=True)
+            res = json.loads((outdir / "result.json").read_text())
+            phases.append({"phase": k, "depth_m": depth, "seed": seed, "dir": str(outdir), "init": prev,
+                           "final_sha256": res["final_sha256"], "transitions": res["transitions"],
+                           "attempts": st["attempts"], "discarded": st.get("discarded", [])})
+            prev = res["final_checkpoint"]
+        return {"arm": arm, "phases": phases, "final_checkpoint": prev}
+
+    # ---- the whole study -------------------------------------------------------------------
+    def run(self) -> dict:
+        p = self.plan
+        start_policy = p.get("init", "teacher")
+        adm = self.admission(start_policy)
+        arms_spec = {name: a["depths"] for name, a in p["arms"].items()}
+        extras = {name: [] for name in arms_spec}
+        mix = float(p["options"].get("full_reference_mixture", 0.0))
+        if mix > 0:  # section 13 priority 1, each arm's matched control is the arm itself without it
+            for name in list(arms_spec):
+                arms_spec[f"{name}+mixture"] = arms_spec[name]
+                extras[f"{name}+mixture"] = ["--env.zero-start-fraction", str(mix)]
+        skipped = {}
+        if adm["practice_depth_m"] is None:
+            for name in [n for n, d in arms_spec.items() if "admitted" in d]:
+                skipped[name] = "no practice depth was admitted"
+                arms_spec.pop(name)
+        start_ckpt = None if start_policy == "teacher" else start_policy
+        results: dict[str, dict] = {}
+
+        def go(name):
+            results[name] = self.arm(name, arms_spec[name], start_ckpt, adm["practice_depth_m"], extras[name])
+
+        if self.cfg.parallel:
+            threads = [threading.Thread(target=go, args=(n,)) for n in arms_spec]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            missing = [n for n in arms_spec if n not in results]
+            if missing:
+                raise StudyStepError(f"arms {missing} did not finish; rerun the same study command")
+        else:
+            for n in arms_spec:
+                go(n)
+        seed = p["evaluation"]["seed"]
+        start_eval = adm["original"]
+        finals = {n: self.evaluate(f"{n}_final", r["final_checkpoint"], p["original_depth"], seed)
+                  for n, r in results.items()}
+        comparison = self.compare(adm, results, finals, start_eval, skipped)
+        from softtrack.study.provenance import write_provenance
+
+        write_provenance(self.out, self.state, results, self.cfg.count_tests)
+        _write(self.out / "comparison.json", comparison)
+        from softtrack.study.report import write_report
+
+        write_report(self.out)
+        return comparison
+
+    def compare(self, adm, results, finals, start_eval, skipped) -> dict:
+        p, g = self.plan, self.plan["gates"]
+        out = {"plan": p["name"], "plan_sha256": self.prereg["plan_sha256"], "soil": p["soil"],
+               "admission": {k: v for k, v in adm.items() if k != "original"}, "skipped_arms": skipped,
+               "policies": {"start": _eval_numbers(start_eval)}, "arms": {}}
+        passing = []
+        for n, ev in finals.items():
+            gates = G.usefulness_gates(start_eval["families"], ev["families"], g)
+            ok = all(x["pass"] for x in gates)
+            out["policies"][n] = _eval_numbers(ev)
+            out["arms"][n] = {"gates": gates, "passes_all_gates": ok, "computation": _computation(results[n]),
+                              "final_checkpoint": results[n]["final_checkpoint"]}
+            if ok:
+                passing.append(n)
+        if "scheduled" in finals and "direct" in finals:
+            out["curriculum_benefit"] = G.curriculum_benefit(finals["scheduled"]["families"], finals["direct"]["families"],
+                                                             g["curriculum_failure_reduction"])
+        out["paired_evaluation"] = {"seed": p["evaluation"]["paired_seed"], "run": bool(passing), "candidates": passing}
+        if passing:
+            ps = p["evaluation"]["paired_seed"]
+            paired = {"start": _eval_numbers(self.evaluate(f"start_seed{ps}", p.get("init", "teacher"), p["original_depth"], ps))}
+            for n in passing:
+                paired[n] = _eval_numbers(self.evaluate(f"{n}_seed{ps}", results[n]["final_checkpoint"], p["original_depth"], ps))
+            out["paired_evaluation"]["results"] = paired
+        else:
+            out["paired_evaluation"]["note"] = "no candidate passed every gate, so the paired evaluation was not run"
+        return out
+
+
+def _cm(d: float) -> str:
+    return f"{round(d * 100):d}cm"
+
+
+def _write(path: Path, obj) -> None:
+    from softtrack.provenance import write_json
+
+    write_json(path, obj)
+
+
+def _transitions(run_dir: Path) -> int:
+    log = run_dir / "train.jsonl"
+    if not log.exists():
+        return 0
+    lines = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+    return int(lines[-1]["transitions"]) if lines else 0
+
+
+def _admission_row(ev: dict) -> dict:
+    fam = ev["families"]
+    soil = G.soil_families(fam)
+    return {"soil_failures": G.pooled_soil_failures(fam),
+            "ground_failures": fam.get("ground", {}).get("task_failures"),
+            "full_references_with_contact": {f: fam[f]["full_references_with_contact"] for f in soil},
+            "root_rmse_m": {f: fam[f]["root_rmse_m"] for f in soil},
+            "soil_contact_s": {f: fam[f]["soil_contact_s"] for f in soil}}
+
+
+def _eval_numbers(ev: dict) -> dict:
+    keep = ("task_failures", "failures_by_criterion", "root_rmse_m", "planar_velocity_rmse_mps", "soil_contact_s",
+            "robot_seconds", "full_references", "full_references_with_contact", "failure_ages_s", "failure_tilts_rad")
+    fams = {}
+    for f, v in ev["families"].items():
+        fams[f] = {k: v.get(k) for k in keep}
+        fams[f]["clips"] = {c: {k: cv.get(k) for k in keep} for c, cv in v.get("clips", {}).items()}
+        if "action_accounting" in v:
+            fams[f]["action_accounting"] = v["action_accounting"]
+    return {"policy": ev["policy"], "seed": ev["seed"], "pooled_soil_failures": G.pooled_soil_failures(ev["families"]),
+            "families": fams}
+
+
+def _computation(arm: dict) -> dict:
+    retained = sum(ph["transitions"] for ph in arm["phases"])
+    discarded = sum(d["transitions"] for ph in arm["phases"] for d in ph["discarded"])
+    return {"retained_transitions": retained, "discarded_transitions": discarded,
+            "physical_transitions": retained + discarded,
+            "processes": sum(len(ph["attempts"]) for ph in arm["phases"]),
+            "discarded_attempts": sum(len(ph["discarded"]) for ph in arm["phases"])}
+
+
+def run_study(cfg: StudyConfig) -> dict:
+    return Study(cfg).run()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import html
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,10 +52,16 @@ def _flatten(d, prefix=""):
     return out
 
 
+def _phases(out: Path, arm: str) -> list[Path]:
+    """The retained phase directories of an arm, in order (discarded attempts are named phaseK.discardedN)."""
+    dirs = [p for p in (out / "arms" / arm).iterdir() if re.fullmatch(r"phase\d+", p.name)]
+    return sorted(dirs, key=lambda p: int(p.name[5:]))
+
+
 def _curves(out: Path, comp: dict, fig_dir: Path) -> Path:
     fig, axes = plt.subplots(1, 4, figsize=(18, 3.8))
     for arm, a in comp["arms"].items():
-        phases = sorted((out / "arms" / arm).glob("phase*[0-9]"), key=lambda p: int(p.name[5:]))
+        phases = _phases(out, arm)
         recs, bounds, k = [], [], 0
         for ph in phases:
             lines = [json.loads(x) for x in (ph / "train.jsonl").read_text().splitlines() if x.strip()]
@@ -213,7 +220,7 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
     sec["Contact and sinkage traces"] = image_tag(tr, "traces") if tr else "<p>no soil traces (rigid backend)</p>"
     srows = []
     for arm in comp["arms"]:
-        for ph in sorted((out / "arms" / arm).glob("phase*[0-9]"), key=lambda p: int(p.name[5:])):
+        for ph in _phases(out, arm):
             lines = [json.loads(x) for x in (ph / "train.jsonl").read_text().splitlines() if x.strip()]
             neg = np.mean([x["negative_reward_fraction"] for x in lines]) if lines else float("nan")
             srows.append([arm, ph.name, len(lines), _fmt(float(neg)), _fmt(float(1 - neg))])

@@ -1,0 +1,168 @@
+"""The study: gate arithmetic (with the report's own numbers), pre-registration refusal, and a
+study whose training phase is killed and then resumed (real processes, surrogate soil)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from softtrack.study import gates as G
+from softtrack.study.plan import PLANS_DIR, PlanError, check_unchanged, load_plan, preregister
+
+
+def fam(failures=0, root=0.3, vel=0.3, contact=10.0, seconds=30.0, full_contact=1):
+    return {"task_failures": failures, "root_rmse_m": root, "planar_velocity_rmse_mps": vel, "soil_contact_s": contact,
+            "robot_seconds": seconds, "full_references_with_contact": full_contact}
+
+
+def families(sand=0, mud=0, mixed=0, ground=0, **kw):
+    return {"ground": fam(ground, **kw), "sand": fam(sand, **kw), "mud": fam(mud, **kw), "mixed_rocks": fam(mixed, **kw)}
+
+
+def test_report_numbers_56_to_53_is_5_36_percent_and_fails_the_20_percent_gate():
+    g = G.gate_failure_reduction("soil_failure_reduction", 56, 53, 0.20)
+    assert g["value"] == pytest.approx(3 / 56) and round(100 * g["value"], 2) == 5.36 and not g["pass"]
+    assert G.gate_failure_reduction("x", 56, 44, 0.20)["pass"]  # 21.4 %
+    assert G.gate_failure_reduction("x", 10, 8, 0.20)["pass"]  # exactly 20 %
+    z = G.gate_failure_reduction("x", 0, 0, 0.20)
+    assert not z["pass"] and z["value"] is None  # nothing to reduce: no claim
+
+
+def test_usefulness_gates_on_constructed_families():
+    start = families(sand=20, mud=20, mixed=16)  # 56 pooled
+    good = families(sand=10, mud=10, mixed=10, root=0.29, vel=0.3, contact=7.5)
+    v = {x["gate"]: x for x in G.usefulness_gates(start, good, {"soil_failure_reduction": 0.2, "ground_failures_max": 0,
+                                                               "rmse_regression_tolerance": 0.0, "exposure_fraction": 0.25,
+                                                               "full_references_with_contact_min": 1})}
+    assert all(x["pass"] for x in v.values()), v
+    assert v["material_exposure"]["value"]["sand"] == pytest.approx(0.25)  # 7.5 of 30 s passes
+    bad = families(sand=10, mud=10, mixed=10, ground=1, contact=7.4, full_contact=0)
+    bad["mud"]["root_rmse_m"] = 0.31
+    v = {x["gate"]: x for x in G.usefulness_gates(start, bad, {"soil_failure_reduction": 0.2, "ground_failures_max": 0,
+                                                              "rmse_regression_tolerance": 0.0, "exposure_fraction": 0.25,
+                                                              "full_references_with_contact_min": 1})}
+    assert v["soil_failure_reduction"]["pass"]
+    assert not v["zero_ground_failures"]["pass"] and not v["material_exposure"]["pass"]
+    assert not v["full_reference_with_contact"]["pass"]
+    assert list(v["no_rmse_regression"]["value"]) == ["mud.root_rmse_m"]
+
+
+def test_admission_reproduces_the_reports_4cm_rejection_and_2cm_pass():
+    a = {"soil_failure_reduction": 0.5, "ground_failures_max": 0, "exposure_fraction": 0.25,
+         "full_references_with_contact_min": 1}
+    original = families(sand=19, mud=19, mixed=18, full_contact=0)
+    original["mixed_rocks"]["root_rmse_m"] = 0.312
+    four = families(sand=3, mud=4, mixed=3)
+    four["mixed_rocks"]["root_rmse_m"] = 0.329
+    checks = {c["gate"]: c for c in G.admission_checks(original, four, a)}
+    assert checks["soil_failure_reduction"]["pass"] and not checks["tracking_retained"]["pass"]
+    two = families(sand=3, mud=4, mixed=3, root=0.25)
+    assert all(c["pass"] for c in G.admission_checks(original, two, a))
+
+
+def test_builtin_report_plan_is_the_reports_study():
+    plan, _, _ = load_plan("report")
+    assert plan["arms"]["scheduled"]["depths"] == ["admitted", 0.06, 0.14, 0.14]
+    assert plan["arms"]["direct"]["depths"] == [0.14] * 4 and plan["phase_seeds"] == [23, 24, 25, 26]
+    assert plan["rollouts_per_phase"] == 64 and plan["envs"] == 4
+    assert plan["evaluation"]["seed"] == 23 and plan["evaluation"]["paired_seed"] == 41
+    assert plan["admission"]["candidates"] == [0.04, 0.02]
+
+
+def test_a_changed_plan_is_refused_after_preregistration(tmp_path):
+    plan = tmp_path / "p.toml"
+    plan.write_text((PLANS_DIR / "tiny.toml").read_text())
+    out = tmp_path / "study"
+    rec = preregister(out, str(plan))
+    assert json.loads((out / "preregistration.json").read_text())["plan_sha256"] == rec["plan_sha256"]
+    preregister(out, str(plan))  # unchanged: fine
+    plan.write_text(plan.read_text().replace("soil_failure_reduction = 0.20", "soil_failure_reduction = 0.05"))
+    with pytest.raises(PlanError, match="changed"):
+        check_unchanged(out)
+    with pytest.raises(PlanError, match="changed"):
+        preregister(out, str(plan))
+
+
+MINI = """
+name = "mini"
+soil = "surrogate"
+voxel = 0.08
+original_depth = 0.14
+envs = 2
+rollouts_per_phase = 1
+phase_seeds = [23]
+train_families = ["ground", "sand"]
+[arms.scheduled]
+depths = ["admitted"]
+[arms.direct]
+depths = [0.14]
+[evaluation]
+seed = 23
+paired_seed = 41
+families = ["ground", "sand"]
+clips = ["dev"]
+duration_s = 1.0
+[admission]
+candidates = [0.02]
+if_none_admitted = "use_last_candidate"
+soil_failure_reduction = 0.50
+ground_failures_max = 0
+exposure_fraction = 0.25
+full_references_with_contact_min = 1
+[gates]
+soil_failure_reduction = 0.20
+ground_failures_max = 0
+rmse_regression_tolerance = 0.0
+exposure_fraction = 0.25
+full_references_with_contact_min = 1
+curriculum_failure_reduction = 0.20
+[options]
+full_reference_mixture = 0.0
+competence_progression = false
+"""
+
+
+def _study(plan: Path, out: Path, **kw):
+    return subprocess.Popen([sys.executable, "-m", "softtrack.cli", "study", "--plan", str(plan), "--out", str(out),
+                             "--no-count-tests"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrupted_one(tmp_path):
+    plan = tmp_path / "mini.toml"
+    plan.write_text(MINI)
+    a = _study(plan, tmp_path / "a")
+    out_a, _ = a.communicate(timeout=900)
+    assert a.returncode == 0, out_a[-3000:]
+    b = _study(plan, tmp_path / "b", start_new_session=True)
+    phase = tmp_path / "b" / "arms" / "direct" / "phase0"
+    t0 = time.time()
+    while not (phase / "config.json").exists():  # the direct arm's training process has started
+        assert b.poll() is None and time.time() - t0 < 900, b.stdout.read()[-3000:]
+        time.sleep(0.05)
+    os.killpg(b.pid, signal.SIGKILL)  # study and phase die without a checkpoint
+    b.wait(timeout=60)
+    assert not (tmp_path / "b" / "comparison.json").exists()
+    c = _study(plan, tmp_path / "b")
+    out_c, _ = c.communicate(timeout=900)
+    assert c.returncode == 0, out_c[-3000:]
+    state = json.loads((tmp_path / "b" / "study_state.json").read_text())
+    assert len(state["steps"]["train:direct:0"]["discarded"]) == 1
+    assert "[study] eval:start_d14cm" not in out_c  # finished steps are not rerun
+    ca = json.loads((tmp_path / "a" / "comparison.json").read_text())
+    cb = json.loads((tmp_path / "b" / "comparison.json").read_text())
+    for arm in ("scheduled", "direct"):
+        pa = Path(ca["arms"][arm]["final_checkpoint"]).read_bytes()
+        pb = Path(cb["arms"][arm]["final_checkpoint"]).read_bytes()
+        assert pa == pb
+        assert ca["arms"][arm]["gates"] == cb["arms"][arm]["gates"]
+    assert cb["arms"]["direct"]["computation"]["discarded_attempts"] == 1
+    report = (tmp_path / "b" / "report.html").read_text()
+    from softtrack.study.report import SECTIONS
+
+    for s in SECTIONS:
+        assert f"<h2>{s}</h2>" in report

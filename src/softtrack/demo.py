@@ -1,7 +1,8 @@
 """`softtrack demo`: the main job on built-in defaults.
 
-For now: the frozen teacher on rigid ground on the development clips; a table, a figure
-and an HTML page in the run directory. Later issues add soil.
+The frozen teacher on rigid ground on the development clips, the same on surrogate sand, mud
+and mixed + rocks, a short coarse-MPM sand segment, and finally the `tiny` depth study
+(pre-registration, admission, matched arms, gates, report) on the surrogate soil.
 """
 
 from __future__ import annotations
@@ -36,6 +37,9 @@ class DemoConfig:
     """Robot-seconds of the coarse-MPM sand segment (0 to skip)."""
     soil_voxel: float = 0.08
     """MPM voxel of the sand segment (coarse: CPU)."""
+    study_plan: str = "tiny"
+    """Depth-study plan run at the end on surrogate soil (`tiny`; empty to skip). A finished study in
+    OUT/study is reused; delete that folder to run it again."""
 
 
 def surrogate_soil(cfg: DemoConfig, console) -> str:
@@ -135,4 +139,18 @@ def run_demo(cfg: DemoConfig) -> Path:
     ])
     (cfg.out / "report.html").write_text(html)
     console.print(f"run directory: {cfg.out}  (report: {cfg.out / 'report.html'})")
+    if cfg.study_plan:
+        from softtrack.study.runner import StudyConfig, run_study
+
+        console.print(f"[bold]depth study `{cfg.study_plan}` on surrogate soil[/bold] (pre-registration, admission, "
+                      "matched arms, gates)")
+        comp = run_study(StudyConfig(plan=cfg.study_plan, out=cfg.out / "study", soil="surrogate", count_tests=False))
+        t = Table(title=f"Study `{cfg.study_plan}`: pooled soil failures and gates")
+        for h in ("policy", "pooled soil failures", "passes every gate"):
+            t.add_column(h, justify="right")
+        for name, pol in comp["policies"].items():
+            arm = comp["arms"].get(name)
+            t.add_row(name, str(pol["pooled_soil_failures"]), "–" if arm is None else str(arm["passes_all_gates"]))
+        console.print(t)
+        console.print(f"study report: {cfg.out / 'study' / 'report.html'}")
     return cfg.out

@@ -99,7 +99,8 @@ def _tilts(comp: dict, fig_dir: Path) -> Path:
                 ax.hist(np.degrees(t), bins=np.degrees(bins), alpha=0.5, label=f"{name} ({len(t)})")
         ax.set_title(f"{f}: pelvis tilt at failure", fontsize=10)
         ax.set_xlabel("tilt from vertical (deg)")
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     path = fig_dir / "failure_tilt.png"
     fig.savefig(path, dpi=100)

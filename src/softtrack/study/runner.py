@@ -126,11 +126,27 @@ class Study:
         return {"rows": rows, "admitted_depth_m": admitted, "practice_depth_m": used, "if_none_admitted": rule,
                 "original": original}
 
-    def arm(self, arm: str, depths: list, start_ckpt: str | None, practice: float | None, extra: list[str]) -> dict:
+    def competent(self, name: str, checkpoint: str, depth: float) -> dict:
+        """Section 13 priority 2: contact-rich tracking competence of a phase's result at its depth:
+        soil failures per minute of soil robot time at most the plan's limit, and the material
+        exposure gate met in every soil family."""
+        o = self.plan["options"]
+        ev = self.evaluate(name, checkpoint, depth, self.plan["evaluation"]["seed"])
+        fams = ev["families"]
+        minutes = sum(fams[f]["robot_seconds"] for f in G.soil_families(fams)) / 60.0
+        rate = G.pooled_soil_failures(fams) / minutes if minutes else float("inf")
+        exposure = G.gate_exposure(fams, self.plan["gates"]["exposure_fraction"])
+        ok = rate <= o["competence_max_soil_failures_per_minute"] and exposure["pass"]
+        return {"depth_m": depth, "soil_failures_per_minute": rate, "exposure": exposure["value"], "competent": ok}
+
+    def arm(self, arm: str, depths: list, start_ckpt: str | None, practice: float | None, extra: list[str],
+            ladder: list[float] | None = None) -> dict:
+        """Train an arm's phases; with ``ladder`` (competence progression) the depth advances along it
+        only after a phase whose result is competent at the current depth, instead of on a fixed budget."""
         p = self.plan
-        prev, phases = start_ckpt, []
+        prev, phases, rung, progression = start_ckpt, [], 0, []
         for k, (depth, seed) in enumerate(zip(depths, p["phase_seeds"])):
-            depth = practice if depth == "admitted" else float(depth)
+            depth = ladder[rung] if ladder is not None else (practice if depth == "admitted" else float(depth))
             outdir = self.out / "arms" / arm / f"phase{k}"
             argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(p["rollouts_per_phase"]),
                           "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
@@ -144,7 +160,12 @@ class Study:
                            "final_sha256": res["final_sha256"], "transitions": res["transitions"],
                            "attempts": st["attempts"], "discarded": st.get("discarded", [])})
             prev = res["final_checkpoint"]
-        return {"arm": arm, "phases": phases, "final_checkpoint": prev}
+            if ladder is not None and k < len(depths) - 1:
+                c = self.competent(f"{arm}_phase{k}_competence", prev, depth)
+                progression.append(c)
+                if c["competent"] and rung < len(ladder) - 1:
+                    rung += 1
+        return {"arm": arm, "phases": phases, "final_checkpoint": prev, "progression": progression}
 
     # ---- the whole study -------------------------------------------------------------------
     def run(self) -> dict:
@@ -158,6 +179,13 @@ class Study:
             for name in list(arms_spec):
                 arms_spec[f"{name}+mixture"] = arms_spec[name]
                 extras[f"{name}+mixture"] = ["--env.zero-start-fraction", str(mix)]
+        ladders = {n: None for n in arms_spec}
+        if p["options"].get("competence_progression") and "scheduled" in arms_spec:
+            # section 13 priority 2; its matched control is the fixed-budget scheduled arm
+            steps = [adm["practice_depth_m"] if d == "admitted" else float(d) for d in arms_spec["scheduled"]]
+            arms_spec["competence"] = arms_spec["scheduled"]
+            extras["competence"] = []
+            ladders["competence"] = list(dict.fromkeys(steps))
         skipped = {}
         if adm["practice_depth_m"] is None:
             for name in [n for n, d in arms_spec.items() if "admitted" in d]:
@@ -167,7 +195,8 @@ class Study:
         results: dict[str, dict] = {}
 
         def go(name):
-            results[name] = self.arm(name, arms_spec[name], start_ckpt, adm["practice_depth_m"], extras[name])
+            results[name] = self.arm(name, arms_spec[name], start_ckpt, adm["practice_depth_m"], extras[name],
+                                     ladders.get(name))
 
         if self.cfg.parallel:
             threads = [threading.Thread(target=go, args=(n,)) for n in arms_spec]
@@ -206,9 +235,17 @@ class Study:
             ok = all(x["pass"] for x in gates)
             out["policies"][n] = _eval_numbers(ev)
             out["arms"][n] = {"gates": gates, "passes_all_gates": ok, "computation": _computation(results[n]),
-                              "final_checkpoint": results[n]["final_checkpoint"]}
+                              "final_checkpoint": results[n]["final_checkpoint"],
+                              "depths_m": [ph["depth_m"] for ph in results[n]["phases"]],
+                              "matched_control": _control(n), "progression": results[n].get("progression", [])}
             if ok:
                 passing.append(n)
+        for n in finals:
+            ctl = _control(n)
+            if ctl in finals:
+                out["arms"][n]["versus_matched_control"] = G.gate_failure_reduction(
+                    "option_benefit", G.pooled_soil_failures(finals[ctl]["families"]),
+                    G.pooled_soil_failures(finals[n]["families"]), g["curriculum_failure_reduction"])
         if "scheduled" in finals and "direct" in finals:
             out["curriculum_benefit"] = G.curriculum_benefit(finals["scheduled"]["families"], finals["direct"]["families"],
                                                              g["curriculum_failure_reduction"])
@@ -222,6 +259,13 @@ class Study:
         else:
             out["paired_evaluation"]["note"] = "no candidate passed every gate, so the paired evaluation was not run"
         return out
+
+
+def _control(arm: str) -> str | None:
+    """The matched control of a section-13 option arm (same seeds, data and budget)."""
+    if arm.endswith("+mixture"):
+        return arm[: -len("+mixture")]
+    return "scheduled" if arm == "competence" else None
 
 
 def _cm(d: float) -> str:

@@ -6,6 +6,8 @@ Each size runs one warm-up rollout (not timed) and then ROLLOUTS timed rollouts 
 steps with the report's PPO settings (four epochs over the whole batch, critic 2048-...-512).
 "simulation" is the host + soil + observation/reward code; "critic" the value passes before
 the update; "optimizer" the four PPO epochs (actor and critic forward/backward and AdamW).
+The environments cycle over the four evaluation families (ground, sand, mud, mixed_rocks):
+64 robots need 16 exclusive tiles of each, and the map has only 8 sand+mud tiles.
 No target is set by the issue; the numbers are printed for the README.
 """
 
@@ -15,6 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from softtrack.env.tracking_env import EnvConfig
 from softtrack.provenance import RunDir
 from softtrack.rl.config import TrainConfig
 from softtrack.rl.train import Trainer
@@ -25,11 +28,12 @@ SIZES = (1, 16, 64)
 
 def measure(envs: int) -> dict:
     with tempfile.TemporaryDirectory() as d:
-        cfg = TrainConfig(soil="surrogate", envs=envs, rollouts=ROLLOUTS + 1, out=Path(d))
+        env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"))
+        cfg = TrainConfig(soil="surrogate", envs=envs, rollouts=ROLLOUTS + 1, out=Path(d), env=env)
         tr = Trainer(cfg, RunDir(Path(d), "bench", cfg), progress=False)
         with open(Path(d) / "train.jsonl", "a") as log:
             cfg_warm = cfg
-            tr.cfg = TrainConfig(soil="surrogate", envs=envs, rollouts=1, out=Path(d))
+            tr.cfg = TrainConfig(soil="surrogate", envs=envs, rollouts=1, out=Path(d), env=env)
             tr.train(log)
             tr.timers = {k: 0.0 for k in tr.timers}
             tr.cfg = cfg_warm

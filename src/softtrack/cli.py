@@ -234,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     from softtrack.rl.errors import TrainInputError, TrainingGuardError
     from softtrack.study.plan import PlanError
     from softtrack.study.runner import StudyStepError
+    from softtrack.terrain.placement import NoFreeTileError
 
     cfg = tyro.cli(Commands, args=argv, prog="softtrack",
                    description="softtrack: G1 whole-body motion tracking on sand and mud.")
@@ -241,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         return dispatch(cfg)
     except (AssetError, ClipError, EvaluationInputError, UnknownFamilyError, NonFiniteStateError,
             TeacherIntegrityError, DepthError, UnknownMaterialError, CouplingError, TrainingGuardError,
-            TrainInputError, PlanError, StudyStepError) as e:
+            TrainInputError, PlanError, StudyStepError, NoFreeTileError) as e:
         print(f"softtrack: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

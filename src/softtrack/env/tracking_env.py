@@ -114,6 +114,13 @@ class TrackingEnv:
         self.clips = clips if clips is not None else resolve_clips(cfg.clips)
         self.families = [families[e % len(families)] for e in range(n)]
         self.terrain = build_map(cfg.terrain_seed)
+        from softtrack.terrain.placement import NoFreeTileError
+
+        for f in set(self.families):
+            need, have = self.families.count(f), len(self.terrain.tiles_of(f))
+            if need > have:  # active robots never share a tile (section 8)
+                raise NoFreeTileError(f"{need} environments of family {f} but the map has {have} {f} tiles; "
+                                      f"use fewer --envs or other --env.families")
         self.placer = Placer(self.terrain, cfg.placement, seed=seed, fixed_tiles=cfg.soil != "rigid")
         tasks = [t for t in make_tasks(families, self.clips[:1])]
         tasks = [tasks[e % len(tasks)] for e in range(n)]

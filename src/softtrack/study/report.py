@@ -52,6 +52,13 @@ def _flatten(d, prefix=""):
     return out
 
 
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def _phases(out: Path, arm: str) -> list[Path]:
     """The retained phase directories of an arm, in order (discarded attempts are named phaseK.discardedN)."""
     dirs = [p for p in (out / "arms" / arm).iterdir() if re.fullmatch(r"phase\d+", p.name)]
@@ -80,11 +87,7 @@ def _curves(out: Path, comp: dict, fig_dir: Path) -> Path:
             for ax in axes:
                 ax.axvline(b + 0.5, color="0.8", lw=0.8, ls=":")
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    path = fig_dir / "training_curves.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, fig_dir / "training_curves.png")
 
 
 def _tilts(comp: dict, fig_dir: Path) -> Path:
@@ -101,11 +104,7 @@ def _tilts(comp: dict, fig_dir: Path) -> Path:
         ax.set_xlabel("tilt from vertical (deg)")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = fig_dir / "failure_tilt.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, fig_dir / "failure_tilt.png")
 
 
 def _rmse_bars(comp: dict, fig_dir: Path) -> Path:
@@ -124,11 +123,7 @@ def _rmse_bars(comp: dict, fig_dir: Path) -> Path:
         ax.set_title(t, fontsize=10)
     axes[2].axhline(0.25, color="k", ls="--", lw=0.8)
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    path = fig_dir / "rmse_contact.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, fig_dir / "rmse_contact.png")
 
 
 def _traces(out: Path, comp: dict, fig_dir: Path) -> Path | None:
@@ -153,11 +148,7 @@ def _traces(out: Path, comp: dict, fig_dir: Path) -> Path | None:
             axes[1, j].set_title(f"{f}: lowest sole height (cm; surface at 0)", fontsize=10)
             axes[1, j].set_xlabel("time (s, all clips' environments run together)")
     axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    path = fig_dir / "contact_sinkage.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, fig_dir / "contact_sinkage.png")
 
 
 def write_report(out: Path, previous: Path | None = None) -> Path:

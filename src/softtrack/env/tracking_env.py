@@ -42,8 +42,9 @@ WRISTS = ("left_wrist_yaw_link", "right_wrist_yaw_link")
 @dataclass(frozen=True)
 class EnvConfig:
     """The training environment (report sections 6-8)."""
-    families: tuple[str, ...] = ("ground", "sand", "mud", "sand_mud", "mixed_rocks")
-    """Terrain families; environment e keeps family e mod len(families)."""
+    families: tuple[str, ...] = ("ground", "sand", "mud", "sand_mud")
+    """Terrain families; environment e keeps family e mod len(families) (section 4.1: the training
+    families, 25 % of the slots each; the mixed evaluation family adds rocks)."""
     clips: tuple[str, ...] = ("train",)
     """Window set (dev, train, reserved) or npz paths; each reset samples one uniformly."""
     soil: str = "surrogate"

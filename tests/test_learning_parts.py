@@ -11,8 +11,8 @@ from softtrack.policy.residual import ResidualActor, branch, check_start_preserv
 from softtrack.policy.teacher import TeacherIntegrityError, torch_teacher_from_onnx
 from softtrack.rl.config import PPOConfig
 from softtrack.rl.errors import TrainingGuardError
-from softtrack.rl.ppo import (PPO, Critic, RunningNorm, bootstrap_truncation, compute_gae, critic_mlp,
-                              gaussian_log_prob, mean_kl)
+from softtrack.policy.critic import Critic, RunningNorm, critic_mlp
+from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob, mean_kl
 from softtrack.robot import G1Spec
 
 

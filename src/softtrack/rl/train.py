@@ -32,7 +32,8 @@ from softtrack.policy.teacher import TeacherIntegrityError
 from softtrack.provenance import RunDir, append_jsonl, write_json
 from softtrack.rl.config import TrainConfig
 from softtrack.rl.errors import TrainInputError, TrainingGuardError
-from softtrack.rl.ppo import PPO, Critic, bootstrap_truncation, compute_gae, gaussian_log_prob
+from softtrack.policy.critic import Critic
+from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob
 
 CHECKPOINT_FORMAT = "softtrack-residual-v1"
 

@@ -377,7 +377,7 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
         for s, h in previous.items():
             signal.signal(s, h)
     result = {"final_checkpoint": str(run.path / "checkpoints" / "final.pt"), "final_sha256": final_sha,
-              "rollouts": trainer.rollout, "transitions": trainer.transitions, **info}
+              "rollouts": trainer.rollout, "transitions": trainer.transitions, "resume_note": trainer.resume_note, **info}
     write_json(run.path / "result.json", result)
     run.finish("ok", **result)
     return result

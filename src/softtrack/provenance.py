@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 PACKAGES = ("softtrack", "numpy", "scipy", "mujoco", "onnxruntime", "onnx", "torch", "warp-lang", "newton",
-            "tyro", "rich", "matplotlib")
+            "tyro", "rich", "matplotlib", "tensorboardX")
 
 
 def _jsonable(o):

@@ -198,22 +198,12 @@ class Study:
             results[name] = self.arm(name, arms_spec[name], start_ckpt, adm["practice_depth_m"], extras[name],
                                      ladders.get(name))
 
-        if self.cfg.parallel:
-            threads = [threading.Thread(target=go, args=(n,)) for n in arms_spec]
-            for t in threads:
-                t.start()
-            for t in threads:
-                t.join()
-            missing = [n for n in arms_spec if n not in results]
-            if missing:
-                raise StudyStepError(f"arms {missing} did not finish; rerun the same study command")
-        else:
-            for n in arms_spec:
-                go(n)
+        self._parallel({n: (lambda n=n: go(n)) for n in arms_spec})
         seed = p["evaluation"]["seed"]
         start_eval = adm["original"]
-        finals = {n: self.evaluate(f"{n}_final", r["final_checkpoint"], p["original_depth"], seed)
-                  for n, r in results.items()}
+        finals = self._parallel({n: (lambda n=n, r=r: self.evaluate(f"{n}_final", r["final_checkpoint"],
+                                                                     p["original_depth"], seed))
+                                 for n, r in results.items()})
         comparison = self.compare(adm, results, finals, start_eval, skipped)
         from softtrack.study.provenance import write_provenance
 
@@ -223,6 +213,33 @@ class Study:
 
         write_report(self.out)
         return comparison
+
+    def _parallel(self, jobs: dict) -> dict:
+        """Run independent jobs (arms, evaluations: each a chain of separate processes), at the same
+        time with --parallel, else one after another; results by name."""
+        out, errors = {}, {}
+
+        def run(name, job):
+            try:
+                out[name] = job()
+            except Exception as e:  # noqa: BLE001  (reported below, after every job has stopped)
+                errors[name] = e
+
+        if self.cfg.parallel:
+            threads = [threading.Thread(target=run, args=item) for item in jobs.items()]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+        else:
+            for item in jobs.items():
+                run(*item)
+                if errors:
+                    break
+        if errors:
+            name, err = next(iter(errors.items()))
+            raise StudyStepError(f"{name}: {err}") from err
+        return out
 
     def compare(self, adm, results, finals, start_eval, skipped) -> dict:
         p, g = self.plan, self.plan["gates"]

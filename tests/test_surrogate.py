@@ -138,3 +138,39 @@ def test_both_soils_satisfy_the_backend_protocol():
         W = soil.step(links([0.0, 0.0, 0.02]))
         assert W.shape == (1, 1, 6) and soil.contact_force().shape == (1, 1)
         assert isinstance(soil.describe(), dict) and len(soil.world_digest(0)) == 64
+
+
+def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders():
+    """The default Warp kernel and the NumPy implementation: same wrenches and heightfields over a
+    pressing, sliding, lifting trajectory of all 14 G1 collision links on three rock tiles, with a
+    selective reset in the middle."""
+    from softtrack.coupling import collider_bodies_from_mujoco
+    from softtrack.host.scene import build_model
+    from softtrack.terrain.map import build_map
+
+    model, _ = build_model()
+    bodies = collider_bodies_from_mujoco(model)
+    tiles = build_map(0).tiles_of("mixed_rocks")[:3]
+    worlds = [WorldSpec(origin_xy=t.origin, strips=t.strips, rocks=t.rocks, bed=bed_for_depth(0.14)) for t in tiles]
+    ref = SurrogateSoil(worlds, bodies, SurrogateConfig(kernel="numpy"))
+    fast = SurrogateSoil(worlds, bodies, SurrogateConfig(kernel="warp"))
+    rng = np.random.default_rng(0)
+    B = len(bodies)
+    base = np.stack([[t.origin[0] + 1.2, t.origin[1] + 0.5, 0.0] for t in tiles])
+    worst, flowed = 0.0, 0.0
+    for k in range(120):
+        pos = base[:, None] + np.array([0.003 * k, 0.0, 0.05 - 0.12 * np.sin(k / 25.0) ** 2]) \
+            + 0.02 * rng.normal(size=(3, B, 3))
+        q = np.array([1.0, 0, 0, 0]) + 0.05 * rng.normal(size=(3, B, 4))
+        q /= np.linalg.norm(q, axis=-1, keepdims=True)
+        L = LinkStates(pos=pos, quat=q, com_vel=np.zeros((3, B, 3)), ang_vel=np.zeros((3, B, 3)))
+        Wr, Wf = ref.step(L), fast.step(L)
+        worst = max(worst, np.abs(Wr - Wf).max() / (np.abs(Wr).max() + 1e-9))
+        if k == 60:
+            ref.reset([1])
+            fast.reset([1])
+    flowed = float((ref.surface0 - ref.height).max())
+    assert flowed > 0.01  # the trajectory really deformed the soil
+    assert worst < 1e-10
+    np.testing.assert_allclose(fast.height, ref.height, atol=1e-12)
+    np.testing.assert_allclose(fast.shear_j, ref.shear_j, atol=1e-12)

@@ -134,6 +134,8 @@ class HostSoilCoupling:
         self.names = [b.name for b in bodies]
         self.body_ids = np.array([host.body_id(n) for n in self.names])
         self.foot = np.array([FOOT_LINK_PATTERN in n for n in self.names])
+        self._soil_rows = np.array(self.soil_envs, dtype=np.int64)[:, None]  # fancy-index helpers
+        self._cols = self.body_ids[None, :]
         self.collider_mass = collider_mass
         self.contact_ticks = np.zeros(host.n_envs, dtype=np.int64)
         self.material_force = np.zeros((host.n_envs, host.model.nbody))  # per host body, last tick
@@ -181,12 +183,13 @@ class HostSoilCoupling:
             W = self.soil.step(links, collider_mass=mass)
         except CouplingError as err:
             raise CouplingError(f"{err} (host tick {host.ticks})") from err
+        F = self.soil.contact_force()  # (n_soil_envs, B): |force| per link of this step (SoilBackend)
+        rows = self._soil_rows
         for i, e in enumerate(self.soil_envs):
-            host.apply_link_wrenches(e, self.body_ids, W[i])
-            f = np.linalg.norm(W[i, :, :3], axis=1)
-            self.material_force[e, self.body_ids] = f
-            self.material_peak[e, self.body_ids] = np.maximum(self.material_peak[e, self.body_ids], f)
-            self.contact_ticks[e] += int((f[self.foot] > SOIL_CONTACT_THRESHOLD_N).any())
+            host.queue_body_wrenches(e, self.body_ids, W[i])  # W was checked finite by the soil backend
+        self.material_force[rows, self._cols] = F
+        self.material_peak[rows, self._cols] = np.maximum(self.material_peak[rows, self._cols], F)
+        self.contact_ticks[self.soil_envs] += (F[:, self.foot] > SOIL_CONTACT_THRESHOLD_N).any(axis=1)
         self.tick += 1
         if self.record:
             self.trace["t"].append(self.tick * host.dt)

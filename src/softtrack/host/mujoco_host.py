@@ -153,6 +153,12 @@ class MujocoHost:
         np.add.at(self._pending[env], ids, wrenches)
         self._has_pending[env] = True
 
+    def queue_body_wrenches(self, env: int, body_ids: np.ndarray, wrenches: np.ndarray) -> None:
+        """Fast path of apply_link_wrenches for the coupling: unique integer body ids, wrenches the
+        soil backend has already checked finite (both backends do, naming the link)."""
+        self._pending[env, body_ids] += wrenches
+        self._has_pending[env] = True
+
     def tick(self) -> None:
         """One physics tick for every environment; PD torques are recomputed inside the step.
 

@@ -29,8 +29,10 @@ carries a contact patch of width 2r and its share of the shape's length. Forces 
 
 The rigid bed floor and rocks stay MuJoCo contacts. Sand+mud strips use each material's
 parameters per cell. Point forces become per-link wrenches through the same
-``coupling.impulses_to_wrenches`` as MPM. Everything is vectorised over environments and
-sample points (NumPy): no Python loop per point or per cell.
+``coupling.impulses_to_wrenches`` as MPM (the Warp kernel mirrors that one sum). Two
+implementations of the same model: NumPy, vectorised over environments and sample points (no
+Python loop per point or cell; the reference), and one Warp kernel per tick (the default:
+compiled, one thread per environment; `surrogate_warp.py`).
 """
 
 from __future__ import annotations
@@ -86,6 +88,9 @@ class SurrogateConfig:
     """Share of the displaced volume piled on the 4 neighbouring cells; the rest is lost (compaction)."""
     preset: str = "default"
     """`default` (hand-set, uncalibrated) or a calibrated preset name / JSON file."""
+    kernel: str = "warp"
+    """`warp` (one compiled Warp kernel per tick, surrogate_warp.py) or `numpy` (the vectorised
+    reference implementation of the same model; parity-tested to ~1e-14)."""
 
 
 def load_materials(preset: str) -> tuple[dict[str, SurrogateMaterial], dict]:
@@ -181,6 +186,13 @@ class SurrogateSoil:
         self.shear_j = np.zeros((self.n_envs, len(self.owner)))
         self.wrench = np.zeros((self.n_envs, self.n_bodies, 6))
         self.force_norm = np.zeros((self.n_envs, self.n_bodies))
+        self._warp = None
+        if cfg.kernel == "warp":
+            from softtrack.soil.surrogate_warp import WarpStep
+
+            self._warp = WarpStep(self)
+        elif cfg.kernel != "numpy":
+            raise ValueError(f"unknown surrogate kernel {cfg.kernel!r}; choose numpy or warp")
 
     def set_materials(self, materials: dict[str, SurrogateMaterial]) -> None:
         """Replace material parameters (the calibration's trial values)."""
@@ -188,6 +200,8 @@ class SurrogateSoil:
         self._params = self._parameter_table()
         self._param_names = list(self._params)
         self._param_rows = np.stack([self._params[k] for k in self._param_names], axis=1)
+        if getattr(self, "_warp", None) is not None:
+            self._warp.set_parameters(self._param_rows)
 
     def _parameter_table(self) -> dict[str, np.ndarray]:
         keys = [f.name for f in SurrogateMaterial.__dataclass_fields__.values()]
@@ -207,6 +221,10 @@ class SurrogateSoil:
             for e in range(N):
                 check_finite("link position input", links.pos[e], self.body_names, self.tick, env=e)
                 check_finite("link orientation input", links.quat[e], self.body_names, self.tick, env=e)
+        if self._warp is not None:
+            W, _ = self._warp.step(links.pos, links.quat)
+            self.fresh[:] = False
+            return self._finish(W)
         o = self.owner
         local_pos = links.pos - self.offset[:, None, :]
         R = quat_to_matrix(links.quat)  # (N, B, 3, 3), once per tick
@@ -222,6 +240,10 @@ class SurrogateSoil:
         body = (np.arange(N)[:, None] * self.n_bodies + o[None]).reshape(-1)
         W = impulses_to_wrenches(forces.reshape(-1, 3) * dt, pts.reshape(-1, 3), body,
                                  com.reshape(-1, 3), dt, nb).reshape(N, self.n_bodies, 6)
+        return self._finish(W)
+
+    def _finish(self, W: np.ndarray) -> np.ndarray:
+        N = self.n_envs
         if not np.isfinite(W).all():
             for e in range(N):
                 check_finite("returned wrench", W[e], self.body_names, self.tick, env=e)
@@ -319,7 +341,11 @@ class SurrogateSoil:
         import copy
 
         for k in self._STATE:
-            setattr(self, k, copy.deepcopy(snap[k]))
+            cur, new = getattr(self, k), snap[k]
+            if isinstance(cur, np.ndarray) and isinstance(new, np.ndarray) and cur.shape == new.shape:
+                cur[...] = new  # in place: with the Warp kernel these arrays are views of its buffers
+            else:
+                setattr(self, k, copy.deepcopy(new))
 
     def world_digest(self, env: int) -> str:
         h = hashlib.sha256(self.height[env].tobytes())

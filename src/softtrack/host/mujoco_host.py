@@ -6,14 +6,13 @@ during the next tick only, then are cleared: the report's one-tick explicit coup
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
 
-from softtrack.host.scene import DECIMATION, SceneConfig, build_model, set_terrain_slots
+from softtrack.host.scene import DECIMATION, SceneConfig, build_model, build_spec
 from softtrack.robot import COMMAND_CLIP, JOINT_NAMES, G1Spec
 from softtrack.rotations import quat_apply_inverse, quat_from_rpy, quat_mul
 
@@ -85,9 +84,10 @@ class MujocoHost:
         if rigid_parts is None:
             self.models = [self.model] * n_envs
         else:
-            self.models = [copy.copy(self.model) for _ in range(n_envs)]
-            for m_e, boxes in zip(self.models, rigid_parts):
-                set_terrain_slots(m_e, boxes)
+            # one compiled model per tile (its boxes in the slots before compiling, so MuJoCo's
+            # midphase culling stays on); the spec is reused, so its meshes are processed once
+            spec = build_spec(cfg)
+            self.models = [build_model(cfg, boxes=boxes, spec=spec)[0] for boxes in rigid_parts]
         self.datas = [mujoco.MjData(m_e) for m_e in self.models]
         m = self.model
         self.qpos_adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in JOINT_NAMES])

@@ -95,32 +95,29 @@ def configure_drives(model: mujoco.MjModel, robot: G1Spec) -> None:
         model.actuator_forcerange[a] = (-effort, effort)
 
 
-def set_terrain_slots(model: mujoco.MjModel, boxes) -> None:
-    """Put a tile's rigid boxes into the model's slots (unused slots disabled, far below)."""
-    slots = [i for i in range(model.ngeom) if (model.geom(i).name or "").startswith("terrain_slot_")]
-    # the world body's bounding-volume hierarchy was built at compile time from the empty slots:
-    # without midphase culling, the broadphase sees the moved slots through their geom_aabb
-    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+def place_terrain_slots(spec: mujoco.MjSpec, boxes) -> None:
+    """Put a tile's rigid boxes into the spec's slots before compiling (unused slots disabled, far
+    below), so that MuJoCo's bounding-volume hierarchy and midphase culling see the real boxes."""
+    slots = [g for g in spec.geoms if (g.name or "").startswith("terrain_slot_")]
     if len(boxes) > len(slots):
         raise ValueError(f"{len(boxes)} rigid boxes but only {len(slots)} terrain slots")
     for k, g in enumerate(slots):
         if k < len(boxes):
-            b = boxes[k]
-            model.geom_pos[g] = b.centre
-            model.geom_size[g] = b.half
-            model.geom_contype[g] = model.geom_conaffinity[g] = 1
+            g.pos, g.size = list(boxes[k].centre), list(boxes[k].half)
+            g.contype, g.conaffinity = 1, 1
         else:
-            model.geom_pos[g] = (0.0, 0.0, -100.0 - k)
-            model.geom_size[g] = (0.01, 0.01, 0.01)
-            model.geom_contype[g] = model.geom_conaffinity[g] = 0
-        model.geom_quat[g] = (1.0, 0.0, 0.0, 0.0)
-        # broadphase data MuJoCo derived at compile time from the size
-        model.geom_rbound[g] = float(np.linalg.norm(model.geom_size[g]))
-        model.geom_aabb[g] = (0.0, 0.0, 0.0, *model.geom_size[g])
+            g.pos, g.size = [0.0, 0.0, -100.0 - k], [0.01, 0.01, 0.01]
+            g.contype, g.conaffinity = 0, 0
+        g.quat = [1.0, 0.0, 0.0, 0.0]
 
 
-def build_model(cfg: SceneConfig = SceneConfig(), mjcf: Path | None = None) -> tuple[mujoco.MjModel, G1Spec]:
-    spec = build_spec(cfg, mjcf)
+def build_model(cfg: SceneConfig = SceneConfig(), mjcf: Path | None = None, boxes=None,
+                spec: mujoco.MjSpec | None = None) -> tuple[mujoco.MjModel, G1Spec]:
+    """Compile the scene; ``boxes`` fill the terrain slots first. Pass the same ``spec`` for many
+    tiles: MuJoCo then reuses its processed meshes (a recompile takes ~0.1 s instead of ~0.6 s)."""
+    spec = spec or build_spec(cfg, mjcf)
+    if boxes is not None:
+        place_terrain_slots(spec, boxes)
     model = spec.compile()
     robot = read_spec_from_model(model)
     configure_drives(model, robot)

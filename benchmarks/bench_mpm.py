@@ -1,6 +1,11 @@
 """Newton MPM soil: coupled tick vs a bare MPM step of the same world, and four worlds in one
 ``separate_worlds`` solve vs four sequential single-world solves, measured in one run (CPU,
 coarse voxel). Targets (soil issue): coupling overhead <= 10 %; the batch ratio is printed.
+
+The overhead is the coupled tick's time outside Newton's solver step (host tick, link states,
+free-velocity correction, impulse read-back, wrenches) relative to the solver step inside that
+same tick: the implicit solver's iteration count depends on the state, so comparing against a
+separately timed bare step (also printed) mixes solver variation into the coupling's cost.
 """
 
 from __future__ import annotations
@@ -44,19 +49,30 @@ def main() -> dict:
     for _ in range(3):
         host.tick()
         coupling(host)
-    coupled, bare = [], []
+    coupled, bare, inside = [], [], []
+    solver_step = soil.solver.step
+
+    def timed_step(*args):
+        t0 = time.perf_counter()
+        solver_step(*args)
+        inside.append(time.perf_counter() - t0)
+
     for _ in range(TICKS):
+        soil.solver.step = timed_step
         t = time.perf_counter()
         host.tick()
         coupling(host)
         coupled.append(time.perf_counter() - t)
+        soil.solver.step = solver_step
         t = time.perf_counter()
         soil.solver.step(soil.state, soil.state, None, None, soil.dt)  # the same world, no coupling
         bare.append(time.perf_counter() - t)
     c, b = np.median(coupled), np.median(bare)
-    overhead = c / b - 1
-    print(f"coupled tick (host + link states + MPM + wrenches): {c * 1e3:.1f} ms; bare MPM step: {b * 1e3:.1f} ms; "
-          f"overhead {overhead * 100:.1f} % (target <= 10 %): {'PASS' if overhead <= 0.10 else 'FAIL'}")
+    outside = np.median(np.array(coupled) - np.array(inside))
+    overhead = outside / np.median(inside)
+    print(f"coupled tick (host + link states + MPM + wrenches): {c * 1e3:.1f} ms, of which {outside * 1e3:.2f} ms outside "
+          f"the solver step: overhead {overhead * 100:.1f} % (target <= 10 %): {'PASS' if overhead <= 0.10 else 'FAIL'}; "
+          f"a separately timed bare MPM step: {b * 1e3:.1f} ms ({(c / b - 1) * 100:+.1f} %, solver variation included)")
     # four worlds: one solve vs four sequential solves
     _, batch, _ = _setup(4, tiles)
     singles = [_setup(1, [t])[1] for t in tiles]
@@ -75,7 +91,8 @@ def main() -> dict:
     print(f"4 worlds: one separate_worlds solve {np.median(tb) * 1e3:.0f} ms vs 4 sequential solves "
           f"{np.median(ts) * 1e3:.0f} ms: sequential/batched = {ratio:.2f} (voxel {VOXEL} m, "
           f"{soil.particle_counts[0]} particles per world, CPU)")
-    return {"coupled_tick_ms": c * 1e3, "bare_mpm_step_ms": b * 1e3, "coupling_overhead": overhead,
+    return {"coupled_tick_ms": c * 1e3, "bare_mpm_step_ms": b * 1e3, "outside_solver_ms": outside * 1e3,
+            "coupling_overhead": overhead,
             "batch4_ms": float(np.median(tb) * 1e3), "sequential4_ms": float(np.median(ts) * 1e3),
             "sequential_over_batched": float(ratio), "pass": overhead <= 0.10}
 

@@ -166,3 +166,33 @@ def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrup
 
     for s in SECTIONS:
         assert f"<h2>{s}</h2>" in report
+
+
+def test_a_candidate_passing_every_gate_triggers_the_paired_seed_41_evaluation(tmp_path):
+    """Constructed final numbers where both arms pass every gate; the paired evaluations at seed 41
+    then really run (`softtrack evaluate` processes; the arms' checkpoints stand in as the teacher)."""
+    from softtrack.study.runner import Study, StudyConfig
+
+    plan = tmp_path / "mini.toml"
+    plan.write_text(MINI)
+    study = Study(StudyConfig(plan=str(plan), out=tmp_path / "s", count_tests=False))
+
+    def ev(fams):
+        out = {}
+        for f, v in fams.items():
+            out[f] = {**v, "failures_by_criterion": {}, "full_references": v["full_references_with_contact"],
+                      "failure_ages_s": [], "failure_tilts_rad": []}
+        return {"families": out, "policy": {"policy": "constructed"}, "seed": 23}
+
+    start = ev({"ground": fam(0), "sand": fam(10, full_contact=1)})
+    better = ev({"ground": fam(0), "sand": fam(5, root=0.29, vel=0.29, full_contact=1)})
+    results = {n: {"final_checkpoint": "teacher", "phases": []} for n in ("scheduled", "direct")}
+    adm = {"rows": [], "admitted_depth_m": 0.02, "practice_depth_m": 0.02, "if_none_admitted": "skip"}
+    c = study.compare(adm, results, {"scheduled": better, "direct": better}, start, {})
+    assert all(a["passes_all_gates"] for a in c["arms"].values())
+    assert c["curriculum_benefit"]["value"] == 0.0 and not c["curriculum_benefit"]["pass"]
+    paired = c["paired_evaluation"]
+    assert paired["run"] and paired["seed"] == 41 and set(paired["candidates"]) == {"scheduled", "direct"}
+    assert set(paired["results"]) == {"start", "scheduled", "direct"}
+    assert all(r["seed"] == 41 for r in paired["results"].values())
+    assert (tmp_path / "s" / "eval" / "start_seed41" / "evaluation.json").exists()

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from softtrack.env.tracking_env import EnvConfig
 from softtrack.rl.config import TrainConfig
 from softtrack.rl.train import file_sha256, load_checkpoint, run_training
 
@@ -71,7 +72,14 @@ def test_bad_arguments_fail_before_anything_is_written(tmp_path):
         run_training(TrainConfig(soil="lava", out=tmp_path / "x"), progress=False)
     with pytest.raises(TrainInputError):
         run_training(TrainConfig(init=tmp_path / "missing.pt", out=tmp_path / "y"), progress=False)
-    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    from softtrack.terrain.geometry import DepthError
+    from softtrack.terrain.placement import NoFreeTileError
+
+    with pytest.raises(DepthError):
+        run_training(TrainConfig(depth=0.5, out=tmp_path / "z"), progress=False)
+    with pytest.raises(NoFreeTileError, match="8 sand_mud tiles"):
+        run_training(TrainConfig(envs=20, env=EnvConfig(families=("sand_mud",)), out=tmp_path / "w"), progress=False)
+    assert not any((tmp_path / d).exists() for d in ("x", "y", "z", "w"))
 
 
 def _train_cmd(out: Path, rollouts: int = 4) -> list[str]:

@@ -81,6 +81,22 @@ class StepResult:
     root_error_sq: np.ndarray  # (N,) squared 3D pelvis/reference distance after the step, before resets
 
 
+def env_families(families: tuple[str, ...], n_envs: int) -> list[str]:
+    """Environment e keeps family e mod len(families)."""
+    return [families[e % len(families)] for e in range(n_envs)]
+
+
+def check_tiles(families: list[str], terrain) -> None:
+    """Active robots never share a tile (section 8): refuse more environments than tiles per family."""
+    from softtrack.terrain.placement import NoFreeTileError
+
+    for f in sorted(set(families)):
+        need, have = families.count(f), len(terrain.tiles_of(f))
+        if need > have:
+            raise NoFreeTileError(f"{need} environments of family {f} but the map has {have} {f} tiles; "
+                                  f"use fewer --envs or other --env.families")
+
+
 class BodyReference(ReferenceBank):
     """The reference bank plus the tracked bodies' world pose and velocity tables."""
 
@@ -113,15 +129,9 @@ class TrackingEnv:
         self.rng = np.random.default_rng(seed)
         families = check_families(cfg.families)
         self.clips = clips if clips is not None else resolve_clips(cfg.clips)
-        self.families = [families[e % len(families)] for e in range(n)]
+        self.families = env_families(families, n)
         self.terrain = build_map(cfg.terrain_seed)
-        from softtrack.terrain.placement import NoFreeTileError
-
-        for f in set(self.families):
-            need, have = self.families.count(f), len(self.terrain.tiles_of(f))
-            if need > have:  # active robots never share a tile (section 8)
-                raise NoFreeTileError(f"{need} environments of family {f} but the map has {have} {f} tiles; "
-                                      f"use fewer --envs or other --env.families")
+        check_tiles(self.families, self.terrain)
         self.placer = Placer(self.terrain, cfg.placement, seed=seed, fixed_tiles=cfg.soil != "rigid")
         tasks = [t for t in make_tasks(families, self.clips[:1])]
         tasks = [tasks[e % len(tasks)] for e in range(n)]

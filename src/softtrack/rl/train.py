@@ -317,6 +317,13 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
         raise TrainInputError(f"unknown soil backend {cfg.soil!r}; choose rigid, surrogate or mpm")
     if cfg.rollouts < 1 or cfg.envs < 1:
         raise TrainInputError("--rollouts and --envs must be positive")
+    from softtrack.env.tracking_env import check_tiles, env_families
+    from softtrack.terrain.families import check_families
+    from softtrack.terrain.geometry import bed_for_depth
+    from softtrack.terrain.map import build_map
+
+    bed_for_depth(cfg.depth)  # everything that can fail on bad input, before the run directory exists
+    check_tiles(env_families(check_families(cfg.env.families), cfg.envs), build_map(cfg.env.terrain_seed))
     if cfg.init is not None and not Path(cfg.init).exists():
         raise TrainInputError(f"--init {cfg.init}: no such checkpoint")
     run = RunDir(cfg.out, "train", cfg)

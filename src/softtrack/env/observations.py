@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from softtrack.motion.library import FUTURE_FRAMES  # ten reference frames 0.1 s apart (one definition)
 from softtrack.rotations import quat_apply_inverse, yaw_of
 
 HISTORY_LENGTH = 10
@@ -38,7 +39,6 @@ FEEDBACK_XY_CLIP_M = 1.0
 FEEDBACK_VEL_CLIP = 3.0
 FEEDBACK_Z_CLIP_M = 0.6
 
-FUTURE_FRAMES = 10
 N_TRACKED = 14
 # critic layout: (name, size). Everything is noiseless simulator state.
 CRITIC_LAYOUT = (

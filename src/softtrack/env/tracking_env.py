@@ -26,9 +26,9 @@ from softtrack.eval.metrics import in_anchor_frame, squared_root_error
 from softtrack.eval.rollout import ReferenceBank, reference_state
 from softtrack.host.mujoco_host import MujocoHost, NonFiniteStateError, ResetNoise
 from softtrack.motion.clip import MotionClip
-from softtrack.motion.library import sample_start_frame
+from softtrack.motion.library import future_frames, sample_start_frame
 from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
-from softtrack.robot import ANCHOR_BODY, TEACHER_REF_BODY, TRACKED_BODIES
+from softtrack.robot import ANCHOR_BODY, COMMAND_CLIP, TEACHER_REF_BODY, TRACKED_BODIES
 from softtrack.rotations import quat_mul, quat_conj, quat_to_matrix, yaw_of
 from softtrack.soil.mpm import MPMConfig
 from softtrack.soil.surrogate import SurrogateConfig
@@ -208,10 +208,11 @@ class TrackingEnv:
     def _rows(self, frame=None):
         return self.refs.offset[self.clip_of] + (self.frame if frame is None else frame)
 
-    def _read_state(self) -> dict:
-        """Robot state of all environments from the host (after mj_step1: kinematics are current)."""
+    def _read_state(self, gather: bool = True) -> dict:
+        """Robot state of all environments from the host (after mj_step1: kinematics are current);
+        ``gather=False`` reuses the buffers the host's step just filled."""
         h = self.host
-        b = h.gather(h.buffers)
+        b = h.gather(h.buffers) if gather else h.buffers
         n, B = self.n, len(self.tracked)
         quat, cvel = np.zeros((n, B, 4)), np.zeros((n, B, 6))
         com = np.zeros((n, 3))
@@ -251,8 +252,7 @@ class TrackingEnv:
         rel = quat_to_matrix(quat_mul(quat_conj(root_q), ref_q))[:, :, :2].reshape(k, 6)
         r = self.refs
         last = (r.offset + r.last)[self.clip_of][idx]
-        fut = np.minimum(rows[idx, None] + np.round(np.arange(1, O.FUTURE_FRAMES + 1) * 0.1 * self.fps[self.clip_of][idx, None]).astype(int),
-                         last[:, None])
+        fut = future_frames(rows[idx], self.fps[self.clip_of][idx, None], last)  # rows of the clip table
         fut_anchor = r.root_pos[fut] + self.ref_offset[idx, None] - root_p[:, None]
         mat_force = (self.coupling.material_force[idx][:, self.foot_ids] / 100.0 if self.coupling is not None
                      else np.zeros((k, 2)))
@@ -273,11 +273,14 @@ class TrackingEnv:
         ]
         return np.concatenate(parts, axis=1).astype(np.float32)
 
-    def _observe(self) -> dict:
-        """Push this step's sample and build the actor, teacher and critic groups for all environments."""
-        st = self._read_state()
-        rows = self._rows()
-        ref = self._reference(rows)
+    def _observe(self, current: tuple | None = None) -> dict:
+        """Push this step's sample and build the actor, teacher and critic groups for all environments.
+        ``current``: (state, rows, reference) already read this step, when no environment was reset since."""
+        if current is None:
+            st = self._read_state()
+            rows = self._rows()
+            current = (st, rows, self._reference(rows))
+        st, rows, ref = current
         sample = self._sample(st)
         noisy = O.corrupt(sample, self.noise, self.rng)
         teacher_obs = np.empty((self.n, OBS_SIZE), np.float32)
@@ -308,10 +311,10 @@ class TrackingEnv:
         if self.coupling is not None:
             self.coupling.material_peak[:] = 0.0
         h.step(action)
-        applied = np.clip(action, -20.0, 20.0)
+        applied = np.clip(action, -COMMAND_CLIP, COMMAND_CLIP)
         self.frame += 1
         self.ep_steps += 1
-        st = self._read_state()
+        st = self._read_state(gather=False)
         rows = self._rows()
         ref = self._reference(rows)
         s = {
@@ -360,7 +363,9 @@ class TrackingEnv:
         done = np.flatnonzero(end.done)
         if len(done):
             self._reset(done)
-        self.obs = self._observe()
+            self.obs = self._observe()  # the reset environments' new state
+        else:
+            self.obs = self._observe((st, rows, ref))
         return StepResult(reward=reward, terms=weighted, failed=end.failed, reference_end=end.reference_end,
                           truncated=end.time_limit, terminal_critic=terminal, criteria=criteria,
                           root_error_sq=root_error_sq)

@@ -117,7 +117,8 @@ class BodyReference(ReferenceBank):
 class TrackingEnv:
     def __init__(self, cfg: EnvConfig, n_envs: int, teacher_mean, seed: int = 0, clips: list[MotionClip] | None = None):
         """``teacher_mean``: callable (N, 154) float32 -> (N, 29), the frozen teacher's mean action."""
-        from softtrack.eval.evaluate import make_tasks, resolve_clips
+        from softtrack.eval.evaluate import resolve_clips
+        from softtrack.eval.rollout import EnvTask
         from softtrack.soil.setup import build_soil
         from softtrack.terrain.families import check_families
         from softtrack.terrain.map import build_map
@@ -133,8 +134,7 @@ class TrackingEnv:
         self.terrain = build_map(cfg.terrain_seed)
         check_tiles(self.families, self.terrain)
         self.placer = Placer(self.terrain, cfg.placement, seed=seed, fixed_tiles=cfg.soil != "rigid")
-        tasks = [t for t in make_tasks(families, self.clips[:1])]
-        tasks = [tasks[e % len(tasks)] for e in range(n)]
+        tasks = [EnvTask(f, self.clips[0]) for f in self.families]  # build_soil needs each env's family
         if cfg.soil == "rigid":
             self.host, self.coupling = MujocoHost(n, threads=cfg.host_threads), None
         else:

@@ -20,7 +20,7 @@ class ResidualPolicy:
         import torch
 
         from softtrack.policy.teacher import TeacherIntegrityError, torch_teacher_from_onnx
-        from softtrack.rl.train import build_actor, file_sha256, load_checkpoint
+        from softtrack.rl.train import ankle_pitch_offset, build_actor, file_sha256, load_checkpoint
         from softtrack.rl.config import TrainConfig
 
         ck = load_checkpoint(checkpoint)
@@ -33,10 +33,7 @@ class ResidualPolicy:
         self.actor.load_residual(ck["residual"])
         self.actor.eval()
         self._torch = torch
-        from softtrack.robot import JOINT_NAMES
-
-        self._offset_vec = np.array([self.offset if j.endswith("ankle_pitch_joint") else 0.0 for j in JOINT_NAMES],
-                                    np.float32)
+        self._offset_vec = ankle_pitch_offset(self.offset)
         self.info = {"policy": "residual", "checkpoint": str(checkpoint), "checkpoint_sha256": file_sha256(checkpoint),
                      "rollout": ck["rollout"], "teacher_file": onnx_teacher.path.name,
                      "teacher_sha256": onnx_teacher.sha256, "teacher_ankle_offset": self.offset}

@@ -65,16 +65,20 @@ def load_checkpoint(path: Path) -> dict:
     return ck
 
 
+def ankle_pitch_offset(offset: float) -> np.ndarray:
+    """The handicap as a (29,) float32 action vector: ``offset`` on both ankle-pitch outputs."""
+    from softtrack.robot import JOINT_NAMES
+
+    return np.array([offset if j.endswith("ankle_pitch_joint") else 0.0 for j in JOINT_NAMES], np.float32)
+
+
 class HandicappedTeacher(torch.nn.Module):
     """The frozen teacher with a constant added to its ankle-pitch outputs (a correctable handicap)."""
 
     def __init__(self, teacher: torch.nn.Module, offset: float):
         super().__init__()
-        from softtrack.robot import JOINT_NAMES
-
         self.inner = teacher
-        mask = torch.tensor([j.endswith("ankle_pitch_joint") for j in JOINT_NAMES], dtype=torch.float32)
-        self.register_buffer("offset", mask * offset)
+        self.register_buffer("offset", torch.from_numpy(ankle_pitch_offset(offset)))
 
     def forward(self, obs):
         return self.inner(obs) + self.offset
@@ -102,8 +106,8 @@ class Trainer:
             ck = load_checkpoint(cfg.init)
             self.actor.load_residual(ck["residual"])
             self.critic.load_state_dict(ck["critic"], strict=True)
-            ref_actor = build_actor(cfg, torch_teacher_from_onnx(self.onnx.path))
-            ref_actor.load_residual(load_checkpoint(cfg.init)["residual"])
+            ref_actor = build_actor(cfg, torch_teacher_from_onnx(self.onnx.path))  # the starting policy, separately
+            ref_actor.load_residual(ck["residual"])
             self.start_reference = ref_actor
         self.ppo = PPO(self.actor, self.critic, cfg.ppo)
         self.gen = torch.Generator().manual_seed(cfg.seed)
@@ -330,11 +334,8 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     trainer = Trainer(cfg, run, progress)
     if resume_state is not None:
         trainer.load_resume(resume_state)
-        _trim_jsonl(run.path / "train.jsonl", trainer.rollout)
-        lines = run.path / "checkpoints.jsonl"
-        if lines.exists():
-            keep = [ln for ln in lines.read_text().splitlines() if json.loads(ln)["rollout"] <= trainer.rollout]
-            lines.write_text("".join(ln + "\n" for ln in keep))
+        for log in ("train.jsonl", "checkpoints.jsonl"):
+            _trim_jsonl(run.path / log, trainer.rollout)
     info = {"actor_inputs": ACTOR_SIZE, "critic_inputs": CRITIC_SIZE,
             "trainable_parameters": {"base": parameter_count(trainer.actor.base), "extra": parameter_count(trainer.actor.extra),
                                      "critic": parameter_count(trainer.critic)},

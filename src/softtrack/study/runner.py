@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from softtrack.provenance import write_json
 from softtrack.study import gates as G
 from softtrack.study.plan import check_unchanged, preregister
 
@@ -208,7 +209,7 @@ class Study:
         from softtrack.study.provenance import write_provenance
 
         write_provenance(self.out, self.state, results, self.cfg.count_tests)
-        _write(self.out / "comparison.json", comparison)
+        write_json(self.out / "comparison.json", comparison)
         from softtrack.study.report import write_report
 
         write_report(self.out)
@@ -287,12 +288,6 @@ def _control(arm: str) -> str | None:
 
 def _cm(d: float) -> str:
     return f"{round(d * 100):d}cm"
-
-
-def _write(path: Path, obj) -> None:
-    from softtrack.provenance import write_json
-
-    write_json(path, obj)
 
 
 def _transitions(run_dir: Path) -> int:

@@ -109,12 +109,16 @@ def test_single_soil_particle_counts(terrain, depth, count, layers):
 @pytest.mark.parametrize("depth,count", [(0.14, 795_600), (0.06, 318_240), (0.02, 106_080)])
 def test_sand_mud_strip_counts(depth, count):
     bed = G.bed_for_depth(depth)
-    mid = G.particle_layout(G.strips_for(("sand", "mud")), (), bed, 0.02)
-    assert sum(s.count for s in mid) == {0.14: 792_000, 0.06: 316_800, 0.02: 105_600}[depth]  # on-grid boundary
-    # the report's counts: one more particle column, produced by a boundary off the h/2 grid
-    off = G.particle_layout(G.strips_for(("sand", "mud"), boundaries=(0.5 + 1e-3,)), (), bed, 0.02)
-    assert sum(s.count for s in off) == count
-    assert sum(s.per_axis[0] for s in off) == 221
+    # the default: the report's counts (one more particle column than a single soil, the boundary
+    # off the h/2 grid), on the map's own sand+mud tiles as well
+    default = G.particle_layout(G.strips_for(("sand", "mud")), (), bed, 0.02)
+    assert sum(s.count for s in default) == count
+    assert sum(s.per_axis[0] for s in default) == 221
+    tile = build_map(0).tiles_of("sand_mud")[0]
+    assert sum(s.count for s in G.particle_layout(tile.strips, tile.rocks, bed, 0.02)) == count
+    # other layouts stay selectable: the on-grid boundary gives the single-soil count
+    mid = G.particle_layout(G.strips_for(("sand", "mud"), boundaries=(0.5,)), (), bed, 0.02)
+    assert sum(s.count for s in mid) == {0.14: 792_000, 0.06: 316_800, 0.02: 105_600}[depth]
 
 
 def test_particles_inside_rocks_are_omitted(terrain):

@@ -7,6 +7,8 @@ bottom -0.20 m.
 
 from __future__ import annotations
 
+from softtrack.errors import InputError
+
 import math
 from dataclasses import dataclass
 
@@ -24,7 +26,7 @@ BOX_BOTTOM_Z = -0.20
 DEPTH_RANGE_M = (0.02, 0.14)
 
 
-class DepthError(ValueError):
+class DepthError(InputError):
     pass
 
 
@@ -81,17 +83,21 @@ class Strip:
     x1: float
 
 
-def strips_for(materials: tuple[str, ...], boundaries: tuple[float, ...] | None = None) -> tuple[Strip, ...]:
-    """Adjacent strips along x, in the order given; equal widths unless boundary fractions are given.
+STRIP_BOUNDARY_SHIFT_M = 0.005
+"""Default strip boundaries sit this far past the equal-width positions: off the h/2 particle grid
+of the report's h = 2 cm voxel (half a particle spacing), which reproduces its recorded sand+mud
+counts (795,600 / 318,240 / 106,080 at 14 / 6 / 2 cm: 221 particle columns, one more than a
+single soil's 220). The report does not give its boundary; an on-grid boundary (x = 1.30 m) gives
+220 columns, which ``boundaries=(0.5,)`` still selects."""
 
-    With equal widths the sand/mud boundary (x = 1.30 m) lies on the h/2 particle grid, so a
-    two-strip patch has the single-soil 220 columns at h = 2 cm. The report's sand+mud counts
-    (795,600 / 318,240 / 106,080) are 221 columns: its boundary sat off that grid, which any
-    fraction not on the grid reproduces (tests show both).
-    """
+
+def strips_for(materials: tuple[str, ...], boundaries: tuple[float, ...] | None = None) -> tuple[Strip, ...]:
+    """Adjacent strips along x, in the order given: equal widths with each boundary shifted by
+    STRIP_BOUNDARY_SHIFT_M, unless boundary fractions are given."""
     x0, x1 = PATCH_X
     n = len(materials)
-    fr = boundaries if boundaries is not None else tuple(k / n for k in range(1, n))
+    shift = STRIP_BOUNDARY_SHIFT_M / (x1 - x0)
+    fr = boundaries if boundaries is not None else tuple(k / n + shift for k in range(1, n))
     if len(fr) != n - 1 or any(not 0 < f < 1 for f in fr) or list(fr) != sorted(fr):
         raise ValueError(f"strip boundaries {fr} must be {n - 1} increasing fractions in (0, 1)")
     edges = [x0] + [x0 + (x1 - x0) * f for f in fr] + [x1]

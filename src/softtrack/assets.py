@@ -20,6 +20,7 @@ import zipfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from softtrack.errors import InputError
 
 PINS_FILE = "asset_pins.json"
 
@@ -34,7 +35,7 @@ CLIP_LARGEBOX = ("holosoma==0.0.3", "holosoma/data/motions/g1_29dof/whole_body_t
 FETCH_HINT = "run `softtrack assets --fetch` (or `make assets`) to download and verify it"
 
 
-class AssetError(RuntimeError):
+class AssetError(InputError):
     """A pinned asset is missing or does not match its SHA256."""
 
 

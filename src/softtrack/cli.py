@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Union
 
 import tyro
+
+from softtrack.errors import InputError, RunError
 
 from softtrack.demo import DemoConfig
 from softtrack.eval.evaluate import EvaluateConfig
@@ -134,6 +140,15 @@ def _calibrate(cfg: CalibrateConfig) -> int:
         material(m)
     for d in cfg.depths:
         bed_for_depth(d)
+    if cfg.validate is not None:
+        from softtrack.soil.surrogate import load_materials
+
+        if not Path(cfg.validate).is_file():
+            raise InputError(f"--validate {cfg.validate}: no such preset file; give a surrogate_preset.json from "
+                             "`softtrack calibrate`")
+        load_materials(str(cfg.validate))  # a file that is not a preset is refused here
+    if cfg.reuse_curves is not None and not Path(cfg.reuse_curves).is_dir():
+        raise InputError(f"--reuse-curves {cfg.reuse_curves}: no such folder; give the --out of an earlier calibrate")
     r = run_calibrate(cfg)
     rows = r["heldout"].items() if "heldout" in r else [
         (f"{m}@{d}", e["heldout"]) for m, v in r["errors"].items() for d, e in v["errors"].items()]
@@ -166,84 +181,123 @@ Commands = Union[
 ]
 
 
+def _demo(cfg: DemoConfig) -> int:
+    from softtrack.demo import run_demo
+
+    run_demo(cfg)
+    return 0
+
+
+def _evaluate(cfg: EvaluateConfig) -> int:
+    from softtrack.eval.evaluate import run_evaluation
+
+    res = run_evaluation(cfg)
+    for fam, r in res["families"].items():
+        print(f"{fam}: failures {r['task_failures']}, full references {r['full_references']}, "
+              f"root RMSE {r['root_rmse_m']:.3f} m, planar velocity RMSE {r['planar_velocity_rmse_mps']:.3f} m/s, "
+              f"{r['robot_seconds']:.1f} robot-s")
+    print(f"wrote {cfg.out / 'evaluation.json'} (soil_backend: {res['soil_backend']}, observation noise: "
+          f"{'on' if res['observation_noise'] else 'off'})")
+    return 0
+
+
+def _train(cfg: TrainConfig) -> int:
+    from softtrack.rl.train import run_training
+
+    r = run_training(cfg)
+    print(f"final checkpoint {r['final_checkpoint']} sha256 {r['final_sha256']} "
+          f"({r['rollouts']} rollouts, {r['transitions']} transitions)")
+    return 0
+
+
+def _study(cfg: StudyConfig) -> int:
+    from softtrack.study.runner import run_study
+
+    c = run_study(cfg)
+    for arm, a in c["arms"].items():
+        print(f"{arm}: {'passes every gate' if a['passes_all_gates'] else 'fails'} "
+              f"({', '.join(g['gate'] for g in a['gates'] if not g['pass']) or 'all pass'})")
+    print(f"wrote {cfg.out / 'comparison.json'} and {cfg.out / 'report.html'}")
+    return 0
+
+
+def _report(cfg: ReportConfig) -> int:
+    from softtrack.study.report import write_report
+
+    for name in ("comparison.json", "provenance.json", "preregistration.json"):
+        if not (Path(cfg.dir) / name).is_file():
+            raise InputError(f"{cfg.dir} is not a finished study folder (no {name}); give the --out of "
+                             "`softtrack study`")
+
+    print(f"wrote {write_report(cfg.dir, cfg.previous)}")
+    return 0
+
+
+def _terrain(cfg: TerrainConfig) -> int:
+    from softtrack.terrain.describe import run_terrain
+
+    run_terrain(cfg)
+    return 0
+
+
+HANDLERS = {DemoConfig: _demo, EvaluateConfig: _evaluate, AssetsConfig: _assets, ClipsConfig: _clips,
+            ProbeConfig: lambda cfg: _probe(cfg.probe), CalibrateConfig: _calibrate, TrainConfig: _train,
+            StudyConfig: _study, ReportConfig: _report, TerrainConfig: _terrain}
+
+
 def dispatch(cfg) -> int:
-    if isinstance(cfg, DemoConfig):
-        from softtrack.demo import run_demo
+    return HANDLERS[type(cfg)](cfg)
 
-        run_demo(cfg)
-        return 0
-    if isinstance(cfg, EvaluateConfig):
-        from softtrack.eval.evaluate import run_evaluation
 
-        res = run_evaluation(cfg)
-        res.pop("_runner", None)
-        for fam, r in res["families"].items():
-            print(f"{fam}: failures {r['task_failures']}, full references {r['full_references']}, "
-                  f"root RMSE {r['root_rmse_m']:.3f} m, planar velocity RMSE {r['planar_velocity_rmse_mps']:.3f} m/s, "
-                  f"{r['robot_seconds']:.1f} robot-s")
-        print(f"wrote {cfg.out / 'evaluation.json'} (soil_backend: {res['soil_backend']})")
-        return 0
-    if isinstance(cfg, AssetsConfig):
-        return _assets(cfg)
-    if isinstance(cfg, ClipsConfig):
-        return _clips(cfg)
-    if isinstance(cfg, ProbeConfig):
-        return _probe(cfg.probe)
-    if isinstance(cfg, CalibrateConfig):
-        return _calibrate(cfg)
-    if isinstance(cfg, TrainConfig):
-        from softtrack.rl.train import run_training
+_BOX = re.compile(r"[\u2500-\u257f]+")
 
-        r = run_training(cfg)
-        print(f"final checkpoint {r['final_checkpoint']} sha256 {r['final_sha256']} "
-              f"({r['rollouts']} rollouts, {r['transitions']} transitions)")
-        return 0
-    if isinstance(cfg, StudyConfig):
-        from softtrack.study.runner import run_study
 
-        c = run_study(cfg)
-        for arm, a in c["arms"].items():
-            print(f"{arm}: {'passes every gate' if a['passes_all_gates'] else 'fails'} "
-                  f"({', '.join(g['gate'] for g in a['gates'] if not g['pass']) or 'all pass'})")
-        print(f"wrote {cfg.out / 'comparison.json'} and {cfg.out / 'report.html'}")
-        return 0
-    if isinstance(cfg, ReportConfig):
-        from softtrack.study.report import write_report
+def one_line(text: str) -> str:
+    """tyro's boxed parse error as one line: its title and first message line."""
+    lines = [_BOX.sub(" ", ln).strip().strip("|+").strip() for ln in text.splitlines()]
+    lines = [ln for ln in lines if ln.strip("-=_ ")]
+    title = lines[0] if lines else "bad arguments"
+    body = [ln for ln in lines[1:] if not ln.startswith(("For full helptext", "Argument helptext"))]
+    return f"{title}: {body[0]}" if body else title
 
-        print(f"wrote {write_report(cfg.dir, cfg.previous)}")
-        return 0
-    if isinstance(cfg, TerrainConfig):
-        from softtrack.terrain.describe import run_terrain
 
-        run_terrain(cfg)
-        return 0
-    raise TypeError(cfg)
+def parse(argv: list[str] | None):
+    """tyro's parser with its errors as one line (exit status 2); --help as usual."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--verbose" in argv:  # global: Warp's start-up and module-load messages, also in subprocesses
+        argv.remove("--verbose")
+        os.environ["SOFTTRACK_VERBOSE"] = "1"
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(buf):
+            return tyro.cli(Commands, args=argv, prog="softtrack", description=DESCRIPTION)
+    except SystemExit as e:
+        if e.code in (0, None):
+            sys.stderr.write(buf.getvalue())
+            raise
+        sub = next((a for a in argv if not a.startswith("-")), "")
+        print(f"softtrack: error: {one_line(buf.getvalue())}; see `softtrack {sub} --help`".replace("  --help", " --help"),
+              file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+DESCRIPTION = ("softtrack: G1 whole-body motion tracking on sand and mud. "
+               "Global option: --verbose shows Warp's start-up and module-load messages.")
 
 
 def main(argv: list[str] | None = None) -> int:
-    from softtrack.assets import AssetError
-    from softtrack.env.terminations import FAILURE_CRITERIA  # noqa: F401  (import check)
-    from softtrack.eval.evaluate import EvaluationInputError
-    from softtrack.host.mujoco_host import NonFiniteStateError
-    from softtrack.motion.clip import ClipError
-    from softtrack.policy.teacher import TeacherIntegrityError
-    from softtrack.terrain.families import UnknownFamilyError
-    from softtrack.terrain.geometry import DepthError
-    from softtrack.soil.materials import UnknownMaterialError
-    from softtrack.coupling import CouplingError
-    from softtrack.rl.errors import TrainInputError, TrainingGuardError
-    from softtrack.study.plan import PlanError
-    from softtrack.study.runner import StudyStepError
-    from softtrack.terrain.placement import NoFreeTileError
+    from softtrack.checks import check_config
 
-    cfg = tyro.cli(Commands, args=argv, prog="softtrack",
-                   description="softtrack: G1 whole-body motion tracking on sand and mud.")
+    cfg = parse(argv)
     try:
+        check_config(cfg)
         return dispatch(cfg)
-    except (AssetError, ClipError, EvaluationInputError, UnknownFamilyError, NonFiniteStateError,
-            TeacherIntegrityError, DepthError, UnknownMaterialError, CouplingError, TrainingGuardError,
-            TrainInputError, PlanError, StudyStepError, NoFreeTileError) as e:
+    except (InputError, RunError) as e:
         print(f"softtrack: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # an unwritable --out, a full disk, an unreadable file: one line, not a traceback
+        print(f"softtrack: error: {e.strerror or e} ({e.filename or 'file system'}); check the paths given",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("softtrack: interrupted", file=sys.stderr)

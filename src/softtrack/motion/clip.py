@@ -9,6 +9,8 @@ name; the root is the ``pelvis`` body.
 
 from __future__ import annotations
 
+from softtrack.errors import InputError
+
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -21,7 +23,7 @@ REQUIRED_KEYS = ("fps", "joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "
 REQUIRED_BODIES = tuple(dict.fromkeys((ANCHOR_BODY, TEACHER_REF_BODY) + TRACKED_BODIES))
 
 
-class ClipError(ValueError):
+class ClipError(InputError):
     """A motion clip does not satisfy the format; the message names what is wrong."""
 
 

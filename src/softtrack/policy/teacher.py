@@ -21,6 +21,7 @@ import numpy as np
 
 from softtrack import assets
 from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix
+from softtrack.errors import RunError
 
 OBS_SIZE = 154
 OBS_CLIP = 100.0
@@ -30,7 +31,7 @@ OBS_SLICES = {
 }
 
 
-class TeacherIntegrityError(RuntimeError):
+class TeacherIntegrityError(RunError):
     """The teacher file or weights differ from the pinned, frozen ones."""
 
 

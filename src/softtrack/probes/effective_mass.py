@@ -8,6 +8,8 @@ contacts, drives or simultaneous forces are included, as in the report's audit.
 
 from __future__ import annotations
 
+from softtrack.provenance import save_figure
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +25,8 @@ class EffectiveMassConfig:
     samples_per_clip: int = 50
     seed: int = 0
     out: Path = Path("runs/probe-effective-mass")
+    force: bool = False
+    """Replace a finished run in --out (otherwise refused)."""
 
 
 def run_effective_mass(cfg: EffectiveMassConfig) -> dict:
@@ -74,6 +78,6 @@ def _figure(per_link, nominal, path: Path) -> Path:
     ax.set_xlabel("articulated vertical effective mass at the ankle-roll COM (kg)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path

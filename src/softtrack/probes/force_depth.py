@@ -8,6 +8,10 @@ sideways at set depths (drag curves). These curves calibrate the fast surrogate.
 
 from __future__ import annotations
 
+from typing import Literal
+
+from softtrack.provenance import save_figure
+
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -32,10 +36,12 @@ class ForceDepthConfig:
     drag_depths_fraction: tuple[float, ...] = (0.5,)
     drag_speed_mps: float = 0.10
     drag_distance_m: float = 0.10
-    sole: str = "foot"
+    sole: Literal["foot", "plate"] = "foot"
     """`foot` (the seven MJCF capsules) or `plate` (one box over the same footprint)."""
     dt: float = 0.005
     out: Path = Path("runs/probe-force-depth")
+    force: bool = False
+    """Replace a finished run in --out (otherwise refused)."""
     mpm: MPMConfig = field(default_factory=cpu_profile)
 
 
@@ -123,6 +129,6 @@ def figure(cases, path: Path) -> Path:
     for a in axes:
         a.legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path

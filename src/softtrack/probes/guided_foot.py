@@ -9,6 +9,8 @@ and when it happened, positive actuator work, peak material force, floor penetra
 
 from __future__ import annotations
 
+from softtrack.provenance import save_figure
+
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -40,6 +42,8 @@ class GuidedFootConfig:
     floor_tolerance_m: float = 0.01
     dt: float = 0.005
     out: Path = Path("runs/probe-guided-foot")
+    force: bool = False
+    """Replace a finished run in --out (otherwise refused)."""
     mpm: MPMConfig = field(default_factory=cpu_profile)
 
 
@@ -117,6 +121,6 @@ def figure(cases, path: Path) -> Path:
     axes[0].legend(fontsize=7, ncol=2)
     axes[0].set_title("guided-foot probe: 18 kg guided G1 sole, 350 N cap (load 0.75 s, lift 0.5 s, hold 0.25 s)")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,7 +40,7 @@ class PPOConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     """Train the residual with PPO on one soil backend (report sections 5.2, 6-9)."""
-    soil: str = "surrogate"
+    soil: Literal["rigid", "surrogate", "mpm"] = "surrogate"
     """Soil backend: rigid | surrogate | mpm (replaces --env.soil)."""
     depth: float = 0.14
     """Bed depth (m) of the soil patches (replaces --env.depth)."""
@@ -60,5 +62,7 @@ class TrainConfig:
     """Diagnostic handicap: add this constant to the teacher's ankle-pitch outputs (learning tests)."""
     torch_threads: int = 1
     """Intra-op threads for PyTorch (results are reproducible for a fixed count)."""
+    force: bool = False
+    """Replace a finished run in --out (otherwise refused)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)

@@ -29,7 +29,8 @@ from softtrack.env.rewards import WEIGHTS
 from softtrack.env.tracking_env import TrackingEnv
 from softtrack.policy.residual import ResidualActor, check_start_preserved, parameter_count
 from softtrack.policy.teacher import TeacherIntegrityError
-from softtrack.provenance import RunDir, append_jsonl, write_json
+from softtrack.provenance import (RunDir, append_jsonl, atomic_write_bytes, atomic_write_text, claim_run_dir,
+                                  finished_run, write_json)
 from softtrack.rl.config import TrainConfig
 from softtrack.rl.errors import TrainInputError, TrainingGuardError
 from softtrack.policy.critic import Critic
@@ -52,17 +53,50 @@ def save_bytes(obj, path: Path) -> str:
     buf = io.BytesIO()
     torch.save(obj, buf)
     data = buf.getvalue()
-    tmp = Path(path).with_suffix(".tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
+    atomic_write_bytes(path, data)
     return hashlib.sha256(data).hexdigest()
 
 
-def load_checkpoint(path: Path) -> dict:
-    ck = torch.load(path, map_location="cpu", weights_only=True)
-    if ck.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a softtrack residual checkpoint (format {ck.get('format')!r})")
+RESUME_FORMAT = "softtrack-resume-v1"
+
+
+def load_checkpoint(path: Path, what: str = "checkpoint") -> dict:
+    """A residual checkpoint: tensors only (``weights_only``, so a file cannot run code), its format
+    and its parts checked; a missing, truncated or foreign file is an InputError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrainInputError(f"{what} {path}: no such file; give a final.pt from `softtrack train`")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001  (torch raises many kinds for a bad file: all mean "not a checkpoint")
+        raise TrainInputError(f"{what} {path} cannot be read as a checkpoint ({type(e).__name__}: "
+                              f"{str(e).splitlines()[0][:120] if str(e) else ''}); is it truncated? "
+                              "give a final.pt from `softtrack train`") from None
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        fmt = ck.get("format") if isinstance(ck, dict) else type(ck).__name__
+        raise TrainInputError(f"{what} {path} is not a softtrack residual checkpoint (format {fmt!r}); "
+                              "give a final.pt from `softtrack train`")
+    missing = [k for k in ("residual", "critic", "rollout", "teacher_sha256") if k not in ck]
+    if missing:
+        raise TrainInputError(f"{what} {path} lacks {missing}; give a final.pt from `softtrack train`")
     return ck
+
+
+def load_resume_state(run_dir: Path) -> dict:
+    """resume.pt holds our own Python objects (config, random states), so it is unpickled in full;
+    it is loaded only after its SHA256 matches the one written beside it (resume.json) at save time."""
+    path, meta_path = Path(run_dir) / "resume.pt", Path(run_dir) / "resume.json"
+    if not path.is_file():
+        raise TrainInputError(f"--resume {run_dir}: no resume.pt there (nothing to continue)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as e:
+        raise TrainInputError(f"--resume {run_dir}: resume.json is missing or unreadable ({e}); the resume point "
+                              "cannot be verified, start a new run") from None
+    if meta.get("format") != RESUME_FORMAT or file_sha256(path) != meta.get("sha256"):
+        raise TrainInputError(f"--resume {run_dir}: resume.pt does not match the SHA256 recorded in resume.json "
+                              "(changed or truncated); start a new run") from None
+    return torch.load(path, map_location="cpu", weights_only=False)
 
 
 def ankle_pitch_offset(offset: float) -> np.ndarray:
@@ -90,7 +124,7 @@ def build_actor(cfg: TrainConfig, teacher_module) -> ResidualActor:
 
 
 class Trainer:
-    def __init__(self, cfg: TrainConfig, run: RunDir, progress: bool = True):
+    def __init__(self, cfg: TrainConfig, run: RunDir, progress: bool = True, init: dict | None = None):
         from softtrack.policy.teacher import OnnxTeacher, torch_teacher_from_onnx
 
         self.cfg, self.run, self.progress = cfg, run, progress
@@ -103,7 +137,7 @@ class Trainer:
         self.critic = Critic(CRITIC_SIZE)
         self.start_reference = None
         if cfg.init is not None:
-            ck = load_checkpoint(cfg.init)
+            ck = init if init is not None else load_checkpoint(cfg.init, "--init")
             self.actor.load_residual(ck["residual"])
             self.critic.load_state_dict(ck["critic"], strict=True)
             ref_actor = build_actor(cfg, torch_teacher_from_onnx(self.onnx.path))  # the starting policy, separately
@@ -234,7 +268,8 @@ class Trainer:
                  "residual": self.actor.residual_state(), "critic": self.critic.state_dict(),
                  "optimizer": self.ppo.optimizer.state_dict(), "generator": self.gen.get_state(),
                  "torch_rng": torch.get_rng_state(), "env": env_state}
-        save_bytes(state, self.run.path / "resume.pt")
+        sha = save_bytes(state, self.run.path / "resume.pt")
+        write_json(self.run.path / "resume.json", {"format": RESUME_FORMAT, "sha256": sha, "rollout": self.rollout})
         return True
 
     def load_resume(self, state: dict) -> None:
@@ -306,17 +341,16 @@ def _trim_jsonl(path: Path, rollout: int) -> None:
     if not path.exists():
         return
     keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln).get("rollout", 0) <= rollout]
-    path.write_text("".join(ln + "\n" for ln in keep))
+    atomic_write_text(path, "".join(ln + "\n" for ln in keep))
 
 
 def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     resume_state = None
     if cfg.resume is not None:
-        path = Path(cfg.resume) / "resume.pt"
-        if not path.exists():
-            raise TrainInputError(f"--resume {cfg.resume}: no resume.pt there (nothing to continue)")
-        resume_state = torch.load(path, map_location="cpu", weights_only=False)
-        cfg = replace(resume_state["config"], out=Path(cfg.resume))
+        if finished_run(Path(cfg.resume)):
+            raise TrainInputError(f"--resume {cfg.resume}: that run finished; there is nothing to continue")
+        resume_state = load_resume_state(Path(cfg.resume))
+        cfg = replace(resume_state["config"], out=Path(cfg.resume), force=False)
     if cfg.soil not in ("rigid", "surrogate", "mpm"):
         raise TrainInputError(f"unknown soil backend {cfg.soil!r}; choose rigid, surrogate or mpm")
     if cfg.rollouts < 1 or cfg.envs < 1:
@@ -327,11 +361,16 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     from softtrack.terrain.map import build_map
 
     bed_for_depth(cfg.depth)  # everything that can fail on bad input, before the run directory exists
+    if cfg.soil == "surrogate":
+        from softtrack.soil.surrogate import load_materials
+
+        load_materials(cfg.env.surrogate.preset)
     check_tiles(env_families(check_families(cfg.env.families), cfg.envs), build_map(cfg.env.terrain_seed))
-    if cfg.init is not None and not Path(cfg.init).exists():
-        raise TrainInputError(f"--init {cfg.init}: no such checkpoint")
+    init = load_checkpoint(cfg.init, "--init") if cfg.init is not None else None
+    if resume_state is None:
+        claim_run_dir(cfg.out, cfg.force)  # before the (slow) trainer is built
     run = RunDir(cfg.out, "train", cfg)
-    trainer = Trainer(cfg, run, progress)
+    trainer = Trainer(cfg, run, progress, init)
     if resume_state is not None:
         trainer.load_resume(resume_state)
         for log in ("train.jsonl", "checkpoints.jsonl"):
@@ -384,6 +423,9 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
             tb.close()
         for s, h in previous.items():
             signal.signal(s, h)
+    from softtrack.coupling import isolation_receipt
+
+    info["isolation"] = isolation_receipt(trainer.env.coupling)
     result = {"final_checkpoint": str(run.path / "checkpoints" / "final.pt"), "final_sha256": final_sha,
               "rollouts": trainer.rollout, "transitions": trainer.transitions, "resume_note": trainer.resume_note, **info}
     write_json(run.path / "result.json", result)

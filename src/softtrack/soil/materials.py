@@ -10,13 +10,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from softtrack.errors import InputError
 
 # Newton implicit-MPM per-particle parameters (names of the `mpm:` custom attributes)
 PARAMETERS = ("young_modulus", "poisson_ratio", "damping", "friction", "yield_pressure", "tensile_yield_ratio",
               "yield_stress", "hardening", "hardening_rate", "softening_rate", "dilatancy", "viscosity")
 
 
-class UnknownMaterialError(ValueError):
+class UnknownMaterialError(InputError):
     pass
 
 

@@ -10,6 +10,8 @@ most two of sand/mud/rock; 3 sand, mud and rocks together.
 
 from __future__ import annotations
 
+from softtrack.errors import InputError
+
 from itertools import combinations
 
 ELEMENTS = ("ground", "sand", "mud", "rock")
@@ -28,7 +30,7 @@ FAMILY_COMBINATION = {
 }
 
 
-class UnknownFamilyError(ValueError):
+class UnknownFamilyError(InputError):
     pass
 
 

@@ -11,6 +11,8 @@ Z, timing and velocity are kept.
 
 from __future__ import annotations
 
+from softtrack.errors import InputError
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +33,7 @@ class PlacementConfig:
     """Random candidates per patch, besides the deterministic ones."""
 
 
-class NoFreeTileError(RuntimeError):
+class NoFreeTileError(InputError):
     pass
 
 
@@ -204,21 +206,22 @@ def lookahead_path(root_xy: np.ndarray, start_frame: int, fps: float, cfg: Place
 class Placer:
     """Tile allocation + placement for a batch of environments, with receipts."""
 
-    def __init__(self, terrain: TerrainMap, cfg: PlacementConfig = PlacementConfig(), seed: int = 0,
-                 fixed_tiles: bool = False):
-        """``fixed_tiles``: an environment keeps the first tile it gets (its material world and host
-        geometry are built for that tile); later resets re-place on it."""
+    def __init__(self, terrain: TerrainMap, cfg: PlacementConfig = PlacementConfig(), seed: int = 0):
+        """Every reset (``__call__``) draws a free tile of the environment's family (section 8);
+        ``assign`` draws one ahead of the first reset (to build host geometry and material worlds),
+        which that first reset then uses."""
         self.terrain = terrain
         self.cfg = cfg
         self.allocator = TileAllocator(terrain)
         self.rng = np.random.default_rng(seed)
         self.receipts: list[dict] = []
-        self.fixed_tiles = fixed_tiles
         self.tile_of: dict[int, Tile] = {}
+        self._assigned: set[int] = set()  # environments whose next reset uses the tile assign() drew
 
     def snapshot(self) -> dict:
         return {"rng": self.rng.bit_generator.state, "held": dict(self.allocator.held),
-                "tile_of": {e: t.index for e, t in self.tile_of.items()}, "receipts": list(self.receipts)}
+                "tile_of": {e: t.index for e, t in self.tile_of.items()}, "receipts": list(self.receipts),
+                "assigned": sorted(self._assigned)}
 
     def restore(self, snap: dict) -> None:
         by_index = {t.index: t for t in self.terrain.tiles}
@@ -226,17 +229,23 @@ class Placer:
         self.allocator.held = dict(snap["held"])
         self.tile_of = {int(e): by_index[i] for e, i in snap["tile_of"].items()}
         self.receipts = list(snap["receipts"])
+        self._assigned = set(snap.get("assigned", ()))
 
     def assign(self, env: int, family: str) -> Tile:
-        """The environment's tile (a new free one unless tiles are fixed and it has one)."""
-        if self.fixed_tiles and env in self.tile_of:
-            return self.tile_of[env]
+        """Draw the environment's tile for its next reset (a free tile of its family)."""
         tile = self.allocator.acquire(env, family, self.rng)
         self.tile_of[env] = tile
+        self._assigned.add(env)
         return tile
 
     def __call__(self, env: int, family: str, root_xy: np.ndarray, start_frame: int, fps: float) -> tuple[np.ndarray, Tile, dict]:
-        tile = self.assign(env, family)
+        """A reset: a free tile (the one ``assign`` drew, if any), then the placement on it."""
+        if env in self._assigned:
+            self._assigned.discard(env)
+            tile = self.tile_of[env]
+        else:
+            tile = self.assign(env, family)
+            self._assigned.discard(env)
         rec = place(tile, lookahead_path(root_xy, start_frame, fps, self.cfg), self.rng, self.cfg)
         rec = {"env": int(env), "start_frame": int(start_frame), **rec}
         self.receipts.append(rec)

@@ -112,11 +112,19 @@ def test_evaluate_with_surrogate(tmp_path):
     assert r["soil"]["materials"]["mud"]["viscosity"] > 0
 
 
-def test_shipped_calibrated_preset_loads_and_records_its_fit():
+def test_shipped_fitted_preset_loads_and_is_labelled_with_its_misses():
+    from softtrack.soil.calibrate import bar_verdict
     from softtrack.soil.surrogate import load_materials
 
     mats, info = load_materials("cpu_voxel0.04")
-    assert set(mats) == {"sand", "mud"} and info["calibrated"] and info["fitted_to"]["voxel_m"] == 0.04
+    assert set(mats) == {"sand", "mud"} and info["fitted_to"]["voxel_m"] == 0.04
+    # its label is the bar rule applied to its own recorded errors: it misses, so it is not "calibrated"
+    verdict = bar_verdict(info["errors"])
+    assert info["calibrated"] is False and verdict["calibrated"] is False
+    assert info["bar_misses"] == verdict["bar_misses"] and len(info["bar_misses"]) == 12
+    assert "NOT calibrated" in info["label"]
+    passing = {"sand": {"errors": {"0.14": {"heldout": {"rms_relative_force_error": 0.19, "sinkage_error_m": 0.009}}}}}
+    assert bar_verdict(passing)["calibrated"] is True
     for m in ("sand", "mud"):
         for depth, e in info["errors"][m]["errors"].items():
             assert np.isfinite(e["heldout"]["rms_relative_force_error"])

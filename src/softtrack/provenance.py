@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
+import io
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from importlib import metadata
 from pathlib import Path
@@ -35,13 +39,58 @@ def _jsonable(o):
     return o
 
 
-def write_json(path: Path, obj) -> None:
-    """Write atomically (temp file + rename): a crash never leaves a half-written result."""
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write a file so that a reader (or a crash at any moment) sees the old file or the new one,
+    never a torn one: a unique temporary name in the same folder, fsync, rename, fsync the folder."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(json.dumps(_jsonable(obj), indent=1, allow_nan=True) + "\n")
-    os.replace(tmp, path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    dfd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def write_json(path: Path, obj) -> None:
+    """JSON, written atomically (atomic_write_bytes)."""
+    atomic_write_text(path, json.dumps(_jsonable(obj), indent=1, allow_nan=True) + "\n")
+
+
+def save_figure(fig, path: Path, **kwargs) -> None:
+    """A matplotlib figure, rendered in memory and written atomically."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", **kwargs)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def save_npz(path: Path, **arrays) -> None:
+    """A compressed npz (no pickled objects), written atomically."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def append_jsonl(f, obj) -> None:
@@ -81,11 +130,45 @@ def git_revision() -> dict:
     return {"revision": None, "dirty": None}
 
 
+def finished_run(path: Path) -> bool:
+    """Does ``path`` hold a run that finished (receipt.json with exit status ok)?"""
+    receipt = Path(path) / "receipt.json"
+    try:
+        return json.loads(receipt.read_text()).get("exit_status") == "ok"
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+RUN_SUBFOLDERS = ("checkpoints", "tb", "figures")  # what a run writes below its folder
+
+
+def claim_run_dir(path: Path, force: bool) -> None:
+    """Refuse to overwrite a finished run unless ``force``; with it, the old run's files (and its
+    own subfolders: checkpoints, tb, figures) are removed first so no stale file stays; other
+    folders inside (another run nested there, e.g. the demo's) are left alone."""
+    from softtrack.errors import InputError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"--out {path} is a file, not a run directory; choose another --out")
+    if finished_run(path):
+        if not force:
+            raise InputError(f"--out {path} already holds a finished run; use --force to replace it, or another --out")
+        for child in path.iterdir():
+            if child.is_dir() and child.name in RUN_SUBFOLDERS:
+                shutil.rmtree(child)
+            elif not child.is_dir():
+                child.unlink()
+
+
 class RunDir:
-    """One folder per command that produces results: config.json, receipt.json, results, logs."""
+    """One folder per command that produces results: config.json, receipt.json, results, logs.
+
+    A folder holding a finished run is never overwritten unless the config says ``force``."""
 
     def __init__(self, path: Path, command: str, config):
         self.path = Path(path)
+        claim_run_dir(self.path, bool(getattr(config, "force", False)))
         self.path.mkdir(parents=True, exist_ok=True)
         self.command = command
         self.t0 = time.time()
@@ -99,9 +182,7 @@ class RunDir:
     def finish(self, status: str, **extra) -> None:
         self.receipt.update(extra)
         self.receipt["exit_status"] = status
+        self.receipt["finished_unix"] = time.time()
         self.receipt["wall_time_s"] = round(time.time() - self.t0, 3)
         write_json(self.path / "receipt.json", self.receipt)
 
-
-def sha256_json(obj) -> str:
-    return hashlib.sha256(json.dumps(_jsonable(obj), sort_keys=True).encode()).hexdigest()

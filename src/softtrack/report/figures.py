@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from softtrack.provenance import save_figure
+
 from pathlib import Path
 
 import matplotlib
@@ -36,7 +38,7 @@ def pelvis_tracking_figure(tasks, traces, path: Path) -> Path:
         ax.legend(fontsize=7)
     fig.suptitle("Pelvis: tracked vs reference (path from above, height over time)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -57,6 +59,6 @@ def soil_segment_figure(trace: dict, path: Path, title: str) -> Path:
     axes[0].legend(fontsize=8)
     axes[0].set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from softtrack.provenance import save_figure
+
 from pathlib import Path
 
 import matplotlib
@@ -39,7 +41,7 @@ def map_figure(terrain, path: Path) -> Path:
     ax.legend(handles=[Patch(color=c, label=n) for n, c in colours.items()], fontsize=7, loc="upper left",
               bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
 
@@ -77,6 +79,6 @@ def family_tile_figure(terrain, family: str, path: Path, seed: int = 0, clip=Non
     ax.set_ylabel("local y (m)")
     ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path

@@ -13,6 +13,9 @@ force error over the loaded phase (|F_mpm| > 10 % of its peak), and the sinkage 
 
 from __future__ import annotations
 
+from softtrack.errors import InputError
+from softtrack.provenance import save_figure, save_npz
+
 import datetime as _dt
 import json
 from dataclasses import asdict, dataclass, field, replace
@@ -43,6 +46,8 @@ class CalibrateConfig:
     fit_speed_mps: float = 0.05
     heldout_speed_mps: float = 0.10
     out: Path = Path("runs/calibrate")
+    force: bool = False
+    """Replace a finished run in --out (otherwise refused)."""
     validate: Path | None = None
     """A preset JSON to validate instead of fitting."""
     max_evaluations: int = 60
@@ -93,15 +98,29 @@ def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, pos
 
 def curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
     """MPM reference curves (fit speed + drag, held-out speed), cached in cfg.out (or cfg.reuse_curves)."""
-    import pickle
-
-    name = f"mpm_curves_{material}_{depth:.2f}_voxel{cfg.voxel}_v{cfg.fit_speed_mps}_{cfg.heldout_speed_mps}.pkl"
+    name = f"mpm_curves_{material}_{depth:.2f}_voxel{cfg.voxel}_v{cfg.fit_speed_mps}_{cfg.heldout_speed_mps}.npz"
     for d in [p for p in (cfg.reuse_curves, cfg.out) if p is not None]:
         if (Path(d) / name).is_file():
-            return pickle.loads((Path(d) / name).read_bytes())
+            return load_curves(Path(d) / name)
     out = _mpm_curves(cfg, material, depth)
-    Path(cfg.out).mkdir(parents=True, exist_ok=True)
-    (Path(cfg.out) / name).write_bytes(pickle.dumps(out))
+    save_npz(Path(cfg.out) / name, **{f"{branch}.{k}": np.asarray(v) for branch, c in out.items() for k, v in c.items()})
+    return out
+
+
+def load_curves(path: Path) -> dict:
+    """Cached MPM curves from an npz (arrays only: ``allow_pickle=False``, so a file cannot run code)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out: dict = {}
+            for key in z.files:
+                branch, field = key.split(".", 1)
+                v = z[key]
+                out.setdefault(branch, {})[field] = int(v) if field == "axis" else v
+    except (OSError, ValueError, EOFError) as e:
+        raise InputError(f"--reuse-curves: {path} is not a readable curve file ({e}); delete it to recompute") from e
+    missing = [b for b in ("fit", "heldout", "drag") if b not in out or not {"pos", "travel", "F", "axis"} <= set(out[b])]
+    if missing:
+        raise InputError(f"--reuse-curves: {path} lacks the branches {missing}; delete it to recompute")
     return out
 
 
@@ -127,6 +146,25 @@ def _mpm_curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
     descent = np.stack([np.zeros_like(z_down), np.zeros_like(z_down), z_down - sole], axis=1)
     out["drag"] = {"pos": pos, "prefix": descent, "travel": x, "F": np.array(d["force_x_n"]), "axis": 0}
     return out
+
+
+CALIBRATION_BARS = {"rms_relative_force_error": 0.20, "sinkage_error_m": 0.01}
+"""The calibration's bars on held-out probes: RMS relative force error over the loaded phase and
+sinkage error (m). A preset is labelled calibrated only if every material and depth meets both."""
+
+
+def bar_verdict(report: dict) -> dict:
+    """``calibrated`` (every held-out error within CALIBRATION_BARS), a label, and each miss."""
+    misses = []
+    for m, r in report.items():
+        for d, e in r["errors"].items():
+            for k, bar in CALIBRATION_BARS.items():
+                v = e["heldout"].get(k)
+                if v is None or not v <= bar:
+                    misses.append(f"{m} {float(d) * 100:.0f} cm: held-out {k} {v if v is None else round(v, 3)} > {bar}")
+    return {"calibrated": not misses, "bar_misses": misses,
+            "label": "calibrated: meets its bars" if not misses else
+            f"fitted, NOT calibrated: misses {len(misses)} of its bars (see bar_misses)"}
 
 
 def past_first_contact_voxel(curve: dict, voxel: float) -> np.ndarray:
@@ -239,7 +277,8 @@ def run_calibrate(cfg: CalibrateConfig, progress=print) -> dict:
                 "engine": "newton implicit MPM", "voxel_m": cfg.voxel, "mpm_config": asdict(cfg.mpm),
                 "depths_m": list(cfg.depths), "fit_speed_mps": cfg.fit_speed_mps,
                 "heldout_speed_mps": cfg.heldout_speed_mps}, "errors": report,
-                "date": _dt.date.today().isoformat(), "code_revision": git_revision(), "calibrated": True}
+                "date": _dt.date.today().isoformat(), "code_revision": git_revision()}
+            preset.update(bar_verdict(report))
             write_json(cfg.out / "surrogate_preset.json", preset)
             result = preset
         write_json(cfg.out / "calibration.json", result)
@@ -277,7 +316,7 @@ def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
         ecfg = EvaluateConfig(families=tuple(cfg.materials), clips=("dev",), duration=cfg.closed_loop_s,
                               out=cfg.out / f"closed_loop_{backend}", soil=backend, voxel=cfg.voxel,
                               depth=max(cfg.depths), mpm=replace(cfg.mpm, voxel=cfg.voxel),
-                              surrogate=SurrogateConfig(preset=str(cfg.validate)))
+                              surrogate=SurrogateConfig(preset=str(cfg.validate)), force=True)
         res = run_evaluation(ecfg, progress=False, record_soil=True)
         coupling = res.pop("_coupling")
         res.pop("_runner")
@@ -316,7 +355,7 @@ def figure(material: str, data: dict, params: SurrogateMaterial, cfg: CalibrateC
             if r == 0 and k == 0:
                 ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    save_figure(fig, path, dpi=90)
     plt.close(fig)
     return path
 

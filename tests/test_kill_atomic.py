@@ -1,0 +1,74 @@
+"""A run killed (SIGKILL) at any moment leaves, for every file that exists under its real name, a
+whole file: the previous complete one or the new complete one, never a torn one. Real processes
+killed at random points (seeded), then every file is parsed."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+CLI = [sys.executable, "-m", "softtrack.cli"]
+
+
+def check_every_file(root):
+    checked = 0
+    for p in root.rglob("*"):
+        if not p.is_file() or p.name.endswith(".part") or p.parent.name == "tb":
+            continue  # a temporary name is not the file; TensorBoard event files are append-only streams
+        if p.suffix == ".json":
+            json.loads(p.read_text())
+        elif p.suffix == ".jsonl":
+            for line in p.read_text().splitlines():
+                json.loads(line)
+        elif p.suffix == ".pt":
+            torch.load(p, map_location="cpu", weights_only=p.name != "resume.pt")
+        elif p.suffix == ".npz":
+            with np.load(p, allow_pickle=False) as z:
+                [z[k] for k in z.files]
+        elif p.suffix == ".html":
+            assert p.read_text().rstrip().endswith("</html>"), p
+        checked += 1
+    return checked
+
+
+def kill_at(argv, delay, cwd):
+    proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
+@pytest.mark.parametrize("k", range(4))
+def test_training_killed_at_random_points_leaves_whole_files(tmp_path, k):
+    delay = np.random.default_rng(100 + k).uniform(4.0, 12.0)  # import + start-up, then rollouts and checkpoints
+    out = tmp_path / "train"
+    kill_at(CLI + ["train", "--soil", "rigid", "--rollouts", "40", "--envs", "2", "--checkpoint-every", "1",
+                   "--env.families", "ground", "--env.clips", "dev", "--out", str(out)], delay, tmp_path)
+    n = check_every_file(tmp_path)
+    assert n >= 1 or not out.exists()
+
+
+def test_evaluation_killed_at_random_points_leaves_whole_files(tmp_path):
+    rng = np.random.default_rng(7)
+    for i in range(3):
+        out = tmp_path / f"eval{i}"
+        kill_at(CLI + ["evaluate", "--duration", "4", "--out", str(out)], rng.uniform(2.0, 7.0), tmp_path)
+        check_every_file(tmp_path)
+
+
+def test_a_page_rewritten_while_killed_is_old_or_new(tmp_path):
+    """report.html is written by atomic_write_text: a process rewriting a large page in a loop, killed at
+    random points, leaves a whole page each time."""
+    target = tmp_path / "report.html"
+    code = ("import sys, itertools\nfrom softtrack.provenance import atomic_write_text\n"
+            "for i in itertools.count():\n"
+            "    atomic_write_text(sys.argv[1], '<html>' + ('x%d ' % i) * 400000 + '</html>')\n")
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        kill_at([sys.executable, "-c", code, str(target)], rng.uniform(0.8, 2.0), tmp_path)
+        assert check_every_file(tmp_path) == 1

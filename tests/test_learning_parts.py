@@ -58,10 +58,13 @@ def test_corruption_stays_in_its_bounds_and_spares_previous_actions():
     rng = np.random.default_rng(0)
     s = {name: np.zeros((500, d)) for name, d in O.HISTORY_TERMS}
     c = O.corrupt(s, O.ObservationNoise(), rng)
-    for name, half in (("gravity", 0.05), ("base_ang_vel", 0.2), ("joint_pos", 0.01), ("joint_vel", 0.5)):
+    # the report's section 6 half-widths, the tokenizer's anchor orientation included
+    for name, half in (("gravity", 0.05), ("base_ang_vel", 0.2), ("joint_pos", 0.01), ("joint_vel", 0.5),
+                       ("anchor_ori", 0.05)):
         assert 0.9 * half < np.abs(c[name]).max() <= half
     assert np.all(c["prev_action"] == 0.0)
-    assert O.corrupt(s, None, rng) is s
+    clean = O.corrupt(s, None, rng)
+    assert all(clean[k] is s[k] for k in s) and not clean["anchor_ori"].any()
 
 
 # ---- residual actor ----------------------------------------------------------------------

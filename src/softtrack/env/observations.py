@@ -15,7 +15,10 @@ Critic: noiseless privileged state and reference features, layout in ``CRITIC_LA
 
 Observation corruption (section 6): additive uniform noise on gravity, angular velocity, joint
 position and joint velocity, applied to one measurement per step that both the history and the
-teacher's input see; previous actions, the feedback group and the critic are never corrupted.
+teacher's input see, and on the six anchor-orientation components of the teacher's (tokenizer's)
+input; previous actions, the feedback group and the critic are never corrupted. Training and
+evaluation draw it the same way (``draw_noise``); evaluation keeps it on by default, as the report's
+recorded evaluation configuration did.
 """
 
 from __future__ import annotations
@@ -75,8 +78,21 @@ class ObservationNoise:
     """Additive uniform half-widths (section 6); previous actions and feedback have none."""
     gravity: float = 0.05
     base_ang_vel: float = 0.2
+    """rad/s"""
     joint_pos: float = 0.01
+    """rad"""
     joint_vel: float = 0.5
+    """rad/s"""
+    anchor_ori: float = 0.05
+    """per component of the teacher's six anchor-orientation values (the tokenizer's orientation terms)"""
+
+
+NOISE_TERMS = (("gravity", 3), ("base_ang_vel", 3), ("joint_pos", 29), ("joint_vel", 29), ("anchor_ori", 6))
+
+
+def draw_noise(noise: ObservationNoise, rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    """One step's additive noise for n environments, every term drawn in NOISE_TERMS order."""
+    return {name: rng.uniform(-getattr(noise, name), getattr(noise, name), size=(n, d)) for name, d in NOISE_TERMS}
 
 
 def gravity_in_body(quat: np.ndarray) -> np.ndarray:
@@ -158,11 +174,15 @@ def actor_observation(history_flat: np.ndarray, teacher_mean: np.ndarray, feedba
 
 
 def corrupt(sample: dict[str, np.ndarray], noise: ObservationNoise | None, rng: np.random.Generator) -> dict:
-    """A corrupted copy of a proprioceptive sample (gravity, base_ang_vel, joint_pos, joint_vel)."""
+    """A corrupted copy of a proprioceptive sample (gravity, base_ang_vel, joint_pos, joint_vel); its
+    ``anchor_ori`` entry is the noise to add to the teacher's six anchor-orientation values (zeros
+    without noise)."""
+    n = len(sample["gravity"])
     if noise is None:
-        return sample
+        return {**sample, "anchor_ori": np.zeros((n, 6))}
+    d = draw_noise(noise, rng, n)
     out = dict(sample)
     for name in ("gravity", "base_ang_vel", "joint_pos", "joint_vel"):
-        half = getattr(noise, name)
-        out[name] = sample[name] + rng.uniform(-half, half, size=sample[name].shape)
+        out[name] = sample[name] + d[name]
+    out["anchor_ori"] = d["anchor_ori"]
     return out

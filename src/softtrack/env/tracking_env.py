@@ -12,6 +12,8 @@ critic observation of the pre-reset successor state, computed on cloned historie
 
 from __future__ import annotations
 
+from typing import Literal
+
 import math
 from dataclasses import dataclass, field
 
@@ -32,6 +34,8 @@ from softtrack.robot import ANCHOR_BODY, COMMAND_CLIP, TEACHER_REF_BODY, TRACKED
 from softtrack.rotations import quat_mul, quat_conj, quat_to_matrix, yaw_of
 from softtrack.soil.mpm import MPMConfig
 from softtrack.soil.surrogate import SurrogateConfig
+from softtrack.soil.setup import move_to_tile
+from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.placement import PlacementConfig
 
 # undesired-contact exemptions (section 7): ankle pitch/roll, wrist-yaw and elbow links
@@ -47,7 +51,7 @@ class EnvConfig:
     families, 25 % of the slots each; the mixed evaluation family adds rocks)."""
     clips: tuple[str, ...] = ("train",)
     """Window set (dev, train, reserved) or npz paths; each reset samples one uniformly."""
-    soil: str = "surrogate"
+    soil: Literal["rigid", "surrogate", "mpm"] = "surrogate"
     """rigid | surrogate | mpm."""
     depth: float = 0.14
     """Bed depth of the soil patches (m)."""
@@ -59,7 +63,7 @@ class EnvConfig:
     reset_noise: bool = True
     """Section 8's reset noise at every reset."""
     obs_noise: bool = True
-    """Section 6's observation corruption (off for evaluation-style runs)."""
+    """Section 6's observation corruption (evaluation keeps it too: `evaluate --no-obs-noise` turns it off there)."""
     phase_sampling: bool = True
     """Start at a sampled phase (section 6); off: always at time zero."""
     zero_start_fraction: float = 0.0
@@ -133,7 +137,7 @@ class TrackingEnv:
         self.families = env_families(families, n)
         self.terrain = build_map(cfg.terrain_seed)
         check_tiles(self.families, self.terrain)
-        self.placer = Placer(self.terrain, cfg.placement, seed=seed, fixed_tiles=cfg.soil != "rigid")
+        self.placer = Placer(self.terrain, cfg.placement, seed=seed)
         tasks = [EnvTask(f, self.clips[0]) for f in self.families]  # build_soil needs each env's family
         if cfg.soil == "rigid":
             self.host, self.coupling = MujocoHost(n, threads=cfg.host_threads), None
@@ -193,8 +197,7 @@ class TrackingEnv:
             dxy, tile, _ = self.placer(int(e), self.families[e], clip.root_pos[:, :2], start, clip.fps)
             self.ref_offset[e, :2] = dxy
             self.tile_lo[e], self.tile_hi[e] = tile.walkable_lo, tile.walkable_hi
-            if self.coupling is not None:
-                self.coupling.reset(int(e))
+            move_to_tile(h, self.coupling, int(e), tile, self.cfg.depth)
             state = reference_state(clip, start)
             state.root_pos = state.root_pos + self.ref_offset[e]
             h.reset([e], state, self.reset_noise, self.rng)
@@ -289,7 +292,8 @@ class TrackingEnv:
         teacher_obs[:, 32:61] = noisy["joint_pos"]
         teacher_obs[:, 61:90] = noisy["joint_vel"]
         teacher_obs[:, 90:148] = self.refs.command[rows]
-        teacher_obs[:, 148:154] = np.einsum("nki,nkj->nij", st["torso_xmat"], self.refs.torso_rot_2col[rows]).reshape(-1, 6)
+        teacher_obs[:, 148:154] = np.einsum("nki,nkj->nij", st["torso_xmat"], self.refs.torso_rot_2col[rows]).reshape(
+            -1, 6) + noisy.pop("anchor_ori")
         np.clip(teacher_obs, -OBS_CLIP, OBS_CLIP, out=teacher_obs)
         self.history.push(noisy)
         self._clean_history.push(sample)
@@ -383,8 +387,14 @@ class TrackingEnv:
         return snap
 
     def restore(self, snap: dict) -> None:
-        self.host.restore(snap["host"])
         self.placer.restore(snap["placer"])
+        if self.host.has_tiles:  # each environment back on its snapshot tile before its state is restored
+            from softtrack.terrain.rigid import rigid_boxes
+
+            bed = bed_for_depth(self.cfg.depth)
+            for e, tile in self.placer.tile_of.items():
+                self.host.set_tile(e, tile.index, rigid_boxes(tile.origin, tile.strips, tile.rocks, bed))
+        self.host.restore(snap["host"])
         self.rng.bit_generator.state = snap["rng"]
         self.history.load_state(snap["history"])
         self._clean_history.load_state(snap["clean_history"])

@@ -7,6 +7,8 @@ only once the run completed.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,12 +16,14 @@ import numpy as np
 
 from softtrack import assets
 from softtrack.env.terminations import TerminationConfig
+from softtrack.env.observations import ObservationNoise
+from softtrack.coupling import isolation_receipt
 from softtrack.eval.metrics import pool
 from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
 from softtrack.host.mujoco_host import ResetNoise
 from softtrack.motion.clip import ClipError, MotionClip, load_clip
 from softtrack.motion.library import WINDOW_SETS, window_set
-from softtrack.provenance import RunDir, append_jsonl, write_json
+from softtrack.provenance import RunDir, append_jsonl, save_npz, write_json
 from softtrack.soil.mpm import MPMConfig
 from softtrack.soil.setup import build_soil
 from softtrack.soil.surrogate import SurrogateConfig
@@ -27,6 +31,7 @@ from softtrack.terrain.families import check_families
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map
 from softtrack.terrain.placement import Placer, PlacementConfig
+from softtrack.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -46,15 +51,18 @@ class EvaluateConfig:
     """Run directory to write."""
     reset_noise: bool = False
     """Apply the report's training reset noise at every reset (evaluation disables it by default)."""
-    soil: str = "rigid"
+    obs_noise: bool = True
+    """Section 6's observation corruption, drawn from --seed (same seed, same bytes). The report's
+    evaluation kept it on; --no-obs-noise turns it off."""
+    soil: Literal["rigid", "mpm", "surrogate"] = "rigid"
     """Soil backend: `rigid` (flat rigid ground everywhere), `mpm` (Newton implicit MPM in open pits) or
     `surrogate` (the fast heightfield soil in the same pits)."""
     depth: float = 0.14
     """Bed depth (m) of the soil patches, in [0.02, 0.14]; used by soil backends."""
     voxel: float = 0.02
-    """MPM voxel size (m); the report's 0.02 needs a GPU, use 0.08 on a CPU."""
+    """MPM voxel size (m), the one voxel option; the report's 0.02 needs a GPU, use 0.08 on a CPU."""
     mpm: MPMConfig = field(default_factory=MPMConfig)
-    """Newton implicit-MPM settings (the report's by default; --mpm.voxel is replaced by --voxel)."""
+    """Newton implicit-MPM settings (the report's by default; the voxel is --voxel)."""
     surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
     """Fast heightfield soil surrogate settings (`--soil surrogate`)."""
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
@@ -65,12 +73,14 @@ class EvaluateConfig:
     placement: PlacementConfig = field(default_factory=PlacementConfig)
     record_soil: bool = False
     """Write soil_trace.npz: per tick, material force on and sole height of each foot (soil backends)."""
+    force: bool = False
+    """Replace a finished run in --out (otherwise refused)."""
 
 
 SOIL_BACKENDS = ("rigid", "mpm", "surrogate")
 
 
-class EvaluationInputError(ValueError):
+class EvaluationInputError(InputError):
     pass
 
 
@@ -128,6 +138,10 @@ def prepare(cfg: EvaluateConfig):
     assets.asset_path(assets.G1_MJCF)
     for a in (assets.G1_MJCF, assets.TEACHER_PPO):
         assets.asset_path(a)
+    if cfg.soil == "surrogate":
+        from softtrack.soil.surrogate import load_materials
+
+        load_materials(cfg.surrogate.preset)  # an unknown or broken preset is refused here
     clips = resolve_clips(cfg.clips)
     policy, policy_info, teacher = make_policy(cfg.policy)
     return families, clips, policy, policy_info, teacher
@@ -139,7 +153,7 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     run = RunDir(cfg.out, "evaluate", cfg)
     tasks = make_tasks(families, clips)
     terrain = build_map(cfg.terrain_seed)
-    placer = Placer(terrain, cfg.placement, seed=cfg.seed, fixed_tiles=cfg.soil != "rigid")
+    placer = Placer(terrain, cfg.placement, seed=cfg.seed)
     try:
         if cfg.soil != "rigid":
             host, coupling = build_soil(cfg, tasks, placer, record_soil)
@@ -152,7 +166,8 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
         with open(run.log_path("episodes.jsonl"), "w") as episodes_log:
             runner = TrackingRunner(tasks, policy, cfg.terminations, ResetNoise() if cfg.reset_noise else None,
                                     cfg.seed, host=host, on_episode_end=lambda rec: append_jsonl(episodes_log, rec),
-                                    placer=placer, coupling=coupling)
+                                    placer=placer, coupling=coupling,
+                                    obs_noise=ObservationNoise() if cfg.obs_noise else None, depth=cfg.depth)
             total = len(tasks) * cfg.duration
             if progress:
                 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -179,12 +194,13 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
                 result["families"][f]["action_accounting"] = action_accounting(T[:, idx], R[:, idx], ep[:, idx])
         if coupling is not None:
             result["soil"] = coupling.soil.describe()
+        result["isolation"] = isolation_receipt(coupling)
         result["terrain"] = {"seed": cfg.terrain_seed, "map_sha256": terrain.digest, "depth_m": cfg.depth,
                              "placements": len(placer.receipts),
                              "fallback_fraction": float(np.mean([r["fallback"] for r in placer.receipts]))}
         if coupling is not None and record_soil:
             tr = coupling.trace
-            np.savez_compressed(run.path / "soil_trace.npz", t=np.array(tr["t"]), foot_force_n=np.array(tr["foot_force_n"]),
+            save_npz(run.path / "soil_trace.npz", t=np.array(tr["t"]), foot_force_n=np.array(tr["foot_force_n"]),
                                 sole_z_m=np.array(tr["sole_z_m"]),
                                 family=np.array([tasks[e].family for e in coupling.soil_envs]),
                                 clip=np.array([tasks[e].clip.name for e in coupling.soil_envs]))
@@ -193,7 +209,8 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
     run.finish("ok", seed=cfg.seed, assets=assets.receipt(), policy=policy_info,
-               clips={c.name: c.source for c in clips}, terrain_map_sha256=terrain.digest)
+               clips={c.name: c.source for c in clips}, terrain_map_sha256=terrain.digest,
+               observation_noise=cfg.obs_noise, isolation=isolation_receipt(coupling))
     result["_runner"] = runner
     result["_coupling"] = coupling
     return result
@@ -212,6 +229,7 @@ def summarize(tasks, runner, families, cfg, policy_info) -> dict:
         fam_out[f] = fam
     return {
         "soil_backend": cfg.soil,
+        "observation_noise": cfg.obs_noise,
         "policy": policy_info,
         "seed": cfg.seed,
         "duration_per_clip_s": cfg.duration,

@@ -22,7 +22,9 @@ from softtrack.eval.metrics import (TrackingStats, in_anchor_frame, local_error_
                                     squared_planar_velocity_error, squared_root_error)
 from softtrack.host.mujoco_host import MujocoHost, ResetNoise, RobotState
 from softtrack.motion.clip import MotionClip
+from softtrack.env.observations import ObservationNoise, draw_noise
 from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
+from softtrack.soil.setup import move_to_tile
 from softtrack.robot import ANCHOR_BODY, TEACHER_REF_BODY, TRACKED_BODIES
 from softtrack.rotations import quat_to_matrix
 
@@ -133,8 +135,15 @@ class TrackingRunner:
     def __init__(self, tasks: list[EnvTask], policy: Callable[[np.ndarray], np.ndarray],
                  term_cfg: TerminationConfig = TerminationConfig(), reset_noise: ResetNoise | None = None,
                  seed: int = 0, host: MujocoHost | None = None,
-                 on_episode_end: Callable[[dict], None] | None = None, placer=None, coupling=None):
+                 on_episode_end: Callable[[dict], None] | None = None, placer=None, coupling=None,
+                 obs_noise: ObservationNoise | None = None, depth: float = 0.14):
+        """``obs_noise``: section 6's observation corruption (evaluation keeps it on, as the report's
+        recorded configuration did), drawn from its own stream of ``seed``; ``depth``: the soil bed
+        depth, for moving an environment to another tile at a reset."""
         self.tasks = tasks
+        self.depth = depth
+        self.obs_noise = obs_noise
+        self.obs_rng = np.random.default_rng([seed, 6])  # section 6's noise: its own stream of the seed
         self.n = n = len(tasks)
         self.host = h = host or MujocoHost(n)
         self.policy = policy
@@ -173,6 +182,7 @@ class TrackingRunner:
         self._proprio_idx = np.concatenate([nq + np.arange(3, 6), qa, nq + da])
         self._proprio_offset = np.concatenate([np.zeros(3), self.robot.default_pos, np.zeros(29)])
         self.prev_action = self._obs[:, 0:29]  # previous raw action, kept in place in the observation
+        self.gravity_noise = np.zeros((n, 3))  # this step's gravity corruption, for a residual's history
         if hasattr(policy, "bind"):  # a policy with its own per-environment state (the residual's history)
             policy.bind(self)
         for e in range(n):
@@ -187,9 +197,6 @@ class TrackingRunner:
         self.anchor_term.reset([e])
         if hasattr(self.policy, "reset"):
             self.policy.reset(e)
-        if self.coupling is not None:
-            self.coupling.reset(e)
-            self.contact_at_start[e] = self.coupling.contact_ticks[e]
         clip = self.tasks[e].clip
         state = reference_state(clip, 0)
         if self.placer is not None:
@@ -198,6 +205,11 @@ class TrackingRunner:
             self.tile_lo[e], self.tile_hi[e] = tile.walkable_lo, tile.walkable_hi
             self.tiles[e] = tile
             state.root_pos = state.root_pos + self.ref_offset[e]
+            move_to_tile(self.host, self.coupling, e, tile, self.depth)
+        elif self.coupling is not None:
+            self.coupling.reset(e)
+        if self.coupling is not None:
+            self.contact_at_start[e] = self.coupling.contact_ticks[e]
         self.host.reset([e], state, self.reset_noise, self.rng)
 
     def observation(self) -> np.ndarray:
@@ -212,6 +224,13 @@ class TrackingRunner:
         # R_robot^T R_ref, first two columns row-major: sum_k R_robot[k, i] R_ref[k, j] for j < 2
         robot_torso = b["xmat"][:, self.torso_id].reshape(-1, 3, 3)
         obs[:, 148:154] = np.einsum("nki,nkj->nij", robot_torso, self.refs.torso_rot_2col[rows]).reshape(-1, 6)
+        if self.obs_noise is not None:  # the same draws, in the same order, as the training environment
+            d = draw_noise(self.obs_noise, self.obs_rng, self.n)
+            obs[:, 29:32] += d["base_ang_vel"]
+            obs[:, 32:61] += d["joint_pos"]
+            obs[:, 61:90] += d["joint_vel"]
+            obs[:, 148:154] += d["anchor_ori"]
+            self.gravity_noise = d["gravity"]
         np.maximum(obs, -OBS_CLIP, out=obs)
         return np.minimum(obs, OBS_CLIP, out=obs)
 

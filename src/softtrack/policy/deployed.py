@@ -1,7 +1,8 @@
 """A trained checkpoint as an evaluation policy: the frozen ONNX teacher + the residual, mean actions.
 
 Inside the evaluation runner (eval.rollout.TrackingRunner) it sees exactly what ``--policy
-teacher`` sees (the teacher's 154 noiseless values, the same ONNX session), and builds the
+teacher`` sees (the teacher's 154 values, corrupted as in training unless --no-obs-noise, the same
+ONNX session), and builds the
 actor's 967 values from the runner's state with the same functions as training
 (env.observations): history, teacher mean, kinematic feedback.
 """
@@ -51,7 +52,7 @@ class ResidualPolicy:
         r = self.runner
         b = r._buf if r._buf is not None else r.host.gather(r.host.buffers)
         qpos, qvel = b["qpos"], b["qvel"]
-        self.history.push({"gravity": O.gravity_in_body(qpos[:, 3:7]), "base_ang_vel": obs[:, 29:32],
+        self.history.push({"gravity": O.gravity_in_body(qpos[:, 3:7]) + r.gravity_noise, "base_ang_vel": obs[:, 29:32],
                            "joint_pos": obs[:, 32:61], "joint_vel": obs[:, 61:90],
                            "prev_action": np.clip(obs[:, 0:29], -O.PROPRIO_CLIP, O.PROPRIO_CLIP)})
         mean = self.teacher.act(obs) + self._offset_vec

@@ -2,6 +2,11 @@
 ``separate_worlds`` solve vs four sequential single-world solves, measured in one run (CPU,
 coarse voxel). Targets (soil issue): coupling overhead <= 10 %; the batch ratio is printed.
 
+Also the cost of moving a world to another tile at a reset (report section 8: every reset on a free
+tile), against one coupled control step (4 ticks) of the same worlds: a tile of the same layout
+moves the world's offset; a rock tile of another layout rebuilds the Newton model (printed, no
+target: the report recreated one worker world per reset, whose cost it did not report).
+
 The overhead is the coupled tick's time outside Newton's solver step (host tick, link states,
 free-velocity correction, impulse read-back, wrenches) relative to the solver step inside that
 same tick: the implicit solver's iteration count depends on the state, so comparing against a
@@ -91,7 +96,36 @@ def main() -> dict:
     print(f"4 worlds: one separate_worlds solve {np.median(tb) * 1e3:.0f} ms vs 4 sequential solves "
           f"{np.median(ts) * 1e3:.0f} ms: sequential/batched = {ratio:.2f} (voxel {VOXEL} m, "
           f"{soil.particle_counts[0]} particles per world, CPU)")
-    return {"coupled_tick_ms": c * 1e3, "bare_mpm_step_ms": b * 1e3, "outside_solver_ms": outside * 1e3,
+    # moving world 0 of two mixed_rocks worlds to other tiles at a reset: same layout vs a rebuild
+    from softtrack.soil.setup import move_to_tile
+
+    rocks = build_map(0).tiles_of("mixed_rocks")[:4]
+    host2, soil2, bodies2 = _setup(2, rocks[:2])
+    host2.tile_keys = [t.index for t in rocks[:2]]
+    c2 = HostSoilCoupling(host2, soil2, [0, 1], bodies2)
+    host2.on_tick = c2
+    from softtrack.host.scene import SceneConfig  # noqa: F401  (the host's slots already fit the family)
+
+    host2.step(np.zeros((2, 29)))
+    t = time.perf_counter()
+    host2.step(np.zeros((2, 29)))
+    step_s = time.perf_counter() - t
+    t = time.perf_counter()
+    move_to_tile(host2, c2, 0, rocks[2], 0.14)
+    move_s = time.perf_counter() - t
+    sand = build_map(0).tiles_of("sand")[:3]
+    host3, soil3, bodies3 = _setup(2, sand[:2])
+    host3.tile_keys = [t.index for t in sand[:2]]
+    c3 = HostSoilCoupling(host3, soil3, [0, 1], bodies3)
+    t = time.perf_counter()
+    move_to_tile(host3, c3, 0, sand[2], 0.14)
+    same_s = time.perf_counter() - t
+    print(f"reset onto another tile, 2 worlds: same layout (sand) {same_s * 1e3:.1f} ms, another rock layout "
+          f"(mixed_rocks, Newton model rebuilt) {move_s * 1e3:.0f} ms, vs one coupled control step {step_s * 1e3:.0f} ms: "
+          f"{same_s / step_s:.2f}x and {move_s / step_s:.2f}x a control step (voxel {VOXEL} m, CPU; no target)")
+    return {"retile_same_layout_ms": same_s * 1e3, "retile_rebuild_ms": move_s * 1e3, "control_step_2worlds_ms": step_s * 1e3,
+            "retile_rebuild_over_step": move_s / step_s, "retile_same_over_step": same_s / step_s,
+            "coupled_tick_ms": c * 1e3, "bare_mpm_step_ms": b * 1e3, "outside_solver_ms": outside * 1e3,
             "coupling_overhead": overhead,
             "batch4_ms": float(np.median(tb) * 1e3), "sequential4_ms": float(np.median(ts) * 1e3),
             "sequential_over_batched": float(ratio), "pass": overhead <= 0.10}

@@ -12,10 +12,12 @@ given to the material solver and the one used in this correction must be the sam
 
 from __future__ import annotations
 
+from softtrack.errors import RunError
+
 import numpy as np
 
 
-class CouplingError(RuntimeError):
+class CouplingError(RunError):
     """Non-finite input or output in the coupling; the message names the link and tick."""
 
 
@@ -141,6 +143,8 @@ class HostSoilCoupling:
         self.material_force = np.zeros((host.n_envs, host.model.nbody))  # per host body, last tick
         self.material_peak = np.zeros((host.n_envs, host.model.nbody))  # per host body, max since clear_peak()
         self.tick = 0
+        self.isolation_checks = 0  # selective resets whose untouched worlds were hashed before and after
+        self.isolation_worlds_compared = 0
         self.record = record
         self.trace: dict[str, list] = {"t": [], "foot_force_n": [], "sole_z_m": []}
         import mujoco
@@ -206,9 +210,26 @@ class HostSoilCoupling:
             z = min(z, d.geom_xpos[g][2] - abs(axis_z) * m.geom_size[g][1] - m.geom_size[g][0])
         return float(z)
 
-    def reset(self, env: int) -> None:
+    def reset(self, env: int, spec=None) -> None:
+        """Reset one environment's material world (moving it to the tile ``spec`` first, if given) and
+        its coupling state. Material-world isolation is checked here, in every run (report sections 3,
+        8, 15): the worlds not reset are hashed before and after, and a changed hash stops the run
+        naming the world and the tick."""
         if env in self.soil_envs:
-            self.soil.reset([self.soil_envs.index(env)])
+            i = self.soil_envs.index(env)
+            others = [k for k in range(len(self.soil_envs)) if k != i]
+            before = self.soil.world_digests(others) if others else []
+            if spec is not None:
+                self.soil.retile(i, spec)
+            self.soil.reset([i])
+            if others:
+                after = self.soil.world_digests(others)
+                for k, a, b in zip(others, before, after):
+                    if a != b:
+                        raise CouplingError(f"material world of env {self.soil_envs[k]} changed during the reset of "
+                                            f"env {env} at coupling tick {self.tick} (isolation broken)")
+                self.isolation_checks += 1
+                self.isolation_worlds_compared += len(others)
         self.host._pending[env] = 0.0
         self.host._has_pending[env] = False
         self.material_force[env] = 0.0
@@ -216,7 +237,8 @@ class HostSoilCoupling:
 
     def snapshot(self) -> dict:
         snap = {"contact_ticks": self.contact_ticks.copy(), "material_force": self.material_force.copy(),
-                "material_peak": self.material_peak.copy(), "tick": self.tick}
+                "material_peak": self.material_peak.copy(), "tick": self.tick,
+                "isolation": (self.isolation_checks, self.isolation_worlds_compared)}
         if not hasattr(self.soil, "snapshot"):
             raise NotImplementedError(f"soil backend {self.soil.name!r} cannot snapshot its state for an exact resume")
         snap["soil"] = self.soil.snapshot()
@@ -227,7 +249,16 @@ class HostSoilCoupling:
         self.material_force[:] = snap["material_force"]
         self.material_peak[:] = snap["material_peak"]
         self.tick = snap["tick"]
+        self.isolation_checks, self.isolation_worlds_compared = snap.get("isolation", (0, 0))
         self.soil.restore(snap["soil"])
+
+
+def isolation_receipt(coupling) -> dict:
+    """How many selective resets had the untouched material worlds hashed before and after (sections 3, 15)."""
+    if coupling is None:
+        return {"checks": 0, "worlds_compared": 0, "note": "no material worlds (rigid ground or ground tiles only)"}
+    return {"checks": coupling.isolation_checks, "worlds_compared": coupling.isolation_worlds_compared,
+            "material_model_rebuilds": getattr(coupling.soil, "rebuilds", 0), "all_unchanged": True}
 
 
 def undesired_contacts(host_force: np.ndarray, material_force: np.ndarray, selected: np.ndarray,

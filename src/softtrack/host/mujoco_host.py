@@ -6,6 +6,8 @@ during the next tick only, then are cleared: the report's one-tick explicit coup
 
 from __future__ import annotations
 
+from softtrack.errors import RunError
+
 import math
 from dataclasses import dataclass, replace
 
@@ -17,7 +19,7 @@ from softtrack.robot import COMMAND_CLIP, JOINT_NAMES, G1Spec
 from softtrack.rotations import quat_apply_inverse, quat_from_rpy, quat_mul
 
 
-class NonFiniteStateError(RuntimeError):
+class NonFiniteStateError(RunError):
     """The simulation produced or was given a non-finite value."""
 
 
@@ -81,13 +83,16 @@ class MujocoHost:
         self.model, self.robot = build_model(cfg)
         self.robot: G1Spec
         self.n_envs = n_envs
+        self.tile_keys: list = [None] * n_envs  # which tile's geometry each environment's model holds
+        self._tile_models: dict = {}  # compiled models by tile key (a tile is compiled once per run)
+        self._spec = None
         if rigid_parts is None:
             self.models = [self.model] * n_envs
         else:
             # one compiled model per tile (its boxes in the slots before compiling, so MuJoCo's
             # midphase culling stays on); the spec is reused, so its meshes are processed once
-            spec = build_spec(cfg)
-            self.models = [build_model(cfg, boxes=boxes, spec=spec)[0] for boxes in rigid_parts]
+            self._spec = build_spec(cfg)
+            self.models = [build_model(cfg, boxes=boxes, spec=self._spec)[0] for boxes in rigid_parts]
         self.datas = [mujoco.MjData(m_e) for m_e in self.models]
         m = self.model
         self.qpos_adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in JOINT_NAMES])
@@ -115,6 +120,30 @@ class MujocoHost:
         self.qvel_before_last_tick = None  # set to an (N, nv) array to get last-tick accelerations
         for m_e, d in zip(self.models, self.datas):
             mujoco.mj_forward(m_e, d)  # also the mj_step1 that every tick's mj_step2 expects
+
+    @property
+    def has_tiles(self) -> bool:
+        """Does each environment carry its tile's rigid geometry (soil backends), so that a move to
+        another tile needs ``set_tile``?"""
+        return self._spec is not None
+
+    def set_tile(self, env: int, key, boxes) -> None:
+        """Give environment ``env`` the rigid geometry of another tile (report section 8: every reset
+        on a free tile). Its model is compiled once per tile and kept; the environment gets fresh
+        MjData, so call ``reset`` for it next. The other environments are untouched."""
+        if not self.has_tiles:
+            raise ValueError("this host was built without tile geometry (rigid ground everywhere)")
+        if len(boxes) > self.cfg.terrain_slots:
+            raise ValueError(f"tile {key} has {len(boxes)} rigid boxes but the host has {self.cfg.terrain_slots} slots")
+        if self.tile_keys[env] == key:
+            return
+        m = self._tile_models.get(key)
+        if m is None:
+            m = self._tile_models[key] = build_model(self.cfg, boxes=boxes, spec=self._spec)[0]
+        self.models[env] = m
+        self.datas[env] = d = mujoco.MjData(m)
+        self.tile_keys[env] = key
+        mujoco.mj_forward(m, d)
 
     # ---- control -------------------------------------------------------------------------
     @property

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import asdict, dataclass, replace
+from typing import Annotated, Literal
 
 import numpy as np
+import tyro
 
 from softtrack.coupling import (CouplingError, check_finite, free_velocity, impulses_to_wrenches,
                                 world_inverse_inertia)
@@ -26,13 +28,14 @@ WALL_THICKNESS_M = 0.20  # pit walls as boxes this thick around the patch
 @dataclass(frozen=True)
 class MPMConfig:
     """Newton implicit-MPM settings; defaults are the report's (section 4.2)."""
-    voxel: float = 0.02
-    """Grid voxel size h (m); particles at target spacing h/2."""
+    voxel: Annotated[float, tyro.conf.Suppress] = 0.02
+    """Grid voxel size h (m); particles at target spacing h/2. Not an option of its own on the command
+    line: every command has one voxel option (--voxel) that sets it."""
     solver: str = "auto"
     warmstart_mode: str = "auto"
     max_iterations: int = 50
     tolerance: float = 1.0e-4
-    grid_type: str = "sparse"
+    grid_type: Literal["sparse", "dense", "fixed"] = "sparse"
     """sparse (the report's), dense or fixed (CPU profile)."""
     grid_padding: int = 0
     transfer_scheme: str = "apic"
@@ -45,7 +48,7 @@ class MPMConfig:
     air_drag: float = 1.0
     separate_worlds: bool = True
     """One isolated material world per environment inside one solve."""
-    collider_mass: str = "isolated"
+    collider_mass: Literal["isolated", "articulated"] = "isolated"
     """`isolated` link mass/inertia (the report's approximation) or `articulated` effective mass."""
     device: str = "cpu"
     """Warp device; CUDA graph capture is used only on CUDA devices."""
@@ -140,18 +143,26 @@ class MPMSoil:
 
     def __init__(self, worlds: list[WorldSpec], bodies: list[ColliderBody], cfg: MPMConfig = MPMConfig(),
                  dt: float = 0.005):
-        import warp as wp
+        from softtrack.soil.warp_runtime import init_warp
 
-        wp.config.log_level = wp.LOG_WARNING  # warp 1.19 prints its banner and module loads at INFO
+        wp = init_warp()
         import newton
         from newton.solvers import SolverImplicitMPM
 
         self.requested_cfg = cfg
         cfg, self.config_notes = for_device(cfg)
-        self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, worlds, bodies
+        self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, list(worlds), bodies
         self.n_envs, self.n_bodies = len(worlds), len(bodies)
         self.body_names = [b.name for b in bodies]
         self.tick = 0
+        self.rebuilds = 0  # material-model rebuilds after a move to a tile of another layout
+        self._newton, self._solver_cls, self._wp = newton, SolverImplicitMPM, wp
+        self._build()
+
+    def _build(self) -> None:
+        """Build the Newton model and solver of every world from ``self.worlds``."""
+        newton, SolverImplicitMPM, wp = self._newton, self._solver_cls, self._wp
+        cfg, worlds, bodies = self.cfg, self.worlds, self.bodies
         b = newton.ModelBuilder()
         SolverImplicitMPM.register_custom_attributes(b)
         self.material_ranges: dict[str, list[tuple[int, int]]] = {"sand": [], "mud": []}
@@ -230,7 +241,33 @@ class MPMSoil:
         self._mass_now = np.broadcast_to(self.mass, (self.n_envs, self.n_bodies)).copy()
         self.wrench = np.zeros((self.n_envs, self.n_bodies, 6))
         self.force_norm = np.zeros((self.n_envs, self.n_bodies))
-        self._wp = wp
+
+    def retile(self, i: int, spec: WorldSpec) -> None:
+        """World ``i`` moves to another tile; call ``reset([i])`` next. A tile of the same layout in its
+        own frame (every sand, mud and sand+mud tile) only moves the world's offset. A tile of another
+        layout (rocks elsewhere) needs new particles and colliders: the whole Newton model is rebuilt
+        (newton 1.8 cannot add or remove one world's particles) and the other worlds' particle
+        positions and velocities are copied over unchanged; their solver warm start restarts."""
+        old = self.worlds[i]
+        self.worlds[i] = spec
+        self.offset[i] = [spec.origin_xy[0], spec.origin_xy[1], 0.0]
+        layout = lambda w: (tuple(w.strips), tuple(w.rocks), w.bed, tuple(w.patch_x), tuple(w.patch_y))  # noqa: E731
+        if layout(old) == layout(spec):
+            return
+        q, qd = self.state.particle_q.numpy(), self.state.particle_qd.numpy()
+        keep = {e: (q[a:b].copy(), qd[a:b].copy()) for e, (a, b) in enumerate(self.world_particles) if e != i}
+        wrench, force, mass = self.wrench.copy(), self.force_norm.copy(), self._mass_now.copy()
+        self._build()
+        q, qd = self.state.particle_q.numpy(), self.state.particle_qd.numpy()
+        for e, (kq, kqd) in keep.items():
+            a, b = self.world_particles[e]
+            q[a:b], qd[a:b] = kq, kqd
+        self.state.particle_q.assign(q)
+        self.state.particle_qd.assign(qd)
+        self.solver.reset(self.state)
+        self.wrench, self.force_norm = wrench, force
+        self._set_collider_mass(mass)
+        self.rebuilds += 1
 
     # ---- the SoilBackend protocol ----------------------------------------------------------
     def step(self, links: LinkStates, inv_inertia_world: np.ndarray | None = None,
@@ -307,10 +344,18 @@ class MPMSoil:
         return self.state.particle_q.numpy()[a:b] + self.offset[env]
 
     def world_digest(self, env: int) -> str:
-        a, b = self.world_particles[env]
-        h = hashlib.sha256(self.state.particle_q.numpy()[a:b].tobytes())
-        h.update(self.state.particle_qd.numpy()[a:b].tobytes())
-        return h.hexdigest()
+        return self.world_digests([env])[0]
+
+    def world_digests(self, envs) -> list[str]:
+        """SHA256 of each listed world's particle positions and velocities (one read-back for all)."""
+        q, qd = self.state.particle_q.numpy(), self.state.particle_qd.numpy()
+        out = []
+        for e in envs:
+            a, b = self.world_particles[e]
+            h = hashlib.sha256(q[a:b].tobytes())
+            h.update(qd[a:b].tobytes())
+            out.append(h.hexdigest())
+        return out
 
     def particles_finite(self) -> bool:
         return bool(np.isfinite(self.state.particle_q.numpy()).all() and np.isfinite(self.state.particle_qd.numpy()).all())
@@ -319,7 +364,7 @@ class MPMSoil:
         cfg = asdict(self.cfg)
         return {"backend": "mpm", "engine": "newton.solvers.SolverImplicitMPM", "config": cfg,
                 "requested_config": asdict(self.requested_cfg), "config_notes": self.config_notes,
-                "worlds": self.n_envs, "particles_per_world": self.particle_counts,
+                "worlds": self.n_envs, "particles_per_world": self.particle_counts, "model_rebuilds": self.rebuilds,
                 "collider_bodies": self.body_names, "collider_mass_kg": dict(zip(self.body_names, self.mass.tolist())),
                 "materials": read_back(self.model, self.material_ranges)}
 

@@ -37,6 +37,10 @@ compiled, one thread per environment; `surrogate_warp.py`).
 
 from __future__ import annotations
 
+from typing import Literal
+
+from softtrack.errors import InputError
+
 import hashlib
 import json
 from dataclasses import asdict, dataclass
@@ -88,9 +92,14 @@ class SurrogateConfig:
     """Share of the displaced volume piled on the 4 neighbouring cells; the rest is lost (compaction)."""
     preset: str = "default"
     """`default` (hand-set, uncalibrated) or a calibrated preset name / JSON file."""
-    kernel: str = "warp"
+    kernel: Literal["warp", "numpy"] = "warp"
     """`warp` (one compiled Warp kernel per tick, surrogate_warp.py) or `numpy` (the vectorised
     reference implementation of the same model; parity-tested to ~1e-14)."""
+
+
+def shipped_presets() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files("softtrack").joinpath("data", "surrogate").iterdir()
+                  if p.name.endswith(".json"))
 
 
 def load_materials(preset: str) -> tuple[dict[str, SurrogateMaterial], dict]:
@@ -104,12 +113,17 @@ def load_materials(preset: str) -> tuple[dict[str, SurrogateMaterial], dict]:
         name = preset if preset.endswith(".json") else f"{preset}.json"
         try:
             text = resources.files("softtrack").joinpath("data", "surrogate", name).read_text()
-        except FileNotFoundError as e:
-            raise ValueError(f"unknown surrogate preset {preset!r}") from e
+        except FileNotFoundError:
+            raise InputError(f"unknown surrogate preset {preset!r}; use `default`, a shipped preset "
+                             f"({', '.join(shipped_presets())}) or a preset JSON file") from None
     else:
         text = path.read_text()
-    doc = json.loads(text)
-    mats = {k: SurrogateMaterial(**v) for k, v in doc["materials"].items()}
+    try:
+        doc = json.loads(text)
+        mats = {k: SurrogateMaterial(**v) for k, v in doc["materials"].items()}
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InputError(f"surrogate preset {preset}: not a preset file ({type(e).__name__}: {e}); "
+                         "give one written by `softtrack calibrate`") from None
     return mats, {k: v for k, v in doc.items() if k != "materials"}
 
 
@@ -152,7 +166,7 @@ class SurrogateSoil:
     needs_velocity = False  # point velocities come from finite differences of the sample points
 
     def __init__(self, worlds, bodies, cfg: SurrogateConfig = SurrogateConfig(), dt: float = 0.005):
-        self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, worlds, bodies
+        self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, list(worlds), bodies
         self.n_envs, self.n_bodies = len(worlds), len(bodies)
         self.body_names = [b.name for b in bodies]
         self.materials, self.preset_info = load_materials(cfg.preset)
@@ -166,15 +180,8 @@ class SurrogateSoil:
         self.offset = np.array([[w.origin_xy[0], w.origin_xy[1], 0.0] for w in worlds])
         self.bed = np.array([w.bed.bottom_z for w in worlds])
         self.mat = np.zeros((self.n_envs, self.nx, self.ny), np.int8)
-        xc = self.x0 + (np.arange(self.nx) + 0.5) * cfg.cell
-        yc = self.y0 + (np.arange(self.ny) + 0.5) * cfg.cell
         for e, w in enumerate(worlds):
-            for s in w.strips:
-                if s.material in ("sand", "mud"):
-                    self.mat[e][(xc >= s.x0) & (xc < s.x1)] = MATERIAL_INDEX[s.material]
-            X, Y = np.meshgrid(xc, yc, indexing="ij")
-            for r in w.rocks:
-                self.mat[e][(np.abs(X - r.cx) <= r.hx) & (np.abs(Y - r.cy) <= r.hy)] = 0
+            self.mat[e] = self._material_map(w)
         self.surface0 = np.zeros((self.n_envs, self.nx, self.ny))
         self.height = self.surface0.copy()
         self.local_pts, self.radii, self.lengths, self.owner = sample_points(bodies, cfg.samples_per_shape)
@@ -193,6 +200,31 @@ class SurrogateSoil:
             self._warp = WarpStep(self)
         elif cfg.kernel != "numpy":
             raise ValueError(f"unknown surrogate kernel {cfg.kernel!r}; choose numpy or warp")
+
+    def _material_map(self, w) -> np.ndarray:
+        """Material index per heightfield cell of one world (0: apron, rock or rigid strip)."""
+        cell = self.cfg.cell
+        xc = self.x0 + (np.arange(self.nx) + 0.5) * cell
+        yc = self.y0 + (np.arange(self.ny) + 0.5) * cell
+        out = np.zeros((self.nx, self.ny), np.int8)
+        for s in w.strips:
+            if s.material in ("sand", "mud"):
+                out[(xc >= s.x0) & (xc < s.x1)] = MATERIAL_INDEX[s.material]
+        X, Y = np.meshgrid(xc, yc, indexing="ij")
+        for r in w.rocks:
+            out[(np.abs(X - r.cx) <= r.hx) & (np.abs(Y - r.cy) <= r.hy)] = 0
+        return out
+
+    def retile(self, i: int, spec) -> None:
+        """World ``i`` moves to another tile (its origin, strips, rocks, bed); call ``reset([i])`` next."""
+        if (tuple(spec.patch_x), tuple(spec.patch_y)) != (tuple(self.worlds[i].patch_x), tuple(self.worlds[i].patch_y)):
+            raise ValueError("a surrogate world cannot change its patch size")
+        self.worlds[i] = spec
+        self.offset[i] = [spec.origin_xy[0], spec.origin_xy[1], 0.0]
+        self.bed[i] = spec.bed.bottom_z
+        self.mat[i] = self._material_map(spec)
+        if self._warp is not None:
+            self._warp.update_worlds()
 
     def set_materials(self, materials: dict[str, SurrogateMaterial]) -> None:
         """Replace material parameters (the calibration's trial values)."""
@@ -329,7 +361,7 @@ class SurrogateSoil:
             self.fresh[e] = True
             self.shear_j[e] = 0.0
 
-    _STATE = ("height", "wrench", "force_norm", "fresh", "shear_j", "prev_points", "tick")
+    _STATE = ("height", "wrench", "force_norm", "fresh", "shear_j", "prev_points", "tick", "offset", "mat", "bed")
 
     def snapshot(self) -> dict:
         """The mutable soil state (exact resume of a training run)."""
@@ -346,11 +378,16 @@ class SurrogateSoil:
                 cur[...] = new  # in place: with the Warp kernel these arrays are views of its buffers
             else:
                 setattr(self, k, copy.deepcopy(new))
+        if self._warp is not None:
+            self._warp.update_worlds()
 
     def world_digest(self, env: int) -> str:
         h = hashlib.sha256(self.height[env].tobytes())
         h.update(self.shear_j[env].tobytes())
         return h.hexdigest()
+
+    def world_digests(self, envs) -> list[str]:
+        return [self.world_digest(e) for e in envs]
 
     def particles_finite(self) -> bool:
         return bool(np.isfinite(self.height).all())

@@ -17,9 +17,9 @@ its own environment in point order, so results do not depend on the batch.
 from __future__ import annotations
 
 import numpy as np
-import warp as wp
+from softtrack.soil.warp_runtime import init_warp
 
-wp.config.quiet = True
+wp = init_warp()
 
 # column order of the parameter table = SurrogateMaterial's field order (checked at build)
 PARAMS = ("density", "k_c", "k_phi", "n", "k_unload", "cohesion", "friction_angle", "shear_K", "alpha_lateral",
@@ -248,6 +248,14 @@ class WarpStep:
         self._pos, self._quat = self.pos.numpy(), self.quat.numpy()
         self._fresh, self._pts = self.fresh.numpy(), self.pts.numpy()
         self._wf, self._wt = self.w_force.numpy(), self.w_torque.numpy()
+
+    def update_worlds(self) -> None:
+        """Copy the soil's per-world geometry (tile offset, material map, bed) to the device after a move
+        to another tile."""
+        soil = self.soil
+        self.offset.assign(np.ascontiguousarray(soil.offset))
+        self.mat.assign(np.ascontiguousarray(soil.mat.astype(np.int32)))
+        self.bed.assign(np.ascontiguousarray(soil.bed))
 
     def set_parameters(self, rows: np.ndarray) -> None:
         self.prm = wp.array(np.ascontiguousarray(rows, dtype=np.float64), dtype=wp.float64, device=self.device)

@@ -101,6 +101,9 @@ train_families = ["ground", "sand"]
 depths = ["admitted"]
 [arms.direct]
 depths = [0.14]
+[smoke]
+phases = 2
+rollouts_per_phase = 1
 [evaluation]
 seed = 23
 paired_seed = 41
@@ -128,8 +131,8 @@ competence_progression = false
 
 
 def _study(plan: Path, out: Path, **kw):
-    return subprocess.Popen([sys.executable, "-m", "softtrack.cli", "study", "--plan", str(plan), "--out", str(out),
-                             "--no-count-tests"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+    return subprocess.Popen([sys.executable, "-m", "softtrack.cli", "study", "--plan", str(plan), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
 
 
 def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrupted_one(tmp_path):
@@ -175,7 +178,7 @@ def test_a_candidate_passing_every_gate_triggers_the_paired_seed_41_evaluation(t
 
     plan = tmp_path / "mini.toml"
     plan.write_text(MINI)
-    study = Study(StudyConfig(plan=str(plan), out=tmp_path / "s", count_tests=False))
+    study = Study(StudyConfig(plan=str(plan), out=tmp_path / "s"))
 
     def ev(fams):
         out = {}
@@ -196,3 +199,76 @@ def test_a_candidate_passing_every_gate_triggers_the_paired_seed_41_evaluation(t
     assert set(paired["results"]) == {"start", "scheduled", "direct"}
     assert all(r["seed"] == 41 for r in paired["results"].values())
     assert (tmp_path / "s" / "eval" / "start_seed41" / "evaluation.json").exists()
+
+
+def test_the_smoke_test_runs_first_and_a_failing_one_stops_the_study_before_any_arm(tmp_path):
+    plan = tmp_path / "mini.toml"
+    plan.write_text(MINI)
+    a = _study(plan, tmp_path / "a")
+    out_a, _ = a.communicate(timeout=900)
+    assert a.returncode == 0, out_a[-3000:]
+    assert out_a.index("[study] smoke:0") < out_a.index("[study] train:")
+    c = json.loads((tmp_path / "a" / "comparison.json").read_text())
+    sm = c["smoke_test"]
+    assert sm["passed"] and sm["completed"] == sm["planned"] == {"rollouts": 2, "transitions": 96, "optimizer_steps": 8}
+    assert sm["phases"][1]["init"].endswith("smoke/phase0/checkpoints/final.pt")  # the chain loads strictly
+    assert "<h2>Integration smoke test</h2>" in (tmp_path / "a" / "report.html").read_text()
+    # a smoke phase that cannot run (more environments than the map has ground tiles) stops the study
+    bad = tmp_path / "bad.toml"
+    bad.write_text(MINI.replace("envs = 2", "envs = 200"))
+    b = _study(bad, tmp_path / "b")
+    out_b, _ = b.communicate(timeout=900)
+    assert b.returncode == 2 and "smoke:0" in out_b
+    assert not (tmp_path / "b" / "arms").exists() and not (tmp_path / "b" / "comparison.json").exists()
+
+
+def test_gates_fail_closed_on_missing_input():
+    g = {"soil_failure_reduction": 0.2, "ground_failures_max": 0, "rmse_regression_tolerance": 0.0,
+         "exposure_fraction": 0.25, "full_references_with_contact_min": 1}
+    start = families(sand=20, mud=20, mixed=16)
+    no_ground = families(sand=1, mud=1, mixed=1)
+    del no_ground["ground"]
+    v = {x["gate"]: x for x in G.usefulness_gates(start, no_ground, g)}
+    assert not v["zero_ground_failures"]["pass"] and "no ground family" in v["zero_ground_failures"]["note"]
+    empty = families(sand=0, mud=0, mixed=0)
+    empty["mud"]["robot_seconds"] = 0.0
+    for x in G.usefulness_gates(start, empty, g):
+        if x["gate"] != "zero_ground_failures":
+            assert not x["pass"] and "mud has no evaluated robot time" in x["note"], x
+    nan = families(sand=1, mud=1, mixed=1)
+    nan["sand"]["root_rmse_m"] = float("nan")
+    v = {x["gate"]: x for x in G.usefulness_gates(start, nan, g)}
+    assert not v["no_rmse_regression"]["pass"] and "sand.root_rmse_m is missing or not finite" in v["no_rmse_regression"]["note"]
+    only_ground = {"ground": fam(0)}
+    assert not any(x["pass"] for x in G.usefulness_gates(start, only_ground, g)[2:])
+    fewer = families(sand=1, mud=1, mixed=1)
+    del fewer["mud"]
+    red = G.usefulness_gates(start, fewer, g)[0]
+    assert not red["pass"] and "differ from the reference" in red["note"]
+    a = {"soil_failure_reduction": 0.5, "ground_failures_max": 0, "exposure_fraction": 0.25,
+         "full_references_with_contact_min": 1}
+    checks = {x["gate"]: x for x in G.admission_checks(start, only_ground, a)}
+    assert checks.pop("zero_ground_failures")["pass"]  # its own input is there
+    assert not any(x["pass"] for x in checks.values()) and all("fails closed" in x["note"] for x in checks.values())
+
+
+def test_provenance_records_the_test_outcome_and_source_changes(tmp_path):
+    from softtrack.study.provenance import junit_outcome, write_provenance
+    from softtrack.study.runner import Study, StudyConfig
+
+    xml = tmp_path / "t.xml"
+    xml.write_text('<testsuites><testsuite tests="10" failures="1" errors="0" skipped="2"/></testsuites>')
+    t = junit_outcome(xml)
+    assert (t["passed"], t["failed"], t["skipped"], t["outcome"]) == (7, 1, 2, "failed")
+    plan = tmp_path / "mini.toml"
+    plan.write_text(MINI)
+    study = Study(StudyConfig(plan=str(plan), out=tmp_path / "s"))
+    study.track_source()
+    assert "source_changes" not in study.state
+    study.state["source_sha256"]["cli.py"] = "0" * 64  # as if the study had begun on other code
+    study.track_source()
+    assert study.state["source_changes"][0]["changed"] == ["cli.py"]
+    rec = write_provenance(tmp_path / "s", study.state, {}, t)
+    v = {x["check"].split(" (")[0]: x["pass"] for x in rec["verification"]}
+    assert v["test suite passed"] is False
+    assert v["the package source did not change while the study ran"] is False

@@ -7,6 +7,9 @@ step re-reads the plan file and refuses to run if either hash changed.
 
 from __future__ import annotations
 
+from softtrack.errors import InputError
+from softtrack.provenance import atomic_write_text
+
 import hashlib
 import json
 import time
@@ -16,10 +19,10 @@ from pathlib import Path
 PLANS_DIR = Path(__file__).resolve().parent.parent / "data" / "plans"
 BUILTIN = ("report", "tiny")
 REQUIRED = ("name", "soil", "voxel", "original_depth", "envs", "rollouts_per_phase", "phase_seeds", "arms",
-            "evaluation", "admission", "gates", "options", "train_families")
+            "evaluation", "admission", "gates", "options", "train_families", "smoke")
 
 
-class PlanError(ValueError):
+class PlanError(InputError):
     """A bad plan, or a plan that changed after pre-registration."""
 
 
@@ -49,6 +52,10 @@ def load_plan(spec: str, soil: str | None = None) -> tuple[dict, Path, str]:
         raise PlanError(f"{path}: missing {', '.join(missing)}")
     if soil is not None:
         plan["soil"] = soil
+    sm = plan["smoke"]
+    if not (isinstance(sm.get("phases"), int) and sm["phases"] >= 1 and isinstance(sm.get("rollouts_per_phase"), int)
+            and sm["rollouts_per_phase"] >= 1):
+        raise PlanError(f"{path}: [smoke] needs phases >= 1 and rollouts_per_phase >= 1")
     for arm, a in plan["arms"].items():
         if len(a["depths"]) != len(plan["phase_seeds"]):
             raise PlanError(f"arm {arm}: {len(a['depths'])} depths for {len(plan['phase_seeds'])} phase seeds")
@@ -69,7 +76,7 @@ def preregister(out: Path, spec: str, soil: str | None = None) -> dict:
         return old
     out.mkdir(parents=True, exist_ok=True)
     record["registered_unix"] = time.time()
-    target.write_text(json.dumps(record, indent=1, sort_keys=True))
+    atomic_write_text(target, json.dumps(record, indent=1, sort_keys=True))
     return record
 
 

@@ -8,6 +8,8 @@ computation (retained and physical), the plan and what changed since a previous 
 
 from __future__ import annotations
 
+from softtrack.provenance import atomic_write_text, save_figure
+
 import html
 import json
 import re
@@ -22,7 +24,7 @@ import numpy as np  # noqa: E402
 
 from softtrack.report.html import image_tag, page, table  # noqa: E402
 
-SECTIONS = ("Verification summary", "Headline", "Practice admission", "Training curves", "RMSE and contact per family",
+SECTIONS = ("Verification summary", "Headline", "Practice admission", "Integration smoke test", "Training curves", "RMSE and contact per family",
             "Failure diagnostics", "Action accounting", "Contact and sinkage traces", "Reward-sign rates per phase",
             "Computation", "The plan", "What changed since the last study")
 
@@ -54,7 +56,7 @@ def _flatten(d, prefix=""):
 
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
 
@@ -163,9 +165,18 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
     sec = {}
     ver = prov.get("verification", [])
     tests = prov.get("tests", {})
-    sec["Verification summary"] = table(["check", "verdict"], [[v["check"], "PASS" if v["pass"] else "FAIL"] for v in ver]) + \
+    verdict_of = {True: "PASS", False: "FAIL", None: "NOT CHECKED"}
+    sec["Verification summary"] = table(["check", "verdict"], [[v["check"], verdict_of[v["pass"]]] for v in ver]) + \
         f"<p>plan SHA256 <code>{prereg['plan_sha256']}</code>; git {html.escape(str(prov.get('git')))}; " \
-        f"test suite: {html.escape(str(tests.get('count')))} tests collected</p>"
+        f"test suite: {html.escape(str(tests.get('outcome')))} " \
+        f"({html.escape(', '.join(f'{k} {tests[k]}' for k in ('passed', 'failed', 'errors', 'skipped') if k in tests))})</p>"
+    sm = comp.get("smoke_test")
+    sec["Integration smoke test"] = "<p>not run</p>" if sm is None else (
+        f"<p>{'PASSED' if sm['passed'] else 'FAILED'}: completed {html.escape(json.dumps(sm['completed']))}, planned "
+        f"{html.escape(json.dumps(sm['planned']))}; {html.escape(sm['note'])}.</p>" +
+        table(["phase", "depth (m)", "seed", "rollouts", "transitions", "final SHA256"],
+              [[ph["phase"], ph["depth_m"], ph["seed"], ph["rollouts"], ph["transitions"], ph["final_sha256"][:16]]
+               for ph in sm["phases"]]))
     rows = [[name, p["pooled_soil_failures"], *[p["families"][f]["task_failures"] for f in fams]] for name, p in pols.items()]
     head = table(["policy", "pooled soil failures", *[f"{f} failures" for f in fams]], rows)
     grows = []
@@ -232,5 +243,5 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
         sec["What changed since the last study"] = "<p>no previous study given (<code>softtrack report DIR --previous OLD</code>)</p>"
     doc = page(f"softtrack study: {comp['plan']} ({comp['soil']})", [(s, sec[s]) for s in SECTIONS])
     target = out / "report.html"
-    target.write_text(doc)
+    atomic_write_text(target, doc)
     return target

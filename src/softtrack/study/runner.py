@@ -11,6 +11,10 @@ its start with the same seed. Retained and physical computation are both reporte
 
 from __future__ import annotations
 
+from typing import Literal
+
+from softtrack.errors import RunError
+
 import json
 import shutil
 import subprocess
@@ -20,7 +24,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from softtrack.provenance import write_json
+from softtrack.provenance import atomic_write_text, write_json
 from softtrack.study import gates as G
 from softtrack.study.plan import check_unchanged, preregister
 
@@ -34,15 +38,18 @@ class StudyConfig:
     """Built-in plan (`report`, `tiny`) or a TOML file."""
     out: Path = Path("runs/study")
     """Study directory (re-running continues it; a changed plan is refused)."""
-    soil: str | None = None
+    soil: Literal["rigid", "surrogate", "mpm"] | None = None
     """Override the plan's soil backend (e.g. `surrogate` to run the report plan on a CPU); recorded."""
     parallel: bool = False
     """Run the arms' processes at the same time (independent processes; on 2 cores, slower)."""
-    count_tests: bool = True
-    """Record the test-suite size (pytest --collect-only) in the provenance."""
+    tests_result: Path | None = None
+    """JUnit XML of the test run this study relies on (`make test` writes .test-results/default.xml):
+    its passed / failed / skipped counts go into the provenance."""
+    run_tests: bool = False
+    """Run the default test suite first (pytest -m "not slow", minutes) and record its outcome."""
 
 
-class StudyStepError(RuntimeError):
+class StudyStepError(RunError):
     pass
 
 
@@ -58,9 +65,7 @@ class Study:
     # ---- bookkeeping ---------------------------------------------------------------------
     def _save(self) -> None:
         with self.lock:
-            tmp = self.state_path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(self.state, indent=1, sort_keys=True))
-            tmp.replace(self.state_path)
+            atomic_write_text(self.state_path, json.dumps(self.state, indent=1, sort_keys=True))
 
     def step(self, name: str, argv: list[str], outdir: Path, done_file: str, train: bool = False) -> dict:
         """Run one process unless its result exists; handle an earlier interrupted or crashed attempt."""
@@ -169,10 +174,65 @@ class Study:
         return {"arm": arm, "phases": phases, "final_checkpoint": prev, "progression": progression}
 
     # ---- the whole study -------------------------------------------------------------------
+    def track_source(self) -> None:
+        """The package's source hashes when the study began; a rerun on changed code is recorded."""
+        from softtrack.provenance import source_hashes
+
+        now = source_hashes()
+        with self.lock:
+            first = self.state.setdefault("source_sha256", now)
+            changed = sorted(k for k in set(first) | set(now) if first.get(k) != now.get(k))
+            if changed:
+                self.state.setdefault("source_changes", []).append({"time_unix": time.time(), "changed": changed})
+                print(f"[study] warning: the package source changed since this study began ({len(changed)} files: "
+                      f"{', '.join(changed[:5])}{' ...' if len(changed) > 5 else ''}); recorded in the provenance",
+                      file=sys.stderr, flush=True)
+        self._save()
+
+    def smoke(self, start_policy: str, practice: float | None) -> dict:
+        """Section 10.2's integration smoke test before any arm: a short run through the whole phase
+        chain (the plan's [smoke] phases x rollouts, the scheduled arm's depths and seeds, each phase
+        loading the previous one strictly). Its weights initialise nothing. A failing phase, or a chain
+        whose transition or optimizer-step count is not the planned one, stops the study here."""
+        p, sm = self.plan, self.plan["smoke"]
+        depths = (p["arms"].get("scheduled") or next(iter(p["arms"].values())))["depths"]
+        prev = None if start_policy == "teacher" else start_policy
+        phases = []
+        for k in range(sm["phases"]):
+            d = depths[min(k, len(depths) - 1)]
+            depth = float(p["original_depth"] if d == "admitted" and practice is None else practice if d == "admitted" else d)
+            seed = p["phase_seeds"][min(k, len(p["phase_seeds"]) - 1)]
+            outdir = self.out / "smoke" / f"phase{k}"
+            argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(sm["rollouts_per_phase"]),
+                          "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
+                          "--checkpoint-every", str(sm["rollouts_per_phase"]), "--env.voxel", str(p["voxel"]),
+                          "--env.families", *p["train_families"]]
+            if prev is not None:
+                argv += ["--init", prev]
+            self.step(f"smoke:{k}", argv, outdir, "result.json", train=True)
+            res = json.loads((outdir / "result.json").read_text())
+            phases.append({"phase": k, "depth_m": depth, "seed": seed, "transitions": res["transitions"],
+                           "rollouts": res["rollouts"], "final_sha256": res["final_sha256"], "init": prev})
+            prev = res["final_checkpoint"]
+        ppo = {"steps_per_rollout": 24, "epochs": 4, "minibatches": 1}  # the report's PPO settings (rl.config)
+        rollouts = sm["phases"] * sm["rollouts_per_phase"]
+        want = {"rollouts": rollouts, "transitions": rollouts * ppo["steps_per_rollout"] * p["envs"],
+                "optimizer_steps": rollouts * ppo["epochs"] * ppo["minibatches"]}
+        got = {"rollouts": sum(ph["rollouts"] for ph in phases), "transitions": sum(ph["transitions"] for ph in phases),
+               "optimizer_steps": sum(ph["rollouts"] for ph in phases) * ppo["epochs"] * ppo["minibatches"]}
+        out = {"phases": phases, "planned": want, "completed": got, "passed": got == want,
+               "note": "weights not used to initialise the comparison (report section 10.2)"}
+        if not out["passed"]:
+            raise StudyStepError(f"integration smoke test failed: completed {got}, planned {want}; no arm was started")
+        return out
+
     def run(self) -> dict:
         p = self.plan
         start_policy = p.get("init", "teacher")
+        self.track_source()
+        tests = self.test_outcome()
         adm = self.admission(start_policy)
+        smoke = self.smoke(start_policy, adm["practice_depth_m"])
         arms_spec = {name: a["depths"] for name, a in p["arms"].items()}
         extras = {name: [] for name in arms_spec}
         mix = float(p["options"].get("full_reference_mixture", 0.0))
@@ -206,14 +266,33 @@ class Study:
                                                                      p["original_depth"], seed))
                                  for n, r in results.items()})
         comparison = self.compare(adm, results, finals, start_eval, skipped)
+        comparison["smoke_test"] = smoke
         from softtrack.study.provenance import write_provenance
 
-        write_provenance(self.out, self.state, results, self.cfg.count_tests)
+        write_provenance(self.out, self.state, results, tests)
         write_json(self.out / "comparison.json", comparison)
         from softtrack.study.report import write_report
 
         write_report(self.out)
         return comparison
+
+    def test_outcome(self) -> dict:
+        """The outcome of the test suite this study relies on: a JUnit file given, or a run made now."""
+        from softtrack.study.provenance import junit_outcome, run_test_suite
+
+        if self.cfg.tests_result is not None:
+            return junit_outcome(Path(self.cfg.tests_result))
+        if self.cfg.run_tests:
+            with self.lock:
+                done = self.state.get("tests")
+            if done is None:
+                print("[study] running the default test suite (pytest -m 'not slow') ...", flush=True)
+                done = run_test_suite(self.out / "tests.xml")
+                with self.lock:
+                    self.state["tests"] = done
+                self._save()
+            return done
+        return {"outcome": "not run", "note": "no test outcome recorded: give --tests-result FILE or --run-tests"}
 
     def _parallel(self, jobs: dict) -> dict:
         """Run independent jobs (arms, evaluations: each a chain of separate processes), at the same
@@ -261,9 +340,8 @@ class Study:
         for n in finals:
             ctl = _control(n)
             if ctl in finals:
-                out["arms"][n]["versus_matched_control"] = G.gate_failure_reduction(
-                    "option_benefit", G.pooled_soil_failures(finals[ctl]["families"]),
-                    G.pooled_soil_failures(finals[n]["families"]), g["curriculum_failure_reduction"])
+                out["arms"][n]["versus_matched_control"] = G.gate_families_failure_reduction(
+                    "option_benefit", finals[ctl]["families"], finals[n]["families"], g["curriculum_failure_reduction"])
         if "scheduled" in finals and "direct" in finals:
             out["curriculum_benefit"] = G.curriculum_benefit(finals["scheduled"]["families"], finals["direct"]["families"],
                                                              g["curriculum_failure_reduction"])
@@ -331,4 +409,11 @@ def _computation(arm: dict) -> dict:
 
 
 def run_study(cfg: StudyConfig) -> dict:
+    if cfg.tests_result is not None:  # a bad file is refused before the study directory is made
+        from softtrack.study.provenance import junit_outcome
+
+        junit_outcome(Path(cfg.tests_result))
+    from softtrack.study.plan import load_plan
+
+    load_plan(cfg.plan, cfg.soil)  # likewise a bad plan
     return Study(cfg).run()

@@ -15,13 +15,14 @@ assets: $(STAMP)
 	$(BIN)/softtrack assets --fetch
 
 demo: assets
-	$(BIN)/softtrack demo
+	$(BIN)/softtrack demo --force
 
+# the suite's outcome as JUnit XML, for `softtrack study --tests-result .test-results/default.xml`
 test: assets
-	$(BIN)/python -m pytest -m "not slow" -q
+	$(BIN)/python -m pytest -m "not slow" -q --junitxml=.test-results/default.xml
 
 test-slow: assets
-	$(BIN)/python -m pytest -m slow -q
+	$(BIN)/python -m pytest -m slow -q --junitxml=.test-results/slow.xml
 
 bench: assets
 	$(BIN)/python benchmarks/run_all.py

@@ -1,26 +1,48 @@
-"""Run every benchmarks/bench_*.py in one process and print their ratios; exit 1 if a target fails."""
+"""Run every benchmarks/bench_*.py, each in its own process (so one benchmark's threads, caches
+and compiled kernels cannot slow the next), print their ratios, write one results JSON
+(runs/bench/results.json) and exit 1 only if a target is missed (2 if a benchmark crashed)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
+
+ONE = """
+import importlib.util, sys
+from softtrack.provenance import write_json
+spec = importlib.util.spec_from_file_location("bench", sys.argv[1])
+mod = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(mod)
+write_json(sys.argv[2], mod.main())
+"""
 
 
 def main() -> int:
     here = Path(__file__).parent
-    results, ok = {}, True
+    results, missed, crashed = {}, [], []
     for path in sorted(here.glob("bench_*.py")):
-        print(f"== {path.stem}")
-        spec = importlib.util.spec_from_file_location(path.stem, path)
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        res = mod.main()
+        print(f"== {path.stem}", flush=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "result.json"
+            proc = subprocess.run([sys.executable, "-c", ONE, str(path), str(out)])
+            if proc.returncode != 0 or not out.exists():
+                crashed.append(path.stem)
+                results[path.stem] = {"error": f"exit status {proc.returncode}"}
+                continue
+            res = json.loads(out.read_text())
         results[path.stem] = res
-        ok &= bool(res.get("pass", True))
+        if not res.get("pass", True):
+            missed.append(path.stem)
+    from softtrack.provenance import versions, write_json
+
+    target = Path("runs/bench/results.json")
+    write_json(target, {"results": results, "missed": missed, "crashed": crashed, "versions": versions()})
     print(json.dumps(results, indent=1))
-    return 0 if ok else 1
+    print(f"wrote {target}; targets missed: {missed or 'none'}; crashed: {crashed or 'none'}")
+    return 2 if crashed else 1 if missed else 0
 
 
 if __name__ == "__main__":

@@ -15,11 +15,21 @@ from rich.table import Table
 
 from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
 from softtrack.report.figures import pelvis_tracking_figure
+from softtrack.provenance import atomic_write_text
 from softtrack.report.html import image_tag, page, table
 
 COLUMNS = ("task_failures", "full_references", "root_rmse_m", "planar_velocity_rmse_mps",
            "mean_local_body_error_m", "robot_seconds")
 LABELS = ("failures", "full refs", "root RMSE m", "planar vel RMSE m/s", "local body err m", "robot-s")
+SHORT = ("fail", "full", "root m", "vel m/s", "body m", "robot s")  # terminal and log tables
+LEGEND = ("fail: task failures; full: full references; root m: root RMSE; vel m/s: planar velocity RMSE; "
+          "body m: mean local body error; robot s: robot-seconds; soil s: soil contact time")
+
+
+def make_console() -> Console:
+    """A terminal's own width; a fixed 120 columns in a log or CI, so no table is cut at 80."""
+    c = Console()
+    return c if c.is_terminal else Console(width=120)
 
 
 @dataclass(frozen=True)
@@ -40,18 +50,20 @@ class DemoConfig:
     study_plan: str = "tiny"
     """Depth-study plan run at the end on surrogate soil (`tiny`; empty to skip). A finished study in
     OUT/study is reused; delete that folder to run it again."""
+    force: bool = False
+    """Replace a finished demo in --out (`make demo` passes it); the study folder is still reused."""
 
 
 def surrogate_soil(cfg: DemoConfig, console) -> str:
     """The teacher on every soil family, full dev clips, on the surrogate (seconds on a CPU)."""
     out = cfg.out / "surrogate"
     ecfg = EvaluateConfig(policy="teacher", families=cfg.soil_families, clips=("dev",), seed=cfg.seed,
-                          duration=cfg.duration, out=out, soil="surrogate", depth=0.14)
+                          duration=cfg.duration, out=out, soil="surrogate", depth=0.14, force=cfg.force)
     res = run_evaluation(ecfg)
     runner = res.pop("_runner")
     res.pop("_coupling", None)
     t = Table(title="Frozen teacher on 14 cm soil (surrogate, uncalibrated default preset unless stated)")
-    for h in ("family", "clip") + LABELS + ("soil contact s",):
+    for h in ("family", "clip") + SHORT + ("soil s",):
         t.add_column(h, justify="right")
     body = []
     for fam, r in res["families"].items():
@@ -77,11 +89,12 @@ def soil_segment(cfg: DemoConfig, console) -> str:
     from softtrack.eval.evaluate import resolve_clips
 
     first = resolve_clips(("dev",))[0]  # one clip only: MPM is slow on a CPU
-    path = out / "dev_clip.npz"
-    out.mkdir(parents=True, exist_ok=True)
+    path = cfg.out / "clips" / f"{first.name}.npz"  # beside the runs, not inside one (--force clears a run's files)
+    path.parent.mkdir(parents=True, exist_ok=True)
     first.save(path)
     ecfg = EvaluateConfig(policy="teacher", families=("sand",), clips=(str(path),), seed=cfg.seed,
-                          duration=cfg.soil_segment_s, out=out, soil="mpm", voxel=cfg.soil_voxel, depth=0.14)
+                          duration=cfg.soil_segment_s, out=out, soil="mpm", voxel=cfg.soil_voxel, depth=0.14,
+                          force=cfg.force)
     res = run_evaluation(ecfg, record_soil=True)
     coupling = res.pop("_coupling")
     res.pop("_runner")
@@ -109,17 +122,18 @@ def _fmt(v):
 
 
 def run_demo(cfg: DemoConfig) -> Path:
-    console = Console()
+    console = make_console()
     ecfg = EvaluateConfig(policy="teacher", families=("ground",), clips=("dev",), seed=cfg.seed,
-                          duration=cfg.duration, out=cfg.out)
+                          duration=cfg.duration, out=cfg.out, force=cfg.force)
     result = run_evaluation(ecfg)
     runner = result.pop("_runner")
     t = Table(title="Frozen teacher on rigid ground, development clips")
-    for h in ("family", "clip") + LABELS:
+    for h in ("family", "clip") + SHORT:
         t.add_column(h, justify="right")
     for r in rows(result):
         t.add_row(*[str(x) for x in r])
     console.print(t)
+    console.print(LEGEND)
     result.pop("_coupling", None)
     fig = pelvis_tracking_figure(runner.tasks, runner.traces, cfg.out / "pelvis_tracking.png")
     surrogate_section = []
@@ -137,14 +151,14 @@ def run_demo(cfg: DemoConfig) -> Path:
                 f"{result['duration_per_clip_s']} robot-seconds per clip. Files: <code>evaluation.json</code>, "
                 "<code>config.json</code>, <code>receipt.json</code>, <code>episodes.jsonl</code>.</p>"),
     ])
-    (cfg.out / "report.html").write_text(html)
+    atomic_write_text(cfg.out / "report.html", html)
     console.print(f"run directory: {cfg.out}  (report: {cfg.out / 'report.html'})")
     if cfg.study_plan:
         from softtrack.study.runner import StudyConfig, run_study
 
         console.print(f"[bold]depth study `{cfg.study_plan}` on surrogate soil[/bold] (pre-registration, admission, "
                       "matched arms, gates)")
-        comp = run_study(StudyConfig(plan=cfg.study_plan, out=cfg.out / "study", soil="surrogate", count_tests=False))
+        comp = run_study(StudyConfig(plan=cfg.study_plan, out=cfg.out / "study", soil="surrogate"))
         t = Table(title=f"Study `{cfg.study_plan}`: pooled soil failures and gates")
         for h in ("policy", "pooled soil failures", "passes every gate"):
             t.add_column(h, justify="right")

@@ -33,7 +33,9 @@ def test_errors_on_constructed_curves():
 def test_calibrate_end_to_end_small(tmp_path):
     cfg = K.CalibrateConfig(materials=("sand",), depths=(0.06,), voxel=0.08, out=tmp_path, max_evaluations=8)
     preset = K.run_calibrate(cfg, progress=lambda *a: None)
-    assert preset["calibrated"] and preset["fitted_to"]["voxel_m"] == 0.08
+    assert preset["fitted_to"]["voxel_m"] == 0.08
+    # the label follows the bars (an 8 cm voxel, 8 evaluations: it misses, and says so)
+    assert preset["calibrated"] == (not preset["bar_misses"]) and ("NOT" in preset["label"]) == bool(preset["bar_misses"])
     assert (tmp_path / "surrogate_preset.json").is_file() and (tmp_path / "calibration_sand.png").is_file()
     e = preset["errors"]["sand"]["errors"]["0.06"]
     assert np.isfinite(e["heldout"]["rms_relative_force_error"])

@@ -2,7 +2,8 @@
 
 Unlike `softtrack evaluate` (clips from time zero, the evaluation protocol), this measures what
 PPO optimises: the tracking part of the section-7 reward, the root error and the failures, with
-the noise switched off and a fixed seed, so two checkpoints are compared on identical starts.
+reset noise off and a fixed seed, so two checkpoints are compared on identical starts. Observation
+corruption stays on by default, as in evaluation (section 6), drawn from the same seed for both.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ TRACKING_TERMS = ("tracking_anchor_pos", "tracking_anchor_ori", "tracking_relati
                   "tracking_relative_body_ori", "tracking_body_linvel", "tracking_body_angvel", "tracking_vr_5point_local")
 
 
-def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: int, seed: int = 0) -> dict:
+def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: int, seed: int = 0,
+                      obs_noise: bool = True) -> dict:
     from softtrack.policy.teacher import OnnxTeacher, torch_teacher_from_onnx
     from softtrack.rl.config import TrainConfig
     from softtrack.rl.train import build_actor, load_checkpoint
@@ -28,7 +30,7 @@ def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: 
     onnx = OnnxTeacher()
     actor = build_actor(TrainConfig(teacher_ankle_offset=ck["teacher_ankle_offset"]), torch_teacher_from_onnx(onnx.path))
     actor.load_residual(ck["residual"])
-    env_cfg = replace(env_cfg, obs_noise=False, reset_noise=False)
+    env_cfg = replace(env_cfg, obs_noise=obs_noise, reset_noise=False)
     env = TrackingEnv(env_cfg, n_envs, lambda o: actor.teacher_mean(torch.from_numpy(o)).numpy(), seed=seed)
     tracking, root_sq, failures, steps_done = 0.0, 0.0, 0, 0
     for _ in range(steps):

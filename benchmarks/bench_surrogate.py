@@ -34,7 +34,7 @@ STEPS = 100
 
 
 def _runner(tasks, soil: str, teacher, threads: int = 1, kernel: str = "warp"):
-    placer = Placer(build_map(0), seed=0, fixed_tiles=soil != "rigid")
+    placer = Placer(build_map(0), seed=0)
     host, coupling = (None, None)
     if soil != "rigid":
         cfg = EvaluateConfig(soil=soil, host_threads=threads, surrogate=SurrogateConfig(kernel=kernel))

@@ -288,7 +288,11 @@ DESCRIPTION = ("softtrack: G1 whole-body motion tracking on sand and mud. "
 def main(argv: list[str] | None = None) -> int:
     from softtrack.checks import check_config
 
-    cfg = parse(argv)
+    try:
+        cfg = parse(argv)
+    except BrokenPipeError:  # `softtrack --help | head`: the reader left; say nothing more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     try:
         check_config(cfg)
         return dispatch(cfg)

@@ -145,6 +145,7 @@ class HostSoilCoupling:
         self.tick = 0
         self.isolation_checks = 0  # selective resets whose untouched worlds were hashed before and after
         self.isolation_worlds_compared = 0
+        self._digests: dict[int, str] = {}  # world digests valid until the next material step
         self.record = record
         self.trace: dict[str, list] = {"t": [], "foot_force_n": [], "sole_z_m": []}
         import mujoco
@@ -181,6 +182,7 @@ class HostSoilCoupling:
                          for e in self.soil_envs])
 
     def __call__(self, host) -> None:
+        self._digests.clear()  # the material steps: earlier digests no longer describe it
         links = self.link_states()
         mass = self.effective_masses() if self.collider_mass == "articulated" else None
         try:
@@ -218,12 +220,18 @@ class HostSoilCoupling:
         if env in self.soil_envs:
             i = self.soil_envs.index(env)
             others = [k for k in range(len(self.soil_envs)) if k != i]
-            before = self.soil.world_digests(others) if others else []
+            # consecutive resets with no material step between them reuse the last "after" digests
+            cache = self._digests
+            missing = [k for k in others if k not in cache]
+            cache.update(zip(missing, self.soil.world_digests(missing) if missing else []))
+            before = [cache[k] for k in others]
             if spec is not None:
                 self.soil.retile(i, spec)
             self.soil.reset([i])
+            cache.pop(i, None)
             if others:
                 after = self.soil.world_digests(others)
+                cache.update(zip(others, after))
                 for k, a, b in zip(others, before, after):
                     if a != b:
                         raise CouplingError(f"material world of env {self.soil_envs[k]} changed during the reset of "
@@ -250,6 +258,7 @@ class HostSoilCoupling:
         self.material_peak[:] = snap["material_peak"]
         self.tick = snap["tick"]
         self.isolation_checks, self.isolation_worlds_compared = snap.get("isolation", (0, 0))
+        self._digests.clear()
         self.soil.restore(snap["soil"])
 
 

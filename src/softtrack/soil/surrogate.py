@@ -382,8 +382,8 @@ class SurrogateSoil:
             self._warp.update_worlds()
 
     def world_digest(self, env: int) -> str:
-        h = hashlib.sha256(self.height[env].tobytes())
-        h.update(self.shear_j[env].tobytes())
+        h = hashlib.sha256(np.ascontiguousarray(self.height[env]).data)  # no copy: a row of a C array
+        h.update(np.ascontiguousarray(self.shear_j[env]).data)
         return h.hexdigest()
 
     def world_digests(self, envs) -> list[str]:

@@ -51,6 +51,26 @@ def test_same_seed_same_numbers(tmp_path):
     assert outs[0] == outs[1]
 
 
+def test_observation_corruption_is_on_by_default_seeded_and_recorded(tmp_path):
+    """Section 6: evaluation keeps the training corruption; the same seed gives the same bytes, another
+    seed or --no-obs-noise other numbers; config.json and evaluation.json say which."""
+    def run(name, *extra):
+        out = tmp_path / name
+        assert main(["evaluate", "--clips", "dev", "--duration", "2", "--out", str(out), *extra]) == 0
+        ev = json.loads((out / "evaluation.json").read_text())
+        return ev, json.loads((out / "config.json").read_text())
+
+    a, cfg_a = run("a")
+    b, _ = run("b")
+    c, _ = run("c", "--seed", "24")
+    off, cfg_off = run("off", "--no-obs-noise")
+    assert a["observation_noise"] is True and cfg_a["obs_noise"] is True
+    assert off["observation_noise"] is False and cfg_off["obs_noise"] is False
+    assert a["families"] == b["families"]
+    key = lambda e: e["families"]["ground"]["root_rmse_m"]  # noqa: E731
+    assert key(a) != key(off) and key(a) != key(c)
+
+
 def test_soil_families_run_on_rigid_and_say_so(tmp_path):
     out = tmp_path / "fam"
     assert main(["evaluate", "--families", "ground", "sand", "mud", "mixed_rocks", "--clips", "dev",

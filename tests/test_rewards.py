@@ -108,3 +108,48 @@ def test_total_is_scaled_weighted_sum_without_clipping():
     total, _ = R.total_reward(raw)
     assert total[0] < 0  # a negative total is kept
     assert set(weighted) == set(R.WEIGHTS) and len(R.WEIGHTS) == 12
+
+
+def test_default_profile_is_the_reports_terrain_recovery_table_term_by_term():
+    """Section 7's table: every weight (negative terms included) and every kernel width."""
+    cfg = R.RewardConfig()
+    assert cfg.profile == "terrain_recovery"
+    assert cfg.weight_dict() == {
+        "tracking_anchor_pos": 0.5, "tracking_anchor_ori": 0.5, "tracking_relative_body_pos": 1.0,
+        "tracking_relative_body_ori": 1.0, "tracking_body_linvel": 0.75, "tracking_body_angvel": 0.75,
+        "tracking_vr_5point_local": 2.0, "action_rate_l2": -0.1, "joint_limit": -10.0,
+        "undesired_contacts": -0.1, "anti_shake_ang_vel": -0.005, "feet_acc": -2.5e-6}
+    w = cfg.widths
+    assert (w.anchor_xy, w.anchor_z, w.anchor_ori, w.body_pos, w.body_ori, w.body_linvel, w.body_angvel,
+            w.vr_local) == (0.30, 0.45, 0.40, 0.30, 0.40, 1.50, 3.14, 0.10)
+    assert cfg.anti_shake_threshold_radps == 1.5
+
+
+def test_a_profile_changes_the_reward_it_computes():
+    """A profile's widths and weights are the ones used: a wider anchor kernel raises that term, a
+    zero weight removes it from the total."""
+    import dataclasses
+
+    s = {"anchor_pos": np.array([[0.2, 0.0, 0.8]]), "ref_anchor_pos": np.array([[0.0, 0.0, 0.8]])}
+    wide = dataclasses.replace(R.KernelWidths(), anchor_xy=0.6)
+    assert R.tracking_anchor_pos(s["anchor_pos"], s["ref_anchor_pos"], wide)[0] > \
+        R.tracking_anchor_pos(s["anchor_pos"], s["ref_anchor_pos"])[0]
+    raw = {k: np.array([1.0]) for k in R.WEIGHTS}
+    cfg = dataclasses.replace(R.RewardConfig(), weights=dataclasses.replace(R.RewardWeights(), feet_acc=0.0))
+    total, weighted = R.total_reward(raw, cfg.weight_dict())
+    assert weighted["feet_acc"][0] == 0.0
+    assert total[0] == pytest.approx(R.REWARD_SCALE * (sum(R.WEIGHTS.values()) - R.WEIGHTS["feet_acc"]))
+
+
+def test_the_run_records_its_reward_profile(tmp_path):
+    from softtrack.cli import main
+
+    out = tmp_path / "t"
+    assert main(["train", "--soil", "rigid", "--rollouts", "1", "--envs", "1", "--env.families", "ground",
+                 "--env.clips", "dev", "--env.rewards.weights.action-rate-l2", "-0.03",
+                 "--env.rewards.profile", "lighter_smoothing", "--out", str(out)]) == 0
+    import json
+
+    rec = json.loads((out / "config.json").read_text())["env"]["rewards"]
+    assert rec["profile"] == "lighter_smoothing" and rec["weights"]["action_rate_l2"] == -0.03
+    assert rec["widths"]["body_angvel"] == 3.14

@@ -66,11 +66,12 @@ def test_start_checkpoint_evaluates_exactly_like_the_teacher(small_run, tmp_path
 
 
 def test_bad_arguments_fail_before_anything_is_written(tmp_path):
+    from softtrack.errors import InputError
     from softtrack.rl.errors import TrainInputError
 
     with pytest.raises(TrainInputError):
         run_training(TrainConfig(soil="lava", out=tmp_path / "x"), progress=False)
-    with pytest.raises(TrainInputError):
+    with pytest.raises(InputError):
         run_training(TrainConfig(init=tmp_path / "missing.pt", out=tmp_path / "y"), progress=False)
     from softtrack.terrain.geometry import DepthError
     from softtrack.terrain.placement import NoFreeTileError

@@ -33,6 +33,8 @@ def flag(path: str) -> str:
 
 
 def _check_number(path: str, name: str, v) -> None:
+    # reward weights (a profile's ``weights``): penalties are negative, so any finite value is allowed
+    negative_ok = name in ALLOW_NEGATIVE or ".weights." in f".{path}"
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         return
     f = flag(path)
@@ -40,7 +42,7 @@ def _check_number(path: str, name: str, v) -> None:
         raise InputError(f"{f} is NaN; give a number")
     if math.isinf(v) and name not in ALLOW_INFINITE:
         raise InputError(f"{f} is infinite; give a finite number")
-    if v < 0 and name not in ALLOW_NEGATIVE:
+    if v < 0 and not negative_ok:
         raise InputError(f"{f} {v} is negative; give a value >= 0")
     if v == 0 and name in POSITIVE:
         raise InputError(f"{f} must be positive, got {v}")

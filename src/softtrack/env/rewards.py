@@ -1,4 +1,6 @@
-"""The terrain recovery reward profile, report section 7: twelve terms, each a small pure function.
+"""Section 7's reward: twelve terms, each a small pure function, and the reward profile that
+weights them (``RewardConfig``, part of the environment config, so config.json records the
+profile a run used; the default is the report's terrain recovery profile).
 
 reward = 0.02 * sum_i(weight_i * raw_term_i), no clipping of the total. Every raw term takes
 batched arrays (N, ...) and returns (N,). Positions are world-frame metres, quaternions wxyz.
@@ -6,7 +8,7 @@ batched arrays (N, ...) and returns (N,). Positions are world-frame metres, quat
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -17,24 +19,26 @@ REWARD_SCALE = 0.02  # the report's factor: one 50 Hz control step
 VR_TORSO_OFFSET = np.array([0.0, 0.0, 0.5])  # local reward point on the torso (section 6)
 ANTI_SHAKE_THRESHOLD = 1.5  # rad/s
 
-WEIGHTS = {
-    "tracking_anchor_pos": 0.5,
-    "tracking_anchor_ori": 0.5,
-    "tracking_relative_body_pos": 1.0,
-    "tracking_relative_body_ori": 1.0,
-    "tracking_body_linvel": 0.75,
-    "tracking_body_angvel": 0.75,
-    "tracking_vr_5point_local": 2.0,
-    "action_rate_l2": -0.1,
-    "joint_limit": -10.0,
-    "undesired_contacts": -0.1,
-    "anti_shake_ang_vel": -0.005,
-    "feet_acc": -2.5e-6,
-}
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weight of each term (section 7's table; negative terms are penalties)."""
+    tracking_anchor_pos: float = 0.5
+    tracking_anchor_ori: float = 0.5
+    tracking_relative_body_pos: float = 1.0
+    tracking_relative_body_ori: float = 1.0
+    tracking_body_linvel: float = 0.75
+    tracking_body_angvel: float = 0.75
+    tracking_vr_5point_local: float = 2.0
+    action_rate_l2: float = -0.1
+    joint_limit: float = -10.0
+    undesired_contacts: float = -0.1
+    anti_shake_ang_vel: float = -0.005
+    feet_acc: float = -2.5e-6
 
 
 @dataclass(frozen=True)
 class KernelWidths:
+    """Kernel widths of the tracking terms (m, rad, m/s, rad/s): reward sensitivity, not thresholds."""
     anchor_xy: float = 0.30
     anchor_z: float = 0.45
     anchor_ori: float = 0.40
@@ -45,7 +49,23 @@ class KernelWidths:
     vr_local: float = 0.10
 
 
+@dataclass(frozen=True)
+class RewardConfig:
+    """A reward profile: its name, the weights and the kernel widths (default: the report's terrain
+    recovery profile, section 7)."""
+    profile: str = "terrain_recovery"
+    """Name recorded with the run (set it when changing weights or widths)."""
+    weights: RewardWeights = field(default_factory=RewardWeights)
+    widths: KernelWidths = field(default_factory=KernelWidths)
+    anti_shake_threshold_radps: float = 1.5
+    """Angular speed above which anti_shake_ang_vel penalises (rad/s)."""
+
+    def weight_dict(self) -> dict[str, float]:
+        return asdict(self.weights)
+
+
 W = KernelWidths()
+WEIGHTS = RewardConfig().weight_dict()  # the default profile's weights, for code that only needs the names
 
 
 def tracking_anchor_pos(robot_anchor, ref_anchor, w: KernelWidths = W):
@@ -124,8 +144,9 @@ def feet_acc(ankle_joint_acc):
     return np.sum(ankle_joint_acc ** 2, axis=-1)
 
 
-def total_reward(raw: dict[str, np.ndarray], weights: dict[str, float] = WEIGHTS) -> tuple[np.ndarray, dict]:
+def total_reward(raw: dict[str, np.ndarray], weights: dict[str, float] | None = None) -> tuple[np.ndarray, dict]:
     """0.02 * sum(weight * raw); also each weighted term (what the logs show)."""
+    weights = WEIGHTS if weights is None else weights
     weighted = {k: REWARD_SCALE * weights[k] * raw[k] for k in weights}
     total = np.zeros_like(next(iter(raw.values())), dtype=float)
     for v in weighted.values():
@@ -133,25 +154,28 @@ def total_reward(raw: dict[str, np.ndarray], weights: dict[str, float] = WEIGHTS
     return total, weighted
 
 
-def compute_raw_terms(s: dict) -> dict[str, np.ndarray]:
-    """All twelve raw terms from one step's gathered state ``s`` (see TrackingEnv._reward_state)."""
+def compute_raw_terms(s: dict, cfg: RewardConfig | None = None) -> dict[str, np.ndarray]:
+    """All twelve raw terms from one step's gathered state ``s`` (see TrackingEnv.step), with the
+    profile's kernel widths."""
+    cfg = cfg or RewardConfig()
+    w = cfg.widths
     rel_pos, rel_quat = relative_reference(s["anchor_pos"], s["anchor_quat"], s["ref_anchor_pos"],
                                            s["ref_anchor_quat"], s["ref_body_pos"], s["ref_body_quat"])
     robot_pts = vr_points(s["torso_pos"], s["torso_quat"], s["wrist_pos"], s["anchor_pos"], s["anchor_quat"])
     ref_pts = vr_points(s["ref_torso_pos"], s["ref_torso_quat"], s["ref_wrist_pos"], s["ref_anchor_pos"],
                         s["ref_anchor_quat"])
     return {
-        "tracking_anchor_pos": tracking_anchor_pos(s["anchor_pos"], s["ref_anchor_pos"]),
-        "tracking_anchor_ori": tracking_anchor_ori(s["anchor_quat"], s["ref_anchor_quat"]),
-        "tracking_relative_body_pos": tracking_relative_body_pos(s["body_pos"], rel_pos),
-        "tracking_relative_body_ori": tracking_relative_body_ori(s["body_quat"], rel_quat),
-        "tracking_body_linvel": tracking_body_linvel(s["body_vel"], s["ref_body_vel"]),
-        "tracking_body_angvel": tracking_body_angvel(s["body_angvel"], s["ref_body_angvel"]),
-        "tracking_vr_5point_local": tracking_vr_5point_local(robot_pts, ref_pts),
+        "tracking_anchor_pos": tracking_anchor_pos(s["anchor_pos"], s["ref_anchor_pos"], w),
+        "tracking_anchor_ori": tracking_anchor_ori(s["anchor_quat"], s["ref_anchor_quat"], w),
+        "tracking_relative_body_pos": tracking_relative_body_pos(s["body_pos"], rel_pos, w),
+        "tracking_relative_body_ori": tracking_relative_body_ori(s["body_quat"], rel_quat, w),
+        "tracking_body_linvel": tracking_body_linvel(s["body_vel"], s["ref_body_vel"], w),
+        "tracking_body_angvel": tracking_body_angvel(s["body_angvel"], s["ref_body_angvel"], w),
+        "tracking_vr_5point_local": tracking_vr_5point_local(robot_pts, ref_pts, w),
         "action_rate_l2": action_rate_l2(s["action"], s["prev_action"]),
         "joint_limit": joint_limit(s["joint_pos"], s["soft_lower"], s["soft_upper"]),
         "undesired_contacts": undesired_contacts(s["host_force"], s["material_force"], s["contact_selected"]),
-        "anti_shake_ang_vel": anti_shake_ang_vel(s["wrist_angvel"]),
+        "anti_shake_ang_vel": anti_shake_ang_vel(s["wrist_angvel"], cfg.anti_shake_threshold_radps),
         "feet_acc": feet_acc(s["ankle_acc"]),
     }
 

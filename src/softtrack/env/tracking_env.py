@@ -21,7 +21,7 @@ import numpy as np
 
 from softtrack.coupling import FOOT_LINK_PATTERN
 from softtrack.env import observations as O
-from softtrack.env.rewards import compute_raw_terms, total_reward
+from softtrack.env.rewards import RewardConfig, compute_raw_terms, total_reward
 from softtrack.env.terminations import (AnchorPosTermination, TerminationConfig, anchor_ori_full, episode_time_limit,
                                         resolve, tile_boundary, time_out)
 from softtrack.eval.metrics import in_anchor_frame, squared_root_error
@@ -60,6 +60,8 @@ class EnvConfig:
     mpm: MPMConfig = field(default_factory=MPMConfig)
     surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    """The reward profile (section 7): weights and kernel widths, recorded in config.json."""
     reset_noise: bool = True
     """Section 8's reset noise at every reset."""
     obs_noise: bool = True
@@ -178,6 +180,7 @@ class TrackingEnv:
         limit = cfg.terminations.episode_time_limit_s
         self.limit_steps = int(round(limit / h.control_dt)) if math.isfinite(limit) else np.iinfo(np.int64).max
         self.noise = O.ObservationNoise() if cfg.obs_noise else None
+        self._weights = cfg.rewards.weight_dict()
         self.reset_noise = ResetNoise() if cfg.reset_noise else None
         self.episode_starts = []  # (env, clip, start_frame) of every reset: coverage receipts
         self._reset(np.arange(n))
@@ -338,8 +341,8 @@ class TrackingEnv:
             "contact_selected": self.contact_selected, "wrist_angvel": st["body_angvel"][:, self.k_wrists],
             "ankle_acc": st["ankle_acc"],
         }
-        raw = compute_raw_terms(s)
-        reward, weighted = total_reward(raw)
+        raw = compute_raw_terms(s, cfg.rewards)
+        reward, weighted = total_reward(raw, self._weights)
         if not math.isfinite(float(reward.sum())):
             bad = [k for k, v in raw.items() if not np.isfinite(v).all()]
             raise NonFiniteStateError(f"non-finite reward terms {bad}")

@@ -21,8 +21,8 @@ class ResidualPolicy:
         import torch
 
         from softtrack.policy.teacher import TeacherIntegrityError, torch_teacher_from_onnx
-        from softtrack.rl.train import ankle_pitch_offset, build_actor, file_sha256, load_checkpoint
-        from softtrack.rl.config import TrainConfig
+        from softtrack.policy.checkpoint import ankle_pitch_offset, build_actor, load_checkpoint
+        from softtrack.provenance import sha256_file as file_sha256
 
         ck = load_checkpoint(checkpoint)
         if ck["teacher_sha256"] != onnx_teacher.sha256:
@@ -30,7 +30,7 @@ class ResidualPolicy:
                                         f"not the pinned {onnx_teacher.sha256[:12]}")
         self.teacher = onnx_teacher
         self.offset = float(ck.get("teacher_ankle_offset", 0.0))
-        self.actor = build_actor(TrainConfig(teacher_ankle_offset=self.offset), torch_teacher_from_onnx(onnx_teacher.path))
+        self.actor = build_actor(torch_teacher_from_onnx(onnx_teacher.path), self.offset)
         self.actor.load_residual(ck["residual"])
         self.actor.eval()
         self._torch = torch

@@ -23,12 +23,11 @@ TRACKING_TERMS = ("tracking_anchor_pos", "tracking_anchor_ori", "tracking_relati
 def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: int, seed: int = 0,
                       obs_noise: bool = True) -> dict:
     from softtrack.policy.teacher import OnnxTeacher, torch_teacher_from_onnx
-    from softtrack.rl.config import TrainConfig
-    from softtrack.rl.train import build_actor, load_checkpoint
+    from softtrack.policy.checkpoint import build_actor, load_checkpoint
 
     ck = load_checkpoint(checkpoint)
     onnx = OnnxTeacher()
-    actor = build_actor(TrainConfig(teacher_ankle_offset=ck["teacher_ankle_offset"]), torch_teacher_from_onnx(onnx.path))
+    actor = build_actor(torch_teacher_from_onnx(onnx.path), ck["teacher_ankle_offset"])
     actor.load_residual(ck["residual"])
     env_cfg = replace(env_cfg, obs_noise=obs_noise, reset_noise=False)
     env = TrackingEnv(env_cfg, n_envs, lambda o: actor.teacher_mean(torch.from_numpy(o)).numpy(), seed=seed)

@@ -12,8 +12,6 @@ with status 128 + signal number; a second Ctrl-C stops at once.
 
 from __future__ import annotations
 
-import hashlib
-import io
 import json
 import signal
 import sys
@@ -25,9 +23,8 @@ import numpy as np
 import torch
 
 from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE
-from softtrack.env.rewards import WEIGHTS
 from softtrack.env.tracking_env import TrackingEnv
-from softtrack.policy.residual import ResidualActor, check_start_preserved, parameter_count
+from softtrack.policy.residual import check_start_preserved, parameter_count
 from softtrack.policy.teacher import TeacherIntegrityError
 from softtrack.provenance import (RunDir, append_jsonl, atomic_write_bytes, atomic_write_text, claim_run_dir,
                                   finished_run, write_json)
@@ -35,92 +32,13 @@ from softtrack.rl.config import TrainConfig
 from softtrack.rl.errors import TrainInputError, TrainingGuardError
 from softtrack.policy.critic import Critic
 from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob
-
-CHECKPOINT_FORMAT = "softtrack-residual-v1"
-
+from softtrack.policy.checkpoint import (CHECKPOINT_FORMAT, RESUME_FORMAT, build_actor, load_checkpoint,  # noqa: F401
+                                        load_resume_state, save_bytes)
+from softtrack.provenance import sha256_file as file_sha256  # noqa: F401  (the package's one SHA-256 helper)
 
 class Interrupted(Exception):
     def __init__(self, signum: int):
         self.signum = signum
-
-
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def save_bytes(obj, path: Path) -> str:
-    """torch.save to memory, then an atomic write; returns the file's SHA256."""
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    data = buf.getvalue()
-    atomic_write_bytes(path, data)
-    return hashlib.sha256(data).hexdigest()
-
-
-RESUME_FORMAT = "softtrack-resume-v1"
-
-
-def load_checkpoint(path: Path, what: str = "checkpoint") -> dict:
-    """A residual checkpoint: tensors only (``weights_only``, so a file cannot run code), its format
-    and its parts checked; a missing, truncated or foreign file is an InputError naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise TrainInputError(f"{what} {path}: no such file; give a final.pt from `softtrack train`")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001  (torch raises many kinds for a bad file: all mean "not a checkpoint")
-        raise TrainInputError(f"{what} {path} cannot be read as a checkpoint ({type(e).__name__}: "
-                              f"{str(e).splitlines()[0][:120] if str(e) else ''}); is it truncated? "
-                              "give a final.pt from `softtrack train`") from None
-    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
-        fmt = ck.get("format") if isinstance(ck, dict) else type(ck).__name__
-        raise TrainInputError(f"{what} {path} is not a softtrack residual checkpoint (format {fmt!r}); "
-                              "give a final.pt from `softtrack train`")
-    missing = [k for k in ("residual", "critic", "rollout", "teacher_sha256") if k not in ck]
-    if missing:
-        raise TrainInputError(f"{what} {path} lacks {missing}; give a final.pt from `softtrack train`")
-    return ck
-
-
-def load_resume_state(run_dir: Path) -> dict:
-    """resume.pt holds our own Python objects (config, random states), so it is unpickled in full;
-    it is loaded only after its SHA256 matches the one written beside it (resume.json) at save time."""
-    path, meta_path = Path(run_dir) / "resume.pt", Path(run_dir) / "resume.json"
-    if not path.is_file():
-        raise TrainInputError(f"--resume {run_dir}: no resume.pt there (nothing to continue)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, ValueError) as e:
-        raise TrainInputError(f"--resume {run_dir}: resume.json is missing or unreadable ({e}); the resume point "
-                              "cannot be verified, start a new run") from None
-    if meta.get("format") != RESUME_FORMAT or file_sha256(path) != meta.get("sha256"):
-        raise TrainInputError(f"--resume {run_dir}: resume.pt does not match the SHA256 recorded in resume.json "
-                              "(changed or truncated); start a new run") from None
-    return torch.load(path, map_location="cpu", weights_only=False)
-
-
-def ankle_pitch_offset(offset: float) -> np.ndarray:
-    """The handicap as a (29,) float32 action vector: ``offset`` on both ankle-pitch outputs."""
-    from softtrack.robot import JOINT_NAMES
-
-    return np.array([offset if j.endswith("ankle_pitch_joint") else 0.0 for j in JOINT_NAMES], np.float32)
-
-
-class HandicappedTeacher(torch.nn.Module):
-    """The frozen teacher with a constant added to its ankle-pitch outputs (a correctable handicap)."""
-
-    def __init__(self, teacher: torch.nn.Module, offset: float):
-        super().__init__()
-        self.inner = teacher
-        self.register_buffer("offset", torch.from_numpy(ankle_pitch_offset(offset)))
-
-    def forward(self, obs):
-        return self.inner(obs) + self.offset
-
-
-def build_actor(cfg: TrainConfig, teacher_module) -> ResidualActor:
-    teacher = HandicappedTeacher(teacher_module, cfg.teacher_ankle_offset) if cfg.teacher_ankle_offset else teacher_module
-    return ResidualActor(teacher, zero_base=True, seed=cfg.seed)
 
 
 class Trainer:
@@ -132,7 +50,7 @@ class Trainer:
         self.timers = {"simulation": 0.0, "teacher": 0.0, "residual": 0.0, "critic": 0.0, "optimizer": 0.0}
         torch.set_num_threads(cfg.torch_threads)
         self.onnx = OnnxTeacher()
-        self.actor = build_actor(cfg, torch_teacher_from_onnx(self.onnx.path))
+        self.actor = build_actor(torch_teacher_from_onnx(self.onnx.path), cfg.teacher_ankle_offset, cfg.seed)
         torch.manual_seed(cfg.seed + 1)
         self.critic = Critic(CRITIC_SIZE)
         self.start_reference = None
@@ -140,7 +58,7 @@ class Trainer:
             ck = init if init is not None else load_checkpoint(cfg.init, "--init")
             self.actor.load_residual(ck["residual"])
             self.critic.load_state_dict(ck["critic"], strict=True)
-            ref_actor = build_actor(cfg, torch_teacher_from_onnx(self.onnx.path))  # the starting policy, separately
+            ref_actor = build_actor(torch_teacher_from_onnx(self.onnx.path), cfg.teacher_ankle_offset, cfg.seed)  # the starting policy, separately
             ref_actor.load_residual(ck["residual"])
             self.start_reference = ref_actor
         self.ppo = PPO(self.actor, self.critic, cfg.ppo)
@@ -177,7 +95,7 @@ class Trainer:
         buf["log_prob"], buf["rewards"] = torch.zeros(T, N), torch.zeros(T, N)
         buf["done"], buf["truncated"] = torch.zeros(T, N), torch.zeros(T, N)
         terminal = torch.zeros(T, N, CRITIC_SIZE)
-        terms = {k: 0.0 for k in WEIGHTS}
+        terms = {k: 0.0 for k in self.cfg.env.rewards.weight_dict()}
         ends = {"failure": 0, "reference_end": 0, "time_limit": 0}
         criteria: dict[str, int] = {}
         starts_before = len(env.episode_starts)

@@ -13,8 +13,6 @@ from pathlib import Path
 from softtrack import assets
 from softtrack.provenance import git_revision, sha256_file, source_hashes, versions, write_json
 
-file_sha256 = sha256_file
-
 
 def junit_outcome(path: Path) -> dict:
     """passed / failed / errors / skipped counts of a JUnit XML file (pytest --junitxml)."""
@@ -59,7 +57,7 @@ def write_provenance(out: Path, state: dict, arms: dict, tests: dict) -> dict:
             d = Path(ph["dir"])
             for line in (d / "checkpoints.jsonl").read_text().splitlines():
                 rec = json.loads(line)
-                ok = file_sha256(d / "checkpoints" / rec["name"]) == rec["sha256"]
+                ok = sha256_file(d / "checkpoints" / rec["name"]) == rec["sha256"]
                 checkpoints.append({"arm": arm, "phase": ph["phase"], **rec, "verified": ok})
             receipt = json.loads((d / "receipt.json").read_text())
             teacher.add((receipt.get("teacher_sha256"), receipt.get("teacher_tensor_digest")))

@@ -1,0 +1,97 @@
+"""The checkpoint room: the residual checkpoint's format, saving and loading (with its integrity
+checks), the resume state's verified loading, and building the actor (teacher + residual, with the
+learning check's optional ankle-pitch handicap). Training, evaluation and assessment all use it."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softtrack.errors import InputError
+from softtrack.policy.residual import ResidualActor
+from softtrack.provenance import atomic_write_bytes, sha256_file
+
+CHECKPOINT_FORMAT = "softtrack-residual-v1"
+RESUME_FORMAT = "softtrack-resume-v1"
+
+
+class CheckpointError(InputError):
+    """A checkpoint or resume file that is missing, truncated, foreign or changed."""
+
+
+def save_bytes(obj, path: Path) -> str:
+    """torch.save to memory, then an atomic write; returns the file's SHA256."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    data = buf.getvalue()
+    atomic_write_bytes(path, data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def load_checkpoint(path: Path, what: str = "checkpoint") -> dict:
+    """A residual checkpoint: tensors only (``weights_only``, so a file cannot run code), its format
+    and its parts checked; a missing, truncated or foreign file is an InputError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{what} {path}: no such file; give a final.pt from `softtrack train`")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001  (torch raises many kinds for a bad file: all mean "not a checkpoint")
+        raise CheckpointError(f"{what} {path} cannot be read as a checkpoint ({type(e).__name__}: "
+                              f"{str(e).splitlines()[0][:120] if str(e) else ''}); is it truncated? "
+                              "give a final.pt from `softtrack train`") from None
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        fmt = ck.get("format") if isinstance(ck, dict) else type(ck).__name__
+        raise CheckpointError(f"{what} {path} is not a softtrack residual checkpoint (format {fmt!r}); "
+                              "give a final.pt from `softtrack train`")
+    missing = [k for k in ("residual", "critic", "rollout", "teacher_sha256") if k not in ck]
+    if missing:
+        raise CheckpointError(f"{what} {path} lacks {missing}; give a final.pt from `softtrack train`")
+    return ck
+
+
+def load_resume_state(run_dir: Path) -> dict:
+    """resume.pt holds our own Python objects (config, random states), so it is unpickled in full;
+    it is loaded only after its SHA256 matches the one written beside it (resume.json) at save time."""
+    path, meta_path = Path(run_dir) / "resume.pt", Path(run_dir) / "resume.json"
+    if not path.is_file():
+        raise CheckpointError(f"--resume {run_dir}: no resume.pt there (nothing to continue)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as e:
+        raise CheckpointError(f"--resume {run_dir}: resume.json is missing or unreadable ({e}); the resume point "
+                              "cannot be verified, start a new run") from None
+    if meta.get("format") != RESUME_FORMAT or sha256_file(path) != meta.get("sha256"):
+        raise CheckpointError(f"--resume {run_dir}: resume.pt does not match the SHA256 recorded in resume.json "
+                              "(changed or truncated); start a new run") from None
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def ankle_pitch_offset(offset: float) -> np.ndarray:
+    """The handicap as a (29,) float32 action vector: ``offset`` on both ankle-pitch outputs."""
+    from softtrack.robot import JOINT_NAMES
+
+    return np.array([offset if j.endswith("ankle_pitch_joint") else 0.0 for j in JOINT_NAMES], np.float32)
+
+
+class HandicappedTeacher(torch.nn.Module):
+    """The frozen teacher with a constant added to its ankle-pitch outputs (a correctable handicap)."""
+
+    def __init__(self, teacher: torch.nn.Module, offset: float):
+        super().__init__()
+        self.inner = teacher
+        self.register_buffer("offset", torch.from_numpy(ankle_pitch_offset(offset)))
+
+    def forward(self, obs):
+        return self.inner(obs) + self.offset
+
+
+def build_actor(teacher_module, ankle_offset: float = 0.0, seed: int = 23) -> ResidualActor:
+    """Teacher (handicapped if ``ankle_offset``) + the bounded residual, its output layers at zero."""
+    teacher = HandicappedTeacher(teacher_module, ankle_offset) if ankle_offset else teacher_module
+    return ResidualActor(teacher, zero_base=True, seed=seed)

@@ -23,7 +23,8 @@ from softtrack.coupling import HostSoilCoupling, collider_bodies_from_mujoco
 from softtrack.eval.rollout import reference_state
 from softtrack.host.mujoco_host import MujocoHost
 from softtrack.motion.library import window_set
-from softtrack.soil.mpm import MPMSoil, WorldSpec, cpu_profile
+from softtrack.soil.backend import WorldSpec
+from softtrack.soil.mpm import MPMSoil, cpu_profile
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map
 from softtrack.terrain.rigid import rigid_boxes

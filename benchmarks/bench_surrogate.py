@@ -24,7 +24,8 @@ from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
 from softtrack.host.scene import build_model
 from softtrack.motion.library import window_set
 from softtrack.policy.teacher import BatchedTeacher, OnnxTeacher
-from softtrack.soil.mpm import LinkStates, MPMSoil, WorldSpec, cpu_profile
+from softtrack.soil.backend import LinkStates, WorldSpec
+from softtrack.soil.mpm import MPMSoil, cpu_profile
 from softtrack.soil.surrogate import SurrogateConfig, SurrogateSoil
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map

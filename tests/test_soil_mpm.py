@@ -9,7 +9,8 @@ import pytest
 
 from softtrack.coupling import CouplingError
 from softtrack.soil import materials as Mat
-from softtrack.soil.mpm import ColliderBody, ColliderShape, LinkStates, MPMSoil, WorldSpec, cpu_profile
+from softtrack.soil.backend import ColliderBody, ColliderShape, LinkStates, WorldSpec
+from softtrack.soil.mpm import MPMSoil, cpu_profile
 from softtrack.terrain.geometry import Strip, bed_for_depth
 
 DT = 0.005

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from softtrack.soil.mpm import ColliderBody, ColliderShape, LinkStates, WorldSpec
+from softtrack.soil.backend import ColliderBody, ColliderShape, LinkStates, WorldSpec
 from softtrack.soil.surrogate import SurrogateConfig, SurrogateSoil
 from softtrack.terrain.geometry import Strip, bed_for_depth
 

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from softtrack.probes.guided import BED_X, GuidedState, guided_soil, left_foot_shapes, material_step
-from softtrack.soil.mpm import ColliderShape, MPMConfig, cpu_profile
+from softtrack.soil.backend import ColliderShape
+from softtrack.soil.mpm import MPMConfig, cpu_profile
 
 DRIVEN_MASS_KG = 1.0e6  # effectively kinematic; the same mass goes to MPM and the correction
 

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from softtrack.soil.mpm import ColliderBody, LinkStates, MPMConfig, MPMSoil, WorldSpec
+from softtrack.soil.backend import ColliderBody, LinkStates, WorldSpec
+from softtrack.soil.mpm import MPMConfig, MPMSoil
 from softtrack.terrain.geometry import Strip, bed_for_depth
 
 GRAVITY = 9.81

@@ -79,7 +79,7 @@ def voxel_average(x: np.ndarray, f: np.ndarray, voxel: float) -> np.ndarray:
 def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, positions: np.ndarray, dt: float) -> np.ndarray:
     """The surrogate's force on the same driven G1 sole along the same positions (T, 3)."""
     from softtrack.probes.guided import BED_X, BED_Y, left_foot_shapes
-    from softtrack.soil.mpm import ColliderBody, LinkStates, WorldSpec
+    from softtrack.soil.backend import ColliderBody, LinkStates, WorldSpec
     from softtrack.terrain.geometry import Strip, bed_for_depth
 
     shapes, _ = left_foot_shapes()

@@ -17,10 +17,11 @@ from typing import Annotated, Literal
 import numpy as np
 import tyro
 
-from softtrack.coupling import (CouplingError, check_finite, free_velocity, impulses_to_wrenches,
-                                world_inverse_inertia)
+from softtrack.soil.backend import ColliderBody, LinkStates, WorldSpec
+from softtrack.soil.wrenches import (CouplingError, check_finite, free_velocity, impulses_to_wrenches,
+                                     world_inverse_inertia)
 from softtrack.soil.materials import material, read_back
-from softtrack.terrain.geometry import PATCH_X, PATCH_Y, Bed, Rock, particle_layout
+from softtrack.terrain.geometry import particle_layout
 
 WALL_THICKNESS_M = 0.20  # pit walls as boxes this thick around the patch
 
@@ -80,45 +81,6 @@ def for_device(cfg: MPMConfig) -> tuple[MPMConfig, list[str]]:
 def cpu_profile(voxel: float = 0.08) -> MPMConfig:
     """Coarse voxel on a fixed grid: what a 2-core CPU can step in tests (ASSETS.md §4 timings)."""
     return MPMConfig(voxel=voxel, grid_type="fixed", grid_padding=2)
-
-
-@dataclass(frozen=True)
-class ColliderShape:
-    kind: str  # capsule | sphere | box
-    pos: tuple  # in the body frame
-    quat_wxyz: tuple
-    size: tuple  # capsule (radius, half_length); sphere (radius,); box (hx, hy, hz)
-
-
-@dataclass(frozen=True)
-class ColliderBody:
-    """A host body the material can push: its shapes, and the mass/inertia given to MPM and the coupling."""
-    name: str
-    shapes: tuple[ColliderShape, ...]
-    mass: float
-    com: tuple  # in the body frame
-    inertia: tuple  # principal moments
-    inertia_quat_wxyz: tuple  # principal frame in the body frame
-
-
-@dataclass
-class WorldSpec:
-    """One environment's material world: where its patch is and what it is made of."""
-    origin_xy: np.ndarray
-    strips: tuple
-    rocks: tuple[Rock, ...]
-    bed: Bed
-    patch_x: tuple = PATCH_X
-    patch_y: tuple = PATCH_Y
-
-
-@dataclass
-class LinkStates:
-    """Per environment and collider body: body-frame pose and COM velocity, world frame (N, B, ...)."""
-    pos: np.ndarray  # (N, B, 3) body frame origin
-    quat: np.ndarray  # (N, B, 4) wxyz
-    com_vel: np.ndarray  # (N, B, 3)
-    ang_vel: np.ndarray  # (N, B, 3)
 
 
 def static_boxes(spec: WorldSpec):
@@ -407,5 +369,4 @@ def _body_inverse_inertia(body: ColliderBody) -> np.ndarray:
     return R @ np.diag(1.0 / np.asarray(body.inertia, float)) @ R.T
 
 
-__all__ = ["MPMConfig", "MPMSoil", "ColliderBody", "ColliderShape", "WorldSpec", "LinkStates", "cpu_profile",
-           "CouplingError", "static_boxes"]
+__all__ = ["MPMConfig", "MPMSoil", "cpu_profile", "static_boxes"]

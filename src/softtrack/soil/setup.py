@@ -10,7 +10,7 @@ from softtrack.terrain.geometry import bed_for_depth
 
 
 def world_spec(tile, bed):
-    from softtrack.soil.mpm import WorldSpec
+    from softtrack.soil.backend import WorldSpec
 
     return WorldSpec(origin_xy=tile.origin, strips=tile.strips, rocks=tile.rocks, bed=bed)
 

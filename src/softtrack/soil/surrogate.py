@@ -48,7 +48,7 @@ from importlib import resources
 
 import numpy as np
 
-from softtrack.coupling import CouplingError, check_finite, impulses_to_wrenches
+from softtrack.soil.wrenches import CouplingError, check_finite, impulses_to_wrenches
 from softtrack.rotations import quat_apply, quat_to_matrix
 from softtrack.terrain.geometry import PATCH_X, PATCH_Y
 

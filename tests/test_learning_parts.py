@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from softtrack.env import observations as O
+from softtrack.policy.critic import Critic, RunningNorm, critic_mlp
 from softtrack.policy.residual import ResidualActor, branch, check_start_preserved, parameter_count
 from softtrack.policy.teacher import TeacherIntegrityError, torch_teacher_from_onnx
 from softtrack.rl.config import PPOConfig
 from softtrack.rl.errors import TrainingGuardError
-from softtrack.policy.critic import Critic, RunningNorm, critic_mlp
 from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob, mean_kl
 from softtrack.robot import G1Spec
 

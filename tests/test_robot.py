@@ -8,7 +8,6 @@ import pytest
 
 from softtrack import robot as R
 
-
 REPORT_KP = {"hip_roll_knee": 99.0984, "hip_pitch_yaw_waist_yaw": 40.1792, "ankle_waist_roll_pitch": 28.5012,
              "shoulder_elbow_wrist_roll": 14.2506, "wrist_pitch_yaw": 16.7783}
 REPORT_KD = {"hip_roll_knee": 6.3088, "hip_pitch_yaw_waist_yaw": 2.5579, "ankle_waist_roll_pitch": 1.8144,

@@ -6,7 +6,13 @@ import torch
 
 from softtrack import assets
 from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
-from softtrack.policy.teacher import OBS_SLICES, build_observation, motion_ref_ori_b, tensor_digest, torch_teacher_from_onnx
+from softtrack.policy.teacher import (
+    OBS_SLICES,
+    build_observation,
+    motion_ref_ori_b,
+    tensor_digest,
+    torch_teacher_from_onnx,
+)
 from softtrack.rotations import quat_from_rpy, quat_to_matrix
 
 
@@ -81,6 +87,7 @@ def test_torch_mirror_matches_onnxruntime(teacher, embedded_clip):
 
 def test_integrity_error_on_changed_file(teacher, tmp_path, monkeypatch):
     import shutil
+
     from softtrack.policy.teacher import TeacherIntegrityError
 
     fake = tmp_path / "t.onnx"

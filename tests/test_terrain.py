@@ -11,8 +11,15 @@ import pytest
 from softtrack.terrain import families as F
 from softtrack.terrain import geometry as G
 from softtrack.terrain.map import TILES_PER_LEVEL, build_map, rock_top_max
-from softtrack.terrain.placement import (Placer, PlacementConfig, TileAllocator, lookahead_path, place,
-                                         rock_clearance, walkable_margin)
+from softtrack.terrain.placement import (
+    PlacementConfig,
+    Placer,
+    TileAllocator,
+    lookahead_path,
+    place,
+    rock_clearance,
+    walkable_margin,
+)
 
 
 @pytest.fixture(scope="module")

@@ -20,6 +20,7 @@ import zipfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+
 from softtrack.errors import InputError
 
 PINS_FILE = "asset_pins.json"

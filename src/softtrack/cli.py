@@ -13,17 +13,16 @@ from typing import Annotated, Union
 
 import tyro
 
-from softtrack.errors import InputError, RunError
-
 from softtrack.demo import DemoConfig
+from softtrack.errors import InputError, RunError
 from softtrack.eval.evaluate import EvaluateConfig
 from softtrack.probes.effective_mass import EffectiveMassConfig
 from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.guided_foot import GuidedFootConfig
 from softtrack.rl.config import TrainConfig
+from softtrack.soil.calibrate import CalibrateConfig
 from softtrack.study.report import ReportConfig
 from softtrack.study.runner import StudyConfig
-from softtrack.soil.calibrate import CalibrateConfig
 from softtrack.terrain.describe import TerrainConfig
 
 ProbeKinds = Union[
@@ -93,8 +92,8 @@ def _clips(cfg: ClipsConfig) -> int:
 
 def _probe(cfg) -> int:
 
-    from softtrack.terrain.geometry import bed_for_depth
     from softtrack.soil.materials import material
+    from softtrack.terrain.geometry import bed_for_depth
 
     if isinstance(cfg, EffectiveMassConfig):
         from softtrack.probes.effective_mass import run_effective_mass

@@ -14,8 +14,8 @@ from rich.console import Console
 from rich.table import Table
 
 from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
-from softtrack.report.figures import pelvis_tracking_figure
 from softtrack.provenance import atomic_write_text
+from softtrack.report.figures import pelvis_tracking_figure
 from softtrack.report.html import image_tag, page, table
 
 COLUMNS = ("task_failures", "full_references", "root_rmse_m", "planar_velocity_rmse_mps",

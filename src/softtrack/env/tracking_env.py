@@ -12,18 +12,24 @@ critic observation of the pre-reset successor state, computed on cloned historie
 
 from __future__ import annotations
 
-from typing import Literal
-
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
 from softtrack.coupling import FOOT_LINK_PATTERN
 from softtrack.env import observations as O
 from softtrack.env.rewards import RewardConfig, compute_raw_terms, total_reward
-from softtrack.env.terminations import (AnchorPosTermination, TerminationConfig, anchor_ori_full, episode_time_limit,
-                                        resolve, tile_boundary, time_out)
+from softtrack.env.terminations import (
+    AnchorPosTermination,
+    TerminationConfig,
+    anchor_ori_full,
+    episode_time_limit,
+    resolve,
+    tile_boundary,
+    time_out,
+)
 from softtrack.eval.metrics import in_anchor_frame, squared_root_error
 from softtrack.eval.rollout import ReferenceBank, reference_state
 from softtrack.host.mujoco_host import MujocoHost, NonFiniteStateError, ResetNoise
@@ -31,10 +37,10 @@ from softtrack.motion.clip import MotionClip
 from softtrack.motion.library import future_frames, sample_start_frame
 from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
 from softtrack.robot import ANCHOR_BODY, COMMAND_CLIP, TEACHER_REF_BODY, TRACKED_BODIES
-from softtrack.rotations import quat_mul, quat_conj, quat_to_matrix, yaw_of
+from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix, yaw_of
 from softtrack.soil.mpm import MPMConfig
-from softtrack.soil.surrogate import SurrogateConfig
 from softtrack.soil.setup import move_to_tile
+from softtrack.soil.surrogate import SurrogateConfig
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.placement import PlacementConfig
 

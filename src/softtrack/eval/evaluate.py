@@ -7,17 +7,17 @@ only once the run completed.
 
 from __future__ import annotations
 
-from typing import Literal
-
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from softtrack import assets
-from softtrack.env.terminations import TerminationConfig
-from softtrack.env.observations import ObservationNoise
 from softtrack.coupling import isolation_receipt
+from softtrack.env.observations import ObservationNoise
+from softtrack.env.terminations import TerminationConfig
+from softtrack.errors import InputError
 from softtrack.eval.metrics import pool
 from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
 from softtrack.host.mujoco_host import ResetNoise
@@ -30,8 +30,7 @@ from softtrack.soil.surrogate import SurrogateConfig
 from softtrack.terrain.families import check_families
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map
-from softtrack.terrain.placement import Placer, PlacementConfig
-from softtrack.errors import InputError
+from softtrack.terrain.placement import PlacementConfig, Placer
 
 
 @dataclass(frozen=True)

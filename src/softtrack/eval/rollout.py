@@ -16,17 +16,29 @@ from typing import Callable
 
 import numpy as np
 
-from softtrack.env.terminations import (AnchorPosTermination, TerminationConfig, anchor_ori_full, episode_time_limit,
-                                        resolve, tile_boundary, time_out)
-from softtrack.eval.metrics import (TrackingStats, in_anchor_frame, local_error_from_local,
-                                    squared_planar_velocity_error, squared_root_error)
+from softtrack.env.observations import ObservationNoise, draw_noise
+from softtrack.env.terminations import (
+    AnchorPosTermination,
+    TerminationConfig,
+    anchor_ori_full,
+    episode_time_limit,
+    resolve,
+    tile_boundary,
+    time_out,
+)
+from softtrack.eval.metrics import (
+    TrackingStats,
+    in_anchor_frame,
+    local_error_from_local,
+    squared_planar_velocity_error,
+    squared_root_error,
+)
 from softtrack.host.mujoco_host import MujocoHost, ResetNoise, RobotState
 from softtrack.motion.clip import MotionClip
-from softtrack.env.observations import ObservationNoise, draw_noise
 from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
-from softtrack.soil.setup import move_to_tile
 from softtrack.robot import ANCHOR_BODY, TEACHER_REF_BODY, TRACKED_BODIES
 from softtrack.rotations import quat_to_matrix
+from softtrack.soil.setup import move_to_tile
 
 
 def pelvis_tilt(xmat_row: np.ndarray) -> float:

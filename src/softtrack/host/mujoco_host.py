@@ -6,14 +6,13 @@ during the next tick only, then are cleared: the report's one-tick explicit coup
 
 from __future__ import annotations
 
-from softtrack.errors import RunError
-
 import math
 from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
 
+from softtrack.errors import RunError
 from softtrack.host.scene import DECIMATION, SceneConfig, build_model, build_spec
 from softtrack.robot import COMMAND_CLIP, JOINT_NAMES, G1Spec
 from softtrack.rotations import quat_apply_inverse, quat_from_rpy, quat_mul
@@ -50,7 +49,10 @@ class RobotState:
 
 def apply_reset_noise(state: RobotState, noise: ResetNoise, rng: np.random.Generator) -> RobotState:
     k = len(state.root_pos)
-    u = lambda half, *shape: rng.uniform(-half, half, size=(k, *shape))
+
+    def u(half, *shape):
+        return rng.uniform(-half, half, size=(k, *shape))
+
     dpos = np.concatenate([u(noise.root_xy, 2), u(noise.root_z, 1)], axis=1)
     dq = quat_from_rpy(u(noise.root_roll_pitch), u(noise.root_roll_pitch), u(noise.root_yaw))
     dv = np.concatenate([u(noise.root_lin_vel_xy, 2), np.zeros((k, 1))], axis=1)

@@ -9,13 +9,12 @@ name; the root is the ``pelvis`` body.
 
 from __future__ import annotations
 
-from softtrack.errors import InputError
-
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from softtrack.errors import InputError
 from softtrack.robot import ANCHOR_BODY, JOINT_NAMES, TEACHER_REF_BODY, TRACKED_BODIES
 
 REQUIRED_KEYS = ("fps", "joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w",

@@ -20,8 +20,8 @@ class ResidualPolicy:
     def __init__(self, checkpoint: Path, onnx_teacher):
         import torch
 
-        from softtrack.policy.teacher import TeacherIntegrityError, torch_teacher_from_onnx
         from softtrack.policy.checkpoint import ankle_pitch_offset, build_actor, load_checkpoint
+        from softtrack.policy.teacher import TeacherIntegrityError, torch_teacher_from_onnx
         from softtrack.provenance import sha256_file as file_sha256
 
         ck = load_checkpoint(checkpoint)

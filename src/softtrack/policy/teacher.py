@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from softtrack import assets
-from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix
 from softtrack.errors import RunError
+from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix
 
 OBS_SIZE = 154
 OBS_CLIP = 100.0

@@ -8,12 +8,12 @@ contacts, drives or simultaneous forces are included, as in the report's audit.
 
 from __future__ import annotations
 
-from softtrack.provenance import save_figure
-
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from softtrack.provenance import save_figure
 
 LINKS = ("left_ankle_roll_link", "right_ankle_roll_link")
 

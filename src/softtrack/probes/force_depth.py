@@ -8,16 +8,14 @@ sideways at set depths (drag curves). These curves calibrate the fast surrogate.
 
 from __future__ import annotations
 
-from typing import Literal
-
-from softtrack.provenance import save_figure
-
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from softtrack.probes.guided import BED_X, GuidedState, guided_soil, left_foot_shapes, material_step
+from softtrack.provenance import save_figure
 from softtrack.soil.backend import ColliderShape
 from softtrack.soil.mpm import MPMConfig, cpu_profile
 

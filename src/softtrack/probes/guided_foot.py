@@ -9,14 +9,13 @@ and when it happened, positive actuator work, peak material force, floor penetra
 
 from __future__ import annotations
 
-from softtrack.provenance import save_figure
-
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from softtrack.probes.guided import GRAVITY, GuidedState, guided_soil, left_foot_shapes, material_step
+from softtrack.provenance import save_figure
 from softtrack.soil.mpm import MPMConfig, cpu_profile
 
 

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from softtrack.provenance import save_figure
-
 from pathlib import Path
 
 import matplotlib
+
+from softtrack.provenance import save_figure
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from softtrack.env.tracking_env import EnvConfig
 

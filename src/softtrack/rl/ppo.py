@@ -9,6 +9,7 @@ successor state (not the preceding state, as rsl_rl's timeout handling does).
 from __future__ import annotations
 
 import math
+
 import torch
 from torch import nn
 
@@ -16,6 +17,7 @@ from softtrack.policy.critic import Critic
 from softtrack.policy.residual import ResidualActor
 from softtrack.rl.config import PPOConfig
 from softtrack.rl.errors import TrainingGuardError
+
 
 def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, std: float) -> torch.Tensor:
     return (-((actions - mean) ** 2) / (2 * std * std) - math.log(std) - 0.5 * math.log(2 * math.pi)).sum(-1)

@@ -24,17 +24,30 @@ import torch
 
 from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE
 from softtrack.env.tracking_env import TrackingEnv
+from softtrack.policy.checkpoint import (  # noqa: F401
+    CHECKPOINT_FORMAT,
+    RESUME_FORMAT,
+    build_actor,
+    load_checkpoint,
+    load_resume_state,
+    save_bytes,
+)
+from softtrack.policy.critic import Critic
 from softtrack.policy.residual import check_start_preserved, parameter_count
 from softtrack.policy.teacher import TeacherIntegrityError
-from softtrack.provenance import (RunDir, append_jsonl, atomic_write_bytes, atomic_write_text, claim_run_dir,
-                                  finished_run, write_json)
-from softtrack.rl.config import TrainConfig
-from softtrack.rl.errors import TrainInputError, TrainingGuardError
-from softtrack.policy.critic import Critic
-from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob
-from softtrack.policy.checkpoint import (CHECKPOINT_FORMAT, RESUME_FORMAT, build_actor, load_checkpoint,  # noqa: F401
-                                        load_resume_state, save_bytes)
+from softtrack.provenance import (
+    RunDir,
+    append_jsonl,
+    atomic_write_text,
+    claim_run_dir,
+    finished_run,
+    write_json,
+)
 from softtrack.provenance import sha256_file as file_sha256  # noqa: F401  (the package's one SHA-256 helper)
+from softtrack.rl.config import TrainConfig
+from softtrack.rl.errors import TrainingGuardError, TrainInputError
+from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob
+
 
 class Interrupted(Exception):
     def __init__(self, signum: int):
@@ -58,7 +71,8 @@ class Trainer:
             ck = init if init is not None else load_checkpoint(cfg.init, "--init")
             self.actor.load_residual(ck["residual"])
             self.critic.load_state_dict(ck["critic"], strict=True)
-            ref_actor = build_actor(torch_teacher_from_onnx(self.onnx.path), cfg.teacher_ankle_offset, cfg.seed)  # the starting policy, separately
+            # the starting policy, separately
+            ref_actor = build_actor(torch_teacher_from_onnx(self.onnx.path), cfg.teacher_ankle_offset, cfg.seed)
             ref_actor.load_residual(ck["residual"])
             self.start_reference = ref_actor
         self.ppo = PPO(self.actor, self.critic, cfg.ppo)
@@ -114,7 +128,8 @@ class Trainer:
             r = env.step(action.numpy().astype(np.float64))
             self.timers["residual"] += t1 - t0
             self.timers["simulation"] += time.perf_counter() - t1 - (self.timers["teacher"] - teacher_before)
-            buf["teacher_obs"][t], buf["actor_obs"][t], buf["critic_obs"][t] = teacher_obs, actor_obs, torch.from_numpy(o["critic"])
+            buf["teacher_obs"][t], buf["actor_obs"][t] = teacher_obs, actor_obs
+            buf["critic_obs"][t] = torch.from_numpy(o["critic"])
             buf["actions"][t], buf["mean"][t], buf["log_prob"][t] = action, mean, logp
             buf["rewards"][t] = torch.from_numpy(r.reward.astype(np.float32))
             buf["done"][t] = torch.from_numpy((r.failed | r.reference_end | r.truncated).astype(np.float32))

@@ -13,9 +13,6 @@ force error over the loaded phase (|F_mpm| > 10 % of its peak), and the sinkage 
 
 from __future__ import annotations
 
-from softtrack.errors import InputError
-from softtrack.provenance import save_figure, save_npz
-
 import datetime as _dt
 import json
 from dataclasses import asdict, dataclass, field, replace
@@ -23,15 +20,18 @@ from pathlib import Path
 
 import numpy as np
 
+from softtrack.errors import InputError
 from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.force_depth import run_case as mpm_force_depth
+from softtrack.provenance import save_figure, save_npz
 from softtrack.soil.mpm import MPMConfig, cpu_profile
 from softtrack.soil.surrogate import DEFAULT_MATERIALS, SurrogateConfig, SurrogateMaterial, SurrogateSoil
 
 FIT_PARAMETERS = {"sand": ("k_phi", "n", "k_unload", "alpha_lateral", "friction_angle"),
                   "mud": ("k_phi", "n", "k_unload", "alpha_lateral", "viscosity", "suction")}
 BOUNDS = {"k_phi": (1e3, 1e9), "n": (0.3, 2.0), "k_unload": (1e5, 1e10), "alpha_lateral": (0.1, 200.0),
-          "viscosity": (1.0, 1e4), "suction": (1.0, 1e5), "friction_angle": (0.005, 1.2)}  # physical ranges keep the fit off degenerate corners
+          "viscosity": (1.0, 1e4), "suction": (1.0, 1e5), "friction_angle": (0.005, 1.2)}
+# (physical ranges keep the fit off degenerate corners)
 LOAD_N = 163.0  # half the G1's weight: the sinkage comparison load
 
 

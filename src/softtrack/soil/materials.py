@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from softtrack.errors import InputError
 
 # Newton implicit-MPM per-particle parameters (names of the `mpm:` custom attributes)

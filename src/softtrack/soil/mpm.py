@@ -18,9 +18,14 @@ import numpy as np
 import tyro
 
 from softtrack.soil.backend import ColliderBody, LinkStates, WorldSpec
-from softtrack.soil.wrenches import (CouplingError, check_finite, free_velocity, impulses_to_wrenches,
-                                     world_inverse_inertia)
 from softtrack.soil.materials import material, read_back
+from softtrack.soil.wrenches import (
+    CouplingError,
+    check_finite,
+    free_velocity,
+    impulses_to_wrenches,
+    world_inverse_inertia,
+)
 from softtrack.terrain.geometry import particle_layout
 
 WALL_THICKNESS_M = 0.20  # pit walls as boxes this thick around the patch
@@ -160,9 +165,9 @@ class MPMSoil:
                 b.add_shape_box(-1, xform=wp.transform(wp.vec3(*box.centre), wp.quat_identity()),
                                 hx=box.half[0], hy=box.half[1], hz=box.half[2])
             for k, body in enumerate(bodies):
-                I = np.linalg.inv(_body_inverse_inertia(body))
+                inertia = np.linalg.inv(_body_inverse_inertia(body))
                 bid = b.add_body(xform=wp.transform(wp.vec3(0.0, 0.0, 5.0), wp.quat_identity()),
-                                 com=wp.vec3(*body.com), inertia=wp.mat33(*I.ravel()), mass=body.mass,
+                                 com=wp.vec3(*body.com), inertia=wp.mat33(*inertia.ravel()), mass=body.mass,
                                  label=f"env{e}/{body.name}")
                 for s in body.shapes:
                     xf = wp.transform(wp.vec3(*s.pos), wp.quat(*_xyzw(s.quat_wxyz)))

@@ -37,19 +37,17 @@ compiled, one thread per environment; `surrogate_warp.py`).
 
 from __future__ import annotations
 
-from typing import Literal
-
-from softtrack.errors import InputError
-
 import hashlib
 import json
 from dataclasses import asdict, dataclass
 from importlib import resources
+from typing import Literal
 
 import numpy as np
 
-from softtrack.soil.wrenches import CouplingError, check_finite, impulses_to_wrenches
+from softtrack.errors import InputError
 from softtrack.rotations import quat_apply, quat_to_matrix
+from softtrack.soil.wrenches import CouplingError, check_finite, impulses_to_wrenches
 from softtrack.terrain.geometry import PATCH_X, PATCH_Y
 
 GRAVITY = 9.81

@@ -17,6 +17,7 @@ its own environment in point order, so results do not depend on the batch.
 from __future__ import annotations
 
 import numpy as np
+
 from softtrack.soil.warp_runtime import init_warp
 
 wp = init_warp()
@@ -36,7 +37,7 @@ def rotate(q: wp.vec4d, v: wp.vec3d):
 
 
 @wp.func
-def points_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: wp.array2d(dtype=wp.vec4d), offset: wp.array(dtype=wp.vec3d),
+def points_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: wp.array2d(dtype=wp.vec4d), offset: wp.array(dtype=wp.vec3d),  # noqa: E501  (a Warp function's typed signature)
                   local_pts: wp.array(dtype=wp.vec3d), owner: wp.array(dtype=wp.int32),
                   radii: wp.array(dtype=wp.float64), lengths: wp.array(dtype=wp.float64),
                   mat: wp.array3d(dtype=wp.int32), height: wp.array3d(dtype=wp.float64),
@@ -138,14 +139,14 @@ def points_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: 
 
 
 @wp.func
-def lower_one(e: wp.int32, p: wp.int32, flow: wp.array2d(dtype=wp.int32), ci: wp.array2d(dtype=wp.int32), cj: wp.array2d(dtype=wp.int32),
+def lower_one(e: wp.int32, p: wp.int32, flow: wp.array2d(dtype=wp.int32), ci: wp.array2d(dtype=wp.int32), cj: wp.array2d(dtype=wp.int32),  # noqa: E501  (a Warp function's typed signature)
                  target: wp.array2d(dtype=wp.float64), height: wp.array3d(dtype=wp.float64)):
     if flow[e, p] == 1:
         wp.atomic_min(height, e, ci[e, p], cj[e, p], target[e, p])
 
 
 @wp.func
-def wrench_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: wp.array2d(dtype=wp.vec4d), offset: wp.array(dtype=wp.vec3d),
+def wrench_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: wp.array2d(dtype=wp.vec4d), offset: wp.array(dtype=wp.vec3d),  # noqa: E501  (a Warp function's typed signature)
                   com_local: wp.array(dtype=wp.vec3d), owner: wp.array(dtype=wp.int32), pts: wp.array2d(dtype=wp.vec3d),
                   force: wp.array2d(dtype=wp.vec3d), dt: wp.float64,
                   flow: wp.array2d(dtype=wp.int32), ci: wp.array2d(dtype=wp.int32), cj: wp.array2d(dtype=wp.int32),
@@ -164,7 +165,7 @@ def wrench_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: 
 
 
 @wp.func
-def pile_one(e: wp.int32, p: wp.int32, flow: wp.array2d(dtype=wp.int32), ci: wp.array2d(dtype=wp.int32), cj: wp.array2d(dtype=wp.int32),
+def pile_one(e: wp.int32, p: wp.int32, flow: wp.array2d(dtype=wp.int32), ci: wp.array2d(dtype=wp.int32), cj: wp.array2d(dtype=wp.int32),  # noqa: E501  (a Warp function's typed signature)
                 share: wp.array2d(dtype=wp.float64), nx: wp.int32, ny: wp.int32, height: wp.array3d(dtype=wp.float64)):
     if flow[e, p] == 1:
         i = ci[e, p]

@@ -7,14 +7,14 @@ step re-reads the plan file and refuses to run if either hash changed.
 
 from __future__ import annotations
 
-from softtrack.errors import InputError
-from softtrack.provenance import atomic_write_text
-
 import hashlib
 import json
 import time
 import tomllib
 from pathlib import Path
+
+from softtrack.errors import InputError
+from softtrack.provenance import atomic_write_text
 
 PLANS_DIR = Path(__file__).resolve().parent.parent / "data" / "plans"
 BUILTIN = ("report", "tiny")

@@ -8,8 +8,6 @@ computation (retained and physical), the plan and what changed since a previous 
 
 from __future__ import annotations
 
-from softtrack.provenance import atomic_write_text, save_figure
-
 import html
 import json
 import re
@@ -18,13 +16,16 @@ from pathlib import Path
 
 import matplotlib
 
+from softtrack.provenance import atomic_write_text, save_figure
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from softtrack.report.html import image_tag, page, table  # noqa: E402
 
-SECTIONS = ("Verification summary", "Headline", "Practice admission", "Integration smoke test", "Training curves", "RMSE and contact per family",
+SECTIONS = ("Verification summary", "Headline", "Practice admission", "Integration smoke test", "Training curves",
+            "RMSE and contact per family",
             "Failure diagnostics", "Action accounting", "Contact and sinkage traces", "Reward-sign rates per phase",
             "Computation", "The plan", "What changed since the last study")
 
@@ -182,14 +183,17 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
     grows = []
     for arm, a in comp["arms"].items():
         for g in a["gates"]:
-            grows.append([arm, g["gate"], html.escape(json.dumps(g["value"]) if not isinstance(g["value"], float) else _fmt(g["value"])),
+            value = json.dumps(g["value"]) if not isinstance(g["value"], float) else _fmt(g["value"])
+            grows.append([arm, g["gate"], html.escape(value),
                           g["threshold"], "PASS" if g["pass"] else "FAIL", g["note"]])
     if "curriculum_benefit" in comp:
         g = comp["curriculum_benefit"]
-        grows.append(["scheduled vs direct", g["gate"], _fmt(g["value"]), g["threshold"], "PASS" if g["pass"] else "FAIL", g["note"]])
+        grows.append(["scheduled vs direct", g["gate"], _fmt(g["value"]), g["threshold"], "PASS" if g["pass"] else "FAIL",
+                      g["note"]])
     paired = comp["paired_evaluation"]
-    sec["Headline"] = head + table(["arm", "gate", "value", "threshold", "verdict", "note"], grows) + \
-        f"<p>Paired seed-{paired['seed']} evaluation: {'run for ' + ', '.join(paired['candidates']) if paired['run'] else html.escape(paired.get('note', ''))}</p>"
+    sec["Headline"] = head + table(["arm", "gate", "value", "threshold", "verdict", "note"], grows) + (
+        f"<p>Paired seed-{paired['seed']} evaluation: "
+        f"{'run for ' + ', '.join(paired['candidates']) if paired['run'] else html.escape(paired.get('note', ''))}</p>")
     adm = comp["admission"]
     arows = [[r["depth_m"], r["role"], r["soil_failures"], r["ground_failures"],
               json.dumps(r["full_references_with_contact"]), json.dumps({k: round(v, 3) for k, v in r["root_rmse_m"].items()}),
@@ -217,7 +221,8 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
             if a:
                 acc_rows.append([name, f, a["pairs"], _fmt(a["total"], 1), _fmt(a["teacher_part"], 1),
                                  _fmt(a["residual_part"], 1), _fmt(a["cross_term"], 1), _fmt(a["clip_remainder"], 3)])
-    sec["Action accounting"] = "<p>Σ|Δclip(T+R)|² = Σ|ΔT|² + Σ|ΔR|² + 2ΣΔT·ΔR + clip remainder, reset boundaries excluded.</p>" + \
+    sec["Action accounting"] = ("<p>Σ|Δclip(T+R)|² = Σ|ΔT|² + Σ|ΔR|² + 2ΣΔT·ΔR + clip remainder, "
+                                "reset boundaries excluded.</p>") + \
         table(["policy", "family", "pairs", "total", "teacher", "residual", "cross", "clip remainder"], acc_rows)
     tr = _traces(out, comp, fig_dir)
     sec["Contact and sinkage traces"] = image_tag(tr, "traces") if tr else "<p>no soil traces (rigid backend)</p>"
@@ -237,10 +242,12 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
     if previous is not None and (Path(previous) / "preregistration.json").exists():
         old = _flatten(json.loads((Path(previous) / "preregistration.json").read_text())["plan"])
         new = _flatten(prereg["plan"])
-        diff = [[k, json.dumps(old.get(k)), json.dumps(new.get(k))] for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+        diff = [[k, json.dumps(old.get(k)), json.dumps(new.get(k))] for k in sorted(set(old) | set(new))
+                if old.get(k) != new.get(k)]
         sec["What changed since the last study"] = table(["setting", "before", "now"], diff) if diff else "<p>nothing</p>"
     else:
-        sec["What changed since the last study"] = "<p>no previous study given (<code>softtrack report DIR --previous OLD</code>)</p>"
+        sec["What changed since the last study"] = ("<p>no previous study given "
+                                                    "(<code>softtrack report --dir DIR --previous OLD</code>)</p>")
     doc = page(f"softtrack study: {comp['plan']} ({comp['soil']})", [(s, sec[s]) for s in SECTIONS])
     target = out / "report.html"
     atomic_write_text(target, doc)

@@ -11,10 +11,6 @@ its start with the same seed. Retained and physical computation are both reporte
 
 from __future__ import annotations
 
-from typing import Literal
-
-from softtrack.errors import RunError
-
 import json
 import shutil
 import subprocess
@@ -23,7 +19,9 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
+from softtrack.errors import RunError
 from softtrack.provenance import atomic_write_text, write_json
 from softtrack.study import gates as G
 from softtrack.study.plan import check_unchanged, preregister

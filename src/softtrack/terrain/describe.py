@@ -6,8 +6,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from softtrack.terrain.families import FAMILIES, check_families
-from softtrack.terrain.geometry import (BOX_BOTTOM_Z, PATCH_X, PATCH_Y, WALKABLE_HI, WALKABLE_LO, bed_for_depth,
-                                        map_span_m, particle_layout)
+from softtrack.terrain.geometry import (
+    BOX_BOTTOM_Z,
+    PATCH_X,
+    PATCH_Y,
+    WALKABLE_HI,
+    WALKABLE_LO,
+    bed_for_depth,
+    map_span_m,
+    particle_layout,
+)
 from softtrack.terrain.map import TerrainMap, build_map
 
 

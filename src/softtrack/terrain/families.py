@@ -10,9 +10,9 @@ most two of sand/mud/rock; 3 sand, mud and rocks together.
 
 from __future__ import annotations
 
-from softtrack.errors import InputError
-
 from itertools import combinations
+
+from softtrack.errors import InputError
 
 ELEMENTS = ("ground", "sand", "mud", "rock")
 SURFACES = ("ground", "sand", "mud")

@@ -7,12 +7,12 @@ bottom -0.20 m.
 
 from __future__ import annotations
 
-from softtrack.errors import InputError
-
 import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from softtrack.errors import InputError
 
 TILE_PITCH_M = 10.5
 TILE_GRID = 16

@@ -15,9 +15,15 @@ from functools import cached_property
 
 import numpy as np
 
-from softtrack.terrain.families import (FAMILY_COMBINATION, all_combinations, check_families, combination_level,
-                                        combination_name, surface_strips)
-from softtrack.terrain.geometry import (TILE_GRID, TILE_PITCH_M, WALKABLE_HI, WALKABLE_LO, Rock, Strip, strips_for)
+from softtrack.terrain.families import (
+    FAMILY_COMBINATION,
+    all_combinations,
+    check_families,
+    combination_level,
+    combination_name,
+    surface_strips,
+)
+from softtrack.terrain.geometry import TILE_GRID, TILE_PITCH_M, WALKABLE_HI, WALKABLE_LO, Rock, Strip, strips_for
 
 LEVELS = 4
 TILES_PER_LEVEL = TILE_GRID * TILE_GRID // LEVELS

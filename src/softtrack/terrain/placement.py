@@ -11,12 +11,11 @@ Z, timing and velocity are kept.
 
 from __future__ import annotations
 
-from softtrack.errors import InputError
-
 from dataclasses import dataclass
 
 import numpy as np
 
+from softtrack.errors import InputError
 from softtrack.terrain.geometry import PATCH_X, PATCH_Y, WALKABLE_HI, WALKABLE_LO
 from softtrack.terrain.map import TerrainMap, Tile
 

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from softtrack.soil import calibrate as K
+from softtrack.probes import calibrate as K
 
 
 def test_voxel_average_removes_a_per_voxel_sawtooth():

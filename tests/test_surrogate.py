@@ -113,7 +113,7 @@ def test_evaluate_with_surrogate(tmp_path):
 
 
 def test_shipped_fitted_preset_loads_and_is_labelled_with_its_misses():
-    from softtrack.soil.calibrate import bar_verdict
+    from softtrack.probes.calibrate import bar_verdict
     from softtrack.soil.surrogate import load_materials
 
     mats, info = load_materials("cpu_voxel0.04")

@@ -16,11 +16,11 @@ import tyro
 from softtrack.demo import DemoConfig
 from softtrack.errors import InputError, RunError
 from softtrack.eval.evaluate import EvaluateConfig
+from softtrack.probes.calibrate import CalibrateConfig
 from softtrack.probes.effective_mass import EffectiveMassConfig
 from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.guided_foot import GuidedFootConfig
 from softtrack.rl.config import TrainConfig
-from softtrack.soil.calibrate import CalibrateConfig
 from softtrack.study.report import ReportConfig
 from softtrack.study.runner import StudyConfig
 from softtrack.terrain.describe import TerrainConfig
@@ -131,7 +131,7 @@ def _probe(cfg) -> int:
 
 
 def _calibrate(cfg: CalibrateConfig) -> int:
-    from softtrack.soil.calibrate import run_calibrate
+    from softtrack.probes.calibrate import run_calibrate
     from softtrack.soil.materials import material
     from softtrack.terrain.geometry import bed_for_depth
 

@@ -35,7 +35,8 @@ TICKS = 20
 
 def _setup(n_worlds: int, tiles):
     bed = bed_for_depth(0.14)
-    host = MujocoHost(n_worlds, rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles])
+    host = MujocoHost(n_worlds, rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles],
+                      tile_keys=[t.index for t in tiles])
     clip = window_set("dev")[0]
     bodies = collider_bodies_from_mujoco(host.model)
     worlds = [WorldSpec(origin_xy=t.origin, strips=t.strips, rocks=t.rocks, bed=bed) for t in tiles]
@@ -102,11 +103,8 @@ def main() -> dict:
 
     rocks = build_map(0).tiles_of("mixed_rocks")[:4]
     host2, soil2, bodies2 = _setup(2, rocks[:2])
-    host2.tile_keys = [t.index for t in rocks[:2]]
     c2 = HostSoilCoupling(host2, soil2, [0, 1], bodies2)
     host2.on_tick = c2
-    from softtrack.host.scene import SceneConfig  # noqa: F401  (the host's slots already fit the family)
-
     host2.step(np.zeros((2, 29)))
     t = time.perf_counter()
     host2.step(np.zeros((2, 29)))
@@ -116,7 +114,6 @@ def main() -> dict:
     move_s = time.perf_counter() - t
     sand = build_map(0).tiles_of("sand")[:3]
     host3, soil3, bodies3 = _setup(2, sand[:2])
-    host3.tile_keys = [t.index for t in sand[:2]]
     c3 = HostSoilCoupling(host3, soil3, [0, 1], bodies3)
     t = time.perf_counter()
     move_to_tile(host3, c3, 0, sand[2], 0.14)

@@ -274,9 +274,9 @@ def parse(argv: list[str] | None):
         if e.code in (0, None):
             sys.stderr.write(buf.getvalue())
             raise
-        sub = next((a for a in argv if not a.startswith("-")), "")
-        print(f"softtrack: error: {one_line(buf.getvalue())}; see `softtrack {sub} --help`".replace("  --help", " --help"),
-              file=sys.stderr)
+        sub = next((a for a in argv if not a.startswith("-")), None)
+        hint = f"softtrack {sub} --help" if sub else "softtrack --help"
+        print(f"softtrack: error: {one_line(buf.getvalue())}; see `{hint}`", file=sys.stderr)
         raise SystemExit(2) from None
 
 

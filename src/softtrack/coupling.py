@@ -217,7 +217,8 @@ def isolation_receipt(coupling) -> dict:
     if coupling is None:
         return {"checks": 0, "worlds_compared": 0, "note": "no material worlds (rigid ground or ground tiles only)"}
     return {"checks": coupling.isolation_checks, "worlds_compared": coupling.isolation_worlds_compared,
-            "material_model_rebuilds": getattr(coupling.soil, "rebuilds", 0), "all_unchanged": True}
+            "material_model_rebuilds": getattr(coupling.soil, "rebuilds", 0),
+            "note": "a changed world stops the run (CouplingError), so a finished run had none"}
 
 
 def undesired_contacts(host_force: np.ndarray, material_force: np.ndarray, selected: np.ndarray,

@@ -39,7 +39,7 @@ from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
 from softtrack.robot import ANCHOR_BODY, COMMAND_CLIP, TEACHER_REF_BODY, TRACKED_BODIES
 from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix, yaw_of
 from softtrack.soil.mpm import MPMConfig
-from softtrack.soil.setup import move_to_tile
+from softtrack.soil.setup import move_to_tile, set_host_tile
 from softtrack.soil.surrogate import SurrogateConfig
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.placement import PlacementConfig
@@ -398,11 +398,9 @@ class TrackingEnv:
     def restore(self, snap: dict) -> None:
         self.placer.restore(snap["placer"])
         if self.host.has_tiles:  # each environment back on its snapshot tile before its state is restored
-            from softtrack.terrain.rigid import rigid_boxes
-
             bed = bed_for_depth(self.cfg.depth)
             for e, tile in self.placer.tile_of.items():
-                self.host.set_tile(e, tile.index, rigid_boxes(tile.origin, tile.strips, tile.rocks, bed))
+                set_host_tile(self.host, e, tile, bed)
         self.host.restore(snap["host"])
         self.rng.bit_generator.state = snap["rng"]
         self.history.load_state(snap["history"])

@@ -74,9 +74,11 @@ def _as_slice(idx: np.ndarray):
 
 class MujocoHost:
     def __init__(self, n_envs: int, cfg: SceneConfig = SceneConfig(), rigid_parts: list | None = None,
-                 threads: int = 1):
+                 threads: int = 1, tile_keys: list | None = None):
         """``rigid_parts``: per environment, the tile's rigid boxes (terrain.rigid); each environment
-        then gets its own copy of the model with its tile in the terrain slots."""
+        then gets its own copy of the model with its tile in the terrain slots. ``tile_keys``: which
+        tile each environment's parts are (e.g. tile indices), so ``set_tile`` knows when a reset
+        moves it and reuses each tile's compiled model."""
         if rigid_parts is not None:
             if len(rigid_parts) != n_envs:
                 raise ValueError(f"{len(rigid_parts)} tiles for {n_envs} environments")
@@ -85,7 +87,9 @@ class MujocoHost:
         self.model, self.robot = build_model(cfg)
         self.robot: G1Spec
         self.n_envs = n_envs
-        self.tile_keys: list = [None] * n_envs  # which tile's geometry each environment's model holds
+        if tile_keys is not None and len(tile_keys) != n_envs:
+            raise ValueError(f"{len(tile_keys)} tile keys for {n_envs} environments")
+        self.tile_keys: list = list(tile_keys) if tile_keys is not None else [None] * n_envs
         self._tile_models: dict = {}  # compiled models by tile key (a tile is compiled once per run)
         self._spec = None
         if rigid_parts is None:
@@ -95,6 +99,7 @@ class MujocoHost:
             # midphase culling stays on); the spec is reused, so its meshes are processed once
             self._spec = build_spec(cfg)
             self.models = [build_model(cfg, boxes=boxes, spec=self._spec)[0] for boxes in rigid_parts]
+            self._tile_models = {k: m_e for k, m_e in zip(self.tile_keys, self.models) if k is not None}
         self.datas = [mujoco.MjData(m_e) for m_e in self.models]
         m = self.model
         self.qpos_adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in JOINT_NAMES])

@@ -57,7 +57,8 @@ class MPMConfig:
     collider_mass: Literal["isolated", "articulated"] = "isolated"
     """`isolated` link mass/inertia (the report's approximation) or `articulated` effective mass."""
     device: str = "cpu"
-    """Warp device; CUDA graph capture is used only on CUDA devices."""
+    """Warp device. `cpu` is the only one ever run here; `cuda:N` is accepted but untested (no GPU was
+    lent), and there is no CUDA graph capture."""
 
     def newton_config(self):
         from newton.solvers import SolverImplicitMPM

@@ -32,8 +32,7 @@ def build_soil(cfg, tasks, placer, record: bool = False):
                 for f in {t.family for t in tasks} for t in placer.terrain.tiles_of(f))
     host = MujocoHost(len(tasks), SceneConfig(terrain_slots=slots),
                       rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles],
-                      threads=cfg.host_threads)
-    host.tile_keys = [t.index for t in tiles]
+                      threads=cfg.host_threads, tile_keys=[t.index for t in tiles])
     soil_envs = [e for e, t in enumerate(tiles) if any(s.material in ("sand", "mud") for s in t.strips)]
     if not soil_envs:
         return host, None
@@ -50,15 +49,21 @@ def build_soil(cfg, tasks, placer, record: bool = False):
     return host, coupling
 
 
+def set_host_tile(host, env: int, tile, bed) -> bool:
+    """Give environment ``env`` the tile's rigid geometry on the host; True if it moved."""
+    from softtrack.terrain.rigid import rigid_boxes
+
+    if host.tile_keys[env] == tile.index:
+        return False
+    host.set_tile(env, tile.index, rigid_boxes(tile.origin, tile.strips, tile.rocks, bed))
+    return True
+
+
 def move_to_tile(host, coupling, env: int, tile, depth: float) -> None:
     """Before a reset: environment ``env`` takes ``tile``'s rigid geometry on the host and, with a soil
     backend, its material world is moved there and reset (isolation of the other worlds checked).
     On a host without tile geometry (rigid ground everywhere) only the coupling state is reset."""
-    from softtrack.terrain.rigid import rigid_boxes
-
     bed = bed_for_depth(depth)
-    moved = host.has_tiles and host.tile_keys[env] != tile.index
-    if moved:
-        host.set_tile(env, tile.index, rigid_boxes(tile.origin, tile.strips, tile.rocks, bed))
+    moved = host.has_tiles and set_host_tile(host, env, tile, bed)
     if coupling is not None:
         coupling.reset(env, world_spec(tile, bed) if moved else None)

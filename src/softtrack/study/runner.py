@@ -212,12 +212,21 @@ class Study:
             phases.append({"phase": k, "depth_m": depth, "seed": seed, "transitions": res["transitions"],
                            "rollouts": res["rollouts"], "final_sha256": res["final_sha256"], "init": prev})
             prev = res["final_checkpoint"]
-        ppo = {"steps_per_rollout": 24, "epochs": 4, "minibatches": 1}  # the report's PPO settings (rl.config)
+        from softtrack.rl.config import PPOConfig  # the study trains with the PPO defaults (section 9)
+
+        ppo = PPOConfig()
         rollouts = sm["phases"] * sm["rollouts_per_phase"]
-        want = {"rollouts": rollouts, "transitions": rollouts * ppo["steps_per_rollout"] * p["envs"],
-                "optimizer_steps": rollouts * ppo["epochs"] * ppo["minibatches"]}
-        got = {"rollouts": sum(ph["rollouts"] for ph in phases), "transitions": sum(ph["transitions"] for ph in phases),
-               "optimizer_steps": sum(ph["rollouts"] for ph in phases) * ppo["epochs"] * ppo["minibatches"]}
+        want = {"rollouts": rollouts, "transitions": rollouts * ppo.steps_per_rollout * p["envs"],
+                "optimizer_steps": rollouts * ppo.epochs * ppo.minibatches}
+        # what the phases did, from their own logs and configs: one train.jsonl line per updated rollout
+        got = {"rollouts": 0, "transitions": 0, "optimizer_steps": 0}
+        for k, ph in enumerate(phases):
+            d = self.out / "smoke" / f"phase{k}"
+            logged = [ln for ln in (d / "train.jsonl").read_text().splitlines() if ln.strip()]
+            used = json.loads((d / "config.json").read_text())["ppo"]
+            got["rollouts"] += len(logged)
+            got["transitions"] += ph["transitions"]
+            got["optimizer_steps"] += len(logged) * used["epochs"] * used["minibatches"]
         out = {"phases": phases, "planned": want, "completed": got, "passed": got == want,
                "note": "weights not used to initialise the comparison (report section 10.2)"}
         if not out["passed"]:

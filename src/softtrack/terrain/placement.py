@@ -243,8 +243,7 @@ class Placer:
             self._assigned.discard(env)
             tile = self.tile_of[env]
         else:
-            tile = self.assign(env, family)
-            self._assigned.discard(env)
+            tile = self.tile_of[env] = self.allocator.acquire(env, family, self.rng)
         rec = place(tile, lookahead_path(root_xy, start_frame, fps, self.cfg), self.rng, self.cfg)
         rec = {"env": int(env), "start_frame": int(start_frame), **rec}
         self.receipts.append(rec)

@@ -15,10 +15,12 @@ import time
 import mujoco
 import numpy as np
 
-from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+from softtrack.env.reference import EnvTask
+from softtrack.eval.policies import TeacherPolicy
+from softtrack.eval.rollout import TrackingRunner
 from softtrack.host.scene import DECIMATION
 from softtrack.motion.library import window_set
-from softtrack.policy.teacher import OnnxTeacher
+from softtrack.teacher import OnnxTeacher
 
 STEPS = 390  # inside the 8 s development clip: no reset in the window
 REPEATS = 15
@@ -30,9 +32,9 @@ def main() -> dict:
     obs_log, tgt_log = [], []
     policy = TeacherPolicy(teacher)
 
-    def recording_policy(obs):
-        obs_log.append(np.asarray(obs, np.float32).copy())
-        return policy(obs)
+    def recording_policy(inp):
+        obs_log.append(np.asarray(inp.teacher, np.float32).copy())
+        return policy(inp)
 
     runner = TrackingRunner([EnvTask("ground", clip)], recording_policy)
     host = runner.host

@@ -19,11 +19,11 @@ import time
 
 import numpy as np
 
-from softtrack.coupling import HostSoilCoupling, collider_bodies_from_mujoco
-from softtrack.eval.rollout import reference_state
+from softtrack.env.reference import reference_state
 from softtrack.host.mujoco_host import MujocoHost
 from softtrack.motion.library import window_set
 from softtrack.soil.backend import WorldSpec
+from softtrack.soil.coupling import HostSoilCoupling, collider_bodies_from_mujoco
 from softtrack.soil.mpm import MPMSoil, cpu_profile
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map

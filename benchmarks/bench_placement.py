@@ -12,9 +12,11 @@ import time
 
 import numpy as np
 
-from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+from softtrack.env.reference import EnvTask
+from softtrack.eval.policies import TeacherPolicy
+from softtrack.eval.rollout import TrackingRunner
 from softtrack.motion.library import sample_start_frame, window_set
-from softtrack.policy.teacher import OnnxTeacher
+from softtrack.teacher import OnnxTeacher
 from softtrack.terrain.families import EVALUATION_FAMILIES
 from softtrack.terrain.map import build_map
 from softtrack.terrain.placement import Placer, lookahead_path, place

@@ -17,16 +17,18 @@ import time
 
 import numpy as np
 
-from softtrack.coupling import collider_bodies_from_mujoco
+from softtrack.env.reference import EnvTask
 from softtrack.eval.evaluate import EvaluateConfig
-from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+from softtrack.eval.policies import TeacherPolicy
+from softtrack.eval.rollout import TrackingRunner
 from softtrack.host.scene import build_model
 from softtrack.motion.library import window_set
-from softtrack.policy.teacher import BatchedTeacher, OnnxTeacher
 from softtrack.soil.backend import LinkStates, WorldSpec
+from softtrack.soil.coupling import collider_bodies_from_mujoco
 from softtrack.soil.mpm import MPMSoil, cpu_profile
 from softtrack.soil.setup import build_soil
 from softtrack.soil.surrogate import SurrogateConfig, SurrogateSoil
+from softtrack.teacher import BatchedTeacher, OnnxTeacher
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map
 from softtrack.terrain.placement import Placer

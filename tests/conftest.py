@@ -10,7 +10,7 @@ from softtrack import assets
 
 @pytest.fixture(scope="session")
 def teacher():
-    from softtrack.policy.teacher import OnnxTeacher
+    from softtrack.teacher import OnnxTeacher
 
     return OnnxTeacher()
 

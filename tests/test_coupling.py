@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from softtrack import coupling as C
 from softtrack.rotations import quat_from_rpy, quat_to_matrix
+from softtrack.soil import coupling as C
 
 
 def test_impulses_to_wrenches():

@@ -139,8 +139,10 @@ def test_help_for_every_command():
 
 def test_whole_reference_without_failure(teacher, embedded_clip):
     """The PPO teacher tracks the entire 131.5 s embedded reference on rigid ground."""
+    from softtrack.env.reference import EnvTask
     from softtrack.env.terminations import TerminationConfig
-    from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+    from softtrack.eval.policies import TeacherPolicy
+    from softtrack.eval.rollout import TrackingRunner
 
     r = TrackingRunner([EnvTask("ground", embedded_clip)], TeacherPolicy(teacher),
                        TerminationConfig(episode_time_limit_s=float("inf")))
@@ -153,8 +155,10 @@ def test_whole_reference_without_failure(teacher, embedded_clip):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_whole_reference_with_joint_noise(teacher, embedded_clip, seed):
+    from softtrack.env.reference import EnvTask
     from softtrack.env.terminations import TerminationConfig
-    from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+    from softtrack.eval.policies import TeacherPolicy
+    from softtrack.eval.rollout import TrackingRunner
     from softtrack.host.mujoco_host import ResetNoise
 
     noise = ResetNoise(root_xy=0, root_roll_pitch=0, root_yaw=0, root_lin_vel_xy=0, joint_pos=0.05)

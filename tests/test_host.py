@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from softtrack.eval.rollout import reference_state
+from softtrack.env.reference import reference_state
 from softtrack.host.mujoco_host import MujocoHost, NonFiniteStateError, ResetNoise, RobotState, apply_reset_noise
 from softtrack.rotations import quat_error_angle, quat_from_rpy, yaw_of
 

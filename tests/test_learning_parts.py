@@ -9,11 +9,11 @@ import torch
 from softtrack.env import observations as O
 from softtrack.policy.critic import Critic, RunningNorm, critic_mlp
 from softtrack.policy.residual import ResidualActor, branch, check_start_preserved, parameter_count
-from softtrack.policy.teacher import TeacherIntegrityError, torch_teacher_from_onnx
 from softtrack.rl.config import PPOConfig
 from softtrack.rl.errors import TrainingGuardError
 from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob, mean_kl
 from softtrack.robot import G1Spec
+from softtrack.teacher import TeacherIntegrityError, torch_teacher_from_onnx
 
 
 # ---- observation layout ------------------------------------------------------------------

@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from softtrack.coupling import CouplingError
-from softtrack.eval.evaluate import EvaluateConfig, make_tasks, resolve_clips
+from softtrack.eval.evaluate import EvaluateConfig, make_tasks
+from softtrack.motion.library import resolve_clips
+from softtrack.soil.coupling import CouplingError
 from softtrack.soil.setup import build_soil, move_to_tile
 from softtrack.terrain.map import build_map
 from softtrack.terrain.placement import Placer

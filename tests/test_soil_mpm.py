@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from softtrack.coupling import CouplingError
 from softtrack.soil import materials as Mat
 from softtrack.soil.backend import ColliderBody, ColliderShape, LinkStates, WorldSpec
+from softtrack.soil.coupling import CouplingError
 from softtrack.soil.mpm import MPMSoil, cpu_profile
 from softtrack.terrain.geometry import Strip, bed_for_depth
 
@@ -177,8 +177,8 @@ def test_guided_foot_sand_and_mud_extraction_work_differ():
 
 
 def test_host_contact_forces_and_undesired_signal(g1_model):
-    from softtrack.coupling import undesired_contacts
     from softtrack.host.mujoco_host import MujocoHost, RobotState
+    from softtrack.soil.coupling import undesired_contacts
 
     host = MujocoHost(1)
     host.reset([0], RobotState(root_pos=np.array([[0, 0, 0.76]]), root_quat=np.array([[1.0, 0, 0, 0]]),

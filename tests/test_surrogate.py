@@ -152,8 +152,8 @@ def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders():
     """The default Warp kernel and the NumPy implementation: same wrenches and heightfields over a
     pressing, sliding, lifting trajectory of all 14 G1 collision links on three rock tiles, with a
     selective reset in the middle."""
-    from softtrack.coupling import collider_bodies_from_mujoco
     from softtrack.host.scene import build_model
+    from softtrack.soil.coupling import collider_bodies_from_mujoco
     from softtrack.terrain.map import build_map
 
     model, _ = build_model()

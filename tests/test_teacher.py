@@ -5,15 +5,17 @@ import pytest
 import torch
 
 from softtrack import assets
-from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
-from softtrack.policy.teacher import (
+from softtrack.env.reference import EnvTask
+from softtrack.eval.policies import TeacherPolicy
+from softtrack.eval.rollout import TrackingRunner
+from softtrack.rotations import quat_from_rpy, quat_to_matrix
+from softtrack.teacher import (
     OBS_SLICES,
     build_observation,
     motion_ref_ori_b,
     tensor_digest,
     torch_teacher_from_onnx,
 )
-from softtrack.rotations import quat_from_rpy, quat_to_matrix
 
 
 def test_file_is_pinned(teacher):
@@ -66,9 +68,9 @@ def test_runner_observation_matches_reference_builder(teacher, embedded_clip):
 def test_torch_mirror_matches_onnxruntime(teacher, embedded_clip):
     recorded = []
 
-    def policy(obs):
-        recorded.append(np.array(obs, np.float32))
-        return teacher.act(obs)
+    def policy(inp):
+        recorded.append(np.array(inp.teacher, np.float32))
+        return teacher.act(inp.teacher)
 
     r = TrackingRunner([EnvTask("ground", embedded_clip.window(40.0, 3.0))], policy)
     r.run(1.0)
@@ -88,7 +90,7 @@ def test_torch_mirror_matches_onnxruntime(teacher, embedded_clip):
 def test_integrity_error_on_changed_file(teacher, tmp_path, monkeypatch):
     import shutil
 
-    from softtrack.policy.teacher import TeacherIntegrityError
+    from softtrack.teacher import TeacherIntegrityError
 
     fake = tmp_path / "t.onnx"
     shutil.copy(teacher.path, fake)
@@ -101,7 +103,7 @@ def test_integrity_error_on_changed_file(teacher, tmp_path, monkeypatch):
 
 
 def test_batched_teacher_matches_onnx_rows(teacher):
-    from softtrack.policy.teacher import BatchedTeacher
+    from softtrack.teacher import BatchedTeacher
 
     obs = np.random.default_rng(3).normal(scale=0.5, size=(16, 154)).astype(np.float32)
     got = BatchedTeacher(teacher).act(obs)

@@ -209,7 +209,9 @@ def test_tile_boundary_ends_an_episode(teacher, embedded_clip):
     """A tile whose walkable bounds sit just ahead of the robot: the episode fails by tile_boundary."""
     from types import SimpleNamespace
 
-    from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+    from softtrack.env.reference import EnvTask
+    from softtrack.eval.policies import TeacherPolicy
+    from softtrack.eval.rollout import TrackingRunner
 
     clip = embedded_clip.window(106.0, 5.0)  # dev0: moves ~0.7 m/s
     start = clip.root_pos[0, :2]

@@ -10,7 +10,7 @@ import pytest
 from softtrack.env import observations as O
 from softtrack.env.terminations import TerminationConfig
 from softtrack.env.tracking_env import EnvConfig, TrackingEnv
-from softtrack.policy.teacher import BatchedTeacher, build_observation
+from softtrack.teacher import BatchedTeacher, build_observation
 
 
 @pytest.fixture(scope="module")

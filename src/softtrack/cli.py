@@ -233,9 +233,27 @@ def _report(cfg: ReportConfig) -> int:
 
 
 def _terrain(cfg: TerrainConfig) -> int:
-    from softtrack.terrain.describe import run_terrain
+    import json
 
-    run_terrain(cfg)
+    from softtrack.report.terrain_figures import family_tile_figure, map_figure
+    from softtrack.terrain.describe import describe_patch
+    from softtrack.terrain.families import FAMILIES
+    from softtrack.terrain.map import build_map
+
+    terrain = build_map(cfg.seed)
+    if cfg.out is not None:
+        cfg.out.mkdir(parents=True, exist_ok=True)
+        paths = [map_figure(terrain, cfg.out / "terrain_map.png")]
+        for fam in FAMILIES:
+            paths.append(family_tile_figure(terrain, fam, cfg.out / f"tile_{fam}.png", seed=cfg.seed))
+        for p in paths:
+            print(f"wrote {p}")
+    desc = describe_patch(terrain, cfg.family, cfg.depth, cfg.voxel)
+    if cfg.json:
+        print(json.dumps(desc, indent=1))
+    elif cfg.out is None:
+        print(f"{cfg.family}: tile {desc['tile']['index']} (level {desc['tile']['level']}), depth {cfg.depth} m, "
+              f"voxel {cfg.voxel} m: {desc['particle_count']} particles {desc['particles_per_axis']}")
     return 0
 
 

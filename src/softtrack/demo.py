@@ -86,7 +86,7 @@ def soil_segment(cfg: DemoConfig, console) -> str:
     out = cfg.out / "sand_segment"
     console.print(f"coarse-MPM sand segment: {cfg.soil_segment_s} s at voxel {cfg.soil_voxel} m "
                   "(the first run compiles Warp kernels, about a minute)")
-    from softtrack.eval.evaluate import resolve_clips
+    from softtrack.motion.library import resolve_clips
 
     first = resolve_clips(("dev",))[0]  # one clip only: MPM is slow on a CPU
     path = cfg.out / "clips" / f"{first.name}.npz"  # beside the runs, not inside one (--force clears a run's files)

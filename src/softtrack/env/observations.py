@@ -9,7 +9,7 @@ Actor (967 values, no running normalisation):
   959:967  the eight kinematic feedback values (`feedback_features`)
   Proprioception (the history) and the teacher mean are clipped to +-10 before concatenation.
 
-Teacher: its own 154 values (softtrack.policy.teacher).
+Teacher: its own 154 values (softtrack.teacher).
 
 Critic: noiseless privileged state and reference features, layout in ``CRITIC_LAYOUT``.
 

@@ -12,8 +12,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from softtrack.coupling import undesired_contacts  # the fused host/material count, one copy
 from softtrack.rotations import quat_apply, quat_apply_inverse, quat_error_angle, quat_mul, yaw_of
+from softtrack.soil.coupling import undesired_contacts  # the fused host/material count, one copy
 
 REWARD_SCALE = 0.02  # the report's factor: one 50 Hz control step
 VR_TORSO_OFFSET = np.array([0.0, 0.0, 0.5])  # local reward point on the torso (section 6)

@@ -18,8 +18,8 @@ from typing import Literal
 
 import numpy as np
 
-from softtrack.coupling import FOOT_LINK_PATTERN
 from softtrack.env import observations as O
+from softtrack.env.reference import BodyReference, EnvTask, reference_state
 from softtrack.env.rewards import RewardConfig, compute_raw_terms, total_reward
 from softtrack.env.terminations import (
     AnchorPosTermination,
@@ -30,17 +30,17 @@ from softtrack.env.terminations import (
     tile_boundary,
     time_out,
 )
-from softtrack.eval.metrics import in_anchor_frame, squared_root_error
-from softtrack.eval.rollout import ReferenceBank, reference_state
+from softtrack.env.tracking_error import in_anchor_frame, squared_root_error
 from softtrack.host.mujoco_host import MujocoHost, NonFiniteStateError, ResetNoise
 from softtrack.motion.clip import MotionClip
 from softtrack.motion.library import future_frames, sample_start_frame
-from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
 from softtrack.robot import ANCHOR_BODY, COMMAND_CLIP, TEACHER_REF_BODY, TRACKED_BODIES
 from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix, yaw_of
+from softtrack.soil.coupling import FOOT_LINK_PATTERN
 from softtrack.soil.mpm import MPMConfig
 from softtrack.soil.setup import move_to_tile, set_host_tile
 from softtrack.soil.surrogate import SurrogateConfig
+from softtrack.teacher import OBS_CLIP, OBS_SIZE
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.placement import PlacementConfig
 
@@ -109,28 +109,10 @@ def check_tiles(families: list[str], terrain) -> None:
                                   f"use fewer --envs or other --env.families")
 
 
-class BodyReference(ReferenceBank):
-    """The reference bank plus the tracked bodies' world pose and velocity tables."""
-
-    def __init__(self, clips: list[MotionClip]):
-        super().__init__(clips)
-        t = {k: [] for k in ("body_pos", "body_quat", "body_vel", "body_angvel", "joint_pos")}
-        for clip in clips:
-            idx = clip.bodies(TRACKED_BODIES)
-            t["body_pos"].append(clip.body_pos_w[:, idx])
-            t["body_quat"].append(clip.body_quat_w[:, idx])
-            t["body_vel"].append(clip.body_lin_vel_w[:, idx])
-            t["body_angvel"].append(clip.body_ang_vel_w[:, idx])
-            t["joint_pos"].append(clip.joint_pos)
-        for k, v in t.items():
-            setattr(self, k, np.concatenate(v))
-
-
 class TrackingEnv:
     def __init__(self, cfg: EnvConfig, n_envs: int, teacher_mean, seed: int = 0, clips: list[MotionClip] | None = None):
         """``teacher_mean``: callable (N, 154) float32 -> (N, 29), the frozen teacher's mean action."""
-        from softtrack.eval.evaluate import resolve_clips
-        from softtrack.eval.rollout import EnvTask
+        from softtrack.motion.library import resolve_clips
         from softtrack.soil.setup import build_soil
         from softtrack.terrain.families import check_families
         from softtrack.terrain.map import build_map

@@ -14,16 +14,17 @@ from typing import Literal
 import numpy as np
 
 from softtrack import assets
-from softtrack.coupling import isolation_receipt
 from softtrack.env.observations import ObservationNoise
+from softtrack.env.reference import EnvTask
 from softtrack.env.terminations import TerminationConfig
 from softtrack.errors import InputError
 from softtrack.eval.metrics import pool
-from softtrack.eval.rollout import EnvTask, TeacherPolicy, TrackingRunner
+from softtrack.eval.policies import TeacherPolicy
+from softtrack.eval.rollout import TrackingRunner
 from softtrack.host.mujoco_host import ResetNoise
-from softtrack.motion.clip import ClipError, MotionClip, load_clip
-from softtrack.motion.library import WINDOW_SETS, window_set
+from softtrack.motion.library import resolve_clips
 from softtrack.provenance import RunDir, append_jsonl, save_npz, write_json
+from softtrack.soil.coupling import isolation_receipt
 from softtrack.soil.mpm import MPMConfig
 from softtrack.soil.setup import build_soil
 from softtrack.soil.surrogate import SurrogateConfig
@@ -83,37 +84,20 @@ class EvaluationInputError(InputError):
     pass
 
 
-def resolve_clips(spec: tuple[str, ...]) -> list[MotionClip]:
-    if not spec:
-        raise EvaluationInputError("no clips given; use --clips dev|train|reserved or npz paths")
-    clips: list[MotionClip] = []
-    for s in spec:
-        if s in WINDOW_SETS:
-            clips.extend(window_set(s))
-        elif s.endswith(".npz") or Path(s).exists():
-            clips.append(load_clip(s))
-        else:
-            raise ClipError(f"--clips {s!r} is neither a window set ({', '.join(WINDOW_SETS)}) nor an npz file")
-    names = [c.name for c in clips]
-    if len(set(names)) != len(names):
-        raise ClipError(f"clip names must be unique, got {names}")
-    return clips
-
-
 def make_tasks(families, clips) -> list[EnvTask]:
     """One environment per (family, clip), families outermost."""
     return [EnvTask(f, c) for f in families for c in clips]
 
 
 def make_policy(name: str):
-    from softtrack.policy.teacher import OnnxTeacher
+    from softtrack.teacher import OnnxTeacher
 
     if name == "teacher":
         teacher = OnnxTeacher()
         return TeacherPolicy(teacher, record=True), {"policy": "teacher", "teacher_file": teacher.path.name,
                                         "teacher_sha256": teacher.sha256}, teacher
     if Path(name).is_file():
-        from softtrack.policy.deployed import ResidualPolicy
+        from softtrack.eval.policies import ResidualPolicy
 
         teacher = OnnxTeacher()
         try:

@@ -17,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from softtrack.env.observations import ObservationNoise, draw_noise
+from softtrack.env.reference import EnvTask, ReferenceBank, reference_state
 from softtrack.env.terminations import (
     AnchorPosTermination,
     TerminationConfig,
@@ -26,39 +27,23 @@ from softtrack.env.terminations import (
     tile_boundary,
     time_out,
 )
-from softtrack.eval.metrics import (
-    TrackingStats,
+from softtrack.env.tracking_error import (
     in_anchor_frame,
     local_error_from_local,
     squared_planar_velocity_error,
     squared_root_error,
 )
-from softtrack.host.mujoco_host import MujocoHost, ResetNoise, RobotState
-from softtrack.motion.clip import MotionClip
-from softtrack.policy.teacher import OBS_CLIP, OBS_SIZE
-from softtrack.robot import ANCHOR_BODY, TEACHER_REF_BODY, TRACKED_BODIES
-from softtrack.rotations import quat_to_matrix
+from softtrack.eval.metrics import TrackingStats
+from softtrack.eval.policies import PolicyInput
+from softtrack.host.mujoco_host import MujocoHost, ResetNoise
+from softtrack.robot import TEACHER_REF_BODY, TRACKED_BODIES
 from softtrack.soil.setup import move_to_tile
+from softtrack.teacher import OBS_CLIP, OBS_SIZE
 
 
 def pelvis_tilt(xmat_row: np.ndarray) -> float:
     """Angle (rad) between the pelvis z axis and world vertical, from a row-major rotation matrix."""
     return float(np.arccos(np.clip(xmat_row[8], -1.0, 1.0)))
-
-
-def reference_state(clip: MotionClip, frame: int) -> RobotState:
-    r = clip.body_index(ANCHOR_BODY)
-    return RobotState(
-        root_pos=clip.body_pos_w[frame, r][None], root_quat=clip.body_quat_w[frame, r][None],
-        root_lin_vel=clip.body_lin_vel_w[frame, r][None], root_ang_vel=clip.body_ang_vel_w[frame, r][None],
-        joint_pos=clip.joint_pos[frame][None], joint_vel=clip.joint_vel[frame][None])
-
-
-@dataclass
-class EnvTask:
-    """One environment's job: a terrain family and a clip."""
-    family: str
-    clip: MotionClip
 
 
 @dataclass
@@ -97,53 +82,16 @@ class StepLog:
         return out
 
 
-class ReferenceBank:
-    """Per-frame reference quantities of every environment's clip, computed once and stacked.
+class TrackingRunner:
+    """The evaluation loop: N environments, each tracking one (family, clip) with automatic resets.
 
-    Row ``offset[e] + frame`` holds environment e's reference at that frame, so one fancy
-    index fetches all environments' references per step.
+    Per control step: the policy's input (the teacher's observation first), the policy's action, the
+    host step (with the soil exchange when a coupling is given), a log row for the metrics, then the
+    terminations (section 8) and the resets of the environments that ended. Each reset restarts its
+    clip at reference time zero on a free tile of its family (placement, section 8). ``stats`` pools
+    the log into per-environment TrackingStats (section 11); ``traces`` gives the pelvis paths.
     """
 
-    def __init__(self, clips: list[MotionClip]):
-        tables = {k: [] for k in ("root_pos", "root_quat", "root_vel", "torso_rot", "local_body", "command")}
-        self.offset = np.zeros(len(clips), dtype=np.int64)
-        self.last = np.zeros(len(clips), dtype=np.int64)
-        start = 0
-        for e, clip in enumerate(clips):
-            a, t = clip.body_index(ANCHOR_BODY), clip.body_index(TEACHER_REF_BODY)
-            tracked = clip.bodies(TRACKED_BODIES)
-            root_p, root_q = clip.body_pos_w[:, a], clip.body_quat_w[:, a]
-            tables["root_pos"].append(root_p)
-            tables["root_quat"].append(root_q)
-            tables["root_vel"].append(clip.body_lin_vel_w[:, a])
-            tables["torso_rot"].append(quat_to_matrix(clip.body_quat_w[:, t]))
-            tables["local_body"].append(in_anchor_frame(clip.body_pos_w[:, tracked], root_p, root_q))
-            tables["command"].append(np.concatenate([clip.joint_pos, clip.joint_vel], axis=1))
-            self.offset[e], self.last[e] = start, clip.num_frames - 1
-            start += clip.num_frames
-        for k, v in tables.items():
-            setattr(self, k, np.concatenate(v))
-        self.torso_rot_2col = np.ascontiguousarray(self.torso_rot[:, :, :2])
-
-    def rows(self, frame: np.ndarray) -> np.ndarray:
-        return self.offset + frame
-
-
-class TeacherPolicy:
-    """Mean action of the frozen teacher (the residual wraps this later)."""
-
-    def __init__(self, teacher, record: bool = False):
-        self.teacher = teacher
-        self.parts = [] if record else None  # (teacher mean, zero correction) per step, for action accounting
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        a = self.teacher.act(obs)
-        if self.parts is not None:
-            self.parts.append((a.copy(), np.zeros_like(a)))
-        return a
-
-
-class TrackingRunner:
     def __init__(self, tasks: list[EnvTask], policy: Callable[[np.ndarray], np.ndarray],
                  term_cfg: TerminationConfig = TerminationConfig(), reset_noise: ResetNoise | None = None,
                  seed: int = 0, host: MujocoHost | None = None,
@@ -195,8 +143,8 @@ class TrackingRunner:
         self._proprio_offset = np.concatenate([np.zeros(3), self.robot.default_pos, np.zeros(29)])
         self.prev_action = self._obs[:, 0:29]  # previous raw action, kept in place in the observation
         self.gravity_noise = np.zeros((n, 3))  # this step's gravity corruption, for a residual's history
-        if hasattr(policy, "bind"):  # a policy with its own per-environment state (the residual's history)
-            policy.bind(self)
+        if hasattr(policy, "start"):  # a policy with its own per-environment state (the residual's history)
+            policy.start(n)
         for e in range(n):
             self._reset(e)
         self._buf = h.gather(h.buffers)
@@ -225,7 +173,7 @@ class TrackingRunner:
         self.host.reset([e], state, self.reset_noise, self.rng)
 
     def observation(self) -> np.ndarray:
-        """The teacher's 154 values (layout in softtrack.policy.teacher) from the gathered state."""
+        """The teacher's 154 values (layout in softtrack.teacher) from the gathered state."""
         b, obs = self._buf, self._obs
         # obs[:, 0:29] is self.prev_action, written in place by step()
         # base_ang_vel (the free joint's angular velocity is in the pelvis frame), dof_pos - default,
@@ -246,8 +194,15 @@ class TrackingRunner:
         np.maximum(obs, -OBS_CLIP, out=obs)
         return np.minimum(obs, OBS_CLIP, out=obs)
 
+    def policy_input(self) -> PolicyInput:
+        """This step's observations for the policy (the teacher's 154 values built first)."""
+        obs, b = self.observation(), self._buf
+        rows = self.refs.offset + self.frame
+        return PolicyInput(teacher=obs, gravity_noise=self.gravity_noise, qpos=b["qpos"], qvel=b["qvel"],
+                           ref_anchor_pos=self.refs.root_pos[rows] + self.ref_offset, ref_anchor_vel=self.refs.root_vel[rows])
+
     def step(self) -> None:
-        action = self.policy(self.observation())
+        action = self.policy(self.policy_input())
         h = self.host
         b = self._buf = h.step(action)
         np.minimum(np.maximum(action, -OBS_CLIP), OBS_CLIP, out=self.prev_action, casting="unsafe")

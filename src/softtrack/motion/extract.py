@@ -41,7 +41,7 @@ def embedded_length(teacher) -> int:
 
 def clip_from_teacher(teacher=None) -> MotionClip:
     from softtrack.host.scene import build_model
-    from softtrack.policy.teacher import OnnxTeacher
+    from softtrack.teacher import OnnxTeacher
 
     teacher = teacher or OnnxTeacher()
     T = embedded_length(teacher)

@@ -13,10 +13,11 @@ from __future__ import annotations
 import json
 import math
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
-from softtrack.motion.clip import ClipError, MotionClip
+from softtrack.motion.clip import ClipError, MotionClip, load_clip
 
 WINDOWS_FILE = "windows.json"
 DEV_DURATIONS_S = (5.0, 8.0, 6.0)
@@ -115,6 +116,24 @@ def window_set(name: str, clip: MotionClip | None = None) -> list[MotionClip]:
     if doc["source"]["teacher_sha256"] != clip.source.get("teacher_sha256"):
         raise ClipError("windows.json was made from a different teacher file; regenerate it")
     return [clip.window(w["start_s"], w["duration_s"], name=w["name"]) for w in doc[name]]
+
+
+def resolve_clips(spec: tuple[str, ...]) -> list[MotionClip]:
+    """Clips from window-set names (dev, train, reserved) and npz paths, in order; names must be unique."""
+    if not spec:
+        raise ClipError("no clips given; use --clips dev|train|reserved or npz paths")
+    clips: list[MotionClip] = []
+    for s in spec:
+        if s in WINDOW_SETS:
+            clips.extend(window_set(s))
+        elif s.endswith(".npz") or Path(s).exists():
+            clips.append(load_clip(s))
+        else:
+            raise ClipError(f"--clips {s!r} is neither a window set ({', '.join(WINDOW_SETS)}) nor an npz file")
+    names = [c.name for c in clips]
+    if len(set(names)) != len(names):
+        raise ClipError(f"clip names must be unique, got {names}")
+    return clips
 
 
 def sample_start_frame(rng: np.random.Generator, length_s: float, fps: float) -> int:

@@ -18,8 +18,8 @@ import torch
 from torch import nn
 
 from softtrack.env.observations import ACTOR_SIZE
-from softtrack.policy.teacher import TeacherIntegrityError, tensor_digest
 from softtrack.robot import JOINT_NAMES, G1Spec
+from softtrack.teacher import TeacherIntegrityError, tensor_digest
 
 BASE_BOUND = 0.25
 EXTRA_BOUND = 0.75

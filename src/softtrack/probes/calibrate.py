@@ -307,7 +307,8 @@ def validate(cfg: CalibrateConfig, progress=print) -> dict:
 
 def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
     """The teacher on short dev-clip segments of each material, under MPM and the surrogate, side by side."""
-    from softtrack.eval.evaluate import EvaluateConfig, make_tasks, resolve_clips, run_evaluation
+    from softtrack.eval.evaluate import EvaluateConfig, make_tasks, run_evaluation
+    from softtrack.motion.library import resolve_clips
     from softtrack.soil.surrogate import SurrogateConfig
 
     table = {}

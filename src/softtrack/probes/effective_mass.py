@@ -32,11 +32,11 @@ class EffectiveMassConfig:
 def run_effective_mass(cfg: EffectiveMassConfig) -> dict:
     import mujoco
 
-    from softtrack.coupling import articulated_vertical_effective_mass
-    from softtrack.eval.evaluate import resolve_clips
-    from softtrack.eval.rollout import reference_state
+    from softtrack.env.reference import reference_state
     from softtrack.host.mujoco_host import MujocoHost
+    from softtrack.motion.library import resolve_clips
     from softtrack.provenance import RunDir, write_json
+    from softtrack.soil.coupling import articulated_vertical_effective_mass
 
     clips = resolve_clips(cfg.clips)
     run = RunDir(cfg.out, "probe effective-mass", cfg)

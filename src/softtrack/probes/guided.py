@@ -22,8 +22,8 @@ LOCKED_INERTIA = 1.0e8  # rotation constrained, as the report's probe
 
 
 def left_foot_shapes():
-    from softtrack.coupling import collider_bodies_from_mujoco
     from softtrack.host.scene import build_model
+    from softtrack.soil.coupling import collider_bodies_from_mujoco
 
     model, _ = build_model()
     (foot,) = collider_bodies_from_mujoco(model, ["left_ankle_roll_link"])

@@ -23,7 +23,7 @@ TRACKING_TERMS = ("tracking_anchor_pos", "tracking_anchor_ori", "tracking_relati
 def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: int, seed: int = 0,
                       obs_noise: bool = True) -> dict:
     from softtrack.policy.checkpoint import build_actor, load_checkpoint
-    from softtrack.policy.teacher import OnnxTeacher, torch_teacher_from_onnx
+    from softtrack.teacher import OnnxTeacher, torch_teacher_from_onnx
 
     ck = load_checkpoint(checkpoint)
     onnx = OnnxTeacher()

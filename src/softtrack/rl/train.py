@@ -34,7 +34,6 @@ from softtrack.policy.checkpoint import (  # noqa: F401
 )
 from softtrack.policy.critic import Critic
 from softtrack.policy.residual import check_start_preserved, parameter_count
-from softtrack.policy.teacher import TeacherIntegrityError
 from softtrack.provenance import (
     RunDir,
     append_jsonl,
@@ -47,6 +46,7 @@ from softtrack.provenance import sha256_file as file_sha256  # noqa: F401  (the 
 from softtrack.rl.config import TrainConfig
 from softtrack.rl.errors import TrainingGuardError, TrainInputError
 from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob
+from softtrack.teacher import TeacherIntegrityError
 
 
 class Interrupted(Exception):
@@ -56,7 +56,7 @@ class Interrupted(Exception):
 
 class Trainer:
     def __init__(self, cfg: TrainConfig, run: RunDir, progress: bool = True, init: dict | None = None):
-        from softtrack.policy.teacher import OnnxTeacher, torch_teacher_from_onnx
+        from softtrack.teacher import OnnxTeacher, torch_teacher_from_onnx
 
         self.cfg, self.run, self.progress = cfg, run, progress
         # wall time per part (benchmarks/bench_train.py prints the shares)
@@ -356,7 +356,7 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
             tb.close()
         for s, h in previous.items():
             signal.signal(s, h)
-    from softtrack.coupling import isolation_receipt
+    from softtrack.soil.coupling import isolation_receipt
 
     info["isolation"] = isolation_receipt(trainer.env.coupling)
     result = {"final_checkpoint": str(run.path / "checkpoints" / "final.pt"), "final_sha256": final_sha,

@@ -5,7 +5,7 @@ particles omitted), the tile's rigid parts as static colliders (bed floor raised
 depth helper, the pit walls of the aprons, rock boxes) and one dynamic collider body per
 host link that can touch the material, posed every tick from the host. The solver runs
 with ``separate_worlds`` so all environments share one solve (report section 3 stepped its
-worlds sequentially). The coupling follows report section 4.3 (see ``softtrack.coupling``).
+worlds sequentially). The coupling follows report section 4.3 (see ``softtrack.soil.coupling``).
 """
 
 from __future__ import annotations

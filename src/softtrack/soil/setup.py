@@ -19,9 +19,9 @@ def build_soil(cfg, tasks, placer, record: bool = False):
     """Host with each environment's tile (open pits), MPM worlds for the soil tiles, and their coupling."""
     from dataclasses import replace
 
-    from softtrack.coupling import HostSoilCoupling, collider_bodies_from_mujoco
     from softtrack.host.mujoco_host import MujocoHost
     from softtrack.host.scene import SceneConfig
+    from softtrack.soil.coupling import HostSoilCoupling, collider_bodies_from_mujoco
     from softtrack.soil.mpm import MPMSoil
     from softtrack.terrain.rigid import rigid_boxes
 

@@ -193,8 +193,10 @@ class SurrogateSoil:
         self.force_norm = np.zeros((self.n_envs, self.n_bodies))
         self._warp = None
         if cfg.kernel == "warp":
-            from softtrack.soil.surrogate_warp import WarpStep
+            from softtrack.soil.surrogate_warp import PARAMS, WarpStep
 
+            if tuple(SurrogateMaterial.__dataclass_fields__) != PARAMS:
+                raise RuntimeError("surrogate parameter order changed; update surrogate_warp.PARAMS")
             self._warp = WarpStep(self)
         elif cfg.kernel != "numpy":
             raise ValueError(f"unknown surrogate kernel {cfg.kernel!r}; choose numpy or warp")

@@ -211,10 +211,6 @@ class WarpStep:
     """Preallocated device arrays of one SurrogateSoil; the soil's NumPy state arrays become views of them."""
 
     def __init__(self, soil, device: str = "cpu"):
-        from softtrack.soil.surrogate import SurrogateMaterial
-
-        if tuple(SurrogateMaterial.__dataclass_fields__) != PARAMS:
-            raise RuntimeError("surrogate parameter order changed; update surrogate_warp.PARAMS")
         self.soil, self.device = soil, device
         N, B, P = soil.n_envs, soil.n_bodies, len(soil.owner)
         arr = lambda a, dt: wp.array(np.ascontiguousarray(a), dtype=dt, device=device)  # noqa: E731

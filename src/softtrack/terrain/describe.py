@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from softtrack.terrain.families import FAMILIES, check_families
+from softtrack.terrain.families import check_families
 from softtrack.terrain.geometry import (
     BOX_BOTTOM_Z,
     PATCH_X,
@@ -16,7 +16,7 @@ from softtrack.terrain.geometry import (
     map_span_m,
     particle_layout,
 )
-from softtrack.terrain.map import TerrainMap, build_map
+from softtrack.terrain.map import TerrainMap
 
 
 @dataclass(frozen=True)
@@ -57,25 +57,3 @@ def describe_patch(terrain: TerrainMap, family: str, depth: float, voxel: float)
         "particle_count": count,
         "map": {"tiles": len(terrain.tiles), "span_m": map_span_m(), "level_tiles": terrain.level_counts()},
     }
-
-
-def run_terrain(cfg: TerrainConfig) -> dict | None:
-    import json
-
-    terrain = build_map(cfg.seed)
-    if cfg.out is not None:
-        from softtrack.report.terrain_figures import family_tile_figure, map_figure
-
-        cfg.out.mkdir(parents=True, exist_ok=True)
-        paths = [map_figure(terrain, cfg.out / "terrain_map.png")]
-        for fam in FAMILIES:
-            paths.append(family_tile_figure(terrain, fam, cfg.out / f"tile_{fam}.png", seed=cfg.seed))
-        for p in paths:
-            print(f"wrote {p}")
-    desc = describe_patch(terrain, cfg.family, cfg.depth, cfg.voxel)
-    if cfg.json:
-        print(json.dumps(desc, indent=1))
-    elif cfg.out is None:
-        print(f"{cfg.family}: tile {desc['tile']['index']} (level {desc['tile']['level']}), depth {cfg.depth} m, "
-              f"voxel {cfg.voxel} m: {desc['particle_count']} particles {desc['particles_per_axis']}")
-    return desc

@@ -1,0 +1,98 @@
+"""Evaluation policies: mean actions from what a policy may see at a control step.
+
+A policy is a callable ``policy(inp: PolicyInput) -> (N, 29) actions``; it is handed observations,
+never the loop that steps the environments. One with per-environment state (the residual's history)
+also has ``start(n_envs)`` and ``reset(env)``, which the loop calls.
+
+- ``TeacherPolicy``: the frozen teacher's mean action on its 154 values.
+- ``ResidualPolicy``: a checkpoint from `softtrack train` (the frozen ONNX teacher + the bounded
+  residual, mean actions). It sees exactly what ``--policy teacher`` sees (the teacher's 154 values,
+  corrupted as in training unless --no-obs-noise, the same ONNX session) and builds the actor's 967
+  values with the same functions as training (env.observations): history, teacher mean, kinematic
+  feedback.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from softtrack.env import observations as O
+
+
+@dataclass
+class PolicyInput:
+    """Everything an evaluation policy may use at one control step, all environments at once."""
+    teacher: np.ndarray
+    """(N, 154) float32: the teacher's observation (layout in softtrack.teacher), corrupted as in training."""
+    gravity_noise: np.ndarray
+    """(N, 3): this step's projected-gravity corruption (zero without observation noise)."""
+    qpos: np.ndarray
+    """(N, nq): robot generalized positions (free joint first: pelvis position m, quaternion wxyz)."""
+    qvel: np.ndarray
+    """(N, nv): robot generalized velocities (free joint: world linear m/s, pelvis-frame angular rad/s)."""
+    ref_anchor_pos: np.ndarray
+    """(N, 3) m: the reference pelvis position at this frame, placement offset included."""
+    ref_anchor_vel: np.ndarray
+    """(N, 3) m/s: the reference pelvis linear velocity (world frame)."""
+
+
+class TeacherPolicy:
+    """Mean action of the frozen teacher (the residual wraps this later)."""
+
+    def __init__(self, teacher, record: bool = False):
+        self.teacher = teacher
+        self.parts = [] if record else None  # (teacher mean, zero correction) per step, for action accounting
+
+    def __call__(self, inp: PolicyInput) -> np.ndarray:
+        a = self.teacher.act(inp.teacher)
+        if self.parts is not None:
+            self.parts.append((a.copy(), np.zeros_like(a)))
+        return a
+
+
+class ResidualPolicy:
+    def __init__(self, checkpoint: Path, onnx_teacher):
+        import torch
+
+        from softtrack.policy.checkpoint import ankle_pitch_offset, build_actor, load_checkpoint
+        from softtrack.provenance import sha256_file as file_sha256
+        from softtrack.teacher import TeacherIntegrityError, torch_teacher_from_onnx
+
+        ck = load_checkpoint(checkpoint)
+        if ck["teacher_sha256"] != onnx_teacher.sha256:
+            raise TeacherIntegrityError(f"{checkpoint} was trained over teacher {ck['teacher_sha256'][:12]}, "
+                                        f"not the pinned {onnx_teacher.sha256[:12]}")
+        self.teacher = onnx_teacher
+        self.offset = float(ck.get("teacher_ankle_offset", 0.0))
+        self.actor = build_actor(torch_teacher_from_onnx(onnx_teacher.path), self.offset)
+        self.actor.load_residual(ck["residual"])
+        self.actor.eval()
+        self._torch = torch
+        self._offset_vec = ankle_pitch_offset(self.offset)
+        self.info = {"policy": "residual", "checkpoint": str(checkpoint), "checkpoint_sha256": file_sha256(checkpoint),
+                     "rollout": ck["rollout"], "teacher_file": onnx_teacher.path.name,
+                     "teacher_sha256": onnx_teacher.sha256, "teacher_ankle_offset": self.offset}
+        self.history = None
+        self.parts: list[tuple[np.ndarray, np.ndarray]] = []  # (teacher mean, correction) per step
+
+    def start(self, n_envs: int) -> None:
+        self.history = O.History(n_envs)
+
+    def reset(self, env: int) -> None:
+        self.history.reset([env])
+
+    def __call__(self, inp: PolicyInput) -> np.ndarray:
+        obs, qpos, qvel = inp.teacher, inp.qpos, inp.qvel
+        self.history.push({"gravity": O.gravity_in_body(qpos[:, 3:7]) + inp.gravity_noise, "base_ang_vel": obs[:, 29:32],
+                           "joint_pos": obs[:, 32:61], "joint_vel": obs[:, 61:90],
+                           "prev_action": np.clip(obs[:, 0:29], -O.PROPRIO_CLIP, O.PROPRIO_CLIP)})
+        mean = self.teacher.act(obs) + self._offset_vec
+        feedback = O.feedback_features(qpos[:, 0:3], qpos[:, 3:7], qvel[:, 0:3], inp.ref_anchor_pos, inp.ref_anchor_vel)
+        feats = O.actor_observation(self.history.flat(), mean, feedback)
+        with self._torch.no_grad():
+            corr = self.actor.correction(self._torch.from_numpy(feats)).numpy()
+        self.parts.append((mean.copy(), corr))
+        return mean + corr

@@ -18,15 +18,15 @@ import time
 import numpy as np
 
 from softtrack.env.reference import EnvTask
-from softtrack.eval.evaluate import EvaluateConfig
 from softtrack.eval.policies import TeacherPolicy
 from softtrack.eval.rollout import TrackingRunner
 from softtrack.host.scene import build_model
 from softtrack.motion.library import window_set
 from softtrack.soil.backend import LinkStates, WorldSpec
+from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import collider_bodies_from_mujoco
 from softtrack.soil.mpm import MPMSoil, cpu_profile
-from softtrack.soil.setup import build_soil
+from softtrack.soil.setup import build_world
 from softtrack.soil.surrogate import SurrogateConfig, SurrogateSoil
 from softtrack.teacher import BatchedTeacher, OnnxTeacher
 from softtrack.terrain.geometry import bed_for_depth
@@ -40,8 +40,8 @@ def _runner(tasks, soil: str, teacher, threads: int = 1, kernel: str = "warp"):
     placer = Placer(build_map(0), seed=0)
     host, coupling = (None, None)
     if soil != "rigid":
-        cfg = EvaluateConfig(soil=soil, host_threads=threads, surrogate=SurrogateConfig(kernel=kernel))
-        host, coupling = build_soil(cfg, tasks, placer)
+        soil_cfg = SoilConfig(backend=soil, surrogate=SurrogateConfig(kernel=kernel))
+        host, coupling = build_world(soil_cfg, [t.family for t in tasks], placer, threads)
     return TrackingRunner(tasks, TeacherPolicy(teacher), host=host, placer=placer, coupling=coupling)
 
 

@@ -29,11 +29,11 @@ SIZES = (1, 16, 64)
 def measure(envs: int) -> dict:
     with tempfile.TemporaryDirectory() as d:
         env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"))
-        cfg = TrainConfig(soil="surrogate", envs=envs, rollouts=ROLLOUTS + 1, out=Path(d), env=env)
+        cfg = TrainConfig(envs=envs, rollouts=ROLLOUTS + 1, out=Path(d), env=env)
         tr = Trainer(cfg, RunDir(Path(d), "bench", cfg), progress=False)
         with open(Path(d) / "train.jsonl", "a") as log:
             cfg_warm = cfg
-            tr.cfg = TrainConfig(soil="surrogate", envs=envs, rollouts=1, out=Path(d), env=env)
+            tr.cfg = TrainConfig(envs=envs, rollouts=1, out=Path(d), env=env)
             tr.train(log)
             tr.timers = {k: 0.0 for k in tr.timers}
             tr.cfg = cfg_warm

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from softtrack.probes import calibrate as K
+from softtrack.soil.mpm import cpu_profile
 
 
 def test_voxel_average_removes_a_per_voxel_sawtooth():
@@ -31,7 +32,7 @@ def test_errors_on_constructed_curves():
 
 @pytest.mark.slow
 def test_calibrate_end_to_end_small(tmp_path):
-    cfg = K.CalibrateConfig(materials=("sand",), depths=(0.06,), voxel=0.08, out=tmp_path, max_evaluations=8)
+    cfg = K.CalibrateConfig(materials=("sand",), depths=(0.06,), mpm=cpu_profile(0.08), out=tmp_path, max_evaluations=8)
     preset = K.run_calibrate(cfg, progress=lambda *a: None)
     assert preset["fitted_to"]["voxel_m"] == 0.08
     # the label follows the bars (an 8 cm voxel, 8 evaluations: it misses, and says so)
@@ -39,7 +40,7 @@ def test_calibrate_end_to_end_small(tmp_path):
     assert (tmp_path / "surrogate_preset.json").is_file() and (tmp_path / "calibration_sand.png").is_file()
     e = preset["errors"]["sand"]["errors"]["0.06"]
     assert np.isfinite(e["heldout"]["rms_relative_force_error"])
-    v = K.run_calibrate(K.CalibrateConfig(materials=("sand",), depths=(0.06,), voxel=0.08, out=tmp_path / "v",
+    v = K.run_calibrate(K.CalibrateConfig(materials=("sand",), depths=(0.06,), mpm=cpu_profile(0.08), out=tmp_path / "v",
                                           validate=tmp_path / "surrogate_preset.json"), progress=lambda *a: None)
     assert "sand@0.06" in v["heldout"]
     json.dumps(v)

@@ -22,6 +22,7 @@ from softtrack.env.tracking_env import EnvConfig
 from softtrack.rl.assess import assess_checkpoint
 from softtrack.rl.config import TrainConfig
 from softtrack.rl.train import run_training
+from softtrack.soil.config import SoilConfig
 
 ROOT_MARGIN = 0.06
 TRACKING_MARGIN = 0.01
@@ -30,8 +31,9 @@ TRACKING_MARGIN = 0.01
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("learning")
-    env = EnvConfig(families=("ground",), soil="rigid", terminations=TerminationConfig(episode_time_limit_s=3.0))
-    cfg = TrainConfig(soil="rigid", rollouts=100, envs=8, seed=23, out=out, teacher_ankle_offset=0.6, env=env,
+    env = EnvConfig(families=("ground",), soil=SoilConfig(backend="rigid"),
+                    terminations=TerminationConfig(episode_time_limit_s=3.0))
+    cfg = TrainConfig(rollouts=100, envs=8, seed=23, out=out, teacher_ankle_offset=0.6, env=env,
                       checkpoint_every=1000)
     run_training(cfg, progress=False)
     start = assess_checkpoint(out / "checkpoints" / "start.pt", env, 8, 150, seed=5)

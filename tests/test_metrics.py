@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from softtrack.env import tracking_error as TE
 from softtrack.eval import metrics as M
 from softtrack.rotations import quat_apply, quat_from_rpy
 
@@ -50,11 +51,11 @@ def test_local_body_error_is_frame_invariant():
     yaw = quat_from_rpy(0, 0, 1.3)[None]
     from softtrack.rotations import quat_mul
     moved = quat_apply(yaw[:, None], body) + np.array([3.0, -1.0, 0])
-    err = M.local_body_error(body, anchor, q, moved, quat_apply(yaw, anchor) + [3.0, -1.0, 0], quat_mul(yaw, q))
+    err = TE.local_body_error(body, anchor, q, moved, quat_apply(yaw, anchor) + [3.0, -1.0, 0], quat_mul(yaw, q))
     assert err[0] == pytest.approx(0.0, abs=1e-12)
     shifted = body.copy()
     shifted[0, 3] += [0.14, 0, 0]
-    assert M.local_body_error(shifted, anchor, q, body, anchor, q)[0] == pytest.approx(0.01)
+    assert TE.local_body_error(shifted, anchor, q, body, anchor, q)[0] == pytest.approx(0.01)
 
 
 def test_action_accounting_decomposes_command_variation_and_skips_resets():

@@ -9,17 +9,19 @@ import pytest
 
 from softtrack.eval.evaluate import EvaluateConfig, make_tasks
 from softtrack.motion.library import resolve_clips
+from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import CouplingError
-from softtrack.soil.setup import build_soil, move_to_tile
+from softtrack.soil.mpm import MPMConfig
+from softtrack.soil.setup import build_world, move_to_tile
 from softtrack.terrain.map import build_map
 from softtrack.terrain.placement import Placer
 
 
 def setup(soil: str, families, voxel=0.08):
-    cfg = EvaluateConfig(soil=soil, families=tuple(families), voxel=voxel, depth=0.06)
+    cfg = EvaluateConfig(soil=SoilConfig(backend=soil, depth=0.06, mpm=MPMConfig(voxel=voxel)), families=tuple(families))
     tasks = make_tasks(cfg.families, resolve_clips(("dev",))[:1])
     placer = Placer(build_map(0), seed=3)
-    host, coupling = build_soil(cfg, tasks, placer)
+    host, coupling = build_world(cfg.soil, [t.family for t in tasks], placer)
     return cfg, tasks, placer, host, coupling
 
 
@@ -47,7 +49,8 @@ def test_surrogate_world_follows_its_environment_to_a_new_tile():
 def test_evaluation_resets_change_tiles_and_count_isolation_checks(tmp_path):
     from softtrack.eval.evaluate import run_evaluation
 
-    res = run_evaluation(EvaluateConfig(soil="surrogate", families=("mud",), duration=10.0, out=tmp_path / "e",
+    res = run_evaluation(EvaluateConfig(soil=SoilConfig(backend="surrogate"), families=("mud",), duration=10.0,
+                                        out=tmp_path / "e",
                                         obs_noise=False), progress=False)
     recs = [json.loads(x) for x in (tmp_path / "e" / "placements.jsonl").read_text().splitlines()]
     by_env = {}

@@ -166,7 +166,7 @@ def test_bad_depth_refused(tmp_path, depth):
 def test_guided_foot_sand_and_mud_extraction_work_differ():
     from softtrack.probes.guided_foot import GuidedFootConfig, run_case
 
-    cfg = GuidedFootConfig(voxel=0.08, cycles=1)
+    cfg = GuidedFootConfig(mpm=cpu_profile(0.08), cycles=1)
     sand, mud = run_case(cfg, "sand", 0.06), run_case(cfg, "mud", 0.06)
     ws, wm = sand["cycles"][0]["positive_actuator_work_j"], mud["cycles"][0]["positive_actuator_work_j"]
     assert sand["finite"] and mud["finite"]

@@ -10,6 +10,7 @@ import pytest
 from softtrack.env import observations as O
 from softtrack.env.terminations import TerminationConfig
 from softtrack.env.tracking_env import EnvConfig, TrackingEnv
+from softtrack.soil.config import SoilConfig
 from softtrack.teacher import BatchedTeacher, build_observation
 
 
@@ -19,7 +20,7 @@ def teacher_mean(teacher):
 
 
 def test_observation_groups_have_the_documented_sizes_and_teacher_input(teacher_mean):
-    env = TrackingEnv(EnvConfig(soil="rigid", obs_noise=False), 3, teacher_mean, seed=0)
+    env = TrackingEnv(EnvConfig(soil=SoilConfig(backend="rigid"), obs_noise=False), 3, teacher_mean, seed=0)
     env.step(env.obs["teacher_mean"])
     o = env.obs
     assert o["actor"].shape == (3, O.ACTOR_SIZE) and o["critic"].shape == (3, O.CRITIC_SIZE)
@@ -30,7 +31,7 @@ def test_observation_groups_have_the_documented_sizes_and_teacher_input(teacher_
 def test_teacher_input_matches_the_reference_builder(teacher_mean):
     from softtrack.robot import TEACHER_REF_BODY
 
-    env = TrackingEnv(EnvConfig(soil="rigid", obs_noise=False), 2, teacher_mean, seed=3)
+    env = TrackingEnv(EnvConfig(soil=SoilConfig(backend="rigid"), obs_noise=False), 2, teacher_mean, seed=3)
     a = env.obs["teacher_mean"]
     env.step(a)
     st = env._read_state()
@@ -50,7 +51,7 @@ def test_reference_end_is_not_truncation_and_resets_only_that_environment(teache
 
     dev = window_set("dev")
     short = dev[0].window(0.0, 0.3, name="short")  # 15 frames -> ends at step 14
-    env = TrackingEnv(EnvConfig(soil="rigid", phase_sampling=False, obs_noise=False, reset_noise=False), 2,
+    env = TrackingEnv(EnvConfig(soil=SoilConfig(backend="rigid"), phase_sampling=False, obs_noise=False, reset_noise=False), 2,
                       teacher_mean, seed=0, clips=[short])
     ends = []
     for k in range(short.num_frames - 1):
@@ -63,7 +64,7 @@ def test_reference_end_is_not_truncation_and_resets_only_that_environment(teache
 
 
 def test_time_limit_truncates_with_a_pre_reset_successor_observation(teacher_mean):
-    cfg = EnvConfig(soil="rigid", phase_sampling=False, obs_noise=False, reset_noise=False,
+    cfg = EnvConfig(soil=SoilConfig(backend="rigid"), phase_sampling=False, obs_noise=False, reset_noise=False,
                     terminations=TerminationConfig(episode_time_limit_s=0.1))
     env = TrackingEnv(cfg, 2, teacher_mean, seed=0)
     for _ in range(4):
@@ -84,7 +85,7 @@ def test_time_limit_truncates_with_a_pre_reset_successor_observation(teacher_mea
 
 
 def test_snapshot_restore_continues_identically_on_surrogate_soil(teacher_mean):
-    cfg = EnvConfig(soil="surrogate", families=("sand", "mud"))
+    cfg = EnvConfig(soil=SoilConfig(backend="surrogate"), families=("sand", "mud"))
     a = TrackingEnv(cfg, 2, teacher_mean, seed=4)
     rng = np.random.default_rng(0)
     acts = [a.obs["teacher_mean"] + 0.1 * rng.normal(size=(2, 29)) for _ in range(12)]
@@ -105,7 +106,8 @@ def test_snapshot_restore_continues_identically_on_surrogate_soil(teacher_mean):
 
 
 def test_soil_contact_feeds_the_undesired_contact_term_and_material_force(teacher_mean):
-    env = TrackingEnv(EnvConfig(soil="surrogate", families=("sand",), obs_noise=False), 1, teacher_mean, seed=0)
+    cfg = EnvConfig(soil=SoilConfig(backend="surrogate"), families=("sand",), obs_noise=False)
+    env = TrackingEnv(cfg, 1, teacher_mean, seed=0)
     peaks = []
     for _ in range(10):
         env.step(env.obs["teacher_mean"])

@@ -14,6 +14,7 @@ import pytest
 from softtrack.env.tracking_env import EnvConfig
 from softtrack.rl.config import TrainConfig
 from softtrack.rl.train import file_sha256, load_checkpoint, run_training
+from softtrack.soil.config import SoilConfig, SoilConfigError
 
 SOFTTRACK = [sys.executable, "-m", "softtrack.cli"]
 
@@ -21,7 +22,7 @@ SOFTTRACK = [sys.executable, "-m", "softtrack.cli"]
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("train")
-    cfg = TrainConfig(soil="surrogate", rollouts=3, envs=2, out=out, checkpoint_every=2)
+    cfg = TrainConfig(rollouts=3, envs=2, out=out, checkpoint_every=2)
     return out, run_training(cfg, progress=False)
 
 
@@ -67,17 +68,17 @@ def test_start_checkpoint_evaluates_exactly_like_the_teacher(small_run, tmp_path
 
 def test_bad_arguments_fail_before_anything_is_written(tmp_path):
     from softtrack.errors import InputError
-    from softtrack.rl.errors import TrainInputError
 
-    with pytest.raises(TrainInputError):
-        run_training(TrainConfig(soil="lava", out=tmp_path / "x"), progress=False)
+    with pytest.raises(SoilConfigError, match="lava"):
+        run_training(TrainConfig(env=EnvConfig(soil=SoilConfig(backend="lava")), out=tmp_path / "x"), progress=False)
     with pytest.raises(InputError):
         run_training(TrainConfig(init=tmp_path / "missing.pt", out=tmp_path / "y"), progress=False)
     from softtrack.terrain.geometry import DepthError
     from softtrack.terrain.placement import NoFreeTileError
 
     with pytest.raises(DepthError):
-        run_training(TrainConfig(depth=0.5, out=tmp_path / "z"), progress=False)
+        bad_depth = EnvConfig(soil=SoilConfig(backend="surrogate", depth=0.5))
+        run_training(TrainConfig(env=bad_depth, out=tmp_path / "z"), progress=False)
     with pytest.raises(NoFreeTileError, match="8 sand_mud tiles"):
         run_training(TrainConfig(envs=20, env=EnvConfig(families=("sand_mud",)), out=tmp_path / "w"), progress=False)
     assert not any((tmp_path / d).exists() for d in ("x", "y", "z", "w"))

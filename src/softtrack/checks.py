@@ -15,7 +15,7 @@ from softtrack.errors import InputError
 ALLOW_NEGATIVE = {"teacher_ankle_offset"}  # a handicap may point either way
 ALLOW_INFINITE = {"episode_time_limit_s"}  # inf: no time limit (whole-reference runs)
 POSITIVE = {  # zero is refused too
-    "duration", "voxel", "soil_voxel", "soil_segment_s", "depth", "depths", "host_threads", "envs", "rollouts",
+    "duration", "voxel", "soil_segment_s", "depth", "depths", "host_threads", "envs", "rollouts",
     "checkpoint_every", "torch_threads", "steps_per_rollout", "epochs", "minibatches", "cycles", "mass_kg", "dt",
     "samples_per_clip", "max_evaluations", "closed_loop_s", "cell", "samples_per_shape", "max_iterations",
     "tolerance", "speeds_mps", "drag_speed_mps", "drag_distance_m", "fit_speed_mps", "heldout_speed_mps",
@@ -29,7 +29,14 @@ FRACTION = {"zero_start_fraction", "pile_fraction", "max_depth_fraction", "drag_
 
 
 def flag(path: str) -> str:
-    return "--" + path.replace("_", "-")
+    """The option as the command line spells it; a SoilConfig's fields are flat there (soil/config.py):
+    ``env.soil.depth`` is --depth, ``soil.mpm.voxel`` is --voxel, ``soil.mpm.tolerance`` --mpm.tolerance."""
+    parts = path.split(".")
+    if "soil" in parts[:-1]:
+        parts = parts[parts.index("soil") + 1:]
+    if parts[-1] == "voxel" and parts[:-1] == ["mpm"]:
+        parts = ["voxel"]
+    return "--" + ".".join(parts).replace("_", "-")
 
 
 def _check_number(path: str, name: str, v) -> None:

@@ -7,7 +7,7 @@ and mixed + rocks, a short coarse-MPM sand segment, and finally the `tiny` depth
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from rich.console import Console
@@ -17,6 +17,8 @@ from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
 from softtrack.provenance import atomic_write_text
 from softtrack.report.figures import pelvis_tracking_figure
 from softtrack.report.html import image_tag, page, table
+from softtrack.soil.config import SoilConfig
+from softtrack.soil.mpm import MPMConfig
 
 COLUMNS = ("task_failures", "full_references", "root_rmse_m", "planar_velocity_rmse_mps",
            "mean_local_body_error_m", "robot_seconds")
@@ -45,8 +47,8 @@ class DemoConfig:
     """Families evaluated on the fast surrogate soil (14 cm beds), the full duration per dev clip."""
     soil_segment_s: float = 0.5
     """Robot-seconds of the coarse-MPM sand segment (0 to skip)."""
-    soil_voxel: float = 0.08
-    """MPM voxel of the sand segment (coarse: CPU)."""
+    segment_soil: SoilConfig = field(default_factory=lambda: SoilConfig(backend="mpm", mpm=MPMConfig(voxel=0.08)))
+    """The coarse-MPM sand segment's ground: --soil mpm, --depth 0.14, --voxel 0.08 (coarse: CPU)."""
     study_plan: str = "tiny"
     """Depth-study plan run at the end on surrogate soil (`tiny`; empty to skip). A finished study in
     OUT/study is reused; delete that folder to run it again."""
@@ -58,7 +60,8 @@ def surrogate_soil(cfg: DemoConfig, console) -> str:
     """The teacher on every soil family, full dev clips, on the surrogate (seconds on a CPU)."""
     out = cfg.out / "surrogate"
     ecfg = EvaluateConfig(policy="teacher", families=cfg.soil_families, clips=("dev",), seed=cfg.seed,
-                          duration=cfg.duration, out=out, soil="surrogate", depth=0.14, force=cfg.force)
+                          duration=cfg.duration, out=out, soil=SoilConfig(backend="surrogate", depth=0.14),
+                          force=cfg.force)
     res = run_evaluation(ecfg)
     runner = res.pop("_runner")
     res.pop("_coupling", None)
@@ -84,7 +87,7 @@ def soil_segment(cfg: DemoConfig, console) -> str:
     from softtrack.report.figures import soil_segment_figure
 
     out = cfg.out / "sand_segment"
-    console.print(f"coarse-MPM sand segment: {cfg.soil_segment_s} s at voxel {cfg.soil_voxel} m "
+    console.print(f"coarse-MPM sand segment: {cfg.soil_segment_s} s at voxel {cfg.segment_soil.mpm.voxel} m "
                   "(the first run compiles Warp kernels, about a minute)")
     from softtrack.motion.library import resolve_clips
 
@@ -93,18 +96,19 @@ def soil_segment(cfg: DemoConfig, console) -> str:
     path.parent.mkdir(parents=True, exist_ok=True)
     first.save(path)
     ecfg = EvaluateConfig(policy="teacher", families=("sand",), clips=(str(path),), seed=cfg.seed,
-                          duration=cfg.soil_segment_s, out=out, soil="mpm", voxel=cfg.soil_voxel, depth=0.14,
+                          duration=cfg.soil_segment_s, out=out, soil=cfg.segment_soil,
                           force=cfg.force)
     res = run_evaluation(ecfg, record_soil=True)
     coupling = res.pop("_coupling")
     res.pop("_runner")
     fam = res["families"]["sand"]
     fig = soil_segment_figure(coupling.trace, cfg.out / "sand_segment.png",
-                              f"teacher on 14 cm sand, {first.name}, MPM voxel {cfg.soil_voxel} m")
+                              f"teacher on 14 cm sand, {first.name}, MPM voxel {cfg.segment_soil.mpm.voxel} m")
     console.print(f"sand segment: soil contact {fam['soil_contact_s']:.2f} s of {fam['robot_seconds']:.2f} s, "
                   f"failures {fam['task_failures']}")
     return (f"<p>{cfg.soil_segment_s} s of <code>{first.name}</code> on a 14 cm sand patch, Newton implicit MPM at "
-            f"{cfg.soil_voxel} m voxels (coarse, for a CPU), two-way coupled: soil contact {fam['soil_contact_s']:.2f} s, "
+            f"{cfg.segment_soil.mpm.voxel} m voxels (coarse, for a CPU), two-way coupled: "
+            f"soil contact {fam['soil_contact_s']:.2f} s, "
             f"failures {fam['task_failures']}. Run directory <code>sand_segment/</code>.</p>" + image_tag(fig, "sand segment"))
 
 

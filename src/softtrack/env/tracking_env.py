@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
 from softtrack.env import observations as O
-from softtrack.env.reference import BodyReference, EnvTask, reference_state
+from softtrack.env.reference import BodyReference, reference_state
 from softtrack.env.rewards import RewardConfig, compute_raw_terms, total_reward
 from softtrack.env.terminations import (
     AnchorPosTermination,
@@ -31,15 +30,15 @@ from softtrack.env.terminations import (
     time_out,
 )
 from softtrack.env.tracking_error import in_anchor_frame, squared_root_error
-from softtrack.host.mujoco_host import MujocoHost, NonFiniteStateError, ResetNoise
+from softtrack.host.mujoco_host import NonFiniteStateError, ResetNoise
 from softtrack.motion.clip import MotionClip
 from softtrack.motion.library import future_frames, sample_start_frame
 from softtrack.robot import ANCHOR_BODY, COMMAND_CLIP, TEACHER_REF_BODY, TRACKED_BODIES
 from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix, yaw_of
+from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import FOOT_LINK_PATTERN
 from softtrack.soil.mpm import MPMConfig
 from softtrack.soil.setup import move_to_tile, set_host_tile
-from softtrack.soil.surrogate import SurrogateConfig
 from softtrack.teacher import OBS_CLIP, OBS_SIZE
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.placement import PlacementConfig
@@ -57,14 +56,9 @@ class EnvConfig:
     families, 25 % of the slots each; the mixed evaluation family adds rocks)."""
     clips: tuple[str, ...] = ("train",)
     """Window set (dev, train, reserved) or npz paths; each reset samples one uniformly."""
-    soil: Literal["rigid", "surrogate", "mpm"] = "surrogate"
-    """rigid | surrogate | mpm."""
-    depth: float = 0.14
-    """Bed depth of the soil patches (m)."""
-    voxel: float = 0.08
-    """MPM voxel (m) for --soil mpm."""
-    mpm: MPMConfig = field(default_factory=MPMConfig)
-    surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
+    soil: SoilConfig = field(default_factory=lambda: SoilConfig(backend="surrogate", mpm=MPMConfig(voxel=0.08)))
+    """The ground: --soil rigid|surrogate|mpm (surrogate by default), --depth, --voxel (0.08 for a CPU),
+    --mpm.*, --surrogate.* (soil/config.py)."""
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     """The reward profile (section 7): weights and kernel widths, recorded in config.json."""
@@ -113,7 +107,7 @@ class TrackingEnv:
     def __init__(self, cfg: EnvConfig, n_envs: int, teacher_mean, seed: int = 0, clips: list[MotionClip] | None = None):
         """``teacher_mean``: callable (N, 154) float32 -> (N, 29), the frozen teacher's mean action."""
         from softtrack.motion.library import resolve_clips
-        from softtrack.soil.setup import build_soil
+        from softtrack.soil.setup import build_world
         from softtrack.terrain.families import check_families
         from softtrack.terrain.map import build_map
         from softtrack.terrain.placement import Placer
@@ -128,11 +122,7 @@ class TrackingEnv:
         self.terrain = build_map(cfg.terrain_seed)
         check_tiles(self.families, self.terrain)
         self.placer = Placer(self.terrain, cfg.placement, seed=seed)
-        tasks = [EnvTask(f, self.clips[0]) for f in self.families]  # build_soil needs each env's family
-        if cfg.soil == "rigid":
-            self.host, self.coupling = MujocoHost(n, threads=cfg.host_threads), None
-        else:
-            self.host, self.coupling = build_soil(cfg, tasks, self.placer)
+        self.host, self.coupling = build_world(cfg.soil, self.families, self.placer, cfg.host_threads)
         h = self.host
         self.robot = h.robot
         self.refs = BodyReference(self.clips)
@@ -188,7 +178,7 @@ class TrackingEnv:
             dxy, tile, _ = self.placer(int(e), self.families[e], clip.root_pos[:, :2], start, clip.fps)
             self.ref_offset[e, :2] = dxy
             self.tile_lo[e], self.tile_hi[e] = tile.walkable_lo, tile.walkable_hi
-            move_to_tile(h, self.coupling, int(e), tile, self.cfg.depth)
+            move_to_tile(h, self.coupling, int(e), tile, self.cfg.soil.depth)
             state = reference_state(clip, start)
             state.root_pos = state.root_pos + self.ref_offset[e]
             h.reset([e], state, self.reset_noise, self.rng)
@@ -380,7 +370,7 @@ class TrackingEnv:
     def restore(self, snap: dict) -> None:
         self.placer.restore(snap["placer"])
         if self.host.has_tiles:  # each environment back on its snapshot tile before its state is restored
-            bed = bed_for_depth(self.cfg.depth)
+            bed = bed_for_depth(self.cfg.soil.depth)
             for e, tile in self.placer.tile_of.items():
                 set_host_tile(self.host, e, tile, bed)
         self.host.restore(snap["host"])

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
@@ -24,12 +23,10 @@ from softtrack.eval.rollout import TrackingRunner
 from softtrack.host.mujoco_host import ResetNoise
 from softtrack.motion.library import resolve_clips
 from softtrack.provenance import RunDir, append_jsonl, save_npz, write_json
+from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import isolation_receipt
-from softtrack.soil.mpm import MPMConfig
-from softtrack.soil.setup import build_soil
-from softtrack.soil.surrogate import SurrogateConfig
+from softtrack.soil.setup import build_world
 from softtrack.terrain.families import check_families
-from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map
 from softtrack.terrain.placement import PlacementConfig, Placer
 
@@ -54,17 +51,8 @@ class EvaluateConfig:
     obs_noise: bool = True
     """Section 6's observation corruption, drawn from --seed (same seed, same bytes). The report's
     evaluation kept it on; --no-obs-noise turns it off."""
-    soil: Literal["rigid", "mpm", "surrogate"] = "rigid"
-    """Soil backend: `rigid` (flat rigid ground everywhere), `mpm` (Newton implicit MPM in open pits) or
-    `surrogate` (the fast heightfield soil in the same pits)."""
-    depth: float = 0.14
-    """Bed depth (m) of the soil patches, in [0.02, 0.14]; used by soil backends."""
-    voxel: float = 0.02
-    """MPM voxel size (m), the one voxel option; the report's 0.02 needs a GPU, use 0.08 on a CPU."""
-    mpm: MPMConfig = field(default_factory=MPMConfig)
-    """Newton implicit-MPM settings (the report's by default; the voxel is --voxel)."""
-    surrogate: SurrogateConfig = field(default_factory=SurrogateConfig)
-    """Fast heightfield soil surrogate settings (`--soil surrogate`)."""
+    soil: SoilConfig = field(default_factory=SoilConfig)
+    """The ground: --soil rigid|surrogate|mpm, --depth, --voxel, --mpm.*, --surrogate.* (soil/config.py)."""
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     terrain_seed: int = 0
     """Seed of the tiled terrain map (families, levels, rocks)."""
@@ -77,7 +65,6 @@ class EvaluateConfig:
     """Replace a finished run in --out (otherwise refused)."""
 
 
-SOIL_BACKENDS = ("rigid", "mpm", "surrogate")
 
 
 class EvaluationInputError(InputError):
@@ -111,20 +98,12 @@ def make_policy(name: str):
 def prepare(cfg: EvaluateConfig):
     """Everything that can fail on bad input, before anything is written."""
     families = check_families(cfg.families)
-    if cfg.soil not in SOIL_BACKENDS:
-        raise EvaluationInputError(f"unknown soil backend {cfg.soil!r}; choose from {', '.join(SOIL_BACKENDS)}")
-    bed_for_depth(cfg.depth)
-    if not (cfg.voxel > 0 and np.isfinite(cfg.voxel)):
-        raise EvaluationInputError(f"--voxel must be a positive size in m, got {cfg.voxel}")
+    cfg.soil.check()
     if not (cfg.duration > 0 and np.isfinite(cfg.duration)):
         raise EvaluationInputError(f"--duration must be a positive number of seconds, got {cfg.duration}")
     assets.asset_path(assets.G1_MJCF)
     for a in (assets.G1_MJCF, assets.TEACHER_PPO):
         assets.asset_path(a)
-    if cfg.soil == "surrogate":
-        from softtrack.soil.surrogate import load_materials
-
-        load_materials(cfg.surrogate.preset)  # an unknown or broken preset is refused here
     clips = resolve_clips(cfg.clips)
     policy, policy_info, teacher = make_policy(cfg.policy)
     return families, clips, policy, policy_info, teacher
@@ -138,19 +117,14 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     terrain = build_map(cfg.terrain_seed)
     placer = Placer(terrain, cfg.placement, seed=cfg.seed)
     try:
-        if cfg.soil != "rigid":
-            host, coupling = build_soil(cfg, tasks, placer, record_soil)
-        else:
-            from softtrack.host.mujoco_host import MujocoHost
-
-            host, coupling = MujocoHost(len(tasks), threads=cfg.host_threads), None
+        host, coupling = build_world(cfg.soil, [t.family for t in tasks], placer, cfg.host_threads, record_soil)
         if coupling is not None:
             write_json(run.path / "soil_readback.json", coupling.soil.describe())
         with open(run.log_path("episodes.jsonl"), "w") as episodes_log:
             runner = TrackingRunner(tasks, policy, cfg.terminations, ResetNoise() if cfg.reset_noise else None,
                                     cfg.seed, host=host, on_episode_end=lambda rec: append_jsonl(episodes_log, rec),
                                     placer=placer, coupling=coupling,
-                                    obs_noise=ObservationNoise() if cfg.obs_noise else None, depth=cfg.depth)
+                                    obs_noise=ObservationNoise() if cfg.obs_noise else None, depth=cfg.soil.depth)
             total = len(tasks) * cfg.duration
             if progress:
                 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -178,7 +152,7 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
         if coupling is not None:
             result["soil"] = coupling.soil.describe()
         result["isolation"] = isolation_receipt(coupling)
-        result["terrain"] = {"seed": cfg.terrain_seed, "map_sha256": terrain.digest, "depth_m": cfg.depth,
+        result["terrain"] = {"seed": cfg.terrain_seed, "map_sha256": terrain.digest, "depth_m": cfg.soil.depth,
                              "placements": len(placer.receipts),
                              "fallback_fraction": float(np.mean([r["fallback"] for r in placer.receipts]))}
         if coupling is not None and record_soil:
@@ -211,7 +185,7 @@ def summarize(tasks, runner, families, cfg, policy_info) -> dict:
                             "mean_soil_occupancy": float(np.mean([r["soil_occupancy"] for r in recs])) if recs else None}
         fam_out[f] = fam
     return {
-        "soil_backend": cfg.soil,
+        "soil_backend": cfg.soil.backend,
         "observation_noise": cfg.obs_noise,
         "policy": policy_info,
         "seed": cfg.seed,

@@ -40,9 +40,6 @@ class CalibrateConfig:
     """Fit the surrogate to MPM probe curves, or validate a preset (--validate)."""
     materials: tuple[str, ...] = ("sand", "mud")
     depths: tuple[float, ...] = (0.02, 0.06, 0.14)
-    voxel: float = 0.04
-    """MPM voxel of the reference curves: 0.04 is the finest a 2-core CPU fits in minutes on the
-    probe's small bed; 0.02 on a GPU (the command runs unchanged)."""
     fit_speed_mps: float = 0.05
     heldout_speed_mps: float = 0.10
     out: Path = Path("runs/calibrate")
@@ -56,7 +53,9 @@ class CalibrateConfig:
     """A folder with MPM curves from an earlier run (same voxel and speeds) to fit again without MPM."""
     closed_loop_s: float = 0.5
     """With --validate: robot-seconds of each dev clip run by the teacher under MPM and the surrogate."""
-    mpm: MPMConfig = field(default_factory=cpu_profile)
+    mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
+    """MPM settings of the reference curves; --voxel 0.04 (the default) is the finest a 2-core CPU fits in
+    minutes on the probe's small bed; 0.02 on a GPU (the command runs unchanged)."""
 
 
 def voxel_average(x: np.ndarray, f: np.ndarray, voxel: float) -> np.ndarray:
@@ -98,7 +97,7 @@ def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, pos
 
 def curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
     """MPM reference curves (fit speed + drag, held-out speed), cached in cfg.out (or cfg.reuse_curves)."""
-    name = f"mpm_curves_{material}_{depth:.2f}_voxel{cfg.voxel}_v{cfg.fit_speed_mps}_{cfg.heldout_speed_mps}.npz"
+    name = f"mpm_curves_{material}_{depth:.2f}_voxel{cfg.mpm.voxel}_v{cfg.fit_speed_mps}_{cfg.heldout_speed_mps}.npz"
     for d in [p for p in (cfg.reuse_curves, cfg.out) if p is not None]:
         if (Path(d) / name).is_file():
             return load_curves(Path(d) / name)
@@ -128,7 +127,7 @@ def _mpm_curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
     from softtrack.probes.guided import left_foot_shapes
 
     _, sole = left_foot_shapes()
-    fd = ForceDepthConfig(materials=(material,), depths=(depth,), voxel=cfg.voxel,
+    fd = ForceDepthConfig(materials=(material,), depths=(depth,),
                           speeds_mps=(cfg.fit_speed_mps, cfg.heldout_speed_mps), mpm=cfg.mpm)
     case = mpm_force_depth(fd, material, depth)
     out = {}
@@ -261,20 +260,20 @@ def run_calibrate(cfg: CalibrateConfig, progress=print) -> dict:
             for m in cfg.materials:
                 data = {}
                 for d in cfg.depths:
-                    progress(f"MPM force-depth probe: {m}, {d * 100:.0f} cm, voxel {cfg.voxel} m")
+                    progress(f"MPM force-depth probe: {m}, {d * 100:.0f} cm, voxel {cfg.mpm.voxel} m")
                     data[d] = curves(cfg, m, d)
                 progress(f"fitting {m} ({', '.join(FIT_PARAMETERS[m])})")
-                mats[m], info = fit_material(m, data, cfg.voxel, dt, cfg.max_evaluations)
+                mats[m], info = fit_material(m, data, cfg.mpm.voxel, dt, cfg.max_evaluations)
                 per_depth = {}
                 for d, c in data.items():
                     per_depth[f"{d:.2f}"] = {
-                        "fit": errors(c["fit"], _replay(m, d, mats[m], c["fit"], dt), cfg.voxel),
-                        "drag": errors(c["drag"], _replay(m, d, mats[m], c["drag"], dt), cfg.voxel),
-                        "heldout": errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt), cfg.voxel)}
+                        "fit": errors(c["fit"], _replay(m, d, mats[m], c["fit"], dt), cfg.mpm.voxel),
+                        "drag": errors(c["drag"], _replay(m, d, mats[m], c["drag"], dt), cfg.mpm.voxel),
+                        "heldout": errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt), cfg.mpm.voxel)}
                 report[m] = {"optimizer": info, "errors": per_depth}
                 figure(m, data, mats[m], cfg, cfg.out / f"calibration_{m}.png")
             preset = {"materials": {k: asdict(v) for k, v in mats.items()}, "fitted_to": {
-                "engine": "newton implicit MPM", "voxel_m": cfg.voxel, "mpm_config": asdict(cfg.mpm),
+                "engine": "newton implicit MPM", "voxel_m": cfg.mpm.voxel, "mpm_config": asdict(cfg.mpm),
                 "depths_m": list(cfg.depths), "fit_speed_mps": cfg.fit_speed_mps,
                 "heldout_speed_mps": cfg.heldout_speed_mps}, "errors": report,
                 "date": _dt.date.today().isoformat(), "code_revision": git_revision()}
@@ -299,9 +298,9 @@ def validate(cfg: CalibrateConfig, progress=print) -> dict:
         for d in cfg.depths:
             progress(f"held-out MPM probe: {m}, {d * 100:.0f} cm")
             c = curves(cfg, m, d)
-            rows[f"{m}@{d:.2f}"] = errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt), cfg.voxel)
+            rows[f"{m}@{d:.2f}"] = errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt), cfg.mpm.voxel)
     closed = closed_loop(cfg, progress) if cfg.closed_loop_s > 0 else {}
-    return {"validated_preset": str(cfg.validate), "preset_info": info, "voxel_m": cfg.voxel, "heldout": rows,
+    return {"validated_preset": str(cfg.validate), "preset_info": info, "voxel_m": cfg.mpm.voxel, "heldout": rows,
             "closed_loop": closed, "bars": {"rms_relative_force_error": 0.20, "sinkage_error_m": 0.01}}
 
 
@@ -309,15 +308,16 @@ def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
     """The teacher on short dev-clip segments of each material, under MPM and the surrogate, side by side."""
     from softtrack.eval.evaluate import EvaluateConfig, make_tasks, run_evaluation
     from softtrack.motion.library import resolve_clips
+    from softtrack.soil.config import SoilConfig
     from softtrack.soil.surrogate import SurrogateConfig
 
     table = {}
     for backend in ("mpm", "surrogate"):
         progress(f"closed loop: teacher on {', '.join(cfg.materials)} under {backend}")
         ecfg = EvaluateConfig(families=tuple(cfg.materials), clips=("dev",), duration=cfg.closed_loop_s,
-                              out=cfg.out / f"closed_loop_{backend}", soil=backend, voxel=cfg.voxel,
-                              depth=max(cfg.depths), mpm=replace(cfg.mpm, voxel=cfg.voxel),
-                              surrogate=SurrogateConfig(preset=str(cfg.validate)), force=True)
+                              out=cfg.out / f"closed_loop_{backend}",
+                              soil=SoilConfig(backend=backend, depth=max(cfg.depths), mpm=cfg.mpm,
+                                              surrogate=SurrogateConfig(preset=str(cfg.validate))), force=True)
         res = run_evaluation(ecfg, progress=False, record_soil=True)
         coupling = res.pop("_coupling")
         res.pop("_runner")
@@ -344,7 +344,7 @@ def figure(material: str, data: dict, params: SurrogateMaterial, cfg: CalibrateC
         for k, key in enumerate(("fit", "heldout", "drag")):
             cur = c[key]
             ax = axes[r, k]
-            ref = voxel_average(cur["travel"], cur["F"], cfg.voxel)
+            ref = voxel_average(cur["travel"], cur["F"], cfg.mpm.voxel)
             got = _replay(material, d, params, cur, 0.005)[:, cur["axis"]]
             xs = -cur["travel"] * 100 if key != "drag" else cur["travel"] * 100
             ax.plot(xs, cur["F"], color="0.75", lw=0.8, label="MPM (raw)")

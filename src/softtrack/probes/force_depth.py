@@ -8,7 +8,7 @@ sideways at set depths (drag curves). These curves calibrate the fast surrogate.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -27,7 +27,6 @@ class ForceDepthConfig:
     """Force-depth, unloading and drag curves of a driven sole (report section 12.6)."""
     materials: tuple[str, ...] = ("sand", "mud")
     depths: tuple[float, ...] = (0.02, 0.06, 0.14)
-    voxel: float = 0.04
     speeds_mps: tuple[float, ...] = (0.05,)
     """Vertical drive speeds."""
     max_depth_fraction: float = 0.7
@@ -41,7 +40,8 @@ class ForceDepthConfig:
     out: Path = Path("runs/probe-force-depth")
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
-    mpm: MPMConfig = field(default_factory=cpu_profile)
+    mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
+    """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default)."""
 
 
 def sole_shapes(kind: str):
@@ -71,10 +71,10 @@ def drive(soil, path_pos: np.ndarray, dt: float) -> np.ndarray:
 
 def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
     shapes, sole = sole_shapes(cfg.sole)
-    mpm = replace(cfg.mpm, voxel=cfg.voxel)
+    mpm = cfg.mpm
     start = 0.01
     bottom = -cfg.max_depth_fraction * depth
-    out = {"material": material, "depth_m": depth, "voxel_m": cfg.voxel, "sole": cfg.sole, "vertical": [], "drag": []}
+    out = {"material": material, "depth_m": depth, "voxel_m": cfg.mpm.voxel, "sole": cfg.sole, "vertical": [], "drag": []}
     for v in cfg.speeds_mps:
         soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes)
         n = int(round((start - bottom) / (v * cfg.dt)))

@@ -9,7 +9,7 @@ and when it happened, positive actuator work, peak material force, floor penetra
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +24,6 @@ class GuidedFootConfig:
     """Guided-foot extraction probe (report section 10.1)."""
     materials: tuple[str, ...] = ("sand", "mud")
     depths: tuple[float, ...] = (0.02, 0.04, 0.14)
-    voxel: float = 0.04
-    """MPM voxel (m); the report used 1 and 2 cm on a GPU."""
     cycles: int = 2
     mass_kg: float = 18.0
     kp: float = 4000.0
@@ -43,12 +41,14 @@ class GuidedFootConfig:
     out: Path = Path("runs/probe-guided-foot")
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
-    mpm: MPMConfig = field(default_factory=cpu_profile)
+    mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
+    """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default; the report used
+    1 and 2 cm on a GPU)."""
 
 
 def run_case(cfg: GuidedFootConfig, material: str, depth: float) -> dict:
     shapes, sole_offset = left_foot_shapes()
-    soil = guided_soil(material, depth, replace(cfg.mpm, voxel=cfg.voxel), cfg.mass_kg, shapes)
+    soil = guided_soil(material, depth, cfg.mpm, cfg.mass_kg, shapes)
     st = GuidedState(pos=np.array([0.0, 0.0, 0.005 - sole_offset]), vel=np.zeros(3))
     F_mat = np.zeros(3)
     cycle_s = cfg.load_s + cfg.lift_s + cfg.hold_s
@@ -91,7 +91,7 @@ def run_case(cfg: GuidedFootConfig, material: str, depth: float) -> dict:
                        "peak_material_force_n": float(f[sel].max()),
                        "max_sinkage_m": float(max(0.0, -sole[sel].min())),
                        "floor_penetration_m": pen, "within_floor_tolerance": pen <= cfg.floor_tolerance_m})
-    return {"material": material, "depth_m": depth, "voxel_m": cfg.voxel, "cycles": cycles,
+    return {"material": material, "depth_m": depth, "voxel_m": cfg.mpm.voxel, "cycles": cycles,
             "finite": bool(np.isfinite(f).all() and soil.particles_finite()),
             "trace": {"t": t.tolist(), "sole_m": sole.tolist(), "material_force_n": f.tolist()},
             "soil": soil.describe()}

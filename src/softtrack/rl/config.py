@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 from softtrack.env.tracking_env import EnvConfig
 
@@ -39,10 +38,6 @@ class PPOConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     """Train the residual with PPO on one soil backend (report sections 5.2, 6-9)."""
-    soil: Literal["rigid", "surrogate", "mpm"] = "surrogate"
-    """Soil backend: rigid | surrogate | mpm (replaces --env.soil)."""
-    depth: float = 0.14
-    """Bed depth (m) of the soil patches (replaces --env.depth)."""
     rollouts: int = 64
     """Rollouts (24 control steps x envs transitions each) in this phase."""
     envs: int = 4

@@ -77,8 +77,7 @@ class Trainer:
             self.start_reference = ref_actor
         self.ppo = PPO(self.actor, self.critic, cfg.ppo)
         self.gen = torch.Generator().manual_seed(cfg.seed)
-        env_cfg = replace(cfg.env, soil=cfg.soil, depth=cfg.depth)
-        self.env = TrackingEnv(env_cfg, cfg.envs, self._teacher_mean, seed=cfg.seed)
+        self.env = TrackingEnv(cfg.env, cfg.envs, self._teacher_mean, seed=cfg.seed)
         self.rollout = 0
         self.transitions = 0
         self.stop_signal: int | None = None
@@ -284,20 +283,13 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
             raise TrainInputError(f"--resume {cfg.resume}: that run finished; there is nothing to continue")
         resume_state = load_resume_state(Path(cfg.resume))
         cfg = replace(resume_state["config"], out=Path(cfg.resume), force=False)
-    if cfg.soil not in ("rigid", "surrogate", "mpm"):
-        raise TrainInputError(f"unknown soil backend {cfg.soil!r}; choose rigid, surrogate or mpm")
     if cfg.rollouts < 1 or cfg.envs < 1:
         raise TrainInputError("--rollouts and --envs must be positive")
     from softtrack.env.tracking_env import check_tiles, env_families
     from softtrack.terrain.families import check_families
-    from softtrack.terrain.geometry import bed_for_depth
     from softtrack.terrain.map import build_map
 
-    bed_for_depth(cfg.depth)  # everything that can fail on bad input, before the run directory exists
-    if cfg.soil == "surrogate":
-        from softtrack.soil.surrogate import load_materials
-
-        load_materials(cfg.env.surrogate.preset)
+    cfg.env.soil.check()  # everything that can fail on bad input, before the run directory exists
     check_tiles(env_families(check_families(cfg.env.families), cfg.envs), build_map(cfg.env.terrain_seed))
     init = load_checkpoint(cfg.init, "--init") if cfg.init is not None else None
     if resume_state is None:

@@ -34,9 +34,9 @@ WALL_THICKNESS_M = 0.20  # pit walls as boxes this thick around the patch
 @dataclass(frozen=True)
 class MPMConfig:
     """Newton implicit-MPM settings; defaults are the report's (section 4.2)."""
-    voxel: Annotated[float, tyro.conf.Suppress] = 0.02
-    """Grid voxel size h (m); particles at target spacing h/2. Not an option of its own on the command
-    line: every command has one voxel option (--voxel) that sets it."""
+    voxel: Annotated[float, tyro.conf.arg(name="voxel", prefix_name=False)] = 0.02
+    """Grid voxel size h (m); particles at target spacing h/2. The report's 0.02 needs a GPU; a CPU
+    affords 0.08 in closed loop, 0.04 and finer in the probes."""
     solver: str = "auto"
     warmstart_mode: str = "auto"
     max_iterations: int = 50
@@ -56,9 +56,6 @@ class MPMConfig:
     """One isolated material world per environment inside one solve."""
     collider_mass: Literal["isolated", "articulated"] = "isolated"
     """`isolated` link mass/inertia (the report's approximation) or `articulated` effective mass."""
-    device: str = "cpu"
-    """Warp device. `cpu` is the only one ever run here; `cuda:N` is accepted but untested (no GPU was
-    lent), and there is no CUDA graph capture."""
 
     def newton_config(self):
         from newton.solvers import SolverImplicitMPM
@@ -72,12 +69,12 @@ class MPMConfig:
         return c
 
 
-def for_device(cfg: MPMConfig) -> tuple[MPMConfig, list[str]]:
-    """The settings that can run on cfg.device, and a note for every change made."""
+def for_device(cfg: MPMConfig, device: str) -> tuple[MPMConfig, list[str]]:
+    """The settings that can run on ``device``, and a note for every change made."""
     from dataclasses import replace
 
     notes = []
-    if not cfg.device.startswith("cuda") and cfg.grid_type == "sparse":
+    if not device.startswith("cuda") and cfg.grid_type == "sparse":
         # newton 1.8 builds multi-world sparse (NanoVDB) grids only on CUDA
         cfg = replace(cfg, grid_type="fixed", grid_padding=max(cfg.grid_padding, 2))
         notes.append("grid_type sparse needs CUDA in newton 1.8: using fixed (grid_padding >= 2) on the CPU")
@@ -110,7 +107,8 @@ class MPMSoil:
     name = "mpm"
 
     def __init__(self, worlds: list[WorldSpec], bodies: list[ColliderBody], cfg: MPMConfig = MPMConfig(),
-                 dt: float = 0.005):
+                 dt: float = 0.005, device: str = "cpu"):
+        """``device``: the Warp device (SoilConfig.device); only `cpu` has ever run here."""
         from softtrack.soil.warp_runtime import init_warp
 
         wp = init_warp()
@@ -118,7 +116,8 @@ class MPMSoil:
         from newton.solvers import SolverImplicitMPM
 
         self.requested_cfg = cfg
-        cfg, self.config_notes = for_device(cfg)
+        self.device = device
+        cfg, self.config_notes = for_device(cfg, device)
         self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, list(worlds), bodies
         self.n_envs, self.n_bodies = len(worlds), len(bodies)
         self.body_names = [b.name for b in bodies]
@@ -184,7 +183,7 @@ class MPMSoil:
             b.end_world()
         if sum(self.particle_counts) == 0:
             raise ValueError("MPM soil needs at least one soil particle (ground-only tiles have none)")
-        self.model = b.finalize(device=cfg.device)
+        self.model = b.finalize(device=self.device)
         self.solver = SolverImplicitMPM(self.model, cfg.newton_config())
         # the collider mass given to MPM is the mass the free-velocity correction uses
         self.mass = np.array([body.mass for body in bodies])
@@ -197,7 +196,7 @@ class MPMSoil:
             mass_all[self.body_index[e]] = self.mass
             invI_all[self.body_index[e]] = inv_I_body
             com_all[self.body_index[e]] = [body.com for body in bodies]
-        dev = cfg.device
+        dev = self.device
         self.solver.setup_collider(model=self.model, body_mass=wp.array(mass_all, dtype=float, device=dev),
                                    body_inv_inertia=wp.array(invI_all, dtype=wp.mat33, device=dev),
                                    body_com=wp.array(com_all, dtype=wp.vec3, device=dev))
@@ -305,7 +304,7 @@ class MPMSoil:
         if set(int(e) for e in env_ids) >= set(range(self.n_envs)):
             self.solver.reset(self.state)  # every world: a full reset (also the only kind a single world has)
         else:
-            self.solver.reset(self.state, world_mask=wp.array(mask, dtype=wp.bool, device=self.cfg.device))
+            self.solver.reset(self.state, world_mask=wp.array(mask, dtype=wp.bool, device=self.device))
 
     def particle_positions_world(self, env: int) -> np.ndarray:
         a, b = self.world_particles[env]
@@ -331,7 +330,7 @@ class MPMSoil:
     def describe(self) -> dict:
         cfg = asdict(self.cfg)
         return {"backend": "mpm", "engine": "newton.solvers.SolverImplicitMPM", "config": cfg,
-                "requested_config": asdict(self.requested_cfg), "config_notes": self.config_notes,
+                "requested_config": asdict(self.requested_cfg), "device": self.device, "config_notes": self.config_notes,
                 "worlds": self.n_envs, "particles_per_world": self.particle_counts, "model_rebuilds": self.rebuilds,
                 "collider_bodies": self.body_names, "collider_mass_kg": dict(zip(self.body_names, self.mass.tolist())),
                 "materials": read_back(self.model, self.material_ranges)}

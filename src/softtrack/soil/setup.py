@@ -1,11 +1,11 @@
-"""Host and soil for a batch of environments on their tiles (shared by evaluation and training).
-
-``cfg`` needs the fields ``depth``, ``soil``, ``voxel``, ``mpm``, ``surrogate`` and ``host_threads``
-(EvaluateConfig and the training EnvConfig both have them).
-"""
+"""The one factory of the ground under a batch of environments (shared by evaluation and training):
+the MuJoCo host with each environment's tile, and for a soil backend the material worlds and their
+coupling, all from one SoilConfig (soil/config.py)."""
 
 from __future__ import annotations
 
+from softtrack.host.mujoco_host import MujocoHost
+from softtrack.soil.config import SoilConfig
 from softtrack.terrain.geometry import bed_for_depth
 
 
@@ -15,36 +15,41 @@ def world_spec(tile, bed):
     return WorldSpec(origin_xy=tile.origin, strips=tile.strips, rocks=tile.rocks, bed=bed)
 
 
-def build_soil(cfg, tasks, placer, record: bool = False):
-    """Host with each environment's tile (open pits), MPM worlds for the soil tiles, and their coupling."""
-    from dataclasses import replace
+def build_world(soil: SoilConfig, families: list[str], placer, host_threads: int = 1, record: bool = False):
+    """(host, coupling) for environments of these terrain families (one per environment).
 
-    from softtrack.host.mujoco_host import MujocoHost
+    ``rigid``: flat rigid ground everywhere, no tiles and no coupling (None). A soil backend: the host
+    with each environment's tile (open pits, rigid strips and rocks), the material worlds of the
+    soil tiles (surrogate or Newton MPM) and their coupling; coupling is None when no environment
+    stands on a soil tile. ``record`` keeps the coupling's per-tick foot trace."""
+    if soil.backend == "rigid":
+        return MujocoHost(len(families), threads=host_threads), None
     from softtrack.host.scene import SceneConfig
     from softtrack.soil.coupling import HostSoilCoupling, collider_bodies_from_mujoco
-    from softtrack.soil.mpm import MPMSoil
     from softtrack.terrain.rigid import rigid_boxes
 
-    bed = bed_for_depth(cfg.depth)
-    tiles = [placer.assign(e, t.family) for e, t in enumerate(tasks)]
+    bed = bed_for_depth(soil.depth)
+    tiles = [placer.assign(e, f) for e, f in enumerate(families)]
     # enough terrain slots for any tile of these families: a reset may move an environment to any of them
     slots = max(len(rigid_boxes(t.origin, t.strips, t.rocks, bed))
-                for f in {t.family for t in tasks} for t in placer.terrain.tiles_of(f))
-    host = MujocoHost(len(tasks), SceneConfig(terrain_slots=slots),
+                for f in set(families) for t in placer.terrain.tiles_of(f))
+    host = MujocoHost(len(families), SceneConfig(terrain_slots=slots),
                       rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles],
-                      threads=cfg.host_threads, tile_keys=[t.index for t in tiles])
+                      threads=host_threads, tile_keys=[t.index for t in tiles])
     soil_envs = [e for e, t in enumerate(tiles) if any(s.material in ("sand", "mud") for s in t.strips)]
     if not soil_envs:
         return host, None
     bodies = collider_bodies_from_mujoco(host.model)
     worlds = [world_spec(tiles[e], bed) for e in soil_envs]
-    if cfg.soil == "surrogate":
+    if soil.backend == "surrogate":
         from softtrack.soil.surrogate import SurrogateSoil
 
-        soil = SurrogateSoil(worlds, bodies, cfg.surrogate, dt=host.dt)
+        material = SurrogateSoil(worlds, bodies, soil.surrogate, dt=host.dt, device=soil.device)
     else:
-        soil = MPMSoil(worlds, bodies, replace(cfg.mpm, voxel=cfg.voxel), dt=host.dt)
-    coupling = HostSoilCoupling(host, soil, soil_envs, bodies, collider_mass=cfg.mpm.collider_mass, record=record)
+        from softtrack.soil.mpm import MPMSoil
+
+        material = MPMSoil(worlds, bodies, soil.mpm, dt=host.dt, device=soil.device)
+    coupling = HostSoilCoupling(host, material, soil_envs, bodies, collider_mass=soil.mpm.collider_mass, record=record)
     host.on_tick = coupling
     return host, coupling
 

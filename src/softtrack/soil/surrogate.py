@@ -163,7 +163,8 @@ class SurrogateSoil:
     name = "surrogate"
     needs_velocity = False  # point velocities come from finite differences of the sample points
 
-    def __init__(self, worlds, bodies, cfg: SurrogateConfig = SurrogateConfig(), dt: float = 0.005):
+    def __init__(self, worlds, bodies, cfg: SurrogateConfig = SurrogateConfig(), dt: float = 0.005, device: str = "cpu"):
+        """``device``: the Warp device of the `warp` kernel (SoilConfig.device); only `cpu` has ever run here."""
         self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, list(worlds), bodies
         self.n_envs, self.n_bodies = len(worlds), len(bodies)
         self.body_names = [b.name for b in bodies]
@@ -197,7 +198,7 @@ class SurrogateSoil:
 
             if tuple(SurrogateMaterial.__dataclass_fields__) != PARAMS:
                 raise RuntimeError("surrogate parameter order changed; update surrogate_warp.PARAMS")
-            self._warp = WarpStep(self)
+            self._warp = WarpStep(self, device)
         elif cfg.kernel != "numpy":
             raise ValueError(f"unknown surrogate kernel {cfg.kernel!r}; choose numpy or warp")
 

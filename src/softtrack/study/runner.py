@@ -154,7 +154,7 @@ class Study:
             outdir = self.out / "arms" / arm / f"phase{k}"
             argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(p["rollouts_per_phase"]),
                           "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
-                          "--checkpoint-every", str(p["rollouts_per_phase"]), "--env.voxel", str(p["voxel"]),
+                          "--checkpoint-every", str(p["rollouts_per_phase"]), "--voxel", str(p["voxel"]),
                           "--env.families", *p["train_families"], *extra]
             if prev is not None:
                 argv += ["--init", prev]
@@ -203,7 +203,7 @@ class Study:
             outdir = self.out / "smoke" / f"phase{k}"
             argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(sm["rollouts_per_phase"]),
                           "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
-                          "--checkpoint-every", str(sm["rollouts_per_phase"]), "--env.voxel", str(p["voxel"]),
+                          "--checkpoint-every", str(sm["rollouts_per_phase"]), "--voxel", str(p["voxel"]),
                           "--env.families", *p["train_families"]]
             if prev is not None:
                 argv += ["--init", prev]

@@ -1,0 +1,57 @@
+"""The one soil configuration: which ground the environments stand on, and its settings.
+
+Every command that steps robots on terrain (evaluate, train, the study's runs, the demo) holds one
+``SoilConfig``; its fields appear on the command line as ``--soil``, ``--depth``, ``--voxel``,
+``--mpm.*`` and ``--surrogate.*`` wherever the config sits. ``soil.setup.build_world`` turns it
+into a host and, for a soil backend, the material and its coupling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Annotated, Literal
+
+import tyro
+
+from softtrack.soil.mpm import MPMConfig
+from softtrack.soil.surrogate import SurrogateConfig
+
+SOIL_BACKENDS = ("rigid", "surrogate", "mpm")
+
+
+@dataclass(frozen=True)
+class SoilConfig:
+    """Ground under the robots (report section 4): rigid everywhere, or open pits of sand and mud
+    simulated by the fast surrogate or by Newton implicit MPM."""
+    backend: Annotated[Literal["rigid", "surrogate", "mpm"], tyro.conf.arg(name="soil", prefix_name=False)] = "rigid"
+    """`rigid` (flat rigid ground everywhere), `surrogate` (the fast heightfield soil in open pits) or
+    `mpm` (Newton implicit MPM in the same pits)."""
+    depth: Annotated[float, tyro.conf.arg(name="depth", prefix_name=False)] = 0.14
+    """Bed depth (m) of the soil patches, in [0.02, 0.14]."""
+    mpm: Annotated[MPMConfig, tyro.conf.arg(name="mpm", prefix_name=False)] = field(default_factory=MPMConfig)
+    """Newton implicit-MPM settings (`--soil mpm`); the voxel is --voxel."""
+    surrogate: Annotated[SurrogateConfig, tyro.conf.arg(name="surrogate", prefix_name=False)] = field(
+        default_factory=SurrogateConfig)
+    """Fast heightfield soil surrogate settings (`--soil surrogate`)."""
+    device: Annotated[str, tyro.conf.arg(name="soil-device", prefix_name=False)] = "cpu"
+    """Warp device of the soil backend. `cpu` is the only one ever run here; `cuda:N` is accepted but
+    untested (no GPU was lent), and there is no CUDA graph capture."""
+
+    def check(self) -> None:
+        """Refuse a setting no backend can run, naming the option (an InputError)."""
+        from softtrack.terrain.geometry import bed_for_depth
+
+        if self.backend not in SOIL_BACKENDS:
+            raise SoilConfigError(f"unknown soil backend {self.backend!r}; choose from {', '.join(SOIL_BACKENDS)}")
+        bed_for_depth(self.depth)
+        if self.backend == "surrogate":
+            from softtrack.soil.surrogate import load_materials
+
+            load_materials(self.surrogate.preset)  # an unknown or broken preset is refused here
+
+
+from softtrack.errors import InputError  # noqa: E402
+
+
+class SoilConfigError(InputError):
+    """A soil setting that cannot run (unknown backend, bad depth or voxel)."""

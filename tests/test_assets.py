@@ -5,6 +5,7 @@ import shutil
 import pytest
 
 from softtrack import assets
+from softtrack.hashing import sha256_file
 
 
 def test_every_pinned_file_verifies():
@@ -41,4 +42,4 @@ def test_missing_and_corrupt_then_refetch(monkeypatch, tmp_path):
     # re-fetch on request: downloads only the inference wheel (the holosoma one is also missing here)
     status = assets.fetch(root=dst, log=lambda *a: None)
     assert all(s.ok for s in status)
-    assert assets.sha256_file(assets.asset_path(assets.TEACHER_PPO)) == assets.asset_sha256(assets.TEACHER_PPO)
+    assert sha256_file(assets.asset_path(assets.TEACHER_PPO)) == assets.asset_sha256(assets.TEACHER_PPO)

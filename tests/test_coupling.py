@@ -5,6 +5,7 @@ import pytest
 
 from softtrack.rotations import quat_from_rpy, quat_to_matrix
 from softtrack.soil import coupling as C
+from softtrack.soil import wrenches as Wr
 
 
 def test_impulses_to_wrenches():
@@ -12,7 +13,7 @@ def test_impulses_to_wrenches():
     p = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [9, 9, 9]])
     body = np.array([0, 0, 1, -1])  # the last one is a static collider: ignored
     com = np.array([[0.0, 0, 0], [0, 0, 0.5]])
-    W = C.impulses_to_wrenches(J, p, body, com, dt=0.005, n_bodies=2)
+    W = Wr.impulses_to_wrenches(J, p, body, com, dt=0.005, n_bodies=2)
     assert np.allclose(W[0, :3], [0, 0, 600.0])
     want_tau0 = np.cross([1.0, 0, 0], [0, 0, 200.0]) + np.cross([0, 1.0, 0], [0, 0, 400.0])
     assert np.allclose(W[0, 3:], want_tau0)
@@ -23,13 +24,13 @@ def test_transfer_to_ancestor_adds_moment_arm():
     w = np.array([[0, 0, 10.0, 1.0, 0, 0], [0, 0, 5.0, 0, 0, 0]])
     com_child = np.array([[0.2, 0, 0], [0, 0.1, 0]])
     host_com = np.array([[0.0, 0, 0]])
-    out = C.transfer_to_ancestor(w, com_child, np.array([0, 0]), host_com, 1)
+    out = Wr.transfer_to_ancestor(w, com_child, np.array([0, 0]), host_com, 1)
     assert np.allclose(out[0, :3], [0, 0, 15.0])
     assert np.allclose(out[0, 3:], [1.0, 0, 0] + np.cross([0.2, 0, 0], [0, 0, 10.0]) + np.cross([0, 0.1, 0], [0, 0, 5.0]))
     # the same point force gives the same net wrench about the host COM either way
     F, p = np.array([3.0, -1.0, 2.0]), np.array([0.4, 0.3, -0.2])
     child = np.r_[F, np.cross(p - com_child[0], F)][None]
-    moved = C.transfer_to_ancestor(child, com_child[:1], np.array([0]), host_com, 1)
+    moved = Wr.transfer_to_ancestor(child, com_child[:1], np.array([0]), host_com, 1)
     assert np.allclose(moved[0, 3:], np.cross(p, F))
 
 
@@ -37,12 +38,12 @@ def test_free_velocity_removes_previous_increment():
     m = np.array([2.0])
     q = quat_from_rpy(0.3, -0.2, 1.0)[None]
     principal, iq = np.array([[0.1, 0.2, 0.3]]), np.array([[1.0, 0, 0, 0]])
-    inv_world = C.world_inverse_inertia(q, principal, iq)
+    inv_world = Wr.world_inverse_inertia(q, principal, iq)
     R = quat_to_matrix(q)[0]
     assert np.allclose(inv_world[0], R @ np.diag(1 / principal[0]) @ R.T)
     v, w = np.array([[0.1, 0, -0.2]]), np.array([[0.0, 1.0, 0]])
     W = np.array([[0, 0, 40.0, 0.01, 0, 0]])
-    vf, wf = C.free_velocity(v, w, W, m, inv_world, 0.005)
+    vf, wf = Wr.free_velocity(v, w, W, m, inv_world, 0.005)
     assert np.allclose(vf, v - 0.005 * np.array([0, 0, 20.0]))
     assert np.allclose(wf, w - 0.005 * inv_world[0] @ W[0, 3:])
 
@@ -50,9 +51,9 @@ def test_free_velocity_removes_previous_increment():
 def test_finite_checks_name_link_and_tick():
     vals = np.zeros((3, 6))
     vals[2, 4] = np.nan
-    with pytest.raises(C.CouplingError, match="env 1, link right_foot at tick 17"):
-        C.check_finite("returned wrench", vals, ["pelvis", "left_foot", "right_foot"], 17, env=1)
-    C.check_finite("ok", np.zeros((3, 6)), ["a", "b", "c"], 0)
+    with pytest.raises(Wr.CouplingError, match="env 1, link right_foot at tick 17"):
+        Wr.check_finite("returned wrench", vals, ["pelvis", "left_foot", "right_foot"], 17, env=1)
+    Wr.check_finite("ok", np.zeros((3, 6)), ["a", "b", "c"], 0)
 
 
 def test_undesired_contacts_counts_a_body_once():

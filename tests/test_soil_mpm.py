@@ -9,8 +9,8 @@ import pytest
 
 from softtrack.soil import materials as Mat
 from softtrack.soil.backend import ColliderBody, ColliderShape, LinkStates, WorldSpec
-from softtrack.soil.coupling import CouplingError
 from softtrack.soil.mpm import MPMSoil, cpu_profile
+from softtrack.soil.wrenches import CouplingError
 from softtrack.terrain.geometry import Strip, bed_for_depth
 
 DT = 0.005

@@ -8,6 +8,7 @@ from softtrack import assets
 from softtrack.env.reference import EnvTask
 from softtrack.eval.policies import TeacherPolicy
 from softtrack.eval.rollout import TrackingRunner
+from softtrack.hashing import sha256_file
 from softtrack.rotations import quat_from_rpy, quat_to_matrix
 from softtrack.teacher import (
     OBS_SLICES,
@@ -19,7 +20,7 @@ from softtrack.teacher import (
 
 
 def test_file_is_pinned(teacher):
-    assert assets.sha256_file(teacher.path) == assets.asset_sha256(assets.TEACHER_PPO)
+    assert sha256_file(teacher.path) == assets.asset_sha256(assets.TEACHER_PPO)
     teacher.verify_unchanged()
 
 

@@ -39,7 +39,7 @@ def test_teacher_input_matches_the_reference_builder(teacher_mean):
     torso = env.host.body_pose([env.host.body_id(TEACHER_REF_BODY)])[1][:, 0]
     ref_q = np.stack([env.clips[c].body_quat_w[f - env.refs.offset[c], env.clips[c].body_index(TEACHER_REF_BODY)]
                       for c, f in zip(env.clip_of, rows)])
-    want = build_observation(a, st["ang_vel_b"], st["joint_pos"] - env.robot.default_pos, st["joint_vel"],
+    want = build_observation(a, st.ang_vel_b, st.joint_pos - env.robot.default_pos, st.joint_vel,
                              env.refs.command[rows, :29], env.refs.command[rows, 29:], torso, ref_q)
     np.testing.assert_allclose(env.obs["teacher"], want, atol=2e-6)
     # the actor's teacher-mean slot is the teacher's output on that input (clipped +-10)

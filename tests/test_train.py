@@ -12,8 +12,10 @@ from pathlib import Path
 import pytest
 
 from softtrack.env.tracking_env import EnvConfig
+from softtrack.hashing import sha256_file as file_sha256
+from softtrack.policy.checkpoint import load_checkpoint
 from softtrack.rl.config import TrainConfig
-from softtrack.rl.train import file_sha256, load_checkpoint, run_training
+from softtrack.rl.train import run_training
 from softtrack.soil.config import SoilConfig, SoilConfigError
 
 SOFTTRACK = [sys.executable, "-m", "softtrack.cli"]
@@ -46,7 +48,7 @@ def test_run_writes_checkpoints_logs_and_receipt(small_run):
     receipt = json.loads((out / "receipt.json").read_text())
     assert receipt["exit_status"] == "ok" and receipt["trainable_parameters"]["base"] == 144_157
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["ppo"]["steps_per_rollout"] == 24 and cfg["soil"] == "surrogate"
+    assert cfg["ppo"]["steps_per_rollout"] == 24 and cfg["env"]["soil"]["backend"] == "surrogate"
     ck = load_checkpoint(out / "checkpoints" / "final.pt")
     assert ck["rollout"] == 3 and ck["actor_inputs"] == 967
 

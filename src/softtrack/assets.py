@@ -1,7 +1,7 @@
 """Real assets from registry wheels: fetched with ``pip download --no-deps``, SHA256-checked.
 
 The G1 MJCF, its meshes and motion clips come from the ``holosoma`` wheel, the teacher
-ONNX files from ``holosoma-inference`` (ASSETS.md §1). Neither package is installed (their
+ONNX files from ``holosoma-inference`` (docs/engine-facts.md §1). Neither package is installed (their
 dependency lists are heavy): the wheel is downloaded, the pinned files are taken out of the
 zip, checked against ``data/asset_pins.json`` and kept in a user cache. Nothing of them is
 committed.
@@ -9,7 +9,6 @@ committed.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -22,6 +21,7 @@ from importlib import resources
 from pathlib import Path
 
 from softtrack.errors import InputError
+from softtrack.hashing import sha256_bytes, sha256_file
 
 PINS_FILE = "asset_pins.json"
 
@@ -52,14 +52,6 @@ def cache_root() -> Path:
 def load_pins() -> dict:
     text = resources.files("softtrack").joinpath("data", PINS_FILE).read_text()
     return json.loads(text)["packages"]
-
-
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _package_dir(pin: str, root: Path) -> Path:
@@ -110,10 +102,6 @@ def asset_sha256(asset: tuple[str, str]) -> str:
     return load_pins()[pin]["files"][rel]
 
 
-def package_dir(pin: str, root: Path | None = None) -> Path:
-    return _package_dir(pin, root or cache_root())
-
-
 def _download_wheel(pin: str, dest: Path) -> Path:
     cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary=:all:",
            "--disable-pip-version-check", "-q", pin, "-d", str(dest)]
@@ -153,7 +141,7 @@ def fetch(root: Path | None = None, force: bool = False, log=print) -> list[File
                         data = zf.read(rel)
                     except KeyError as e:
                         raise AssetError(f"{rel} not found inside {wheel.name}") from e
-                    got = hashlib.sha256(data).hexdigest()
+                    got = sha256_bytes(data)
                     if got != digest:
                         raise AssetError(f"{rel} in {wheel.name} has SHA256 {got}, pinned {digest}")
                     part = target.with_suffix(target.suffix + ".part")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import io
 import json
 import os
@@ -18,6 +17,8 @@ from importlib import metadata
 from pathlib import Path
 
 import numpy as np
+
+from softtrack.hashing import sha256_file
 
 PACKAGES = ("softtrack", "numpy", "scipy", "mujoco", "onnxruntime", "onnx", "torch", "warp-lang", "newton",
             "tyro", "rich", "matplotlib", "tensorboardX")
@@ -85,14 +86,6 @@ def save_npz(path: Path, **arrays) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def append_jsonl(f, obj) -> None:
     f.write(json.dumps(_jsonable(obj)) + "\n")
     f.flush()
@@ -113,7 +106,7 @@ def source_hashes() -> dict:
     out = {}
     for p in sorted(root.rglob("*")):
         if p.is_file() and p.suffix in (".py", ".json") and "__pycache__" not in p.parts:
-            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
+            out[str(p.relative_to(root))] = sha256_file(p)
     return out
 
 

@@ -3,7 +3,7 @@
 Report section 5.1: Kp = armature * (2*pi*f)^2 and Kd = 2 * zeta * armature * (2*pi*f) with
 f = 10 Hz and zeta = 2, i.e. Kp = armature * (20*pi)^2, Kd = 4 * armature * 20*pi; action
 scale 0.25 * effort_limit / Kp rad per normalized unit; soft joint limits at 90 % of the hard
-range. Joint order is the teacher's ``dof_names`` (ASSETS.md §2), not the report's native
+range. Joint order is the teacher's ``dof_names`` (docs/engine-facts.md §2), not the report's native
 interleaved order: every group below is found by name.
 
 One deliberate difference from the report's table: the report lists hip pitch with the knee
@@ -160,7 +160,7 @@ class G1Spec:
         mid, half = (self.hard_lower + self.hard_upper) / 2, (self.hard_upper - self.hard_lower) / 2
         return mid + SOFT_LIMIT_FRACTION * half
 
-    # Groups by name (DESIGN.md: never by index range).
+    # Groups by name, never by index range (docs/engine-facts.md §2: the joint order is not the report's).
     @cached_property
     def leg_mask(self) -> np.ndarray:
         return _mask(r"_(hip_(pitch|roll|yaw)|knee|ankle_(pitch|roll))_joint$")

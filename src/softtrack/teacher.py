@@ -1,6 +1,6 @@
 """The frozen pretrained tracking teacher (holosoma PPO whole-body tracker, ONNX).
 
-Observation (ASSETS.md §3): terms in alphabetical order, history 1, scales 1, clip +-100:
+Observation (docs/engine-facts.md §3): terms in alphabetical order, history 1, scales 1, clip +-100:
   0:29    actions            previous raw policy output (after the +-100 clip)
   29:32   base_ang_vel       pelvis angular velocity in the pelvis frame
   32:61   dof_pos            joint angles minus the default pose
@@ -21,6 +21,7 @@ import numpy as np
 
 from softtrack import assets
 from softtrack.errors import RunError
+from softtrack.hashing import sha256_file
 from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix
 
 OBS_SIZE = 154
@@ -29,6 +30,10 @@ OBS_SLICES = {
     "actions": slice(0, 29), "base_ang_vel": slice(29, 32), "dof_pos": slice(32, 61),
     "dof_vel": slice(61, 90), "motion_command": slice(90, 148), "motion_ref_ori_b": slice(148, 154),
 }
+"""The one declaration of the teacher's input layout: every builder (evaluation, training, tests) writes
+these slices by name."""
+OBS_PROPRIO = slice(OBS_SLICES["base_ang_vel"].start, OBS_SLICES["dof_vel"].stop)
+"""base_ang_vel, dof_pos and dof_vel: contiguous, so one gather fills them."""
 
 
 class TeacherIntegrityError(RunError):
@@ -98,7 +103,7 @@ class OnnxTeacher:
         return {n: r[0] for n, r in zip(names, res)}
 
     def verify_unchanged(self) -> None:
-        if assets.sha256_file(self.path) != self.sha256:
+        if sha256_file(self.path) != self.sha256:
             raise TeacherIntegrityError(f"teacher file {self.path} changed during the run")
 
 
@@ -168,10 +173,7 @@ def torch_teacher_from_onnx(path: Path):
 
 def tensor_digest(module) -> str:
     """SHA256 over every parameter and buffer of a module (frozen-teacher checks)."""
-    import hashlib
+    from softtrack.hashing import sha256_parts
 
-    h = hashlib.sha256()
-    for name, t in sorted(list(module.state_dict().items())):
-        h.update(name.encode())
-        h.update(t.detach().cpu().contiguous().numpy().tobytes())
-    return h.hexdigest()
+    return sha256_parts(x for name, t in sorted(list(module.state_dict().items()))
+                        for x in (name.encode(), t.detach().cpu().contiguous().numpy().tobytes()))

@@ -1,1 +1,2 @@
-"""Batched tracking environment pieces: terminations (observations and rewards come later)."""
+"""The training environment (report sections 6-8): reference tables, typed step state, observation
+groups, the reward profile and terms, terminations, tracking errors (docs/architecture.md)."""

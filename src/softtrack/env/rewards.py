@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from softtrack.env.state import StepState
 from softtrack.rotations import quat_apply, quat_apply_inverse, quat_error_angle, quat_mul, yaw_of
 from softtrack.soil.coupling import undesired_contacts  # the fused host/material count, one copy
 
@@ -154,28 +155,28 @@ def total_reward(raw: dict[str, np.ndarray], weights: dict[str, float] | None = 
     return total, weighted
 
 
-def compute_raw_terms(s: dict, cfg: RewardConfig | None = None) -> dict[str, np.ndarray]:
-    """All twelve raw terms from one step's gathered state ``s`` (see TrackingEnv.step), with the
-    profile's kernel widths."""
+def compute_raw_terms(s: StepState, cfg: RewardConfig | None = None) -> dict[str, np.ndarray]:
+    """All twelve raw terms from one step's state (env.state.StepState), with the profile's kernel widths."""
     cfg = cfg or RewardConfig()
     w = cfg.widths
-    rel_pos, rel_quat = relative_reference(s["anchor_pos"], s["anchor_quat"], s["ref_anchor_pos"],
-                                           s["ref_anchor_quat"], s["ref_body_pos"], s["ref_body_quat"])
-    robot_pts = vr_points(s["torso_pos"], s["torso_quat"], s["wrist_pos"], s["anchor_pos"], s["anchor_quat"])
-    ref_pts = vr_points(s["ref_torso_pos"], s["ref_torso_quat"], s["ref_wrist_pos"], s["ref_anchor_pos"],
-                        s["ref_anchor_quat"])
+    r, ref = s.robot, s.ref
+    rel_pos, rel_quat = relative_reference(r.root_pos, r.root_quat, ref.anchor_pos, ref.anchor_quat, ref.body_pos,
+                                           ref.body_quat)
+    robot_pts = vr_points(r.body_pos[:, s.torso], r.body_quat[:, s.torso], r.body_pos[:, s.wrists], r.root_pos,
+                          r.root_quat)
+    ref_pts = vr_points(ref.body_pos[:, s.torso], ref.body_quat[:, s.torso], ref.body_pos[:, s.wrists],
+                        ref.anchor_pos, ref.anchor_quat)
     return {
-        "tracking_anchor_pos": tracking_anchor_pos(s["anchor_pos"], s["ref_anchor_pos"], w),
-        "tracking_anchor_ori": tracking_anchor_ori(s["anchor_quat"], s["ref_anchor_quat"], w),
-        "tracking_relative_body_pos": tracking_relative_body_pos(s["body_pos"], rel_pos, w),
-        "tracking_relative_body_ori": tracking_relative_body_ori(s["body_quat"], rel_quat, w),
-        "tracking_body_linvel": tracking_body_linvel(s["body_vel"], s["ref_body_vel"], w),
-        "tracking_body_angvel": tracking_body_angvel(s["body_angvel"], s["ref_body_angvel"], w),
+        "tracking_anchor_pos": tracking_anchor_pos(r.root_pos, ref.anchor_pos, w),
+        "tracking_anchor_ori": tracking_anchor_ori(r.root_quat, ref.anchor_quat, w),
+        "tracking_relative_body_pos": tracking_relative_body_pos(r.body_pos, rel_pos, w),
+        "tracking_relative_body_ori": tracking_relative_body_ori(r.body_quat, rel_quat, w),
+        "tracking_body_linvel": tracking_body_linvel(r.body_vel, ref.body_vel, w),
+        "tracking_body_angvel": tracking_body_angvel(r.body_angvel, ref.body_angvel, w),
         "tracking_vr_5point_local": tracking_vr_5point_local(robot_pts, ref_pts, w),
-        "action_rate_l2": action_rate_l2(s["action"], s["prev_action"]),
-        "joint_limit": joint_limit(s["joint_pos"], s["soft_lower"], s["soft_upper"]),
-        "undesired_contacts": undesired_contacts(s["host_force"], s["material_force"], s["contact_selected"]),
-        "anti_shake_ang_vel": anti_shake_ang_vel(s["wrist_angvel"], cfg.anti_shake_threshold_radps),
-        "feet_acc": feet_acc(s["ankle_acc"]),
+        "action_rate_l2": action_rate_l2(s.action, s.prev_action),
+        "joint_limit": joint_limit(r.joint_pos, s.soft_lower, s.soft_upper),
+        "undesired_contacts": undesired_contacts(s.host_force, s.material_force, s.contact_selected),
+        "anti_shake_ang_vel": anti_shake_ang_vel(r.body_angvel[:, s.wrists], cfg.anti_shake_threshold_radps),
+        "feet_acc": feet_acc(r.ankle_acc),
     }
-

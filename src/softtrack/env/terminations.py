@@ -1,6 +1,6 @@
 """Episode ends, report section 8, as small vectorised functions over N environments.
 
-Three kinds are kept apart end to end (DESIGN.md): task failure (terminated, no bootstrap),
+Three kinds are kept apart end to end (report section 8): task failure (terminated, no bootstrap),
 reference end (``time_out``, no bootstrap) and the episode time limit (truncated). A
 simultaneous failure wins.
 """

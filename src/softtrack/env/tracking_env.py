@@ -18,16 +18,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from softtrack.env import observations as O
-from softtrack.env.reference import BodyReference, reference_state
+from softtrack.env.core import EnvCore, write_teacher_observation
+from softtrack.env.reference import BodyReference
 from softtrack.env.rewards import RewardConfig, compute_raw_terms, total_reward
+from softtrack.env.state import ReferenceStep, RobotStep, StepState
 from softtrack.env.terminations import (
-    AnchorPosTermination,
     TerminationConfig,
-    anchor_ori_full,
-    episode_time_limit,
-    resolve,
-    tile_boundary,
-    time_out,
 )
 from softtrack.env.tracking_error import in_anchor_frame, squared_root_error
 from softtrack.host.mujoco_host import NonFiniteStateError, ResetNoise
@@ -38,14 +34,16 @@ from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix, yaw_of
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import FOOT_LINK_PATTERN
 from softtrack.soil.mpm import MPMConfig
-from softtrack.soil.setup import move_to_tile, set_host_tile
-from softtrack.teacher import OBS_CLIP, OBS_SIZE
+from softtrack.soil.setup import set_host_tile
+from softtrack.teacher import OBS_SIZE
+from softtrack.teacher import OBS_SLICES as S
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.placement import PlacementConfig
 
 # undesired-contact exemptions (section 7): ankle pitch/roll, wrist-yaw and elbow links
 CONTACT_EXEMPT = ("ankle_pitch_link", "ankle_roll_link", "wrist_yaw_link", "elbow_link", "foot_contact_point")
 WRISTS = ("left_wrist_yaw_link", "right_wrist_yaw_link")
+CORE_STATE = ("clip_of", "frame", "ep_steps", "ref_offset", "tile_lo", "tile_hi")  # snapshot keys of the core
 
 
 @dataclass(frozen=True)
@@ -104,6 +102,15 @@ def check_tiles(families: list[str], terrain) -> None:
 
 
 class TrackingEnv:
+    """The batched training environment: N robots on one MuJoCo host and one soil backend.
+
+    Environment e keeps terrain family e mod len(families) and, at every reset, a sampled clip,
+    start phase (section 6) and free tile (section 8). ``step(action)`` returns a StepResult (reward,
+    weighted terms, the three kinds of episode end, the truncation bootstrap observation) and leaves
+    the next observation groups in ``obs`` (actor, teacher, teacher_mean, critic). ``snapshot`` and
+    ``restore`` give exact resume for rigid and surrogate soil.
+    """
+
     def __init__(self, cfg: EnvConfig, n_envs: int, teacher_mean, seed: int = 0, clips: list[MotionClip] | None = None):
         """``teacher_mean``: callable (N, 154) float32 -> (N, 29), the frozen teacher's mean action."""
         from softtrack.motion.library import resolve_clips
@@ -144,19 +151,13 @@ class TrackingEnv:
         self._qa = np.arange(nq)[h.qpos_adr]
         self._da = np.arange(m.nv)[h.dof_adr]
         self._ankle_dofs = self._da[self.robot.ankle_mask]
-        # per-environment episode state
-        self.clip_of = np.zeros(n, np.int64)
-        self.frame = np.zeros(n, np.int64)
-        self.ep_steps = np.zeros(n, np.int64)
-        self.ref_offset = np.zeros((n, 3))
-        self.tile_lo, self.tile_hi = np.full((n, 2), -np.inf), np.full((n, 2), np.inf)
+        # per-environment episode state: clip, frame, placement and terminations live in the shared core
+        self.core = EnvCore(h, self.coupling, self.placer, self.families, self.clips, self.refs, cfg.terminations,
+                            cfg.soil.depth)
         self.prev_action = np.zeros((n, 29))  # last command sent (raw), for the teacher's input
         self.prev_applied = np.zeros((n, 29))  # last command after the +-20 clip, for action_rate
         self.history = O.History(n)  # the actor's (corrupted when obs_noise)
         self._clean_history = O.History(n)  # the critic's, noiseless
-        self.anchor_term = AnchorPosTermination(n, cfg.terminations)
-        limit = cfg.terminations.episode_time_limit_s
-        self.limit_steps = int(round(limit / h.control_dt)) if math.isfinite(limit) else np.iinfo(np.int64).max
         self.noise = O.ObservationNoise() if cfg.obs_noise else None
         self._weights = cfg.rewards.weight_dict()
         self.reset_noise = ResetNoise() if cfg.reset_noise else None
@@ -166,33 +167,31 @@ class TrackingEnv:
 
     # ---- resets --------------------------------------------------------------------------
     def _reset(self, envs: np.ndarray) -> None:
-        h = self.host
+        """Each environment in ``envs`` starts a sampled clip at a sampled phase (section 6) on a free tile."""
         for e in envs:
             c = int(self.rng.integers(len(self.clips)))
             clip = self.clips[c]
             start = sample_start_frame(self.rng, clip.duration, clip.fps) if self.cfg.phase_sampling else 0
             if self.cfg.zero_start_fraction > 0 and self.rng.uniform() < self.cfg.zero_start_fraction:
                 start = 0
-            self.clip_of[e], self.frame[e], self.ep_steps[e] = c, start, 0
             self.episode_starts.append((int(e), clip.name, int(start)))
-            dxy, tile, _ = self.placer(int(e), self.families[e], clip.root_pos[:, :2], start, clip.fps)
-            self.ref_offset[e, :2] = dxy
-            self.tile_lo[e], self.tile_hi[e] = tile.walkable_lo, tile.walkable_hi
-            move_to_tile(h, self.coupling, int(e), tile, self.cfg.soil.depth)
-            state = reference_state(clip, start)
-            state.root_pos = state.root_pos + self.ref_offset[e]
-            h.reset([e], state, self.reset_noise, self.rng)
+            self.core.place(int(e), c, start, self.reset_noise, self.rng)
         self.prev_action[envs] = 0.0
         self.prev_applied[envs] = 0.0
         self.history.reset(envs)
         self._clean_history.reset(envs)
-        self.anchor_term.reset(envs)
+
+    # the core's episode state, by name (tests, snapshots)
+    clip_of = property(lambda self: self.core.clip_of)
+    frame = property(lambda self: self.core.frame)
+    ep_steps = property(lambda self: self.core.ep_steps)
+    ref_offset = property(lambda self: self.core.ref_offset)
 
     # ---- state ---------------------------------------------------------------------------
     def _rows(self, frame=None):
-        return self.refs.offset[self.clip_of] + (self.frame if frame is None else frame)
+        return self.core.rows(frame)
 
-    def _read_state(self, gather: bool = True) -> dict:
+    def _read_state(self, gather: bool = True) -> RobotStep:
         """Robot state of all environments from the host (after mj_step1: kinematics are current);
         ``gather=False`` reuses the buffers the host's step just filled."""
         h = self.host
@@ -210,27 +209,27 @@ class TrackingEnv:
         # cvel is [angular, linear] at the root's subtree COM: move the linear part to each body origin
         lin = cvel[..., 3:] + np.cross(ang, pos - com[:, None])
         qpos, qvel = b["qpos"], b["qvel"]
-        return {"qpos": qpos, "qvel": qvel, "root_pos": qpos[:, 0:3], "root_quat": qpos[:, 3:7],
-                "root_vel": qvel[:, 0:3], "ang_vel_b": qvel[:, 3:6], "joint_pos": qpos[:, self._qa],
-                "joint_vel": qvel[:, self._da], "body_pos": pos, "body_quat": quat, "body_vel": lin,
-                "body_angvel": ang, "ankle_acc": acc, "torso_xmat": b["xmat"][:, self.torso_id].reshape(-1, 3, 3)}
+        return RobotStep(qpos=qpos, qvel=qvel, root_pos=qpos[:, 0:3], root_quat=qpos[:, 3:7], root_vel=qvel[:, 0:3],
+                         ang_vel_b=qvel[:, 3:6], joint_pos=qpos[:, self._qa], joint_vel=qvel[:, self._da], body_pos=pos,
+                         body_quat=quat, body_vel=lin, body_angvel=ang, ankle_acc=acc,
+                         torso_xmat=b["xmat"][:, self.torso_id].reshape(-1, 3, 3))
 
-    def _reference(self, rows) -> dict:
+    def _reference(self, rows) -> ReferenceStep:
         r = self.refs
-        return {"anchor_pos": r.root_pos[rows] + self.ref_offset, "anchor_quat": r.root_quat[rows],
-                "anchor_vel": r.root_vel[rows], "body_pos": r.body_pos[rows] + self.ref_offset[:, None],
-                "body_quat": r.body_quat[rows], "body_vel": r.body_vel[rows], "body_angvel": r.body_angvel[rows]}
+        return ReferenceStep(anchor_pos=r.root_pos[rows] + self.ref_offset, anchor_quat=r.root_quat[rows],
+                             anchor_vel=r.root_vel[rows], body_pos=r.body_pos[rows] + self.ref_offset[:, None],
+                             body_quat=r.body_quat[rows], body_vel=r.body_vel[rows], body_angvel=r.body_angvel[rows])
 
-    def _sample(self, st: dict) -> dict:
-        return {"gravity": O.gravity_in_body(st["root_quat"]), "base_ang_vel": st["ang_vel_b"],
-                "joint_pos": st["joint_pos"] - self.robot.default_pos, "joint_vel": st["joint_vel"],
+    def _sample(self, st: RobotStep) -> dict:
+        return {"gravity": O.gravity_in_body(st.root_quat), "base_ang_vel": st.ang_vel_b,
+                "joint_pos": st.joint_pos - self.robot.default_pos, "joint_vel": st.joint_vel,
                 "prev_action": np.clip(self.prev_action, -O.PROPRIO_CLIP, O.PROPRIO_CLIP)}
 
-    def _critic(self, st: dict, ref: dict, history_flat: np.ndarray, rows: np.ndarray, idx) -> np.ndarray:
+    def _critic(self, st: RobotStep, ref: ReferenceStep, history_flat: np.ndarray, rows: np.ndarray, idx) -> np.ndarray:
         """Critic observation (rows ``idx``), layout observations.CRITIC_LAYOUT."""
         g = lambda a: a[idx]  # noqa: E731
-        root_p, root_q, root_v = g(st["root_pos"]), g(st["root_quat"]), g(st["root_vel"])
-        ref_p, ref_q = g(ref["anchor_pos"]), g(ref["anchor_quat"])
+        root_p, root_q, root_v = g(st.root_pos), g(st.root_quat), g(st.root_vel)
+        ref_p, ref_q = g(ref.anchor_pos), g(ref.anchor_quat)
         yaw, ref_yaw = yaw_of(root_q), yaw_of(ref_q)
         k = len(root_p)
         rel = quat_to_matrix(quat_mul(quat_conj(root_q), ref_q))[:, :, :2].reshape(k, 6)
@@ -242,14 +241,14 @@ class TrackingEnv:
                      else np.zeros((k, 2)))
         parts = [
             history_flat,
-            O.feedback_features(root_p, root_q, root_v, ref_p, g(ref["anchor_vel"])),
+            O.feedback_features(root_p, root_q, root_v, ref_p, g(ref.anchor_vel)),
             root_p[:, 2:3],
             O.heading_rotate_inverse(yaw, root_v),
             rel,
-            in_anchor_frame(g(st["body_pos"]), root_p, root_q).reshape(k, -1),
-            in_anchor_frame(g(ref["body_pos"]), ref_p, ref_q).reshape(k, -1),
-            O.heading_rotate_inverse(yaw, g(st["body_vel"])).reshape(k, -1),
-            O.heading_rotate_inverse(ref_yaw, g(ref["body_vel"])).reshape(k, -1),
+            in_anchor_frame(g(st.body_pos), root_p, root_q).reshape(k, -1),
+            in_anchor_frame(g(ref.body_pos), ref_p, ref_q).reshape(k, -1),
+            O.heading_rotate_inverse(yaw, g(st.body_vel)).reshape(k, -1),
+            O.heading_rotate_inverse(ref_yaw, g(ref.body_vel)).reshape(k, -1),
             r.command[rows[idx]],
             r.joint_pos[fut].reshape(k, -1),
             O.heading_rotate_inverse(yaw, fut_anchor).reshape(k, -1),
@@ -268,19 +267,15 @@ class TrackingEnv:
         sample = self._sample(st)
         noisy = O.corrupt(sample, self.noise, self.rng)
         teacher_obs = np.empty((self.n, OBS_SIZE), np.float32)
-        teacher_obs[:, 0:29] = self.prev_action
-        teacher_obs[:, 29:32] = noisy["base_ang_vel"]
-        teacher_obs[:, 32:61] = noisy["joint_pos"]
-        teacher_obs[:, 61:90] = noisy["joint_vel"]
-        teacher_obs[:, 90:148] = self.refs.command[rows]
-        teacher_obs[:, 148:154] = np.einsum("nki,nkj->nij", st["torso_xmat"], self.refs.torso_rot_2col[rows]).reshape(
-            -1, 6) + noisy.pop("anchor_ori")
-        np.clip(teacher_obs, -OBS_CLIP, OBS_CLIP, out=teacher_obs)
+        teacher_obs[:, S["actions"]] = self.prev_action
+        proprio = np.concatenate([noisy["base_ang_vel"], noisy["joint_pos"], noisy["joint_vel"]], axis=1)
+        ref_ori = np.einsum("nki,nkj->nij", st.torso_xmat, self.refs.torso_rot_2col[rows]).reshape(-1, 6)
+        write_teacher_observation(teacher_obs, proprio, self.refs.command[rows], ref_ori + noisy.pop("anchor_ori"))
         self.history.push(noisy)
         self._clean_history.push(sample)
         mean = np.asarray(self.teacher_mean(teacher_obs), np.float32)
-        feedback = O.feedback_features(st["root_pos"], st["root_quat"], st["root_vel"], ref["anchor_pos"],
-                                       ref["anchor_vel"])
+        feedback = O.feedback_features(st.root_pos, st.root_quat, st.root_vel, ref.anchor_pos,
+                                       ref.anchor_vel)
         actor = O.actor_observation(self.history.flat(), mean, feedback)
         critic = self._critic(st, ref, self._clean_history.flat(), rows, slice(None))
         for name, x in (("actor", actor), ("teacher", teacher_obs), ("critic", critic)):
@@ -295,30 +290,16 @@ class TrackingEnv:
         action = np.asarray(action, dtype=float)
         if self.coupling is not None:
             self.coupling.material_peak[:] = 0.0
-        h.step(action)
+        self.core.advance(action)
         applied = np.clip(action, -COMMAND_CLIP, COMMAND_CLIP)
-        self.frame += 1
-        self.ep_steps += 1
         st = self._read_state(gather=False)
         rows = self._rows()
         ref = self._reference(rows)
-        s = {
-            "anchor_pos": st["root_pos"], "anchor_quat": st["root_quat"],
-            "ref_anchor_pos": ref["anchor_pos"], "ref_anchor_quat": ref["anchor_quat"],
-            "body_pos": st["body_pos"], "body_quat": st["body_quat"], "ref_body_pos": ref["body_pos"],
-            "ref_body_quat": ref["body_quat"], "body_vel": st["body_vel"], "ref_body_vel": ref["body_vel"],
-            "body_angvel": st["body_angvel"], "ref_body_angvel": ref["body_angvel"],
-            "torso_pos": st["body_pos"][:, self.k_torso], "torso_quat": st["body_quat"][:, self.k_torso],
-            "wrist_pos": st["body_pos"][:, self.k_wrists],
-            "ref_torso_pos": ref["body_pos"][:, self.k_torso], "ref_torso_quat": ref["body_quat"][:, self.k_torso],
-            "ref_wrist_pos": ref["body_pos"][:, self.k_wrists],
-            "action": applied, "prev_action": self.prev_applied,
-            "joint_pos": st["joint_pos"], "soft_lower": self.robot.soft_lower, "soft_upper": self.robot.soft_upper,
-            "host_force": h.contact_peak,
-            "material_force": self.coupling.material_peak if self.coupling is not None else np.zeros_like(h.contact_peak),
-            "contact_selected": self.contact_selected, "wrist_angvel": st["body_angvel"][:, self.k_wrists],
-            "ankle_acc": st["ankle_acc"],
-        }
+        s = StepState(robot=st, ref=ref, action=applied, prev_action=self.prev_applied, host_force=h.contact_peak,
+                      material_force=(self.coupling.material_peak if self.coupling is not None
+                                      else np.zeros_like(h.contact_peak)),
+                      contact_selected=self.contact_selected, soft_lower=self.robot.soft_lower,
+                      soft_upper=self.robot.soft_upper, torso=self.k_torso, wrists=self.k_wrists)
         raw = compute_raw_terms(s, cfg.rewards)
         reward, weighted = total_reward(raw, self._weights)
         if not math.isfinite(float(reward.sum())):
@@ -326,16 +307,9 @@ class TrackingEnv:
             raise NonFiniteStateError(f"non-finite reward terms {bad}")
         self.prev_action[:] = action
         self.prev_applied[:] = applied
-        # terminations (section 8)
-        age = self.ep_steps * h.control_dt
-        anchor = self.anchor_term(st["root_pos"], ref["anchor_pos"], age, h.control_dt)
-        ori = anchor_ori_full(st["root_quat"], ref["anchor_quat"], cfg.terminations)
-        boundary = tile_boundary(st["root_pos"][:, :2], self.tile_lo, self.tile_hi)
-        criteria = {"anchor_pos": anchor, "anchor_ori_full": ori, "tile_boundary": boundary}
-        end = resolve(criteria, time_out(self.frame, self.refs.last[self.clip_of]),
-                      episode_time_limit(self.ep_steps, h.control_dt, cfg.terminations))
+        criteria, end = self.core.ends(st.root_pos, st.root_quat, ref.anchor_pos, ref.anchor_quat)  # section 8
         # st holds views of the host's gather buffers, which the resets below overwrite
-        root_error_sq = squared_root_error(st["root_pos"], ref["anchor_pos"])
+        root_error_sq = squared_root_error(st.root_pos, ref.anchor_pos)
         terminal = None
         trunc = np.flatnonzero(end.time_limit)
         if len(trunc):
@@ -359,9 +333,11 @@ class TrackingEnv:
     def snapshot(self) -> dict:
         snap = {"host": self.host.snapshot(), "placer": self.placer.snapshot(), "rng": self.rng.bit_generator.state,
                 "history": self.history.state(), "clean_history": self._clean_history.state(),
-                "anchor_over_s": self.anchor_term.over_s.copy(), "episode_starts": list(self.episode_starts),
+                "anchor_over_s": self.core.anchor_term.over_s.copy(), "episode_starts": list(self.episode_starts),
                 "obs": {k: v.copy() for k, v in self.obs.items()}}
-        for k in ("clip_of", "frame", "ep_steps", "ref_offset", "tile_lo", "tile_hi", "prev_action", "prev_applied"):
+        for k in CORE_STATE:
+            snap[k] = getattr(self.core, k).copy()
+        for k in ("prev_action", "prev_applied"):
             snap[k] = getattr(self, k).copy()
         if self.coupling is not None:
             snap["coupling"] = self.coupling.snapshot()
@@ -377,10 +353,13 @@ class TrackingEnv:
         self.rng.bit_generator.state = snap["rng"]
         self.history.load_state(snap["history"])
         self._clean_history.load_state(snap["clean_history"])
-        self.anchor_term.over_s[:] = snap["anchor_over_s"]
+        self.core.anchor_term.over_s[:] = snap["anchor_over_s"]
         self.episode_starts = list(snap["episode_starts"])
         self.obs = {k: v.copy() for k, v in snap["obs"].items()}
-        for k in ("clip_of", "frame", "ep_steps", "ref_offset", "tile_lo", "tile_hi", "prev_action", "prev_applied"):
+        for k in CORE_STATE:
+            getattr(self.core, k)[:] = snap[k]
+        self.core.last[:] = self.refs.last[self.core.clip_of]
+        for k in ("prev_action", "prev_applied"):
             getattr(self, k)[:] = snap[k]
         if self.coupling is not None:
             self.coupling.restore(snap["coupling"])

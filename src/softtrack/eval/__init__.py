@@ -1,1 +1,1 @@
-"""Evaluation protocol, metrics and (later) acceptance gates."""
+"""Evaluation (report sections 10.3 and 11): the evaluation loop, its policies, metrics and `evaluate`."""

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from softtrack.env import observations as O
+from softtrack.teacher import OBS_SLICES as S
 
 
 @dataclass
@@ -54,11 +55,15 @@ class TeacherPolicy:
 
 
 class ResidualPolicy:
+    """A `softtrack train` checkpoint as mean actions: the teacher's mean (with the checkpoint's ankle
+    handicap, if any) plus the bounded residual's correction; refuses a checkpoint trained over
+    another teacher."""
+
     def __init__(self, checkpoint: Path, onnx_teacher):
         import torch
 
+        from softtrack.hashing import sha256_file
         from softtrack.policy.checkpoint import ankle_pitch_offset, build_actor, load_checkpoint
-        from softtrack.provenance import sha256_file as file_sha256
         from softtrack.teacher import TeacherIntegrityError, torch_teacher_from_onnx
 
         ck = load_checkpoint(checkpoint)
@@ -72,7 +77,7 @@ class ResidualPolicy:
         self.actor.eval()
         self._torch = torch
         self._offset_vec = ankle_pitch_offset(self.offset)
-        self.info = {"policy": "residual", "checkpoint": str(checkpoint), "checkpoint_sha256": file_sha256(checkpoint),
+        self.info = {"policy": "residual", "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                      "rollout": ck["rollout"], "teacher_file": onnx_teacher.path.name,
                      "teacher_sha256": onnx_teacher.sha256, "teacher_ankle_offset": self.offset}
         self.history = None
@@ -86,9 +91,10 @@ class ResidualPolicy:
 
     def __call__(self, inp: PolicyInput) -> np.ndarray:
         obs, qpos, qvel = inp.teacher, inp.qpos, inp.qvel
-        self.history.push({"gravity": O.gravity_in_body(qpos[:, 3:7]) + inp.gravity_noise, "base_ang_vel": obs[:, 29:32],
-                           "joint_pos": obs[:, 32:61], "joint_vel": obs[:, 61:90],
-                           "prev_action": np.clip(obs[:, 0:29], -O.PROPRIO_CLIP, O.PROPRIO_CLIP)})
+        self.history.push({"gravity": O.gravity_in_body(qpos[:, 3:7]) + inp.gravity_noise,
+                           "base_ang_vel": obs[:, S["base_ang_vel"]], "joint_pos": obs[:, S["dof_pos"]],
+                           "joint_vel": obs[:, S["dof_vel"]],
+                           "prev_action": np.clip(obs[:, S["actions"]], -O.PROPRIO_CLIP, O.PROPRIO_CLIP)})
         mean = self.teacher.act(obs) + self._offset_vec
         feedback = O.feedback_features(qpos[:, 0:3], qpos[:, 3:7], qvel[:, 0:3], inp.ref_anchor_pos, inp.ref_anchor_vel)
         feats = O.actor_observation(self.history.flat(), mean, feedback)

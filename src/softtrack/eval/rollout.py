@@ -16,16 +16,11 @@ from typing import Callable
 
 import numpy as np
 
+from softtrack.env.core import EnvCore, write_teacher_observation
 from softtrack.env.observations import ObservationNoise, draw_noise
-from softtrack.env.reference import EnvTask, ReferenceBank, reference_state
+from softtrack.env.reference import EnvTask, ReferenceBank
 from softtrack.env.terminations import (
-    AnchorPosTermination,
     TerminationConfig,
-    anchor_ori_full,
-    episode_time_limit,
-    resolve,
-    tile_boundary,
-    time_out,
 )
 from softtrack.env.tracking_error import (
     in_anchor_frame,
@@ -37,8 +32,8 @@ from softtrack.eval.metrics import TrackingStats
 from softtrack.eval.policies import PolicyInput
 from softtrack.host.mujoco_host import MujocoHost, ResetNoise
 from softtrack.robot import TEACHER_REF_BODY, TRACKED_BODIES
-from softtrack.soil.setup import move_to_tile
 from softtrack.teacher import OBS_CLIP, OBS_SIZE
+from softtrack.teacher import OBS_SLICES as S
 
 
 def pelvis_tilt(xmat_row: np.ndarray) -> float:
@@ -92,7 +87,7 @@ class TrackingRunner:
     the log into per-environment TrackingStats (section 11); ``traces`` gives the pelvis paths.
     """
 
-    def __init__(self, tasks: list[EnvTask], policy: Callable[[np.ndarray], np.ndarray],
+    def __init__(self, tasks: list[EnvTask], policy: Callable[[PolicyInput], np.ndarray],
                  term_cfg: TerminationConfig = TerminationConfig(), reset_noise: ResetNoise | None = None,
                  seed: int = 0, host: MujocoHost | None = None,
                  on_episode_end: Callable[[dict], None] | None = None, placer=None, coupling=None,
@@ -101,18 +96,17 @@ class TrackingRunner:
         recorded configuration did), drawn from its own stream of ``seed``; ``depth``: the soil bed
         depth, for moving an environment to another tile at a reset."""
         self.tasks = tasks
-        self.depth = depth
         self.obs_noise = obs_noise
         self.obs_rng = np.random.default_rng([seed, 6])  # section 6's noise: its own stream of the seed
         self.n = n = len(tasks)
         self.host = h = host or MujocoHost(n)
         self.policy = policy
-        self.term_cfg = term_cfg
         self.reset_noise = reset_noise
         self.rng = np.random.default_rng(seed)
-        self.anchor_term = AnchorPosTermination(n, term_cfg)
-        self.frame = np.zeros(n, dtype=np.int64)
-        self.ep_steps = np.zeros(n, dtype=np.int64)
+        self.placer, self.coupling = placer, coupling  # coupling: HostSoilCoupling (soil backends), or None
+        self.refs = ReferenceBank([t.clip for t in tasks])  # row block e: environment e's clip
+        self.core = EnvCore(h, coupling, placer, [t.family for t in tasks], [t.clip for t in tasks], self.refs,
+                            term_cfg, depth)
         self.ep_index = np.zeros(n, dtype=np.int64)
         self.started_at_zero = np.ones(n, bool)
         self.contact_at_start = np.zeros(n, dtype=np.int64)  # soil contact ticks when the episode began
@@ -120,20 +114,8 @@ class TrackingRunner:
         self.log = StepLog(n, h.model.nbody, h.model.nq, h.model.nv)
         self.on_episode_end = on_episode_end
         self.robot = h.robot
-        self.refs = ReferenceBank([t.clip for t in tasks])
-        self.last = self.refs.last
-        limit_steps = int(round(term_cfg.episode_time_limit_s / h.control_dt)) if np.isfinite(
-            term_cfg.episode_time_limit_s) else np.iinfo(np.int64).max
-        self.end_step = np.minimum(self.last, limit_steps)
         self.tracked_ids = np.array([h.body_id(b) for b in TRACKED_BODIES])
         self.torso_id = h.body_id(TEACHER_REF_BODY)
-        # terrain placement: robot and reference translated by the same XY; tile_boundary active
-        self.placer = placer
-        self.coupling = coupling  # HostSoilCoupling (soil backends other than rigid), or None
-        self.has_tiles = placer is not None
-        self.ref_offset = np.zeros((n, 3))
-        self.tile_lo, self.tile_hi = np.full((n, 2), -np.inf), np.full((n, 2), np.inf)
-        self.tiles = [None] * n
         self._buf = None
         self._obs = np.zeros((n, OBS_SIZE), np.float32)  # the teacher's input dtype
         nq = h.model.nq
@@ -141,7 +123,7 @@ class TrackingRunner:
         da = np.arange(h.model.nv)[h.dof_adr]
         self._proprio_idx = np.concatenate([nq + np.arange(3, 6), qa, nq + da])
         self._proprio_offset = np.concatenate([np.zeros(3), self.robot.default_pos, np.zeros(29)])
-        self.prev_action = self._obs[:, 0:29]  # previous raw action, kept in place in the observation
+        self.prev_action = self._obs[:, S["actions"]]  # previous raw action, kept in place in the observation
         self.gravity_noise = np.zeros((n, 3))  # this step's gravity corruption, for a residual's history
         if hasattr(policy, "start"):  # a policy with its own per-environment state (the residual's history)
             policy.start(n)
@@ -149,89 +131,56 @@ class TrackingRunner:
             self._reset(e)
         self._buf = h.gather(h.buffers)
 
+    @property
+    def frame(self) -> np.ndarray:
+        return self.core.frame
+
     def _reset(self, e: int) -> None:
-        self.frame[e] = 0
-        self.ep_steps[e] = 0
+        """Environment e restarts its clip at reference time zero on a free tile of its family."""
         self.started_at_zero[e] = True
         self.prev_action[e] = 0.0
-        self.anchor_term.reset([e])
         if hasattr(self.policy, "reset"):
             self.policy.reset(e)
-        clip = self.tasks[e].clip
-        state = reference_state(clip, 0)
-        if self.placer is not None:
-            dxy, tile, _ = self.placer(e, self.tasks[e].family, clip.root_pos[:, :2], 0, clip.fps)
-            self.ref_offset[e, :2] = dxy
-            self.tile_lo[e], self.tile_hi[e] = tile.walkable_lo, tile.walkable_hi
-            self.tiles[e] = tile
-            state.root_pos = state.root_pos + self.ref_offset[e]
-            move_to_tile(self.host, self.coupling, e, tile, self.depth)
-        elif self.coupling is not None:
-            self.coupling.reset(e)
+        self.core.place(e, e, 0, self.reset_noise, self.rng)
         if self.coupling is not None:
             self.contact_at_start[e] = self.coupling.contact_ticks[e]
-        self.host.reset([e], state, self.reset_noise, self.rng)
 
     def observation(self) -> np.ndarray:
-        """The teacher's 154 values (layout in softtrack.teacher) from the gathered state."""
-        b, obs = self._buf, self._obs
-        # obs[:, 0:29] is self.prev_action, written in place by step()
+        """The teacher's 154 values (layout softtrack.teacher.OBS_SLICES) from the gathered state."""
+        b = self._buf
+        rows = self.refs.offset + self.core.frame
         # base_ang_vel (the free joint's angular velocity is in the pelvis frame), dof_pos - default,
-        # dof_vel: one gather from [qpos, qvel]
-        obs[:, 29:90] = b["qstate"][:, self._proprio_idx] - self._proprio_offset
-        rows = self.refs.offset + self.frame
-        obs[:, 90:148] = self.refs.command[rows]
-        # R_robot^T R_ref, first two columns row-major: sum_k R_robot[k, i] R_ref[k, j] for j < 2
+        # dof_vel: one gather from [qpos, qvel]; R_robot^T R_ref, first two columns row-major
         robot_torso = b["xmat"][:, self.torso_id].reshape(-1, 3, 3)
-        obs[:, 148:154] = np.einsum("nki,nkj->nij", robot_torso, self.refs.torso_rot_2col[rows]).reshape(-1, 6)
+        noise = None
         if self.obs_noise is not None:  # the same draws, in the same order, as the training environment
-            d = draw_noise(self.obs_noise, self.obs_rng, self.n)
-            obs[:, 29:32] += d["base_ang_vel"]
-            obs[:, 32:61] += d["joint_pos"]
-            obs[:, 61:90] += d["joint_vel"]
-            obs[:, 148:154] += d["anchor_ori"]
-            self.gravity_noise = d["gravity"]
-        np.maximum(obs, -OBS_CLIP, out=obs)
-        return np.minimum(obs, OBS_CLIP, out=obs)
+            noise = draw_noise(self.obs_noise, self.obs_rng, self.n)
+            self.gravity_noise = noise["gravity"]
+        return write_teacher_observation(
+            self._obs, b["qstate"][:, self._proprio_idx] - self._proprio_offset, self.refs.command[rows],
+            np.einsum("nki,nkj->nij", robot_torso, self.refs.torso_rot_2col[rows]).reshape(-1, 6), noise)
 
     def policy_input(self) -> PolicyInput:
         """This step's observations for the policy (the teacher's 154 values built first)."""
         obs, b = self.observation(), self._buf
-        rows = self.refs.offset + self.frame
+        rows = self.refs.offset + self.core.frame
         return PolicyInput(teacher=obs, gravity_noise=self.gravity_noise, qpos=b["qpos"], qvel=b["qvel"],
-                           ref_anchor_pos=self.refs.root_pos[rows] + self.ref_offset, ref_anchor_vel=self.refs.root_vel[rows])
+                           ref_anchor_pos=self.refs.root_pos[rows] + self.core.ref_offset,
+                           ref_anchor_vel=self.refs.root_vel[rows])
 
     def step(self) -> None:
         action = self.policy(self.policy_input())
-        h = self.host
-        b = self._buf = h.step(action)
+        h, core = self.host, self.core
+        b = self._buf = core.advance(action)
         np.minimum(np.maximum(action, -OBS_CLIP), OBS_CLIP, out=self.prev_action, casting="unsafe")
-        self.frame += 1
-        self.ep_steps += 1
-        age = self.ep_steps * h.control_dt
         root_p, root_q = b["qpos"][:, 0:3], b["qpos"][:, 3:7]
-        refs, rows = self.refs, self.refs.rows(self.frame)
-        ref_p = refs.root_pos[rows] + self.ref_offset
+        refs, rows = self.refs, self.refs.offset + core.frame
         # metrics are computed in bulk from this log (see `stats`), keeping the loop lean
-        self.log.append(self.frame, self.ep_index, b["qstate"], b["xpos"], self.ref_offset)
-        # terminations
-        anchor = self.anchor_term(root_p, ref_p, age, h.control_dt)
-        ori = anchor_ori_full(root_q, refs.root_quat[rows], self.term_cfg)
-        failed = anchor | ori
-        boundary = None
-        if self.has_tiles:
-            boundary = tile_boundary(root_p[:, :2], self.tile_lo, self.tile_hi)
-            failed = failed | boundary
-        # one cheap test for "anything ended": episodes start at frame 0, so the reference end and
-        # the time limit are both a step count (resolved properly below when something ended)
-        if not (failed | (self.ep_steps >= self.end_step)).any():
+        self.log.append(core.frame, self.ep_index, b["qstate"], b["xpos"], core.ref_offset)
+        _, end = core.ends(root_p, root_q, refs.root_pos[rows] + core.ref_offset, refs.root_quat[rows], always=False)
+        if end is None:
             return
-        ref_end = time_out(self.frame, self.last)
-        limit = episode_time_limit(self.ep_steps, h.control_dt, self.term_cfg)
-        criteria = {"anchor_pos": anchor, "anchor_ori_full": ori}
-        if boundary is not None:
-            criteria["tile_boundary"] = boundary
-        end = resolve(criteria, ref_end, limit)
+        age = core.ep_steps * h.control_dt
         for e in np.flatnonzero(end.done):
             contact_s = (float((self.coupling.contact_ticks[e] - self.contact_at_start[e]) * h.dt)
                          if self.coupling is not None else 0.0)

@@ -1,1 +1,1 @@
-"""Articulated dynamics backends (MuJoCo on the CPU)."""
+"""The MuJoCo host: the G1 scene with PD drives and terrain slots, and N environments stepped on the CPU."""

@@ -73,6 +73,13 @@ def _as_slice(idx: np.ndarray):
 
 
 class MujocoHost:
+    """N G1 environments in MuJoCo on the CPU (one MjData each; per-environment models when tiles
+    carry rigid parts). ``step(action)`` maps the normalized command to PD targets and runs four
+    200 Hz ticks, calling ``on_tick`` (the soil coupling) after each; ``gather`` fills the batched
+    state buffers the loops read; ``reset``, ``set_tile``, ``snapshot`` and ``restore`` serve resets
+    and exact resume.
+    """
+
     def __init__(self, n_envs: int, cfg: SceneConfig = SceneConfig(), rigid_parts: list | None = None,
                  threads: int = 1, tile_keys: list | None = None):
         """``rigid_parts``: per environment, the tile's rigid boxes (terrain.rigid); each environment

@@ -3,7 +3,7 @@
 The MJCF's motors are turned into PD drives that MuJoCo evaluates inside every 5 ms tick
 (force = Kp (target - q) - Kd qdot, clipped to the training effort limits): the library
 computes the PD law in its C step, so there is no Python work per tick. The XML caps hip
-roll at 88 N*m while the teacher trained with 139 (ASSETS.md §2): the force ranges are
+roll at 88 N*m while the teacher trained with 139 (docs/engine-facts.md §2): the force ranges are
 set here from ``robot.py``.
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 from softtrack import assets
 from softtrack.robot import JOINT_NAMES, G1Spec, read_spec_from_model
 
-PHYSICS_DT = 0.005  # 200 Hz (DESIGN.md: time contract)
+PHYSICS_DT = 0.005  # 200 Hz physics, decimation 4: a 50 Hz policy (docs/engine-facts.md §3)
 DECIMATION = 4  # 50 Hz policy
 RIGID_FRICTION = (0.8, 0.005, 0.0001)  # report section 4.1, nominal MuJoCo rigid geometry
 

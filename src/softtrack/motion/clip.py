@@ -28,6 +28,8 @@ class ClipError(InputError):
 
 @dataclass(frozen=True)
 class MotionClip:
+    """One reference motion in the BeyondMimic / mjlab / holosoma convention: joint angles and
+    velocities in the teacher's order and world-frame body poses and velocities per frame."""
     name: str
     fps: float
     joint_pos: np.ndarray  # (T, 29) teacher order

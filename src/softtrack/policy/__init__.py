@@ -1,1 +1,1 @@
-"""Policies: the frozen teacher (ONNX + PyTorch mirror); residual and critic later."""
+"""The learner over the frozen teacher: the bounded residual actor, the critic and the checkpoint room."""

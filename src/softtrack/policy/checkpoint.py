@@ -4,7 +4,6 @@ learning check's optional ankle-pitch handicap). Training, evaluation and assess
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 from pathlib import Path
@@ -13,8 +12,9 @@ import numpy as np
 import torch
 
 from softtrack.errors import InputError
+from softtrack.hashing import sha256_bytes, sha256_file
 from softtrack.policy.residual import ResidualActor
-from softtrack.provenance import atomic_write_bytes, sha256_file
+from softtrack.provenance import atomic_write_bytes
 
 CHECKPOINT_FORMAT = "softtrack-residual-v1"
 RESUME_FORMAT = "softtrack-resume-v1"
@@ -30,7 +30,7 @@ def save_bytes(obj, path: Path) -> str:
     torch.save(obj, buf)
     data = buf.getvalue()
     atomic_write_bytes(path, data)
-    return hashlib.sha256(data).hexdigest()
+    return sha256_bytes(data)
 
 
 def load_checkpoint(path: Path, what: str = "checkpoint") -> dict:

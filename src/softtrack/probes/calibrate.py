@@ -5,7 +5,7 @@ loading/unloading at the fit speed, and a sideways drag at half depth) gives ref
 curves; the surrogate replays exactly the same motions. scipy's least squares fits, per
 material, the Bekker modulus and exponent, the unloading modulus, the lateral coefficient
 and (mud) the viscosity and suction to the fit curves of all depths. The held-out curves are
-the vertical motions at another speed. MPM's force saw-tooths once per voxel (ASSETS.md §5),
+the vertical motions at another speed. MPM's force saw-tooths once per voxel (docs/engine-facts.md §5),
 so its curve is averaged over one voxel of travel before comparing. Errors: RMS relative
 force error over the loaded phase (|F_mpm| > 10 % of its peak), and the sinkage error
 (depth at which each model first carries the load of the driven foot's weight share).
@@ -14,7 +14,6 @@ force error over the loaded phase (|F_mpm| > 10 % of its peak), and the sinkage 
 from __future__ import annotations
 
 import datetime as _dt
-import json
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -170,7 +169,7 @@ def past_first_contact_voxel(curve: dict, voxel: float) -> np.ndarray:
     """Loading-branch samples more than one voxel of travel past MPM's first contact.
 
     MPM's contact activates a fraction of a voxel above the material and its first voxel of
-    penetration carries a large transient (ASSETS.md §5); this mask leaves that out.
+    penetration carries a large transient (docs/engine-facts.md §5); this mask leaves that out.
     """
     z, F = curve["travel"], curve["F"]
     n = int(np.argmin(z)) + 1 if curve["axis"] == 2 else len(z)
@@ -359,7 +358,3 @@ def figure(material: str, data: dict, params: SurrogateMaterial, cfg: CalibrateC
     save_figure(fig, path, dpi=90)
     plt.close(fig)
     return path
-
-
-def preset_to_json(preset: dict) -> str:
-    return json.dumps(preset, indent=1)

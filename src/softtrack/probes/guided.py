@@ -16,7 +16,7 @@ from softtrack.soil.mpm import MPMConfig, MPMSoil
 from softtrack.terrain.geometry import Strip, bed_for_depth
 
 GRAVITY = 9.81
-BED_X = (-0.21, 0.29)  # a 0.5 x 0.4 m bed under the G1 sole (ASSETS.md §5)
+BED_X = (-0.21, 0.29)  # a 0.5 x 0.4 m bed under the G1 sole (docs/engine-facts.md §5)
 BED_Y = (-0.20, 0.20)
 LOCKED_INERTIA = 1.0e8  # rotation constrained, as the report's probe
 

@@ -1,1 +1,1 @@
-"""PPO for the residual learner (report section 9)."""
+"""PPO with the report's guards and the trainer: rollouts, checkpoints, exact resume (report section 9)."""

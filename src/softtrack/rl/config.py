@@ -12,6 +12,7 @@ ACTION_STD = 0.10  # fixed diagonal Gaussian around teacher + residual (section 
 
 @dataclass(frozen=True)
 class PPOConfig:
+    """PPO settings (report section 9's values)."""
     steps_per_rollout: int = 24
     epochs: int = 4
     minibatches: int = 1

@@ -62,6 +62,10 @@ def check_finite(name: str, x: torch.Tensor) -> None:
 
 
 class PPO:
+    """PPO over the residual and the critic (report section 9): clipped surrogate and value losses,
+    separate AdamW groups, and the hand-written guards no library has (replay checks of the mean
+    and log-probability, KL stop, gradient norms)."""
+
     def __init__(self, actor: ResidualActor, critic: Critic, cfg: PPOConfig = PPOConfig()):
         self.actor, self.critic, self.cfg = actor, critic, cfg
         # a fresh optimizer each phase: separate AdamW groups, constant learning rate

@@ -24,7 +24,7 @@ import torch
 
 from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE
 from softtrack.env.tracking_env import TrackingEnv
-from softtrack.policy.checkpoint import (  # noqa: F401
+from softtrack.policy.checkpoint import (
     CHECKPOINT_FORMAT,
     RESUME_FORMAT,
     build_actor,
@@ -42,7 +42,6 @@ from softtrack.provenance import (
     finished_run,
     write_json,
 )
-from softtrack.provenance import sha256_file as file_sha256  # noqa: F401  (the package's one SHA-256 helper)
 from softtrack.rl.config import TrainConfig
 from softtrack.rl.errors import TrainingGuardError, TrainInputError
 from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob
@@ -55,6 +54,10 @@ class Interrupted(Exception):
 
 
 class Trainer:
+    """One training phase (report section 9): rollouts of the TrackingEnv with the residual actor,
+    PPO updates with the report's guards, periodic checkpoints and resume points, logs and timers.
+    """
+
     def __init__(self, cfg: TrainConfig, run: RunDir, progress: bool = True, init: dict | None = None):
         from softtrack.teacher import OnnxTeacher, torch_teacher_from_onnx
 

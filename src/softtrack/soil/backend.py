@@ -58,6 +58,8 @@ class LinkStates:
 
 @runtime_checkable
 class SoilBackend(Protocol):
+    """What the coupling needs from a soil: one 5 ms material step from the links' states, and
+    per-world reset, move, digests and read-back (implemented by MPMSoil and SurrogateSoil)."""
     name: str
     n_envs: int
     body_names: list[str]

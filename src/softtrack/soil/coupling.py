@@ -17,13 +17,8 @@ import numpy as np
 from softtrack.soil.backend import ColliderBody, ColliderShape, LinkStates
 
 # the section 4.3 arithmetic lives beside the backends that use it; re-exported for the coupling's users
-from softtrack.soil.wrenches import (  # noqa: F401
+from softtrack.soil.wrenches import (
     CouplingError,
-    check_finite,
-    free_velocity,
-    impulses_to_wrenches,
-    transfer_to_ancestor,
-    world_inverse_inertia,
 )
 
 

@@ -10,13 +10,13 @@ worlds sequentially). The coupling follows report section 4.3 (see ``softtrack.s
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import asdict, dataclass, replace
 from typing import Annotated, Literal
 
 import numpy as np
 import tyro
 
+from softtrack.hashing import sha256_parts
 from softtrack.soil.backend import ColliderBody, LinkStates, WorldSpec
 from softtrack.soil.materials import material, read_back
 from softtrack.soil.wrenches import (
@@ -82,7 +82,7 @@ def for_device(cfg: MPMConfig, device: str) -> tuple[MPMConfig, list[str]]:
 
 
 def cpu_profile(voxel: float = 0.08) -> MPMConfig:
-    """Coarse voxel on a fixed grid: what a 2-core CPU can step in tests (ASSETS.md §4 timings)."""
+    """Coarse voxel on a fixed grid: what a 2-core CPU can step in tests (docs/engine-facts.md §4 timings)."""
     return MPMConfig(voxel=voxel, grid_type="fixed", grid_padding=2)
 
 
@@ -306,10 +306,6 @@ class MPMSoil:
         else:
             self.solver.reset(self.state, world_mask=wp.array(mask, dtype=wp.bool, device=self.device))
 
-    def particle_positions_world(self, env: int) -> np.ndarray:
-        a, b = self.world_particles[env]
-        return self.state.particle_q.numpy()[a:b] + self.offset[env]
-
     def world_digest(self, env: int) -> str:
         return self.world_digests([env])[0]
 
@@ -319,9 +315,7 @@ class MPMSoil:
         out = []
         for e in envs:
             a, b = self.world_particles[e]
-            h = hashlib.sha256(q[a:b].tobytes())
-            h.update(qd[a:b].tobytes())
-            out.append(h.hexdigest())
+            out.append(sha256_parts((q[a:b].tobytes(), qd[a:b].tobytes())))
         return out
 
     def particles_finite(self) -> bool:

@@ -37,7 +37,6 @@ compiled, one thread per environment; `surrogate_warp.py`).
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import asdict, dataclass
 from importlib import resources
@@ -46,6 +45,7 @@ from typing import Literal
 import numpy as np
 
 from softtrack.errors import InputError
+from softtrack.hashing import sha256_parts
 from softtrack.rotations import quat_apply, quat_to_matrix
 from softtrack.soil.wrenches import CouplingError, check_finite, impulses_to_wrenches
 from softtrack.terrain.geometry import PATCH_X, PATCH_Y
@@ -383,9 +383,8 @@ class SurrogateSoil:
             self._warp.update_worlds()
 
     def world_digest(self, env: int) -> str:
-        h = hashlib.sha256(np.ascontiguousarray(self.height[env]).data)  # no copy: a row of a C array
-        h.update(np.ascontiguousarray(self.shear_j[env]).data)
-        return h.hexdigest()
+        # no copy: rows of C arrays
+        return sha256_parts((np.ascontiguousarray(self.height[env]).data, np.ascontiguousarray(self.shear_j[env]).data))
 
     def world_digests(self, envs) -> list[str]:
         return [self.world_digest(e) for e in envs]

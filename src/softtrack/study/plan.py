@@ -7,13 +7,13 @@ step re-reads the plan file and refuses to run if either hash changed.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import tomllib
 from pathlib import Path
 
 from softtrack.errors import InputError
+from softtrack.hashing import sha256_bytes, sha256_file, sha256_json
 from softtrack.provenance import atomic_write_text
 
 PLANS_DIR = Path(__file__).resolve().parent.parent / "data" / "plans"
@@ -36,7 +36,7 @@ def plan_path(spec: str) -> Path:
 
 
 def canonical_hash(plan: dict) -> str:
-    return hashlib.sha256(json.dumps(plan, sort_keys=True).encode()).hexdigest()
+    return sha256_json(plan)
 
 
 def load_plan(spec: str, soil: str | None = None) -> tuple[dict, Path, str]:
@@ -59,7 +59,7 @@ def load_plan(spec: str, soil: str | None = None) -> tuple[dict, Path, str]:
     for arm, a in plan["arms"].items():
         if len(a["depths"]) != len(plan["phase_seeds"]):
             raise PlanError(f"arm {arm}: {len(a['depths'])} depths for {len(plan['phase_seeds'])} phase seeds")
-    return plan, path, hashlib.sha256(raw).hexdigest()
+    return plan, path, sha256_bytes(raw)
 
 
 def preregister(out: Path, spec: str, soil: str | None = None) -> dict:
@@ -84,6 +84,6 @@ def check_unchanged(out: Path) -> dict:
     """Before every step: the pre-registered plan file must still hash the same."""
     rec = json.loads((out / "preregistration.json").read_text())
     path = Path(rec["plan_file"])
-    if not path.exists() or hashlib.sha256(path.read_bytes()).hexdigest() != rec["plan_file_sha256"]:
+    if not path.exists() or sha256_file(path) != rec["plan_file_sha256"]:
         raise PlanError(f"the plan file {path} changed (or vanished) after pre-registration; refusing to continue")
     return rec

@@ -11,7 +11,8 @@ import sys
 from pathlib import Path
 
 from softtrack import assets
-from softtrack.provenance import git_revision, sha256_file, source_hashes, versions, write_json
+from softtrack.hashing import sha256_file
+from softtrack.provenance import git_revision, source_hashes, versions, write_json
 
 
 def junit_outcome(path: Path) -> dict:

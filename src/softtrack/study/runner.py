@@ -52,6 +52,11 @@ class StudyStepError(RunError):
 
 
 class Study:
+    """A pre-registered depth study in one folder (report sections 10-12, 15): admission of the
+    practice depth, the smoke test, the matched arms' training phases and evaluations (each a
+    `softtrack` subprocess, resumable from study_state.json), gates, audits and the report.
+    """
+
     def __init__(self, cfg: StudyConfig):
         self.cfg, self.out = cfg, Path(cfg.out)
         self.prereg = preregister(self.out, cfg.plan, cfg.soil)

@@ -66,12 +66,6 @@ class Rock:
     top: float
     base: float = ORIGINAL_BOTTOM_Z
 
-    def distance_xy(self, pts: np.ndarray) -> np.ndarray:
-        """Planar distance from points (..., 2) to the box footprint (0 inside)."""
-        dx = np.maximum(np.abs(pts[..., 0] - self.cx) - self.hx, 0.0)
-        dy = np.maximum(np.abs(pts[..., 1] - self.cy) - self.hy, 0.0)
-        return np.hypot(dx, dy)
-
     def contains_xy(self, pts: np.ndarray) -> np.ndarray:
         return (np.abs(pts[..., 0] - self.cx) <= self.hx) & (np.abs(pts[..., 1] - self.cy) <= self.hy)
 
@@ -111,6 +105,7 @@ def axis_count(extent: float, voxel: float) -> int:
 
 @dataclass(frozen=True)
 class StripParticles:
+    """The particle grid of one material strip at a voxel: counts, spacing, bounds, particles left out in rocks."""
     material: str
     per_axis: tuple[int, int, int]
     spacing: tuple[float, float, float]

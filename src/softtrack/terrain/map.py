@@ -8,13 +8,12 @@ and tops from 0.025 to 0.04 + 0.025 * level m; bases at -0.14 m.
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 
+from softtrack.hashing import sha256_json
 from softtrack.terrain.families import (
     FAMILY_COMBINATION,
     all_combinations,
@@ -45,6 +44,7 @@ def sample_rocks(rng: np.random.Generator, level: int) -> tuple[Rock, ...]:
 
 @dataclass(frozen=True)
 class Tile:
+    """One 10.5 m tile of the evaluation map (section 4.1): its family's strips, rocks and level."""
     index: int
     row: int
     col: int
@@ -85,7 +85,7 @@ class TerrainMap:
     @cached_property
     def digest(self) -> str:
         doc = [t.describe() for t in self.tiles]
-        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+        return sha256_json(doc)
 
     def tiles_of(self, family: str) -> list[Tile]:
         check_families([family])

@@ -14,7 +14,6 @@ also has ``start(n_envs)`` and ``reset(env)``, which the loop calls.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,21 +22,30 @@ from softtrack.env import observations as O
 from softtrack.teacher import OBS_SLICES as S
 
 
-@dataclass
 class PolicyInput:
-    """Everything an evaluation policy may use at one control step, all environments at once."""
-    teacher: np.ndarray
-    """(N, 154) float32: the teacher's observation (layout in softtrack.teacher), corrupted as in training."""
-    gravity_noise: np.ndarray
-    """(N, 3): this step's projected-gravity corruption (zero without observation noise)."""
-    qpos: np.ndarray
-    """(N, nq): robot generalized positions (free joint first: pelvis position m, quaternion wxyz)."""
-    qvel: np.ndarray
-    """(N, nv): robot generalized velocities (free joint: world linear m/s, pelvis-frame angular rad/s)."""
-    ref_anchor_pos: np.ndarray
-    """(N, 3) m: the reference pelvis position at this frame, placement offset included."""
-    ref_anchor_vel: np.ndarray
-    """(N, 3) m/s: the reference pelvis linear velocity (world frame)."""
+    """Everything an evaluation policy may use at one control step, all environments at once.
+
+    ``teacher``: (N, 154) float32, the teacher's observation (layout softtrack.teacher.OBS_SLICES),
+    corrupted as in training. ``gravity_noise``: (N, 3), this step's projected-gravity corruption
+    (zero without observation noise). ``qpos`` (N, nq) and ``qvel`` (N, nv): the robot's generalized
+    state (free joint first: pelvis position m and quaternion wxyz; world linear m/s and
+    pelvis-frame angular rad/s). ``ref_anchor_pos`` (N, 3) m and ``ref_anchor_vel`` (N, 3) m/s: the
+    reference pelvis at this frame (placement offset included), computed only when read.
+    """
+
+    __slots__ = ("teacher", "gravity_noise", "qpos", "qvel", "_refs", "_rows", "_offset")
+
+    def __init__(self, teacher, gravity_noise, qpos, qvel, refs, rows, ref_offset):
+        self.teacher, self.gravity_noise, self.qpos, self.qvel = teacher, gravity_noise, qpos, qvel
+        self._refs, self._rows, self._offset = refs, rows, ref_offset
+
+    @property
+    def ref_anchor_pos(self) -> np.ndarray:
+        return self._refs.root_pos[self._rows] + self._offset
+
+    @property
+    def ref_anchor_vel(self) -> np.ndarray:
+        return self._refs.root_vel[self._rows]
 
 
 class TeacherPolicy:

@@ -145,10 +145,11 @@ class TrackingRunner:
         if self.coupling is not None:
             self.contact_at_start[e] = self.coupling.contact_ticks[e]
 
-    def observation(self) -> np.ndarray:
-        """The teacher's 154 values (layout softtrack.teacher.OBS_SLICES) from the gathered state."""
+    def observation(self, rows: np.ndarray | None = None) -> np.ndarray:
+        """The teacher's 154 values (layout softtrack.teacher.OBS_SLICES) from the gathered state;
+        ``rows``: the reference rows of the current frames, when already known."""
         b = self._buf
-        rows = self.refs.offset + self.core.frame
+        rows = self.refs.offset + self.core.frame if rows is None else rows
         # base_ang_vel (the free joint's angular velocity is in the pelvis frame), dof_pos - default,
         # dof_vel: one gather from [qpos, qvel]; R_robot^T R_ref, first two columns row-major
         robot_torso = b["xmat"][:, self.torso_id].reshape(-1, 3, 3)
@@ -162,11 +163,9 @@ class TrackingRunner:
 
     def policy_input(self) -> PolicyInput:
         """This step's observations for the policy (the teacher's 154 values built first)."""
-        obs, b = self.observation(), self._buf
         rows = self.refs.offset + self.core.frame
-        return PolicyInput(teacher=obs, gravity_noise=self.gravity_noise, qpos=b["qpos"], qvel=b["qvel"],
-                           ref_anchor_pos=self.refs.root_pos[rows] + self.core.ref_offset,
-                           ref_anchor_vel=self.refs.root_vel[rows])
+        obs, b = self.observation(rows), self._buf
+        return PolicyInput(obs, self.gravity_noise, b["qpos"], b["qvel"], self.refs, rows, self.core.ref_offset)
 
     def step(self) -> None:
         action = self.policy(self.policy_input())

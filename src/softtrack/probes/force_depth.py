@@ -14,7 +14,7 @@ from typing import Literal
 
 import numpy as np
 
-from softtrack.probes.guided import BED_X, GuidedState, guided_soil, left_foot_shapes, material_step
+from softtrack.probes.guided import GuidedState, ProbeBed, guided_soil, left_foot_shapes, material_step
 from softtrack.provenance import save_figure
 from softtrack.soil.backend import ColliderShape
 from softtrack.soil.mpm import MPMConfig, cpu_profile
@@ -41,6 +41,8 @@ class ForceDepthConfig:
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
     mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
+    bed: ProbeBed = field(default_factory=ProbeBed)
+    """The material bed (m, around the sole): --bed.x LO HI, --bed.y LO HI."""
     """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default)."""
 
 
@@ -58,14 +60,20 @@ def sole_shapes(kind: str):
     raise ValueError(f"unknown sole {kind!r}; use foot or plate")
 
 
-def drive(soil, path_pos: np.ndarray, dt: float) -> np.ndarray:
-    """Drive the body along positions (T, 3); returns the material force (T, 3) on it."""
+def drive(soil, path_pos: np.ndarray, dt: float, timing: dict | None = None) -> np.ndarray:
+    """Drive the body along positions (T, 3); returns the material force (T, 3) on it. ``timing``
+    receives the ticks and the wall time per tick (ms)."""
+    import time
+
+    t0 = time.perf_counter()
     forces = np.zeros_like(path_pos)
     prev = path_pos[0]
     for k, p in enumerate(path_pos):
         vel = (p - prev) / dt if k else np.zeros(3)
         forces[k] = material_step(soil, GuidedState(pos=p, vel=vel))
         prev = p
+    if timing is not None:
+        timing.update(ticks=len(path_pos), ms_per_tick=(time.perf_counter() - t0) * 1e3 / max(len(path_pos), 1))
     return forces
 
 
@@ -74,27 +82,31 @@ def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
     mpm = cfg.mpm
     start = 0.01
     bottom = -cfg.max_depth_fraction * depth
-    out = {"material": material, "depth_m": depth, "voxel_m": cfg.mpm.voxel, "sole": cfg.sole, "vertical": [], "drag": []}
+    out = {"material": material, "depth_m": depth, "voxel_m": cfg.mpm.voxel, "sole": cfg.sole,
+           "bed_m": {"x": list(cfg.bed.x), "y": list(cfg.bed.y)}, "vertical": [], "drag": []}
     for v in cfg.speeds_mps:
-        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes)
+        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes, cfg.bed)
+        out["particles"] = int(sum(soil.particle_counts))
+        timing = {}
         n = int(round((start - bottom) / (v * cfg.dt)))
         down = np.linspace(start, bottom, n + 1)
         z = np.concatenate([down, down[::-1][1:]])
         pos = np.stack([np.zeros_like(z), np.zeros_like(z), z - sole], axis=1)
-        F = drive(soil, pos, cfg.dt)
-        out["vertical"].append({"speed_mps": v, "sole_z_m": z.tolist(), "force_z_n": F[:, 2].tolist(),
+        F = drive(soil, pos, cfg.dt, timing)
+        out["vertical"].append({"speed_mps": v, **timing, "sole_z_m": z.tolist(), "force_z_n": F[:, 2].tolist(),
                                 "loading_samples": int(n + 1), "finite": bool(np.isfinite(F).all() and soil.particles_finite())})
     for frac in cfg.drag_depths_fraction:
-        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes)
+        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes, cfg.bed)
+        timing = {}
         zd = -frac * depth
         n_down = int(round((start - zd) / (0.05 * cfg.dt)))
         n_drag = int(round(cfg.drag_distance_m / (cfg.drag_speed_mps * cfg.dt)))
         z = np.concatenate([np.linspace(start, zd, n_down + 1), np.full(n_drag, zd)])
         x = np.concatenate([np.zeros(n_down + 1), np.linspace(0, cfg.drag_distance_m, n_drag + 1)[1:]])
-        x = np.clip(x, None, BED_X[1] - 0.2)  # stay inside the small bed
+        x = np.clip(x, None, cfg.bed.x[1] - 0.2)  # stay inside the bed
         pos = np.stack([x, np.zeros_like(z), z - sole], axis=1)
-        F = drive(soil, pos, cfg.dt)
-        out["drag"].append({"depth_fraction": frac, "sole_z_m": zd, "x_m": x[n_down:].tolist(),
+        F = drive(soil, pos, cfg.dt, timing)
+        out["drag"].append({"depth_fraction": frac, "sole_z_m": zd, **timing, "x_m": x[n_down:].tolist(),
                             "force_x_n": F[n_down:, 0].tolist(), "force_z_n": F[n_down:, 2].tolist(),
                             "finite": bool(np.isfinite(F).all())})
     return out

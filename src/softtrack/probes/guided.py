@@ -16,9 +16,28 @@ from softtrack.soil.mpm import MPMConfig, MPMSoil
 from softtrack.terrain.geometry import Strip, bed_for_depth
 
 GRAVITY = 9.81
-BED_X = (-0.21, 0.29)  # a 0.5 x 0.4 m bed under the G1 sole (docs/engine-facts.md §5)
+BED_X = (-0.21, 0.29)  # the default 0.5 x 0.4 m bed under the G1 sole (docs/engine-facts.md §5)
 BED_Y = (-0.20, 0.20)
 LOCKED_INERTIA = 1.0e8  # rotation constrained, as the report's probe
+
+
+@dataclass(frozen=True)
+class ProbeBed:
+    """The material bed under a probe's sole (m, in the sole's frame; the sole starts over x = y = 0).
+
+    The walls sit at the bed's edges; a bed sized to the probe keeps the particle count (and so a
+    fine voxel) affordable. Widen it to check that the walls do not change the answer."""
+    x: tuple[float, float] = BED_X
+    """Bed extent along x (the drag direction), m."""
+    y: tuple[float, float] = BED_Y
+    """Bed extent along y, m."""
+
+    def check(self) -> None:
+        from softtrack.errors import InputError
+
+        for name, (lo, hi) in (("--bed.x", self.x), ("--bed.y", self.y)):
+            if not (lo < 0 < hi):
+                raise InputError(f"{name} {lo} {hi}: the bed must extend on both sides of the sole (lo < 0 < hi)")
 
 
 def left_foot_shapes():
@@ -31,9 +50,10 @@ def left_foot_shapes():
     return foot.shapes, sole
 
 
-def guided_soil(material: str, depth: float, cfg: MPMConfig, mass: float, shapes) -> MPMSoil:
-    world = WorldSpec(origin_xy=np.zeros(2), strips=(Strip(material, *BED_X),), rocks=(), bed=bed_for_depth(depth),
-                      patch_x=BED_X, patch_y=BED_Y)
+def guided_soil(material: str, depth: float, cfg: MPMConfig, mass: float, shapes,
+                bed: ProbeBed = ProbeBed()) -> MPMSoil:
+    world = WorldSpec(origin_xy=np.zeros(2), strips=(Strip(material, *bed.x),), rocks=(), bed=bed_for_depth(depth),
+                      patch_x=bed.x, patch_y=bed.y)
     body = ColliderBody("guided_foot", shapes, mass, (0.0, 0.0, 0.0), (LOCKED_INERTIA,) * 3, (1.0, 0.0, 0.0, 0.0))
     return MPMSoil([world], [body], cfg)
 
@@ -55,6 +75,7 @@ def run_material_depth_cases(cfg, probe: str, run_case, figure, progress=None) -
     from softtrack.provenance import RunDir, write_json
 
     stem = probe.replace("-", "_")
+    cfg.bed.check()  # before the run directory exists
     run = RunDir(cfg.out, f"probe {probe}", cfg)
     cases = []
     try:

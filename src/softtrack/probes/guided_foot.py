@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softtrack.probes.guided import GRAVITY, GuidedState, guided_soil, left_foot_shapes, material_step
+from softtrack.probes.guided import GRAVITY, GuidedState, ProbeBed, guided_soil, left_foot_shapes, material_step
 from softtrack.provenance import save_figure
 from softtrack.soil.mpm import MPMConfig, cpu_profile
 
@@ -44,11 +44,13 @@ class GuidedFootConfig:
     mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
     """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default; the report used
     1 and 2 cm on a GPU)."""
+    bed: ProbeBed = field(default_factory=ProbeBed)
+    """The material bed (m, around the sole): --bed.x LO HI, --bed.y LO HI."""
 
 
 def run_case(cfg: GuidedFootConfig, material: str, depth: float) -> dict:
     shapes, sole_offset = left_foot_shapes()
-    soil = guided_soil(material, depth, cfg.mpm, cfg.mass_kg, shapes)
+    soil = guided_soil(material, depth, cfg.mpm, cfg.mass_kg, shapes, cfg.bed)
     st = GuidedState(pos=np.array([0.0, 0.0, 0.005 - sole_offset]), vel=np.zeros(3))
     F_mat = np.zeros(3)
     cycle_s = cfg.load_s + cfg.lift_s + cfg.hold_s
@@ -91,7 +93,9 @@ def run_case(cfg: GuidedFootConfig, material: str, depth: float) -> dict:
                        "peak_material_force_n": float(f[sel].max()),
                        "max_sinkage_m": float(max(0.0, -sole[sel].min())),
                        "floor_penetration_m": pen, "within_floor_tolerance": pen <= cfg.floor_tolerance_m})
-    return {"material": material, "depth_m": depth, "voxel_m": cfg.mpm.voxel, "cycles": cycles,
+    return {"material": material, "depth_m": depth, "voxel_m": cfg.mpm.voxel,
+            "bed_m": {"x": list(cfg.bed.x), "y": list(cfg.bed.y)}, "particles": int(sum(soil.particle_counts)),
+            "cycles": cycles,
             "finite": bool(np.isfinite(f).all() and soil.particles_finite()),
             "trace": {"t": t.tolist(), "sole_m": sole.tolist(), "material_force_n": f.tolist()},
             "soil": soil.describe()}

@@ -20,6 +20,7 @@ from softtrack.probes.calibrate import CalibrateConfig
 from softtrack.probes.effective_mass import EffectiveMassConfig
 from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.guided_foot import GuidedFootConfig
+from softtrack.probes.terramechanics import BandConfig
 from softtrack.rl.config import TrainConfig
 from softtrack.study.report import ReportConfig
 from softtrack.study.runner import StudyConfig
@@ -29,12 +30,14 @@ ProbeKinds = Union[
     Annotated[GuidedFootConfig, tyro.conf.subcommand("guided-foot")],
     Annotated[ForceDepthConfig, tyro.conf.subcommand("force-depth")],
     Annotated[EffectiveMassConfig, tyro.conf.subcommand("effective-mass")],
+    Annotated[BandConfig, tyro.conf.subcommand("band")],
 ]
 
 
 @dataclass(frozen=True)
 class ProbeConfig:
-    """Physical probes of the soil model: guided-foot, force-depth, effective-mass."""
+    """Physical probes of the soil model: guided-foot, force-depth, effective-mass, and the band check
+    of the shipped MPM curves against classical terramechanics."""
     probe: Annotated[ProbeKinds, tyro.conf.arg(name="")]
 
 
@@ -95,6 +98,16 @@ def _probe(cfg) -> int:
     from softtrack.soil.materials import material
     from softtrack.terrain.geometry import bed_for_depth
 
+    if isinstance(cfg, BandConfig):
+        from softtrack.probes.terramechanics import run_band
+
+        r = run_band(cfg)
+        for name, row in r["curves"].items():
+            cells = ", ".join(f"{z * 100:.0f} cm {f:.0f} N ({'in' if ok else 'OUT'} {lo:.0f}-{hi:.0f})" for z, f, ok, lo, hi in
+                              zip(row["depths_m"], row["mpm_force_n"], row["inside"], row["band_low_n"], row["band_high_n"]))
+            print(f"{name}: {cells}; RFT zeta implied {row['rft_zeta_implied_n_per_cm3']:.2f} N/cm^3")
+        print(f"wrote {cfg.out / 'band.json'} and {cfg.out / 'band.png'}")
+        return 0
     if isinstance(cfg, EffectiveMassConfig):
         from softtrack.probes.effective_mass import run_effective_mass
 

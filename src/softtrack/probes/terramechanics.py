@@ -1,0 +1,228 @@
+"""Classical terramechanics, computed by our own code from cited coefficients: an independent check
+of the MPM force-depth curves (neither our soil code nor Newton is involved).
+
+- **Bekker pressure-sinkage** (Bekker 1969; coefficients as tabulated in J. Y. Wong, *Theory of
+  Ground Vehicles*, 4th ed., 2008, Table 2.3): p = (k_c / b + k_phi) z^n for a plate of smaller
+  dimension b at sinkage z.
+- **Bearing capacity of a shallow footing** (Terzaghi 1943 with Vesic's factors, Vesic 1973/1975,
+  and De Beer's shape factors as given by Vesic): q_u = c N_c s_c + gamma D N_q s_q
+  + 0.5 gamma B N_gamma s_gamma, with N_q = e^(pi tan phi) tan^2(45 deg + phi/2),
+  N_c = (N_q - 1) cot phi, N_gamma = 2 (N_q + 1) tan phi, s_c = 1 + (B/L)(N_q/N_c),
+  s_q = 1 + (B/L) tan phi, s_gamma = 1 - 0.4 B/L; depth factors left out (they raise q_u), so the
+  estimate is the general-shear failure pressure of a footing at embedment D.
+- **Resistive force theory** (Li, Zhang & Goldman 2013, Science 339: 1408): vertical stress
+  sigma_z = zeta alpha_z^gen(beta, gamma) |z| with the generic Fourier coefficients of their
+  supplementary material; zeta (N/cm^3) depends on the medium. For a horizontal plate moving
+  straight down alpha_z^gen = 1, so the plate force is zeta |z| A. No zeta is asserted for our
+  sand here: ``rft_zeta_implied`` gives the zeta an MPM curve implies, to compare with published
+  media.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class BekkerSoil:
+    """Bekker's pressure-sinkage parameters (SI: k_c in N/m^(n+1), k_phi in N/m^(n+2), c in Pa)."""
+    name: str
+    n: float
+    k_c: float
+    k_phi: float
+    cohesion: float
+    friction_angle_deg: float
+    source: str
+
+
+# Wong (2008), Table 2.3
+DRY_SAND = BekkerSoil("dry sand (Land Locomotion Lab)", n=1.1, k_c=0.99e3, k_phi=1528.43e3, cohesion=1.04e3,
+                      friction_angle_deg=28.0, source="Wong 2008, Table 2.3")
+CLAYEY_SOIL = BekkerSoil("clayey soil (Thailand), 38 % moisture", n=0.5, k_c=13.19e3, k_phi=692.15e3,
+                         cohesion=4.14e3, friction_angle_deg=13.0, source="Wong 2008, Table 2.3")
+
+
+def bekker_pressure(z, b: float, soil: BekkerSoil) -> np.ndarray:
+    """Pressure (Pa) under a plate of smaller dimension ``b`` (m) at sinkage ``z`` (m, >= 0)."""
+    return (soil.k_c / b + soil.k_phi) * np.maximum(np.asarray(z, float), 0.0) ** soil.n
+
+
+def bearing_factors(friction_angle_deg: float) -> tuple[float, float, float]:
+    """(N_c, N_q, N_gamma) of Vesic for a friction angle in degrees (phi = 0: N_c = pi + 2)."""
+    phi = math.radians(friction_angle_deg)
+    if phi < 1e-9:
+        return math.pi + 2.0, 1.0, 0.0
+    nq = math.exp(math.pi * math.tan(phi)) * math.tan(math.pi / 4 + phi / 2) ** 2
+    return (nq - 1.0) / math.tan(phi), nq, 2.0 * (nq + 1.0) * math.tan(phi)
+
+
+def bearing_capacity(cohesion: float, friction_angle_deg: float, unit_weight: float, width: float, length: float,
+                     embedment) -> np.ndarray:
+    """Ultimate bearing pressure (Pa) of a rectangular footing ``width`` x ``length`` (m, width <=
+    length) at embedment depth ``embedment`` (m; the overburden gamma D), soil unit weight in N/m^3."""
+    nc, nq, ng = bearing_factors(friction_angle_deg)
+    ratio = width / length
+    tan_phi = math.tan(math.radians(friction_angle_deg))
+    sc, sq, sg = 1.0 + ratio * nq / nc, 1.0 + ratio * tan_phi, 1.0 - 0.4 * ratio
+    d = np.maximum(np.asarray(embedment, float), 0.0)
+    return cohesion * nc * sc + unit_weight * d * nq * sq + 0.5 * unit_weight * width * ng * sg
+
+
+# Li, Zhang & Goldman (2013), supplementary material: generic coefficients of the discrete Fourier fit
+RFT_GENERIC = {"A00": 0.206, "A10": 0.169, "B11": 0.212, "B01": 0.358, "Bm11": 0.055,
+               "C11": -0.124, "C01": 0.253, "Cm11": 0.007, "D10": 0.088}
+
+
+def rft_alpha_generic(beta, gamma) -> tuple[np.ndarray, np.ndarray]:
+    """Generic (alpha_x, alpha_z) of a plate element at attack angle ``beta`` and intrusion angle
+    ``gamma`` (rad; beta = 0 is a horizontal plate, gamma = pi/2 straight intrusion, where the generic
+    alpha_z is 1, its maximum)."""
+    c = RFT_GENERIC
+    beta, gamma = np.asarray(beta, float), np.asarray(gamma, float)
+    az = (c["A00"] + c["A10"] * np.cos(2 * beta) + c["B11"] * np.sin(2 * beta + gamma) + c["B01"] * np.sin(gamma)
+          + c["Bm11"] * np.sin(-2 * beta + gamma))
+    ax = (c["C11"] * np.cos(2 * beta + gamma) + c["C01"] * np.cos(gamma) + c["Cm11"] * np.cos(-2 * beta + gamma)
+          + c["D10"] * np.sin(2 * beta))
+    return ax, az
+
+
+def rft_plate_force(z, area_m2: float, zeta_n_per_cm3: float) -> np.ndarray:
+    """Vertical RFT force (N) on a horizontal plate pushed straight down to depth ``z`` (m)."""
+    _, az = rft_alpha_generic(0.0, math.pi / 2)
+    return zeta_n_per_cm3 * float(az) * np.maximum(np.asarray(z, float), 0.0) * 100.0 * area_m2 * 1.0e4
+
+
+def rft_zeta_implied(z, force, area_m2: float) -> float:
+    """The zeta (N/cm^3) whose RFT plate force best fits (least squares through the origin) a curve."""
+    z, force = np.asarray(z, float), np.asarray(force, float)
+    unit = rft_plate_force(z, area_m2, 1.0)
+    return float((unit @ force) / (unit @ unit))
+
+
+def classical_band(z, width: float, length: float, density: float, friction_angle_deg: float,
+                   cohesion: float = 0.0, bekker: tuple[BekkerSoil, ...] = (DRY_SAND,)) -> dict:
+    """Forces (N) on a ``width`` x ``length`` plate at sinkages ``z`` (m) from each classical estimate,
+    and the band between their lowest and highest: Bekker for each tabulated soil, and the bearing
+    capacity of our material (its density and friction angle) at embedment z."""
+    z = np.asarray(z, float)
+    area = width * length
+    curves = {f"bekker: {s.name}": bekker_pressure(z, width, s) * area for s in bekker}
+    curves["bearing capacity (ours)"] = bearing_capacity(cohesion, friction_angle_deg, density * GRAVITY, width,
+                                                         length, z) * area
+    stack = np.stack(list(curves.values()))
+    return {"z_m": z, "curves": curves, "low": stack.min(axis=0), "high": stack.max(axis=0)}
+
+
+# ---- the band check of the shipped MPM reference curves (`softtrack probe band`) -----------------
+
+PLATE_WIDTH_M, PLATE_LENGTH_M = 0.0725, 0.206  # the left-foot footprint the probes' plate covers
+
+
+@dataclass(frozen=True)
+class BandConfig:
+    """The shipped MPM force-depth curves against the classical terramechanics band (JSON + figure)."""
+    curves: tuple[str, ...] = ()
+    """Shipped curve names (src/softtrack/data/fidelity/*.json, without .json); empty: all of them."""
+    depths_cm: tuple[float, ...] = (2.0, 4.0, 6.0, 8.0)
+    """Sole depths (cm) at which the curves are compared (0.05 s averages of the loading branch)."""
+    out: Path = Path("runs/probe-band")
+    """Run directory."""
+    force: bool = False
+    """Replace a finished run in --out (otherwise refused)."""
+
+
+def shipped_curves() -> list[str]:
+    from importlib import resources
+
+    d = resources.files("softtrack").joinpath("data", "fidelity")
+    return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".json"))
+
+
+def load_curve(name: str) -> dict:
+    import json
+    from importlib import resources
+
+    from softtrack.errors import InputError
+
+    if name not in shipped_curves():
+        raise InputError(f"no shipped curve {name!r}; choose from {', '.join(shipped_curves())}")
+    return json.loads(resources.files("softtrack").joinpath("data", "fidelity", f"{name}.json").read_text())
+
+
+def loading_force_at(curve: dict, depths_m: np.ndarray, window_m: float | None = None) -> np.ndarray:
+    """Mean loading-branch force at each sole depth, over a window of one 0.05 s of travel."""
+    (v,) = curve["vertical"]
+    n = v["loading_samples"]
+    d, f = -np.array(v["sole_z_m"][:n]), np.array(v["force_z_n"][:n])
+    w = window_m if window_m is not None else 0.05 * v["speed_mps"]
+    return np.array([f[np.abs(d - z) <= w / 2].mean() if np.any(np.abs(d - z) <= w / 2) else np.nan
+                     for z in depths_m])
+
+
+def run_band(cfg: BandConfig) -> dict:
+    from softtrack.provenance import RunDir, write_json
+
+    names = list(cfg.curves) or shipped_curves()
+    docs = {n: load_curve(n) for n in names}  # an unknown name is refused before the run directory exists
+    out = cfg.out
+    run = RunDir(out, "probe band", cfg)
+    z = np.array(cfg.depths_cm) / 100.0
+    rows = {}
+    try:
+        for name, doc in docs.items():
+            s = doc["settings"]
+            if s["material"] != "sand":
+                continue  # the band's soils are dry sands; a clay band needs its own coefficients
+            band = classical_band(z, PLATE_WIDTH_M, PLATE_LENGTH_M, 1600.0, math.degrees(math.atan(0.75)))
+            mpm = loading_force_at(doc, z)
+            rows[name] = {"sole": s["sole"], "voxel_m": s["voxel_m"], "depths_m": z.tolist(),
+                          "mpm_force_n": mpm.tolist(), "band_low_n": band["low"].tolist(),
+                          "band_high_n": band["high"].tolist(),
+                          "curves_n": {k: v.tolist() for k, v in band["curves"].items()},
+                          "inside": ((mpm >= band["low"]) & (mpm <= band["high"])).tolist(),
+                          "rft_zeta_implied_n_per_cm3": rft_zeta_implied(z, mpm, PLATE_WIDTH_M * PLATE_LENGTH_M)}
+        result = {"band": {"plate_m": [PLATE_WIDTH_M, PLATE_LENGTH_M], "density_kg_m3": 1600.0,
+                           "friction_angle_deg": math.degrees(math.atan(0.75)),
+                           "bekker": [DRY_SAND.name + ", " + DRY_SAND.source],
+                           "bearing_capacity": "Terzaghi with Vesic factors, De Beer shape factors, no depth factors",
+                           "rft_generic": "Li, Zhang & Goldman 2013 (zeta implied, not asserted)"},
+                  "curves": rows}
+        write_json(out / "band.json", result)
+        band_figure(rows, out / "band.png")
+    except BaseException as e:
+        run.finish("failed", error=f"{type(e).__name__}: {e}")
+        raise
+    run.finish("ok")
+    return result
+
+
+def band_figure(rows: dict, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from softtrack.provenance import save_figure
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    first = next(iter(rows.values()), None)
+    if first is not None:
+        zc = np.array(first["depths_m"]) * 100
+        ax.fill_between(zc, first["band_low_n"], first["band_high_n"], color="0.85", label="classical band")
+        for k, v in first["curves_n"].items():
+            ax.plot(zc, v, "--", lw=1, label=k)
+    for name, r in rows.items():
+        ax.plot(np.array(r["depths_m"]) * 100, r["mpm_force_n"], "o-", label=f"MPM {r['sole']}, voxel {r['voxel_m']} m")
+    ax.set_xlabel("sole depth below the surface (cm)")
+    ax.set_ylabel("vertical force on the left-foot footprint (N)")
+    ax.set_title("MPM force-depth vs classical terramechanics (14 cm sand)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)

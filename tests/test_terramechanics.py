@@ -1,0 +1,77 @@
+"""The independent terramechanics check against values computed by hand (not by this code)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from softtrack.probes import terramechanics as T
+
+PLATE_B, PLATE_L = 0.0725, 0.206  # the left-foot plate footprint (m)
+
+
+def test_bekker_dry_sand_at_2_cm_under_the_foot_plate():
+    # by hand: (990 / 0.0725 + 1,528,430) * 0.02^1.1 = 1,542,085 * 0.013525 = 20,857 Pa
+    assert T.bekker_pressure(0.02, PLATE_B, T.DRY_SAND) == pytest.approx(20_857, rel=2e-3)
+    assert T.bekker_pressure(-0.01, PLATE_B, T.DRY_SAND) == 0.0  # above the surface: no pressure
+
+
+def test_bearing_factors_for_our_sands_friction_angle():
+    # tan(phi) = 0.75: tan(45 deg + phi/2) = 2 exactly, so N_q = 4 e^(0.75 pi) = 42.203,
+    # N_gamma = 2 * 43.203 * 0.75 = 64.80, N_c = 41.203 / 0.75 = 54.94
+    nc, nq, ng = T.bearing_factors(math.degrees(math.atan(0.75)))
+    assert nq == pytest.approx(42.203, rel=1e-4)
+    assert ng == pytest.approx(64.80, rel=1e-3)
+    assert nc == pytest.approx(54.94, rel=1e-3)
+    assert T.bearing_factors(0.0) == (math.pi + 2.0, 1.0, 0.0)  # undrained clay: Prandtl's 5.14
+
+
+def test_bearing_capacity_of_the_foot_plate_at_6_cm_in_our_sand():
+    # by hand: gamma = 1600 * 9.81 = 15,696 N/m^3, B/L = 0.35194, s_q = 1.26396, s_gamma = 0.85922;
+    # q_u = 15,696 * 0.06 * 42.203 * 1.26396 + 0.5 * 15,696 * 0.0725 * 64.80 * 0.85922
+    #     = 50,236 + 31,679 = 81,915 Pa
+    q = T.bearing_capacity(0.0, math.degrees(math.atan(0.75)), 1600 * 9.81, PLATE_B, PLATE_L, 0.06)
+    assert q == pytest.approx(81_915, rel=2e-3)
+
+
+def test_rft_generic_coefficients_and_the_plate_force():
+    _, az = T.rft_alpha_generic(0.0, math.pi / 2)
+    assert az == pytest.approx(1.0, abs=1e-12)  # 0.206 + 0.169 + 0.212 + 0.358 + 0.055
+    # zeta 1 N/cm^3, 6 cm deep, 149.35 cm^2: 6 * 149.35 = 896.1 N
+    assert T.rft_plate_force(0.06, PLATE_B * PLATE_L, 1.0) == pytest.approx(896.1, rel=1e-3)
+    z = np.linspace(0.0, 0.08, 9)
+    assert T.rft_zeta_implied(z, 2.5 * T.rft_plate_force(z, 0.01, 1.0), 0.01) == pytest.approx(2.5)
+
+
+def test_band_spans_its_curves():
+    z = np.array([0.02, 0.04, 0.06])
+    band = T.classical_band(z, PLATE_B, PLATE_L, 1600.0, math.degrees(math.atan(0.75)))
+    stack = np.stack(list(band["curves"].values()))
+    assert np.array_equal(band["low"], stack.min(0)) and np.array_equal(band["high"], stack.max(0))
+    assert np.all(band["low"] < band["high"])
+    # the bearing capacity row at 6 cm is the hand value above times the plate area
+    assert band["curves"]["bearing capacity (ours)"][2] == pytest.approx(81_915 * PLATE_B * PLATE_L, rel=2e-3)
+
+
+def test_probe_band_command_on_the_shipped_curves(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "band"
+    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "band", "--out", str(out)],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-1500:]
+    doc = json.loads((out / "band.json").read_text())
+    assert doc["curves"] and (out / "band.png").is_file()
+    for row in doc["curves"].values():
+        z = np.array(row["depths_m"])
+        band = T.classical_band(z, PLATE_B, PLATE_L, 1600.0, math.degrees(math.atan(0.75)))
+        np.testing.assert_allclose(row["band_low_n"], band["low"])
+        np.testing.assert_allclose(row["band_high_n"], band["high"])
+        mpm, lo, hi = (np.array(row[k]) for k in ("mpm_force_n", "band_low_n", "band_high_n"))
+        assert row["inside"] == ((mpm >= lo) & (mpm <= hi)).tolist()
+    bad = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "band", "--curves", "lava",
+                          "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "no shipped curve 'lava'" in bad.stderr
+    assert not (tmp_path / "x").exists()

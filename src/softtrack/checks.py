@@ -15,7 +15,8 @@ from softtrack.errors import InputError
 ALLOW_NEGATIVE = {"teacher_ankle_offset", "x", "y"}  # a handicap may point either way; a probe bed's extents
 ALLOW_INFINITE = {"episode_time_limit_s"}  # inf: no time limit (whole-reference runs)
 POSITIVE = {  # zero is refused too
-    "duration", "voxel", "soil_segment_s", "depth", "depths", "host_threads", "envs", "rollouts",
+    "duration", "voxel", "voxels", "iterations", "speed_mps", "soil_segment_s", "depth", "depths", "host_threads",
+    "envs", "rollouts",
     "checkpoint_every", "torch_threads", "steps_per_rollout", "epochs", "minibatches", "cycles", "mass_kg", "dt",
     "samples_per_clip", "max_evaluations", "closed_loop_s", "cell", "samples_per_shape", "max_iterations",
     "tolerance", "speeds_mps", "drag_speed_mps", "drag_distance_m", "fit_speed_mps", "heldout_speed_mps",

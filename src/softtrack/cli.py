@@ -18,6 +18,7 @@ from softtrack.errors import InputError, RunError
 from softtrack.eval.evaluate import EvaluateConfig
 from softtrack.probes.calibrate import CalibrateConfig
 from softtrack.probes.effective_mass import EffectiveMassConfig
+from softtrack.probes.fidelity import FidelityConfig
 from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.guided_foot import GuidedFootConfig
 from softtrack.probes.terramechanics import BandConfig
@@ -190,6 +191,7 @@ Commands = Union[
     Annotated[TrainConfig, tyro.conf.subcommand("train")],
     Annotated[StudyConfig, tyro.conf.subcommand("study")],
     Annotated[ReportConfig, tyro.conf.subcommand("report")],
+    Annotated[FidelityConfig, tyro.conf.subcommand("fidelity")],
 ]
 
 
@@ -270,9 +272,25 @@ def _terrain(cfg: TerrainConfig) -> int:
     return 0
 
 
+
+def _fidelity(cfg: FidelityConfig) -> int:
+    from softtrack.probes.fidelity import run_fidelity
+
+    r = run_fidelity(cfg)
+    for s in r["series"]:
+        for st in s["steps"]:
+            ch = ", ".join(f"{k} {v * 100:+.0f} %" if v is not None else f"{k} not reached"
+                           for k, v in st["relative_change"].items())
+            print(f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm {s['sole']} ({s['max_iterations']} it): voxel "
+                  f"{st['from_voxel_m']} -> {st['to_voxel_m']}: {ch}")
+    print(f"wrote {cfg.out / 'fidelity.json'} and {cfg.out / 'force_depth.png'}")
+    return 0
+
+
 HANDLERS = {DemoConfig: _demo, EvaluateConfig: _evaluate, AssetsConfig: _assets, ClipsConfig: _clips,
             ProbeConfig: lambda cfg: _probe(cfg.probe), CalibrateConfig: _calibrate, TrainConfig: _train,
-            StudyConfig: _study, ReportConfig: _report, TerrainConfig: _terrain}
+            StudyConfig: _study, ReportConfig: _report, TerrainConfig: _terrain,
+            FidelityConfig: _fidelity}
 
 
 def dispatch(cfg) -> int:

@@ -46,6 +46,19 @@ class ForceDepthConfig:
     """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default)."""
 
 
+def case_settings(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
+    """Every setting that can change one force-depth case's curves, as plain JSON: its cache key
+    (``hashing.sha256_json`` of it) in the fidelity study and in the shipped reference curves."""
+    from dataclasses import asdict
+
+    return {"probe": "force-depth", "material": material, "bed_depth_m": depth, "voxel_m": cfg.mpm.voxel,
+            "sole": cfg.sole, "dt_s": cfg.dt, "speeds_mps": list(cfg.speeds_mps),
+            "max_depth_fraction": cfg.max_depth_fraction, "drag_depths_fraction": list(cfg.drag_depths_fraction),
+            "drag_speed_mps": cfg.drag_speed_mps, "drag_distance_m": cfg.drag_distance_m,
+            "bed_m": {"x": list(cfg.bed.x), "y": list(cfg.bed.y)},
+            "mpm": {k: v for k, v in asdict(cfg.mpm).items() if k != "voxel"}, "device": "cpu"}
+
+
 def sole_shapes(kind: str):
     shapes, sole = left_foot_shapes()
     if kind == "foot":

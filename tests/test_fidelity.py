@@ -45,3 +45,18 @@ def test_an_unknown_sole_is_refused(tmp_path):
                           str(tmp_path / "x")], capture_output=True, text=True)
     assert res.returncode == 2 and "--soles" in res.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_static_hold_sinks_deeper_under_a_heavier_load_and_fills_the_table(tmp_path):
+    from softtrack.probes.force_depth import ForceDepthConfig, sole_shapes, static_hold
+    from softtrack.soil.mpm import cpu_profile
+
+    shapes, sole = sole_shapes("plate")
+    light, heavy = (static_hold(ForceDepthConfig(mpm=cpu_profile(0.08), hold_load_n=w), "sand", 0.06, shapes, sole)
+                    for w in (100.0, 400.0))
+    assert light["finite"] and heavy["finite"]
+    assert 0 < light["sinkage_m"] < heavy["sinkage_m"] < 0.06, (light["sinkage_m"], heavy["sinkage_m"])
+    cfg = FidelityConfig(materials=("sand",), depths=(0.06,), soles=("plate",), voxels=(0.08,), drag=False,
+                         hold_load_n=163.5, out=tmp_path / "h")
+    (case,) = run_fidelity(cfg, progress=False)["cases"]
+    assert case["static_sinkage_m"] is not None and case["static_sinkage_m"] > 0

@@ -15,7 +15,7 @@ from softtrack.errors import InputError
 ALLOW_NEGATIVE = {"teacher_ankle_offset", "x", "y"}  # a handicap may point either way; a probe bed's extents
 ALLOW_INFINITE = {"episode_time_limit_s"}  # inf: no time limit (whole-reference runs)
 POSITIVE = {  # zero is refused too
-    "duration", "voxel", "voxels", "iterations", "speed_mps", "soil_segment_s", "depth", "depths", "host_threads",
+    "duration", "voxel", "voxels", "iterations", "speed_mps", "hold_s", "soil_segment_s", "depth", "depths", "host_threads",
     "envs", "rollouts",
     "checkpoint_every", "torch_threads", "steps_per_rollout", "epochs", "minibatches", "cycles", "mass_kg", "dt",
     "samples_per_clip", "max_evaluations", "closed_loop_s", "cell", "samples_per_shape", "max_iterations",

@@ -281,6 +281,8 @@ def _fidelity(cfg: FidelityConfig) -> int:
         for st in s["steps"]:
             ch = ", ".join(f"{k} {v * 100:+.0f} %" if v is not None else f"{k} not reached"
                            for k, v in st["relative_change"].items())
+            sk = st["static_sinkage_change"]
+            ch += f", static sinkage {sk * 100:+.0f} %" if sk is not None else ""
             print(f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm {s['sole']} ({s['max_iterations']} it): voxel "
                   f"{st['from_voxel_m']} -> {st['to_voxel_m']}: {ch}")
     print(f"wrote {cfg.out / 'fidelity.json'} and {cfg.out / 'force_depth.png'}")

@@ -44,6 +44,9 @@ class FidelityConfig:
     """Vertical drive speed."""
     drag: bool = True
     """Also drag the sole sideways at half the bed depth."""
+    hold_load_n: float = 0.0
+    """Also a static hold of the sole under this weight (N; 163.5 = half the G1's weight), 1 s: its sinkage
+    goes in the table. 0: none (the shipped curves have none)."""
     bed: ProbeBed = field(default_factory=ProbeBed)
     """The material bed around the sole (m): --bed.x LO HI, --bed.y LO HI."""
     out: Path = Path("runs/fidelity")
@@ -61,6 +64,7 @@ def case_configs(cfg: FidelityConfig) -> list[tuple[ForceDepthConfig, str, float
                     for h in cfg.voxels:
                         fd = ForceDepthConfig(materials=(m,), depths=(d,), speeds_mps=(cfg.speed_mps,),
                                               drag_depths_fraction=(0.5,) if cfg.drag else (), sole=sole, bed=cfg.bed,
+                                              hold_load_n=cfg.hold_load_n,
                                               mpm=replace(cpu_profile(h), max_iterations=it))
                         out.append((fd, m, d))
     return out
@@ -124,7 +128,8 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True) -> dict:
                          "wall_time_s": doc.get("wall_time_s"), "particles": doc.get("particles"),
                          "force_n_at": dict(zip([f"{z * 100:.0f}cm" for z in TABLE_DEPTHS_M],
                                                 loading_force(doc, TABLE_DEPTHS_M))),
-                         "drag_residual_n": _drag_residual(doc)})
+                         "drag_residual_n": _drag_residual(doc),
+                         "static_sinkage_m": doc["hold"]["sinkage_m"] if "hold" in doc else None})
             bar(f"{m} {d * 100:.0f} cm {fd.sole} voxel {fd.mpm.voxel} it {fd.mpm.max_iterations}: {source}")
         result = {"cases": rows, "series": _series(rows), "table_depths_m": list(TABLE_DEPTHS_M)}
         write_json(cfg.out / "fidelity.json", result)
@@ -157,7 +162,8 @@ def _series(rows: list[dict]) -> list[dict]:
         for a, b in zip(rs, rs[1:]):
             steps.append({"from_voxel_m": a["voxel_m"], "to_voxel_m": b["voxel_m"],
                           "relative_change": {k: _change(a["force_n_at"][k], b["force_n_at"][k])
-                                              for k in a["force_n_at"]}})
+                                              for k in a["force_n_at"]},
+                          "static_sinkage_change": _change(a["static_sinkage_m"], b["static_sinkage_m"])})
         out.append({"material": m, "bed_depth_m": d, "sole": sole, "max_iterations": it,
                     "voxels_m": [r["voxel_m"] for r in rs], "steps": steps})
     return out

@@ -14,7 +14,7 @@ from typing import Literal
 
 import numpy as np
 
-from softtrack.probes.guided import GuidedState, ProbeBed, guided_soil, left_foot_shapes, material_step
+from softtrack.probes.guided import GRAVITY, GuidedState, ProbeBed, guided_soil, left_foot_shapes, material_step
 from softtrack.provenance import save_figure
 from softtrack.soil.backend import ColliderShape
 from softtrack.soil.mpm import MPMConfig, cpu_profile
@@ -43,6 +43,11 @@ class ForceDepthConfig:
     mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
     bed: ProbeBed = field(default_factory=ProbeBed)
     """The material bed (m, around the sole): --bed.x LO HI, --bed.y LO HI."""
+    hold_load_n: float = 0.0
+    """Static hold: the sole, as a free body of this weight (N), released at rest on the surface and
+    left to sink for --hold-s (163.5 N is half the G1's 33.34 kg); 0: no hold."""
+    hold_s: float = 1.0
+    """Duration of the static hold (s); its sinkage is the mean over the last 0.2 s."""
     """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default)."""
 
 
@@ -56,7 +61,8 @@ def case_settings(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
             "max_depth_fraction": cfg.max_depth_fraction, "drag_depths_fraction": list(cfg.drag_depths_fraction),
             "drag_speed_mps": cfg.drag_speed_mps, "drag_distance_m": cfg.drag_distance_m,
             "bed_m": {"x": list(cfg.bed.x), "y": list(cfg.bed.y)},
-            "mpm": {k: v for k, v in asdict(cfg.mpm).items() if k != "voxel"}, "device": "cpu"}
+            "mpm": {k: v for k, v in asdict(cfg.mpm).items() if k != "voxel"}, "device": "cpu",
+            **({"hold_load_n": cfg.hold_load_n, "hold_s": cfg.hold_s} if cfg.hold_load_n > 0 else {})}
 
 
 def sole_shapes(kind: str):
@@ -88,6 +94,27 @@ def drive(soil, path_pos: np.ndarray, dt: float, timing: dict | None = None) -> 
     if timing is not None:
         timing.update(ticks=len(path_pos), ms_per_tick=(time.perf_counter() - t0) * 1e3 / max(len(path_pos), 1))
     return forces
+
+
+def static_hold(cfg: ForceDepthConfig, material: str, depth: float, shapes, sole: float) -> dict:
+    """A free, rotation-locked sole of weight ``cfg.hold_load_n`` released at rest on the surface on a
+    vertical guide: its sinkage after ``cfg.hold_s`` (the mean over the last 0.2 s)."""
+    mass = cfg.hold_load_n / GRAVITY
+    soil = guided_soil(material, depth, cfg.mpm, mass, shapes, cfg.bed)  # the same mass in MPM and the guide
+    st = GuidedState(pos=np.array([0.0, 0.0, -sole]), vel=np.zeros(3))
+    f_mat = np.zeros(3)
+    n = int(round(cfg.hold_s / cfg.dt))
+    z, fz = np.zeros(n), np.zeros(n)
+    for k in range(n):
+        acc = f_mat[2] / mass - GRAVITY  # weight down, material up; x, y held
+        st.vel = np.array([0.0, 0.0, st.vel[2] + cfg.dt * acc])
+        st.pos = st.pos + cfg.dt * st.vel
+        f_mat = material_step(soil, st)
+        z[k], fz[k] = st.pos[2] + sole, f_mat[2]
+    tail = max(1, int(round(0.2 / cfg.dt)))
+    return {"load_n": cfg.hold_load_n, "duration_s": cfg.hold_s, "sinkage_m": float(-z[-tail:].mean()),
+            "force_last_0.2s_n": float(fz[-tail:].mean()), "sole_z_m": z.tolist(), "force_z_n": fz.tolist(),
+            "finite": bool(np.isfinite(fz).all() and soil.particles_finite())}
 
 
 def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
@@ -122,6 +149,8 @@ def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
         out["drag"].append({"depth_fraction": frac, "sole_z_m": zd, **timing, "x_m": x[n_down:].tolist(),
                             "force_x_n": F[n_down:, 0].tolist(), "force_z_n": F[n_down:, 2].tolist(),
                             "finite": bool(np.isfinite(F).all())})
+    if cfg.hold_load_n > 0:
+        out["hold"] = static_hold(cfg, material, depth, shapes, sole)
     return out
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from softtrack.hashing import sha256_json
 from softtrack.probes.force_depth import ForceDepthConfig, case_settings
 from softtrack.probes.guided import ProbeBed
+from softtrack.probes.reference_curves import loading_force, shipped_by_hash
 from softtrack.soil.mpm import cpu_profile
 
 TABLE_DEPTHS_M = (0.02, 0.04, 0.06)
@@ -70,24 +71,6 @@ def case_configs(cfg: FidelityConfig) -> list[tuple[ForceDepthConfig, str, float
     return out
 
 
-def shipped_cases() -> dict[str, dict]:
-    """The package's reference curves by settings hash."""
-    from importlib import resources
-
-    d = resources.files("softtrack").joinpath("data", "fidelity")
-    docs = [json.loads(p.read_text()) for p in d.iterdir() if p.name.endswith(".json")]
-    return {doc["settings_sha256"]: doc for doc in docs}
-
-
-def loading_force(case: dict, depths_m, window_s: float = 0.05) -> list[float | None]:
-    """Mean loading-branch force at each sole depth over ``window_s`` of travel (None: not reached)."""
-    (v,) = case["vertical"]
-    n = v["loading_samples"]
-    d, f = -np.array(v["sole_z_m"][:n]), np.array(v["force_z_n"][:n])
-    half = window_s * v["speed_mps"] / 2
-    return [float(f[np.abs(d - z) <= half].mean()) if np.any(np.abs(d - z) <= half) else None for z in depths_m]
-
-
 def run_fidelity(cfg: FidelityConfig, progress: bool = True) -> dict:
     from softtrack.probes.force_depth import run_case
     from softtrack.provenance import RunDir, write_json
@@ -103,7 +86,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True) -> dict:
     run = RunDir(cfg.out, "fidelity", cfg)
     store = cfg.out / "cases"
     store.mkdir(parents=True, exist_ok=True)
-    shipped = shipped_cases()
+    shipped = shipped_by_hash()
     rows = []
     try:
         bar = _bar(progress, len(cases))

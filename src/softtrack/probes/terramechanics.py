@@ -137,35 +137,8 @@ class BandConfig:
     """Replace a finished run in --out (otherwise refused)."""
 
 
-def shipped_curves() -> list[str]:
-    from importlib import resources
-
-    d = resources.files("softtrack").joinpath("data", "fidelity")
-    return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".json"))
-
-
-def load_curve(name: str) -> dict:
-    import json
-    from importlib import resources
-
-    from softtrack.errors import InputError
-
-    if name not in shipped_curves():
-        raise InputError(f"no shipped curve {name!r}; choose from {', '.join(shipped_curves())}")
-    return json.loads(resources.files("softtrack").joinpath("data", "fidelity", f"{name}.json").read_text())
-
-
-def loading_force_at(curve: dict, depths_m: np.ndarray, window_m: float | None = None) -> np.ndarray:
-    """Mean loading-branch force at each sole depth, over a window of one 0.05 s of travel."""
-    (v,) = curve["vertical"]
-    n = v["loading_samples"]
-    d, f = -np.array(v["sole_z_m"][:n]), np.array(v["force_z_n"][:n])
-    w = window_m if window_m is not None else 0.05 * v["speed_mps"]
-    return np.array([f[np.abs(d - z) <= w / 2].mean() if np.any(np.abs(d - z) <= w / 2) else np.nan
-                     for z in depths_m])
-
-
 def run_band(cfg: BandConfig) -> dict:
+    from softtrack.probes.reference_curves import load_curve, loading_force, shipped_curves
     from softtrack.provenance import RunDir, write_json
 
     names = list(cfg.curves) or shipped_curves()
@@ -180,7 +153,7 @@ def run_band(cfg: BandConfig) -> dict:
             if s["material"] != "sand":
                 continue  # the band's soils are dry sands; a clay band needs its own coefficients
             band = classical_band(z, PLATE_WIDTH_M, PLATE_LENGTH_M, 1600.0, math.degrees(math.atan(0.75)))
-            mpm = loading_force_at(doc, z)
+            mpm = np.array([np.nan if f is None else f for f in loading_force(doc, z)])
             rows[name] = {"sole": s["sole"], "voxel_m": s["voxel_m"], "depths_m": z.tolist(),
                           "mpm_force_n": mpm.tolist(), "band_low_n": band["low"].tolist(),
                           "band_high_n": band["high"].tolist(),

@@ -15,7 +15,22 @@ import time
 from pathlib import Path
 
 from softtrack.hashing import sha256_json
+from softtrack.probes.force_depth import ForceDepthConfig, case_settings
+from softtrack.probes.guided import ProbeBed
 from softtrack.provenance import write_json
+from softtrack.soil.mpm import MPMConfig
+
+
+def probe_config(config: dict, voxel: float) -> ForceDepthConfig:
+    """The run's ForceDepthConfig from its config.json; runs recorded before the one-SoilConfig redesign
+    kept the effective voxel beside the MPM settings, so the voxel the case used is passed in."""
+    mpm_fields = MPMConfig.__dataclass_fields__
+    mpm = MPMConfig(**{**{k: v for k, v in config["mpm"].items() if k in mpm_fields}, "voxel": voxel})
+    bed = config.get("bed", {"x": ProbeBed().x, "y": ProbeBed().y})
+    keep = ("speeds_mps", "max_depth_fraction", "drag_depths_fraction", "drag_speed_mps", "drag_distance_m", "sole",
+            "dt", "hold_load_n", "hold_s")
+    return ForceDepthConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in config.items() if k in keep},
+                            mpm=mpm, bed=ProbeBed(x=tuple(bed["x"]), y=tuple(bed["y"])))
 
 
 def main() -> None:
@@ -29,14 +44,7 @@ def main() -> None:
     config = json.loads((a.run_dir / "config.json").read_text())
     result = json.loads((a.run_dir / "force_depth.json").read_text())
     (case,) = result["cases"]
-    mpm = {k: v for k, v in config["mpm"].items() if k not in ("voxel", "device")}
-    settings = {"probe": "force-depth", "material": case["material"], "bed_depth_m": case["depth_m"],
-                "voxel_m": case["voxel_m"], "sole": case["sole"], "dt_s": config["dt"],
-                "speeds_mps": config["speeds_mps"], "max_depth_fraction": config["max_depth_fraction"],
-                "drag_depths_fraction": config["drag_depths_fraction"], "drag_speed_mps": config["drag_speed_mps"],
-                "drag_distance_m": config["drag_distance_m"], "bed_m": case.get("bed_m", {"x": [-0.21, 0.29],
-                                                                                         "y": [-0.2, 0.2]}),
-                "mpm": mpm, "device": config["mpm"].get("device", config.get("soil_device", "cpu"))}
+    settings = case_settings(probe_config(config, case["voxel_m"]), case["material"], case["depth_m"])
     doc = {"settings": settings, "settings_sha256": sha256_json(settings),
            "command": " ".join(["softtrack", *receipt["argv"][1:]]), "code_revision": receipt["git"],
            "versions": {k: receipt["versions"].get(k) for k in ("newton", "warp-lang", "mujoco", "python")},

@@ -13,6 +13,7 @@ check of the sand cases against classical terramechanics (``probes.terramechanic
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
@@ -99,8 +100,6 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True) -> dict:
             elif key in shipped:
                 doc, source = shipped[key], "shipped"
             else:
-                import time
-
                 t0 = time.perf_counter()
                 doc = {"settings": settings, "settings_sha256": key, **run_case(fd, m, d),
                        "wall_time_s": time.perf_counter() - t0}

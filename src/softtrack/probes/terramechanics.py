@@ -147,12 +147,12 @@ def run_band(cfg: BandConfig) -> dict:
     run = RunDir(out, "probe band", cfg)
     z = np.array(cfg.depths_cm) / 100.0
     rows = {}
+    band = classical_band(z, PLATE_WIDTH_M, PLATE_LENGTH_M, 1600.0, math.degrees(math.atan(0.75)))
     try:
         for name, doc in docs.items():
             s = doc["settings"]
             if s["material"] != "sand":
                 continue  # the band's soils are dry sands; a clay band needs its own coefficients
-            band = classical_band(z, PLATE_WIDTH_M, PLATE_LENGTH_M, 1600.0, math.degrees(math.atan(0.75)))
             mpm = np.array([np.nan if f is None else f for f in loading_force(doc, z)])
             rows[name] = {"sole": s["sole"], "voxel_m": s["voxel_m"], "depths_m": z.tolist(),
                           "mpm_force_n": mpm.tolist(), "band_low_n": band["low"].tolist(),

@@ -11,33 +11,56 @@ import pytest
 from softtrack.probes.fidelity import FidelityConfig, run_fidelity
 
 
+def _mine(result, **match):
+    return [c for c in result["cases"] if all(c[k] == v for k, v in match.items())]
+
+
 def test_small_study_caches_its_cases_and_reports_the_change_between_voxels(tmp_path):
     cfg = FidelityConfig(materials=("sand",), depths=(0.06,), soles=("plate",), voxels=(0.08, 0.06), drag=False,
                          out=tmp_path / "fid")
     first = run_fidelity(cfg, progress=False)
-    assert [c["source"] for c in first["cases"]] == ["computed", "computed"]
+    mine = _mine(first, in_this_run=True)
+    assert [c["source"] for c in mine] == ["computed", "computed"]
     assert len(list((tmp_path / "fid" / "cases").glob("*.json"))) == 2
-    assert (tmp_path / "fid" / "force_depth.png").is_file()
-    coarse, fine = first["cases"]
-    (series,) = first["series"]
+    assert (tmp_path / "fid" / "force_depth.png").is_file() and (tmp_path / "fid" / "convergence.png").is_file()
+    assert {c["source"] for c in first["cases"] if not c["in_this_run"]} == {"shipped"}  # the table covers them too
+    coarse, fine = mine
+    (series,) = [s for s in first["series"] if s["bed_depth_m"] == 0.06]
     (step,) = series["steps"]
     assert (step["from_voxel_m"], step["to_voxel_m"]) == (0.08, 0.06)
-    assert fine["force_n_at"]["6cm"] is None and step["relative_change"]["6cm"] is None  # a 6 cm bed stops at 4.2 cm
+    assert fine["force_n_at"]["6cm"] is None and step["relative_change"]["force_6cm_n"] is None  # stops at 4.2 cm
     for k in ("2cm", "4cm"):
         want = (fine["force_n_at"][k] - coarse["force_n_at"][k]) / fine["force_n_at"][k]
-        assert step["relative_change"][k] == pytest.approx(want)
+        assert step["relative_change"][f"force_{k}_n"] == pytest.approx(want)
+        pair = series["finest_pair"][f"force_{k}_n"]
+        assert pair["relative_change"] == pytest.approx(want) and pair["converged"] == (abs(want) < 0.2)
     again = run_fidelity(FidelityConfig(**{**cfg.__dict__, "force": True}), progress=False)
-    assert [c["source"] for c in again["cases"]] == ["cached", "cached"]
-    assert [c["force_n_at"] for c in again["cases"]] == [c["force_n_at"] for c in first["cases"]]
+    assert [c["source"] for c in _mine(again, in_this_run=True)] == ["cached", "cached"]
+    assert [c["force_n_at"] for c in _mine(again, in_this_run=True)] == [c["force_n_at"] for c in mine]
+
+
+def test_richardson_extrapolation_matches_a_hand_computed_series():
+    from softtrack.probes.fidelity import richardson
+
+    # f(h) = 100 + 400 h^1 (order 1): 4 / 2 / 1 cm give 116, 108, 104; the limit is 100
+    r = richardson([(0.04, 116.0), (0.02, 108.0), (0.01, 104.0)])
+    assert r["observed_order"] == pytest.approx(1.0) and r["extrapolated"] == pytest.approx(100.0)
+    assert r["finest_vs_extrapolated"] == pytest.approx(0.04)
+    # order 2: f = 50 - 1e4 h^2 -> 34, 46, 49; limit 50
+    r2 = richardson([(0.04, 34.0), (0.02, 46.0), (0.01, 49.0)])
+    assert r2["observed_order"] == pytest.approx(2.0) and r2["extrapolated"] == pytest.approx(50.0)
+    assert richardson([(0.04, 100.0), (0.02, 200.0), (0.01, 150.0)])["extrapolated"] is None  # sign change
+    assert richardson([(0.04, 100.0), (0.02, 110.0), (0.01, 130.0)])["extrapolated"] is None  # growing changes
+    assert "halve" in richardson([(0.08, 1.0), (0.02, 2.0), (0.01, 2.5)])["reason"]
 
 
 def test_the_shipped_one_centimetre_curve_is_a_cached_case(tmp_path):
     cfg = FidelityConfig(materials=("sand",), depths=(0.14,), soles=("foot",), voxels=(0.01,), out=tmp_path / "f")
-    (case,) = run_fidelity(cfg, progress=False)["cases"]
+    (case,) = _mine(run_fidelity(cfg, progress=False), in_this_run=True)
     assert case["source"] == "shipped"
     assert 250 < case["force_n_at"]["2cm"] < case["force_n_at"]["4cm"] < case["force_n_at"]["6cm"]
     doc = json.loads((tmp_path / "f" / "fidelity.json").read_text())
-    assert doc["cases"][0]["settings_sha256"] == case["settings_sha256"]
+    assert case["settings_sha256"] in [c["settings_sha256"] for c in doc["cases"]]
 
 
 def test_an_unknown_sole_is_refused(tmp_path):
@@ -57,6 +80,10 @@ def test_static_hold_sinks_deeper_under_a_heavier_load_and_fills_the_table(tmp_p
     assert light["finite"] and heavy["finite"]
     assert 0 < light["sinkage_m"] < heavy["sinkage_m"] < 0.06, (light["sinkage_m"], heavy["sinkage_m"])
     cfg = FidelityConfig(materials=("sand",), depths=(0.06,), soles=("plate",), voxels=(0.08,), drag=False,
-                         hold_load_n=163.5, out=tmp_path / "h")
-    (case,) = run_fidelity(cfg, progress=False)["cases"]
+                         speeds_mps=(), hold_load_n=163.5, out=tmp_path / "h")
+    res = run_fidelity(cfg, progress=False)
+    (case,) = _mine(res, in_this_run=True)
+    assert case["kind"] == "hold" and case["force_n_at"] is None
     assert case["static_sinkage_m"] is not None and case["static_sinkage_m"] > 0
+    (s,) = [s for s in res["series"] if s["bed_depth_m"] == 0.06]
+    assert s["voxels"][0]["static_sinkage_m"] == case["static_sinkage_m"]

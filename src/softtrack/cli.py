@@ -162,6 +162,8 @@ def _calibrate(cfg: CalibrateConfig) -> int:
         load_materials(str(cfg.validate))  # a file that is not a preset is refused here
     if cfg.reuse_curves is not None and not Path(cfg.reuse_curves).is_dir():
         raise InputError(f"--reuse-curves {cfg.reuse_curves}: no such folder; give the --out of an earlier calibrate")
+    if cfg.reference is not None:
+        return _calibrate_reference(cfg)
     r = run_calibrate(cfg)
     rows = r["heldout"].items() if "heldout" in r else [
         (f"{m}@{d}", e["heldout"]) for m, v in r["errors"].items() for d, e in v["errors"].items()]
@@ -177,6 +179,29 @@ def _calibrate(cfg: CalibrateConfig) -> int:
                 print(f"{fam:>12} {backend:>10} {v['task_failures']:9d} {v['soil_contact_s']:15.3f} "
                       f"{v['mean_sole_depth_m']:18.4f}")
     print(f"wrote {cfg.out}")
+    return 0
+
+
+def _calibrate_reference(cfg: CalibrateConfig) -> int:
+    from softtrack.probes.reference_fit import run_reference_fit
+
+    for d in cfg.heldout_depths:
+        from softtrack.terrain.geometry import bed_for_depth
+
+        bed_for_depth(d)
+    r = run_reference_fit(cfg)
+    print(f"{'case':>14} {'branch':>8} {'held out':>9} {'RMS rel. force error':>21} {'sinkage error (cm)':>19}")
+    for m, rep in r["errors"].items():
+        for d, row in rep["errors"].items():
+            for key, e in row.items():
+                f = e.get("rms_relative_force_error")
+                sk = e.get("sinkage_error_m")
+                print(f"{m + ' ' + d + ' m':>14} {key:>8} {str(e['held_out']):>9} "
+                      f"{'-' if f is None else f'{f:.3f}':>21} {'-' if sk is None else f'{sk * 100:.2f}':>19}")
+    print(r["label"])
+    for miss in r["bar_misses"]:
+        print(f"  miss: {miss}")
+    print(f"wrote {cfg.out / 'surrogate_preset.json'}")
     return 0
 
 
@@ -278,14 +303,14 @@ def _fidelity(cfg: FidelityConfig) -> int:
 
     r = run_fidelity(cfg)
     for s in r["series"]:
-        for st in s["steps"]:
-            ch = ", ".join(f"{k} {v * 100:+.0f} %" if v is not None else f"{k} not reached"
-                           for k, v in st["relative_change"].items())
-            sk = st["static_sinkage_change"]
-            ch += f", static sinkage {sk * 100:+.0f} %" if sk is not None else ""
-            print(f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm {s['sole']} ({s['max_iterations']} it): voxel "
-                  f"{st['from_voxel_m']} -> {st['to_voxel_m']}: {ch}")
-    print(f"wrote {cfg.out / 'fidelity.json'} and {cfg.out / 'force_depth.png'}")
+        parts = []
+        for q, f in s["finest_pair"].items():
+            ch = f["relative_change"]
+            parts.append(f"{q} {ch * 100:+.0f} %" if ch is not None else f"{q} n/a")
+        print(f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm {s['sole']} ({s['max_iterations']} it, "
+              f"h/{s['particles_per_voxel']}), voxels {[p['voxel_m'] for p in s['voxels']]}; "
+              f"two finest: {', '.join(parts) or 'one voxel only'}")
+    print(f"wrote {cfg.out / 'fidelity.json'}, {cfg.out / 'force_depth.png'} and {cfg.out / 'convergence.png'}")
     return 0
 
 

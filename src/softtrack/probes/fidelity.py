@@ -1,18 +1,25 @@
 """`softtrack fidelity`: the soil convergence study over force-depth probe cases.
 
-Every combination of the given materials, bed depths, soles, voxels and solver iteration caps is
-one force-depth case (``probes.force_depth``). Each case is cached by the SHA-256 of its settings
-(``force_depth.case_settings``) in ``OUT/cases/``, so an interrupted study resumes where it
-stopped and a long case runs once; the reference curves shipped in the package
-(``src/softtrack/data/fidelity/``) count as cached cases when their settings match. Output:
-``fidelity.json`` (per case the loading force at the table's depths; per series the change from
-one voxel to the next finer), ``force_depth.png`` (force vs depth, one line per voxel) and the band
-check of the sand cases against classical terramechanics (``probes.terramechanics``).
+Every combination of the given materials, bed depths, soles, solver iteration caps, particle
+spacings and voxels is one force-depth case per vertical drive speed (``probes.force_depth``; the
+sideways drag rides with the first speed) and, with ``--hold-load-n``, one static-hold case. Each
+case is cached by the SHA-256 of its settings (``force_depth.case_settings``) in ``OUT/cases/``, so
+an interrupted study resumes where it stopped and a long case runs once; the reference curves
+shipped in the package (``src/softtrack/data/fidelity/``) count as cached cases.
+
+The table and figures cover every case in ``OUT/cases`` plus every shipped curve, so a study grows
+over several invocations (the solver sweep at 4 and 2 cm, then 1 cm at the settings chosen) and
+the last one reports all of it. Output: ``fidelity.json`` (per case the loading force at the table's
+depths, the drag residual and the static sinkage; per series of voxels the change from one voxel to
+the next finer, the change between the two finest, and a Richardson extrapolation where three
+voxels halve in turn), ``force_depth.png`` (force vs depth, one line per voxel) and
+``convergence.png`` (force at the table's depths and static sinkage vs voxel).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -27,6 +34,11 @@ from softtrack.probes.reference_curves import loading_force, shipped_by_hash
 from softtrack.soil.mpm import cpu_profile
 
 TABLE_DEPTHS_M = (0.02, 0.04, 0.06)
+REFERENCE_SPEED_MPS = 0.05
+"""The convergence series compare the vertical cases at this drive speed (the report's probe speed);
+cases at other speeds are held-out data for the surrogate's calibration."""
+CONVERGED_BELOW = 0.20
+"""A quantity is converged when it changes by less than this fraction between the two finest voxels."""
 
 
 @dataclass(frozen=True)
@@ -42,13 +54,15 @@ class FidelityConfig:
     """MPM voxels (m), coarse to fine; 0.02 takes minutes per case here, 0.01 about 40 minutes."""
     iterations: tuple[int, ...] = (50,)
     """Solver iteration caps (the report's 50; 100 and 250 to see whether the answer converged)."""
-    speed_mps: float = 0.05
-    """Vertical drive speed."""
+    particles_per_voxel: tuple[int, ...] = (2,)
+    """Particles per voxel along each axis: 2 (spacing h/2, the report's) and/or 3 (h/3)."""
+    speeds_mps: tuple[float, ...] = (REFERENCE_SPEED_MPS,)
+    """Vertical drive speeds (m/s), one case each; the convergence series use 0.05."""
     drag: bool = True
-    """Also drag the sole sideways at half the bed depth."""
+    """Also drag the sole sideways at half the bed depth (in the case at the first speed)."""
     hold_load_n: float = 0.0
-    """Also a static hold of the sole under this weight (N; 163.5 = half the G1's weight), 1 s: its sinkage
-    goes in the table. 0: none (the shipped curves have none)."""
+    """Also a static-hold case per voxel and setting: the sole under this weight (N; 163.5 = half the
+    G1's weight) for 1 s; its sinkage goes in the table. 0: none."""
     bed: ProbeBed = field(default_factory=ProbeBed)
     """The material bed around the sole (m): --bed.x LO HI, --bed.y LO HI."""
     out: Path = Path("runs/fidelity")
@@ -63,12 +77,16 @@ def case_configs(cfg: FidelityConfig) -> list[tuple[ForceDepthConfig, str, float
         for d in cfg.depths:
             for sole in cfg.soles:
                 for it in cfg.iterations:
-                    for h in cfg.voxels:
-                        fd = ForceDepthConfig(materials=(m,), depths=(d,), speeds_mps=(cfg.speed_mps,),
-                                              drag_depths_fraction=(0.5,) if cfg.drag else (), sole=sole, bed=cfg.bed,
-                                              hold_load_n=cfg.hold_load_n,
-                                              mpm=replace(cpu_profile(h), max_iterations=it))
-                        out.append((fd, m, d))
+                    for ppv in cfg.particles_per_voxel:
+                        for h in cfg.voxels:
+                            mpm = replace(cpu_profile(h), max_iterations=it, particles_per_voxel=ppv)
+                            base = ForceDepthConfig(materials=(m,), depths=(d,), sole=sole, bed=cfg.bed, mpm=mpm)
+                            for k, v in enumerate(cfg.speeds_mps):
+                                drag = (0.5,) if cfg.drag and k == 0 else ()
+                                out.append((replace(base, speeds_mps=(v,), drag_depths_fraction=drag), m, d))
+                            if cfg.hold_load_n > 0:
+                                out.append((replace(base, speeds_mps=(), drag_depths_fraction=(),
+                                                    hold_load_n=cfg.hold_load_n), m, d))
     return out
 
 
@@ -88,39 +106,74 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True) -> dict:
     store = cfg.out / "cases"
     store.mkdir(parents=True, exist_ok=True)
     shipped = shipped_by_hash()
-    rows = []
     try:
         bar = _bar(progress, len(cases))
+        this_run = {}
         for fd, m, d in cases:
             settings = case_settings(fd, m, d)
             key = sha256_json(settings)
             path = store / f"{key[:16]}.json"
             if path.is_file():
-                doc, source = json.loads(path.read_text()), "cached"
+                source = "cached"
             elif key in shipped:
-                doc, source = shipped[key], "shipped"
+                source = "shipped"
             else:
                 t0 = time.perf_counter()
                 doc = {"settings": settings, "settings_sha256": key, **run_case(fd, m, d),
                        "wall_time_s": time.perf_counter() - t0}
                 source = "computed"
                 write_json(path, doc)  # atomic: an interrupted case leaves nothing behind
-            rows.append({"material": m, "bed_depth_m": d, "sole": fd.sole, "voxel_m": fd.mpm.voxel,
-                         "max_iterations": fd.mpm.max_iterations, "settings_sha256": key, "source": source,
-                         "wall_time_s": doc.get("wall_time_s"), "particles": doc.get("particles"),
-                         "force_n_at": dict(zip([f"{z * 100:.0f}cm" for z in TABLE_DEPTHS_M],
-                                                loading_force(doc, TABLE_DEPTHS_M))),
-                         "drag_residual_n": _drag_residual(doc),
-                         "static_sinkage_m": doc["hold"]["sinkage_m"] if "hold" in doc else None})
-            bar(f"{m} {d * 100:.0f} cm {fd.sole} voxel {fd.mpm.voxel} it {fd.mpm.max_iterations}: {source}")
-        result = {"cases": rows, "series": _series(rows), "table_depths_m": list(TABLE_DEPTHS_M)}
+            this_run[key] = source
+            bar(f"{_label(settings)}: {source}")
+        docs = all_cases(store, shipped)
+        rows = [case_row(doc, this_run.get(k, "shipped" if k in shipped else "cached"), k in this_run)
+                for k, doc in docs.items()]
+        rows.sort(key=_order)
+        result = {"cases": rows, "series": series(rows), "table_depths_m": list(TABLE_DEPTHS_M),
+                  "reference_speed_mps": REFERENCE_SPEED_MPS, "converged_below": CONVERGED_BELOW}
         write_json(cfg.out / "fidelity.json", result)
-        figure(cfg, rows, store, shipped, cfg.out / "force_depth.png")
+        force_figure(rows, docs, cfg.out / "force_depth.png")
+        convergence_figure(result["series"], cfg.out / "convergence.png")
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
     run.finish("ok")
     return result
+
+
+def all_cases(store: Path, shipped: dict) -> dict[str, dict]:
+    """Every case of the study folder and every shipped curve, by settings hash."""
+    docs = dict(shipped)
+    for p in sorted(store.glob("*.json")):
+        doc = json.loads(p.read_text())
+        docs[doc["settings_sha256"]] = doc
+    return docs
+
+
+def _label(s: dict) -> str:
+    kind = f"hold {s['hold_load_n']:g} N" if not s["speeds_mps"] else f"{s['speeds_mps'][0]} m/s"
+    return (f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm {s['sole']} voxel {s['voxel_m']} "
+            f"it {s['mpm']['max_iterations']} h/{s['mpm'].get('particles_per_voxel', 2)} {kind}")
+
+
+def case_row(doc: dict, source: str, in_this_run: bool) -> dict:
+    s = doc["settings"]
+    vertical = bool(s["speeds_mps"])
+    return {"material": s["material"], "bed_depth_m": s["bed_depth_m"], "sole": s["sole"], "voxel_m": s["voxel_m"],
+            "max_iterations": s["mpm"]["max_iterations"], "particles_per_voxel": s["mpm"].get("particles_per_voxel", 2),
+            "bed_m": s["bed_m"], "kind": "vertical" if vertical else "hold",
+            "speed_mps": s["speeds_mps"][0] if vertical else None, "settings_sha256": doc["settings_sha256"],
+            "source": source, "in_this_run": in_this_run, "wall_time_s": doc.get("wall_time_s"),
+            "particles": doc.get("particles"),
+            "force_n_at": (dict(zip([f"{z * 100:.0f}cm" for z in TABLE_DEPTHS_M], loading_force(doc, TABLE_DEPTHS_M)))
+                           if vertical else None),
+            "drag_residual_n": _drag_residual(doc),
+            "static_sinkage_m": doc["hold"]["sinkage_m"] if "hold" in doc else None}
+
+
+def _order(r: dict):
+    return (r["material"], r["bed_depth_m"], r["sole"], r["max_iterations"], r["particles_per_voxel"],
+            json.dumps(r["bed_m"]), -r["voxel_m"], r["kind"], r["speed_mps"] or 0)
 
 
 def _drag_residual(doc: dict) -> float | None:
@@ -131,28 +184,61 @@ def _drag_residual(doc: dict) -> float | None:
     return float(fx[len(fx) // 2:].mean())
 
 
-def _series(rows: list[dict]) -> list[dict]:
-    """For each (material, depth, sole, iterations): the relative change of each table force from one
-    voxel to the next finer one."""
-    groups: dict[tuple, list[dict]] = {}
+def series(rows: list[dict]) -> list[dict]:
+    """For each (material, bed depth, sole, iterations, particle spacing, bed): per voxel the loading force
+    at the table's depths (vertical case at the reference speed), the drag residual and the static
+    sinkage; the relative change from one voxel to the next finer; the change between the two finest;
+    and where the three finest voxels halve in turn, a Richardson extrapolation."""
+    groups: dict[tuple, dict[float, dict]] = {}
     for r in rows:
-        groups.setdefault((r["material"], r["bed_depth_m"], r["sole"], r["max_iterations"]), []).append(r)
+        if r["kind"] == "vertical" and r["speed_mps"] != REFERENCE_SPEED_MPS:
+            continue
+        key = (r["material"], r["bed_depth_m"], r["sole"], r["max_iterations"], r["particles_per_voxel"],
+               json.dumps(r["bed_m"], sort_keys=True))
+        per = groups.setdefault(key, {}).setdefault(r["voxel_m"], {"voxel_m": r["voxel_m"]})
+        if r["kind"] == "vertical":
+            per.update({f"force_{k}_n": v for k, v in r["force_n_at"].items()}, drag_residual_n=r["drag_residual_n"])
+        else:
+            per["static_sinkage_m"] = r["static_sinkage_m"]
+    quantities = [f"force_{z * 100:.0f}cm_n" for z in TABLE_DEPTHS_M] + ["drag_residual_n", "static_sinkage_m"]
     out = []
-    for (m, d, sole, it), rs in groups.items():
-        rs = sorted(rs, key=lambda r: -r["voxel_m"])
-        steps = []
-        for a, b in zip(rs, rs[1:]):
-            steps.append({"from_voxel_m": a["voxel_m"], "to_voxel_m": b["voxel_m"],
-                          "relative_change": {k: _change(a["force_n_at"][k], b["force_n_at"][k])
-                                              for k in a["force_n_at"]},
-                          "static_sinkage_change": _change(a["static_sinkage_m"], b["static_sinkage_m"])})
-        out.append({"material": m, "bed_depth_m": d, "sole": sole, "max_iterations": it,
-                    "voxels_m": [r["voxel_m"] for r in rs], "steps": steps})
+    for (m, d, sole, it, ppv, bed), per in groups.items():
+        vox = sorted(per.values(), key=lambda p: -p["voxel_m"])
+        steps = [{"from_voxel_m": a["voxel_m"], "to_voxel_m": b["voxel_m"],
+                  "relative_change": {q: _change(a.get(q), b.get(q)) for q in quantities}}
+                 for a, b in zip(vox, vox[1:])]
+        finest = {}
+        for q in quantities:
+            have = [p for p in vox if p.get(q) is not None]
+            if len(have) >= 2:
+                a, b = have[-2], have[-1]
+                ch = _change(a[q], b[q])
+                finest[q] = {"voxels_m": [a["voxel_m"], b["voxel_m"]], "values": [a[q], b[q]], "relative_change": ch,
+                             "converged": ch is not None and abs(ch) < CONVERGED_BELOW,
+                             "richardson": richardson([(p["voxel_m"], p[q]) for p in have[-3:]]) if len(have) >= 3 else None}
+        out.append({"material": m, "bed_depth_m": d, "sole": sole, "max_iterations": it, "particles_per_voxel": ppv,
+                    "bed_m": json.loads(bed), "voxels": vox, "steps": steps, "finest_pair": finest})
     return out
 
 
+def richardson(points: list[tuple[float, float]]) -> dict | None:
+    """Richardson extrapolation of three (voxel, value) points whose voxels halve in turn: the observed order
+    p = log2((f_4h - f_2h) / (f_2h - f_h)) and the extrapolated f_0 = f_h + (f_h - f_2h) / (2^p - 1).
+    Defined only in the asymptotic range (differences of one sign, shrinking); otherwise the reason."""
+    (h1, f1), (h2, f2), (h3, f3) = points
+    if not (math.isclose(h1, 2 * h2, rel_tol=1e-6) and math.isclose(h2, 2 * h3, rel_tol=1e-6)):
+        return {"extrapolated": None, "reason": f"voxels {h1}, {h2}, {h3} do not halve in turn"}
+    e1, e2 = f2 - f1, f3 - f2
+    if e1 == 0 or e2 == 0 or e1 * e2 < 0 or abs(e2) >= abs(e1):
+        return {"extrapolated": None, "reason": "not in the asymptotic range: the changes "
+                + ("change sign" if e1 * e2 < 0 else "do not shrink"), "changes": [e1, e2]}
+    p = math.log2(e1 / e2)
+    f0 = f3 + e2 / (2 ** p - 1)
+    return {"extrapolated": f0, "observed_order": p, "finest_vs_extrapolated": (f3 - f0) / f0 if f0 else None}
+
+
 def _change(coarse: float | None, fine: float | None) -> float | None:
-    """Relative change from a coarser to a finer voxel's force, against the finer (None if either is missing)."""
+    """Relative change from a coarser to a finer voxel's value, against the finer (None if either is missing)."""
     return None if coarse is None or fine is None or fine == 0 else (fine - coarse) / fine
 
 
@@ -170,7 +256,9 @@ def _bar(progress: bool, total: int):
     return tick
 
 
-def figure(cfg: FidelityConfig, rows: list[dict], store: Path, shipped: dict, path: Path) -> None:
+def force_figure(rows: list[dict], docs: dict[str, dict], path: Path) -> None:
+    """Loading force vs sole depth: one panel per (material, bed depth, sole), one line per voxel and setting
+    (vertical cases at the reference speed on the default bed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -178,23 +266,62 @@ def figure(cfg: FidelityConfig, rows: list[dict], store: Path, shipped: dict, pa
 
     from softtrack.provenance import save_figure
 
-    panels = sorted({(r["material"], r["bed_depth_m"], r["sole"]) for r in rows})
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 4), squeeze=False)
-    for ax, (m, d, sole) in zip(axes[0], panels):
-        for r in rows:
+    shown = [r for r in rows if r["kind"] == "vertical" and r["speed_mps"] == REFERENCE_SPEED_MPS]
+    panels = sorted({(r["material"], r["bed_depth_m"], r["sole"]) for r in shown})
+    if not panels:
+        return
+    cols = min(4, len(panels))
+    nrows = math.ceil(len(panels) / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.5 * cols, 3.8 * nrows), squeeze=False)
+    for ax, (m, d, sole) in zip(axes.ravel(), panels):
+        for r in shown:
             if (r["material"], r["bed_depth_m"], r["sole"]) != (m, d, sole):
                 continue
-            key = r["settings_sha256"]
-            p = store / f"{key[:16]}.json"
-            doc = json.loads(p.read_text()) if p.is_file() else shipped[key]
-            (v,) = doc["vertical"]
+            (v,) = docs[r["settings_sha256"]]["vertical"]
             n = v["loading_samples"]
-            ax.plot(-np.array(v["sole_z_m"][:n]) * 100, v["force_z_n"][:n], lw=1,
-                    label=f"voxel {r['voxel_m'] * 100:g} cm, {r['max_iterations']} it")
-        ax.set_title(f"{m}, {d * 100:.0f} cm bed, {sole}")
+            style = {50: "-", 100: "--", 250: ":"}.get(r["max_iterations"], "-.")
+            extra = "" if r["particles_per_voxel"] == 2 else f", h/{r['particles_per_voxel']}"
+            extra += "" if r["bed_m"] == {"x": list(ProbeBed().x), "y": list(ProbeBed().y)} else ", wide bed"
+            ax.plot(-np.array(v["sole_z_m"][:n]) * 100, v["force_z_n"][:n], style, lw=1,
+                    label=f"{r['voxel_m'] * 100:g} cm, {r['max_iterations']} it{extra}")
+        ax.set_title(f"{m}, {d * 100:.0f} cm bed, {sole}", fontsize=9)
         ax.set_xlabel("sole depth below the surface (cm)")
         ax.set_ylabel("vertical force, loading (N)")
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6)
+    for ax in axes.ravel()[len(panels):]:
+        ax.axis("off")
+    fig.tight_layout()
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
+
+
+def convergence_figure(ser: list[dict], path: Path) -> None:
+    """Force at the table's depths and static sinkage against voxel, one line per series."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from softtrack.provenance import save_figure
+
+    qs = [f"force_{z * 100:.0f}cm_n" for z in TABLE_DEPTHS_M] + ["static_sinkage_m"]
+    fig, axes = plt.subplots(1, len(qs), figsize=(4.2 * len(qs), 3.8), squeeze=False)
+    for ax, q in zip(axes[0], qs):
+        for s in ser:
+            pts = [(p["voxel_m"], p[q]) for p in s["voxels"] if p.get(q) is not None]
+            if len(pts) < 1:
+                continue
+            h, f = zip(*pts)
+            scale = 100 if q == "static_sinkage_m" else 1
+            ax.plot(np.array(h) * 100, np.array(f) * scale, "o-", ms=3, lw=1,
+                    label=f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm {s['sole']} {s['max_iterations']} it"
+                          + ("" if s["particles_per_voxel"] == 2 else f" h/{s['particles_per_voxel']}"))
+        ax.set_xscale("log")
+        ax.invert_xaxis()
+        ax.set_xlabel("voxel (cm), finer to the right")
+        ax.set_ylabel("static sinkage (cm)" if q == "static_sinkage_m" else "loading force (N)")
+        ax.set_title(q.replace("_", " "), fontsize=9)
+        ax.legend(fontsize=5)
     fig.tight_layout()
     save_figure(fig, path, dpi=100)
     plt.close(fig)

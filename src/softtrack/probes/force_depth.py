@@ -51,6 +51,11 @@ class ForceDepthConfig:
     """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default)."""
 
 
+LATER_MPM_FIELDS = {"particles_per_voxel": 2}
+"""MPM settings added after reference curves were shipped: they enter a case's key only when they differ
+from these values (the ones every earlier case ran with), so the shipped curves keep their keys."""
+
+
 def case_settings(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
     """Every setting that can change one force-depth case's curves, as plain JSON: its cache key
     (``hashing.sha256_json`` of it) in the fidelity study and in the shipped reference curves."""
@@ -61,7 +66,8 @@ def case_settings(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
             "max_depth_fraction": cfg.max_depth_fraction, "drag_depths_fraction": list(cfg.drag_depths_fraction),
             "drag_speed_mps": cfg.drag_speed_mps, "drag_distance_m": cfg.drag_distance_m,
             "bed_m": {"x": list(cfg.bed.x), "y": list(cfg.bed.y)},
-            "mpm": {k: v for k, v in asdict(cfg.mpm).items() if k != "voxel"}, "device": "cpu",
+            "mpm": {k: v for k, v in asdict(cfg.mpm).items() if k != "voxel" and LATER_MPM_FIELDS.get(k, ...) != v},
+            "device": "cpu",
             **({"hold_load_n": cfg.hold_load_n, "hold_s": cfg.hold_s} if cfg.hold_load_n > 0 else {})}
 
 
@@ -113,6 +119,7 @@ def static_hold(cfg: ForceDepthConfig, material: str, depth: float, shapes, sole
         z[k], fz[k] = st.pos[2] + sole, f_mat[2]
     tail = max(1, int(round(0.2 / cfg.dt)))
     return {"load_n": cfg.hold_load_n, "duration_s": cfg.hold_s, "sinkage_m": float(-z[-tail:].mean()),
+            "particles": int(sum(soil.particle_counts)),
             "force_last_0.2s_n": float(fz[-tail:].mean()), "sole_z_m": z.tolist(), "force_z_n": fz.tolist(),
             "finite": bool(np.isfinite(fz).all() and soil.particles_finite())}
 
@@ -151,6 +158,7 @@ def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
                             "finite": bool(np.isfinite(F).all())})
     if cfg.hold_load_n > 0:
         out["hold"] = static_hold(cfg, material, depth, shapes, sole)
+        out.setdefault("particles", out["hold"].pop("particles"))
     return out
 
 

@@ -56,6 +56,8 @@ class MPMConfig:
     """One isolated material world per environment inside one solve."""
     collider_mass: Literal["isolated", "articulated"] = "isolated"
     """`isolated` link mass/inertia (the report's approximation) or `articulated` effective mass."""
+    particles_per_voxel: int = 2
+    """Particles per voxel along each axis: 2 (target spacing h/2, the report's) or 3 (h/3, 3.4x the particles)."""
 
     def newton_config(self):
         from newton.solvers import SolverImplicitMPM
@@ -143,7 +145,8 @@ class MPMSoil:
             spec = replace(spec, origin_xy=np.zeros(2))
             b.begin_world(label=f"env{e}")
             start = b.particle_count
-            for strip in particle_layout(spec.strips, spec.rocks, spec.bed, cfg.voxel, patch_y=spec.patch_y):
+            for strip in particle_layout(spec.strips, spec.rocks, spec.bed, cfg.voxel, patch_y=spec.patch_y,
+                                         per_voxel=cfg.particles_per_voxel):
                 mat = material(strip.material)
                 pts = strip.positions()
                 if spec.rocks:

@@ -98,9 +98,9 @@ def strips_for(materials: tuple[str, ...], boundaries: tuple[float, ...] | None 
     return tuple(Strip(m, edges[k], edges[k + 1]) for k, m in enumerate(materials))
 
 
-def axis_count(extent: float, voxel: float) -> int:
-    """Particles per axis: ceil(extent / (h/2)), floating point as is (0.14 m at h/2 = 0.01 gives 15)."""
-    return math.ceil(extent / (voxel / 2))
+def axis_count(extent: float, voxel: float, per_voxel: int = 2) -> int:
+    """Particles per axis: ceil(extent / (h/per_voxel)), floating point as is (0.14 m at h/2 = 0.01 gives 15)."""
+    return math.ceil(extent / (voxel / per_voxel))
 
 
 @dataclass(frozen=True)
@@ -133,8 +133,9 @@ class StripParticles:
 
 
 def particle_layout(strips: tuple[Strip, ...], rocks: tuple[Rock, ...], bed: Bed, voxel: float,
-                    patch_y: tuple[float, float] = PATCH_Y) -> list[StripParticles]:
-    """Per soil strip: counts per axis, spacing = extent / count, particles inside rocks omitted."""
+                    patch_y: tuple[float, float] = PATCH_Y, per_voxel: int = 2) -> list[StripParticles]:
+    """Per soil strip: counts per axis, spacing = extent / count (target h/per_voxel; the report's h/2),
+    particles inside rocks omitted."""
     if not (voxel > 0 and math.isfinite(voxel)):
         raise ValueError(f"voxel size must be positive, got {voxel}")
     out = []
@@ -144,7 +145,7 @@ def particle_layout(strips: tuple[Strip, ...], rocks: tuple[Rock, ...], bed: Bed
         if s.material == "ground":
             continue
         bounds = ((s.x0, s.x1), (y0, y1), (z0, z1))
-        per_axis = tuple(axis_count(hi - lo, voxel) for lo, hi in bounds)
+        per_axis = tuple(axis_count(hi - lo, voxel, per_voxel) for lo, hi in bounds)
         spacing = tuple((hi - lo) / n for (lo, hi), n in zip(bounds, per_axis))
         sp = StripParticles(s.material, per_axis, spacing, bounds, 0)
         omitted = 0

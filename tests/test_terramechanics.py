@@ -53,6 +53,18 @@ def test_band_spans_its_curves():
     assert band["curves"]["bearing capacity (ours)"][2] == pytest.approx(81_915 * PLATE_B * PLATE_L, rel=2e-3)
 
 
+def test_undrained_band_of_our_mud_by_hand():
+    # phi = 0: N_c = pi + 2 = 5.142, s_c = 1 + (B/L)/N_c; c_u = 300/sqrt(2) = 212.1 Pa (low) and
+    # 300 + 100 * 0.05 / 0.0725 = 369.0 Pa (high); overburden 1500 * 9.81 * D
+    z = np.array([0.02, 0.06])
+    band = T.undrained_band(z, PLATE_B, PLATE_L, 1500.0, 300.0, 100.0, 0.05)
+    sc = 1 + (PLATE_B / PLATE_L) / 5.1416
+    for c, row in ((212.13, band["low"]), (368.97, band["high"])):
+        want = (c * 5.1416 * sc + 1500 * 9.81 * z) * PLATE_B * PLATE_L
+        np.testing.assert_allclose(row, want, rtol=1e-3)
+    assert band["low"][0] == pytest.approx(21.8, abs=0.1) and band["high"][1] == pytest.approx(43.5, abs=0.1)
+
+
 def test_probe_band_command_on_the_shipped_curves(tmp_path):
     import json
     import subprocess
@@ -64,9 +76,11 @@ def test_probe_band_command_on_the_shipped_curves(tmp_path):
     assert res.returncode == 0, res.stderr[-1500:]
     doc = json.loads((out / "band.json").read_text())
     assert doc["curves"] and (out / "band.png").is_file()
+    assert {r["material"] for r in doc["curves"].values()} == {"sand", "mud"}
     for row in doc["curves"].values():
         z = np.array(row["depths_m"])
-        band = T.classical_band(z, PLATE_B, PLATE_L, 1600.0, math.degrees(math.atan(0.75)))
+        band = (T.classical_band(z, PLATE_B, PLATE_L, 1600.0, math.degrees(math.atan(0.75))) if row["material"] == "sand"
+                else T.undrained_band(z, PLATE_B, PLATE_L, 1500.0, 300.0, 100.0, 0.05))
         np.testing.assert_allclose(row["band_low_n"], band["low"])
         np.testing.assert_allclose(row["band_high_n"], band["high"])
         mpm, lo, hi = (np.array(row[k]) for k in ("mpm_force_n", "band_low_n", "band_high_n"))

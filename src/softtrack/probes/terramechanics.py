@@ -119,6 +119,28 @@ def classical_band(z, width: float, length: float, density: float, friction_angl
     return {"z_m": z, "curves": curves, "low": stack.min(axis=0), "high": stack.max(axis=0)}
 
 
+def undrained_band(z, width: float, length: float, density: float, yield_stress: float, viscosity: float = 0.0,
+                   speed: float = 0.0) -> dict:
+    """Forces (N) on a ``width`` x ``length`` plate at embedments ``z`` (m) in a purely cohesive (phi = 0)
+    soil: the undrained bearing capacity q_u = c_u N_c s_c + gamma D (Prandtl's N_c = pi + 2, De Beer's
+    s_c = 1 + (B/L)/N_c; Skempton 1951 for the embedded footing without its depth factor).
+
+    Our mud's strength is a Bingham yield stress s on the norm of the deviatoric stress (Newton's
+    rheology caps |dev sigma| at s), so its shear strength in simple shear is c_u = s / sqrt(2): the band's
+    low end. The high end adds the viscous stress at the drive's shear rate (eta v / B) to s itself, a
+    deliberately generous upper estimate of the rate-enhanced strength."""
+    z = np.asarray(z, float)
+    area = width * length
+    low_c = yield_stress / math.sqrt(2.0)
+    high_c = yield_stress + viscosity * speed / width
+    curves = {f"undrained bearing capacity, c_u = s/sqrt(2) = {low_c:.0f} Pa":
+              bearing_capacity(low_c, 0.0, density * GRAVITY, width, length, z) * area,
+              f"undrained bearing capacity, c_u = s + eta v/B = {high_c:.0f} Pa":
+              bearing_capacity(high_c, 0.0, density * GRAVITY, width, length, z) * area}
+    stack = np.stack(list(curves.values()))
+    return {"z_m": z, "curves": curves, "low": stack.min(axis=0), "high": stack.max(axis=0)}
+
+
 # ---- the band check of the shipped MPM reference curves (`softtrack probe band`) -----------------
 
 PLATE_WIDTH_M, PLATE_LENGTH_M = 0.0725, 0.206  # the left-foot footprint the probes' plate covers
@@ -137,6 +159,21 @@ class BandConfig:
     """Replace a finished run in --out (otherwise refused)."""
 
 
+BAND_SPEED_MPS = 0.05  # the probes' vertical drive speed (the viscous term of the mud band)
+
+
+def material_bands(z) -> dict[str, dict]:
+    """The classical band of each material over sinkages ``z`` (m) on the left-foot footprint: sand from
+    Bekker's dry sand and the drained bearing capacity at our friction angle; mud from the undrained
+    bearing capacity of its own yield stress and viscosity (report section 4.2 values)."""
+    from softtrack.soil.materials import MUD, SAND
+
+    return {"sand": classical_band(z, PLATE_WIDTH_M, PLATE_LENGTH_M, SAND.density,
+                                   math.degrees(math.atan(SAND.explicit["friction"]))),
+            "mud": undrained_band(z, PLATE_WIDTH_M, PLATE_LENGTH_M, MUD.density, MUD.explicit["yield_stress"],
+                                  MUD.explicit["viscosity"], BAND_SPEED_MPS)}
+
+
 def run_band(cfg: BandConfig) -> dict:
     from softtrack.probes.reference_curves import load_curve, loading_force, shipped_curves
     from softtrack.provenance import RunDir, write_json
@@ -147,23 +184,26 @@ def run_band(cfg: BandConfig) -> dict:
     run = RunDir(out, "probe band", cfg)
     z = np.array(cfg.depths_cm) / 100.0
     rows = {}
-    band = classical_band(z, PLATE_WIDTH_M, PLATE_LENGTH_M, 1600.0, math.degrees(math.atan(0.75)))
+    bands = material_bands(z)
     try:
         for name, doc in docs.items():
             s = doc["settings"]
-            if s["material"] != "sand":
-                continue  # the band's soils are dry sands; a clay band needs its own coefficients
+            band = bands[s["material"]]
             mpm = np.array([np.nan if f is None else f for f in loading_force(doc, z)])
-            rows[name] = {"sole": s["sole"], "voxel_m": s["voxel_m"], "depths_m": z.tolist(),
-                          "mpm_force_n": mpm.tolist(), "band_low_n": band["low"].tolist(),
+            rows[name] = {"material": s["material"], "sole": s["sole"], "voxel_m": s["voxel_m"],
+                          "depths_m": z.tolist(), "mpm_force_n": mpm.tolist(), "band_low_n": band["low"].tolist(),
                           "band_high_n": band["high"].tolist(),
                           "curves_n": {k: v.tolist() for k, v in band["curves"].items()},
                           "inside": ((mpm >= band["low"]) & (mpm <= band["high"])).tolist(),
                           "rft_zeta_implied_n_per_cm3": rft_zeta_implied(z, mpm, PLATE_WIDTH_M * PLATE_LENGTH_M)}
-        result = {"band": {"plate_m": [PLATE_WIDTH_M, PLATE_LENGTH_M], "density_kg_m3": 1600.0,
-                           "friction_angle_deg": math.degrees(math.atan(0.75)),
-                           "bekker": [DRY_SAND.name + ", " + DRY_SAND.source],
-                           "bearing_capacity": "Terzaghi with Vesic factors, De Beer shape factors, no depth factors",
+        result = {"band": {"plate_m": [PLATE_WIDTH_M, PLATE_LENGTH_M],
+                           "sand": {"density_kg_m3": 1600.0, "friction_angle_deg": math.degrees(math.atan(0.75)),
+                                    "bekker": [DRY_SAND.name + ", " + DRY_SAND.source],
+                                    "bearing_capacity": "Terzaghi with Vesic factors, De Beer shape factors, "
+                                                        "no depth factors"},
+                           "mud": {"density_kg_m3": 1500.0, "yield_stress_pa": 300.0, "viscosity_pa_s": 100.0,
+                                   "speed_mps": BAND_SPEED_MPS,
+                                   "bearing_capacity": "undrained (phi = 0): Prandtl N_c, De Beer s_c, Skempton"},
                            "rft_generic": "Li, Zhang & Goldman 2013 (zeta implied, not asserted)"},
                   "curves": rows}
         write_json(out / "band.json", result)
@@ -176,6 +216,7 @@ def run_band(cfg: BandConfig) -> dict:
 
 
 def band_figure(rows: dict, path) -> None:
+    """One panel per material: the classical band (shaded), its estimates (dashed) and each MPM curve."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -183,19 +224,22 @@ def band_figure(rows: dict, path) -> None:
 
     from softtrack.provenance import save_figure
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    first = next(iter(rows.values()), None)
-    if first is not None:
-        zc = np.array(first["depths_m"]) * 100
-        ax.fill_between(zc, first["band_low_n"], first["band_high_n"], color="0.85", label="classical band")
-        for k, v in first["curves_n"].items():
-            ax.plot(zc, v, "--", lw=1, label=k)
-    for name, r in rows.items():
-        ax.plot(np.array(r["depths_m"]) * 100, r["mpm_force_n"], "o-", label=f"MPM {r['sole']}, voxel {r['voxel_m']} m")
-    ax.set_xlabel("sole depth below the surface (cm)")
-    ax.set_ylabel("vertical force on the left-foot footprint (N)")
-    ax.set_title("MPM force-depth vs classical terramechanics (14 cm sand)")
-    ax.legend(fontsize=7)
+    mats = sorted({r["material"] for r in rows.values()}) or ["sand"]
+    fig, axes = plt.subplots(1, len(mats), figsize=(6.5 * len(mats), 4.5), squeeze=False)
+    for ax, m in zip(axes[0], mats):
+        mine = {k: r for k, r in rows.items() if r["material"] == m}
+        first = next(iter(mine.values()), None)
+        if first is not None:
+            zc = np.array(first["depths_m"]) * 100
+            ax.fill_between(zc, first["band_low_n"], first["band_high_n"], color="0.85", label="classical band")
+            for k, v in first["curves_n"].items():
+                ax.plot(zc, v, "--", lw=1, label=k)
+        for r in mine.values():
+            ax.plot(np.array(r["depths_m"]) * 100, r["mpm_force_n"], "o-", label=f"MPM {r['sole']}, voxel {r['voxel_m']} m")
+        ax.set_xlabel("sole depth below the surface (cm)")
+        ax.set_ylabel("vertical force on the left-foot footprint (N)")
+        ax.set_title(f"MPM force-depth vs classical terramechanics (14 cm {m})", fontsize=9)
+        ax.legend(fontsize=6)
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     plt.close(fig)

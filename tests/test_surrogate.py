@@ -62,6 +62,31 @@ def _drag_force(material, speed):
     return np.abs(F[xs > 0.03]).mean()  # the second half of the travel
 
 
+def test_shear_relaxation_lets_the_pressure_under_a_sliding_sole_fall_over_its_slip_length():
+    """A capsule pressed 4 cm into sand and then slid sideways at constant depth: without relaxation the
+    vertical force stays; with relax_K = 1 cm it falls to about exp(-1) after 1 cm of slip (the pressure
+    is read one tick after the surface moves), and a vertical press alone is unchanged."""
+    from dataclasses import replace
+
+    from softtrack.soil.surrogate import DEFAULT_MATERIALS
+
+    def run(relax_K):
+        soil = SurrogateSoil([world("sand")], [CAPSULE], SurrogateConfig(kernel="numpy"))
+        soil.set_materials({"sand": replace(DEFAULT_MATERIALS["sand"], relax_K=relax_K)})
+        down = press(soil, np.linspace(0.005, -0.04, 46))
+        xs = np.arange(1, 21) * 0.001  # 2 cm at 0.2 m/s
+        fz = np.array([soil.step(links([x, 0.0, -0.04 + 0.01]))[0, 0, 2] for x in xs])
+        return down, fz
+
+    down0, kept = run(0.0)
+    down1, relaxed = run(0.01)
+    np.testing.assert_array_equal(down0, down1)  # no slip, no relaxation
+    assert kept[-1] == pytest.approx(kept[0], rel=0.05)
+    ratio = relaxed[10] / kept[10]  # after 1.0 cm of slip (10 ticks of 1 mm)
+    assert 0.25 < ratio < 0.5, ratio
+    assert relaxed[-1] < relaxed[10] < relaxed[0]
+
+
 def test_mud_resistance_rises_with_speed_sand_much_less():
     mud = _drag_force("mud", 0.5) / _drag_force("mud", 0.05)
     sand = _drag_force("sand", 0.5) / _drag_force("sand", 0.05)
@@ -148,10 +173,14 @@ def test_both_soils_satisfy_the_backend_protocol():
         assert isinstance(soil.describe(), dict) and len(soil.world_digest(0)) == 64
 
 
-def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders():
+@pytest.mark.parametrize("relax_K", [0.0, 0.01])
+def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders(relax_K):
     """The default Warp kernel and the NumPy implementation: same wrenches and heightfields over a
     pressing, sliding, lifting trajectory of all 14 G1 collision links on three rock tiles, with a
-    selective reset in the middle."""
+    selective reset in the middle; with and without shear relaxation."""
+    from dataclasses import replace
+
+    from softtrack.soil.surrogate import DEFAULT_MATERIALS
     from softtrack.host.scene import build_model
     from softtrack.soil.coupling import collider_bodies_from_mujoco
     from softtrack.terrain.map import build_map
@@ -162,6 +191,9 @@ def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders():
     worlds = [WorldSpec(origin_xy=t.origin, strips=t.strips, rocks=t.rocks, bed=bed_for_depth(0.14)) for t in tiles]
     ref = SurrogateSoil(worlds, bodies, SurrogateConfig(kernel="numpy"))
     fast = SurrogateSoil(worlds, bodies, SurrogateConfig(kernel="warp"))
+    mats = {k: replace(v, relax_K=relax_K) for k, v in DEFAULT_MATERIALS.items()}
+    ref.set_materials(mats)
+    fast.set_materials(mats)
     rng = np.random.default_rng(0)
     B = len(bodies)
     base = np.stack([[t.origin[0] + 1.2, t.origin[1] + 0.5, 0.0] for t in tiles])

@@ -14,6 +14,12 @@ carries a contact patch of width 2r and its share of the shape's length. Forces 
   the steep elastic line back to zero pressure and leaves the footprint.
   Departure: the elastic layer replaces Wong's exponential unloading fit; it needs no
   per-point loading history.
+- **Shear relaxation**: a pressed point that slips sideways shears the soil under it, which gives
+  up its stored elastic stress: the elastic layer decays as exp(-slip / relax_K) and the relaxed
+  volume flows aside (0 turns it off; the hand-set preset has it off). Measured reason: MPM's
+  vertical force on a foot held at 7 cm in sand falls from 1,010 N to 363 N after 1 cm of sideways
+  drag and to 60 N after 9 cm, where a Bekker-only surrogate keeps the full pressure (and so a
+  shear drag four times MPM's).
 - **Shear** (Janosi & Hanamoto 1961): tau = (c + p tan(phi)) (1 - exp(-j / K)) against the
   tangential velocity, j the tangential displacement accumulated by each sample point since
   it last came into contact (kept per point).
@@ -69,6 +75,7 @@ class SurrogateMaterial:
     viscosity: float = 0.0  # Pa s
     viscous_length: float = 0.02  # h_v (m): shear-layer thickness for eta * v / h_v
     suction: float = 0.0  # extraction stress (Pa) while immersed and moving up
+    relax_K: float = 0.0  # slip length (m) over which sideways slip relaxes the elastic layer; 0: off
 
 
 DEFAULT_MATERIALS = {
@@ -190,6 +197,7 @@ class SurrogateSoil:
         self.prev_points = None
         self.fresh = np.ones(self.n_envs, bool)
         self.shear_j = np.zeros((self.n_envs, len(self.owner)))
+        self.elastic = np.zeros((self.n_envs, len(self.owner)))  # per-point elastic penetration (relax_K > 0)
         self.wrench = np.zeros((self.n_envs, self.n_bodies, 6))
         self.force_norm = np.zeros((self.n_envs, self.n_bodies))
         self._warp = None
@@ -306,19 +314,30 @@ class SurrogateSoil:
         area = width * self.lengths[None]
         sink = np.maximum(self.surface0[env, ixc, iyc] - bottom, 0.0)  # below the original surface
         p_yield = (prm["k_c"] / width + prm["k_phi"]) * sink ** prm["n"]
+        v_h = vel[..., :2]
+        speed_h = np.sqrt(np.einsum("npi,npi->np", v_h, v_h))
+        # shear relaxation (relax_K > 0): the elastic penetration a point carries grows only by its own
+        # downward motion and decays with its sideways slip; soil met above that (sideways) is pushed
+        # aside, not compressed
+        relaxing = contact & (prm["relax_K"] > 0)
+        admissible = (self.elastic * np.exp(-speed_h * self.dt / np.maximum(prm["relax_K"], 1e-9))
+                      + np.maximum(-vel[..., 2], 0.0) * self.dt)
+        pushed = relaxing & (delta > admissible)
+        delta = np.where(pushed, admissible, delta)
         p_el = prm["k_unload"] * np.maximum(delta, 0.0)
         p = np.where(contact, np.minimum(p_el, p_yield), 0.0)
         # plastic flow: the surface follows the point down where the yield curve caps the pressure
         flow = contact & (p_el > p_yield)
-        new_surf = np.where(flow, bottom + p_yield / np.maximum(prm["k_unload"], 1e-9), surf)
+        new_surf = np.where(flow, bottom + p_yield / np.maximum(prm["k_unload"], 1e-9),
+                            np.where(pushed, bottom + delta, surf))
+        flow = flow | pushed
         new_surf = np.maximum(new_surf, self.bed[:, None])  # never below the rigid bed
+        self.elastic = np.where(relaxing, np.maximum(new_surf - bottom, 0.0), 0.0)
         self._deform(env, ixc, iyc, surf, new_surf, flow)
         Fz = p * area
         # immersed: the point is below the original surface inside soil (walls of its footprint around it)
         immersed = (mat > 0) & (sink > 0)
         depth = np.where(immersed, sink, 0.0)
-        v_h = vel[..., :2]
-        speed_h = np.sqrt(np.einsum("npi,npi->np", v_h, v_h))
         dir_h = np.divide(v_h, speed_h[..., None], out=np.zeros_like(v_h), where=speed_h[..., None] > 1e-9)
         # Janosi-Hanamoto shear (rate form) under the pressed patch, against the horizontal motion
         self.shear_j = np.where(contact, self.shear_j + speed_h * self.dt, 0.0)
@@ -361,8 +380,10 @@ class SurrogateSoil:
             self.force_norm[e] = 0.0
             self.fresh[e] = True
             self.shear_j[e] = 0.0
+            self.elastic[e] = 0.0
 
-    _STATE = ("height", "wrench", "force_norm", "fresh", "shear_j", "prev_points", "tick", "offset", "mat", "bed")
+    _STATE = ("height", "wrench", "force_norm", "fresh", "shear_j", "elastic", "prev_points", "tick", "offset", "mat",
+              "bed")
 
     def snapshot(self) -> dict:
         """The mutable soil state (exact resume of a training run)."""
@@ -374,6 +395,8 @@ class SurrogateSoil:
         import copy
 
         for k in self._STATE:
+            if k not in snap:  # a snapshot from before the state had this entry (elastic: zero then)
+                continue
             cur, new = getattr(self, k), snap[k]
             if isinstance(cur, np.ndarray) and isinstance(new, np.ndarray) and cur.shape == new.shape:
                 cur[...] = new  # in place: with the Warp kernel these arrays are views of its buffers
@@ -383,8 +406,11 @@ class SurrogateSoil:
             self._warp.update_worlds()
 
     def world_digest(self, env: int) -> str:
-        # no copy: rows of C arrays
-        return sha256_parts((np.ascontiguousarray(self.height[env]).data, np.ascontiguousarray(self.shear_j[env]).data))
+        # no copy: rows of C arrays; the elastic state enters only where it is in use (relax_K > 0)
+        parts = [np.ascontiguousarray(self.height[env]).data, np.ascontiguousarray(self.shear_j[env]).data]
+        if self.elastic[env].any():
+            parts.append(np.ascontiguousarray(self.elastic[env]).data)
+        return sha256_parts(tuple(parts))
 
     def world_digests(self, envs) -> list[str]:
         return [self.world_digest(e) for e in envs]

@@ -24,7 +24,7 @@ wp = init_warp()
 
 # column order of the parameter table = SurrogateMaterial's field order (checked at build)
 PARAMS = ("density", "k_c", "k_phi", "n", "k_unload", "cohesion", "friction_angle", "shear_K", "alpha_lateral",
-          "yield_stress", "viscosity", "viscous_length", "suction")
+          "yield_stress", "viscosity", "viscous_length", "suction", "relax_K")
 GRAVITY = wp.constant(wp.float64(9.81))
 
 
@@ -44,6 +44,7 @@ def points_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: 
                   surface0: wp.array3d(dtype=wp.float64), bed: wp.array(dtype=wp.float64),
                   prm: wp.array2d(dtype=wp.float64), fresh: wp.array(dtype=wp.int32),
                   prev: wp.array2d(dtype=wp.vec3d), shear_j: wp.array2d(dtype=wp.float64),
+                  elastic: wp.array2d(dtype=wp.float64),
                   x0: wp.float64, y0: wp.float64, cell: wp.float64, nx: wp.int32, ny: wp.int32, dt: wp.float64,
                   pts: wp.array2d(dtype=wp.vec3d), force: wp.array2d(dtype=wp.vec3d), ci: wp.array2d(dtype=wp.int32),
                   cj: wp.array2d(dtype=wp.int32), flow: wp.array2d(dtype=wp.int32),
@@ -87,6 +88,15 @@ def points_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: 
     area = width * lengths[p]
     sink = wp.max(surface0[e, ixc, iyc] - bottom, zero)
     p_yield = (k_c / width + k_phi) * wp.pow(sink, n_exp)
+    speed_h = wp.sqrt(vel[0] * vel[0] + vel[1] * vel[1])
+    relax_K = prm[m, 13]
+    relaxing = contact and relax_K > zero  # shear relaxation (surrogate.py, point_forces)
+    pushed = False
+    if relaxing:
+        admissible = elastic[e, p] * wp.exp(-speed_h * dt / wp.max(relax_K, tiny)) + wp.max(-vel[2], zero) * dt
+        if delta > admissible:
+            pushed = True
+            delta = admissible
     p_el = k_unload * wp.max(delta, zero)
     press = zero
     if contact:
@@ -95,7 +105,15 @@ def points_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: 
     new_surf = surf
     if flowed:
         new_surf = bottom + p_yield / wp.max(k_unload, tiny)
+    elif pushed:
+        new_surf = bottom + delta
+    if pushed:
+        flowed = True
     new_surf = wp.max(new_surf, bed[e])
+    el = zero
+    if relaxing:
+        el = wp.max(new_surf - bottom, zero)
+    elastic[e, p] = el
     ci[e, p] = ixc
     cj[e, p] = iyc
     flow[e, p] = wp.int32(0)
@@ -108,7 +126,6 @@ def points_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: 
     depth = zero
     if immersed:
         depth = sink
-    speed_h = wp.sqrt(vel[0] * vel[0] + vel[1] * vel[1])
     dx = zero
     dy = zero
     if speed_h > tiny:
@@ -185,6 +202,7 @@ def step_kernel(pos: wp.array2d(dtype=wp.vec3d), quat: wp.array2d(dtype=wp.vec4d
                 surface0: wp.array3d(dtype=wp.float64), bed: wp.array(dtype=wp.float64),
                 prm: wp.array2d(dtype=wp.float64), fresh: wp.array(dtype=wp.int32),
                 prev: wp.array2d(dtype=wp.vec3d), shear_j: wp.array2d(dtype=wp.float64),
+                elastic: wp.array2d(dtype=wp.float64),
                 x0: wp.float64, y0: wp.float64, cell: wp.float64, nx: wp.int32, ny: wp.int32, dt: wp.float64,
                 pts: wp.array2d(dtype=wp.vec3d), force: wp.array2d(dtype=wp.vec3d), ci: wp.array2d(dtype=wp.int32),
                 cj: wp.array2d(dtype=wp.int32), flow: wp.array2d(dtype=wp.int32),
@@ -197,7 +215,7 @@ def step_kernel(pos: wp.array2d(dtype=wp.vec3d), quat: wp.array2d(dtype=wp.vec4d
     e = wp.tid()
     for p in range(n_points):
         points_one(e, p, pos, quat, offset, local_pts, owner, radii, lengths, mat, height, surface0, bed, prm, fresh,
-                   prev, shear_j, x0, y0, cell, nx, ny, dt, pts, force, ci, cj, flow, target, before)
+                   prev, shear_j, elastic, x0, y0, cell, nx, ny, dt, pts, force, ci, cj, flow, target, before)
     for p in range(n_points):
         lower_one(e, p, flow, ci, cj, target, height)
     for p in range(n_points):
@@ -229,6 +247,7 @@ class WarpStep:
         self.fresh = wp.zeros(N, dtype=wp.int32, device=device)
         self.prev = wp.zeros((N, P), dtype=wp.vec3d, device=device)
         self.shear_j = arr(soil.shear_j, wp.float64)
+        self.elastic = arr(soil.elastic, wp.float64)
         for name in ("pts", "force"):
             setattr(self, name, wp.zeros((N, P), dtype=wp.vec3d, device=device))
         for name in ("ci", "cj", "flow"):
@@ -241,6 +260,7 @@ class WarpStep:
         # the soil's state arrays are views of these (CPU): reset, snapshots and digests keep working
         soil.height = self.height.numpy()
         soil.shear_j = self.shear_j.numpy()
+        soil.elastic = self.elastic.numpy()
         soil.prev_points = self.prev.numpy()
         self._pos, self._quat = self.pos.numpy(), self.quat.numpy()
         self._fresh, self._pts = self.fresh.numpy(), self.pts.numpy()
@@ -264,7 +284,7 @@ class WarpStep:
         c = s.cfg
         return [wp.launch(step_kernel, dim=s.n_envs, device=self.device, record_cmd=True, inputs=[
             self.pos, self.quat, self.offset, self.local_pts, self.owner, self.radii, self.lengths, self.mat,
-            self.height, self.surface0, self.bed, self.prm, self.fresh, self.prev, self.shear_j,
+            self.height, self.surface0, self.bed, self.prm, self.fresh, self.prev, self.shear_j, self.elastic,
             float(s.x0), float(s.y0), float(c.cell), int(s.nx), int(s.ny), float(s.dt),
             self.pts, self.force, self.ci, self.cj, self.flow, self.target, self.before,
             self.com_local, float(c.pile_fraction), self.w_force, self.w_torque, self.share, len(s.owner)])]

@@ -52,6 +52,12 @@ class CalibrateConfig:
     """A folder with MPM curves from an earlier run (same voxel and speeds) to fit again without MPM."""
     closed_loop_s: float = 0.5
     """With --validate: robot-seconds of each dev clip run by the teacher under MPM and the surrogate."""
+    reference: str | None = None
+    """Fit to the MPM reference instead of running MPM: a `softtrack fidelity` study folder (its foot cases
+    at --voxel, 50 iterations, plus the shipped curves) or `shipped` (the curves shipped in the package
+    alone); the bounds are physical (probes/reference_fit.py) and held-out probes decide the verdict."""
+    heldout_depths: tuple[float, ...] = ()
+    """With --reference: bed depths left out of the fit; all their curves are held out."""
     mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
     """MPM settings of the reference curves; --voxel 0.04 (the default) is the finest a 2-core CPU fits in
     minutes on the probe's small bed; 0.02 on a GPU (the command runs unchanged)."""
@@ -74,8 +80,9 @@ def voxel_average(x: np.ndarray, f: np.ndarray, voxel: float) -> np.ndarray:
     return out
 
 
-def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, positions: np.ndarray, dt: float) -> np.ndarray:
-    """The surrogate's force on the same driven G1 sole along the same positions (T, 3)."""
+def surrogate_soil(material: str, depth: float, params: SurrogateMaterial, dt: float):
+    """The surrogate under one rotation-locked G1 left foot on the probe's default bed, and a step function
+    from the foot's position (3,) to the material force on it (3,)."""
     from softtrack.probes.guided import BED_X, BED_Y, left_foot_shapes
     from softtrack.soil.backend import ColliderBody, LinkStates, WorldSpec
     from softtrack.terrain.geometry import Strip, bed_for_depth
@@ -86,12 +93,18 @@ def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, pos
                       patch_x=BED_X, patch_y=BED_Y)
     soil = SurrogateSoil([world], [body], SurrogateConfig(), dt=dt)
     soil.set_materials({material: params})
-    F = np.zeros_like(positions)
-    for k, p in enumerate(positions):
-        W = soil.step(LinkStates(pos=p[None, None], quat=np.array([[[1.0, 0, 0, 0]]]), com_vel=np.zeros((1, 1, 3)),
-                                 ang_vel=np.zeros((1, 1, 3))))
-        F[k] = W[0, 0, :3]
-    return F
+    quat, zero = np.array([[[1.0, 0, 0, 0]]]), np.zeros((1, 1, 3))
+
+    def step(p: np.ndarray) -> np.ndarray:
+        return soil.step(LinkStates(pos=p[None, None], quat=quat, com_vel=zero, ang_vel=zero))[0, 0, :3]
+
+    return soil, step
+
+
+def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, positions: np.ndarray, dt: float) -> np.ndarray:
+    """The surrogate's force on the same driven G1 sole along the same positions (T, 3)."""
+    _, step = surrogate_soil(material, depth, params, dt)
+    return np.stack([step(p) for p in positions]) if len(positions) else np.zeros((0, 3))
 
 
 def curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
@@ -182,6 +195,17 @@ def past_first_contact_voxel(curve: dict, voxel: float) -> np.ndarray:
     return mask
 
 
+def fit_mask(curve: dict, ref: np.ndarray, voxel: float) -> np.ndarray:
+    """The samples a vertical curve is fitted on: its loaded phase (|F| > 10 % of the peak, as the error
+    measure), loading and unloading, less the loading branch's first voxel of contact."""
+    z = curve["travel"]
+    n = int(np.argmin(z)) + 1
+    loaded = np.abs(ref) > 0.1 * np.abs(ref).max()
+    first = np.zeros(len(z), bool)
+    first[:n] = ~past_first_contact_voxel(curve, voxel)[:n]
+    return loaded & ~first
+
+
 def _rel_rms(got, ref, mask) -> float | None:
     if not mask.any():
         return None
@@ -216,15 +240,23 @@ def _replay(material, depth, params, curve, dt):
     return surrogate_replay(material, depth, params, curve["pos"], dt)
 
 
-def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: int = 60) -> tuple[SurrogateMaterial, dict]:
+def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: int = 60,
+                 bounds: dict | None = None, names: tuple[str, ...] | None = None,
+                 branches: tuple[str, ...] = ("fit", "drag"),
+                 base: SurrogateMaterial | None = None) -> tuple[SurrogateMaterial, dict]:
+    """Least squares (log-parameters, within ``bounds``) of the surrogate's ``names`` on the ``branches``
+    (``fit``: the loading curve past MPM's first voxel of contact; ``drag``) of every depth in ``data``."""
     from scipy.optimize import least_squares
 
-    base = DEFAULT_MATERIALS[material]
-    names = FIT_PARAMETERS[material]
-    lo = np.log([BOUNDS[k][0] for k in names])
-    hi = np.log([BOUNDS[k][1] for k in names])
+    base = DEFAULT_MATERIALS[material] if base is None else base
+    names = FIT_PARAMETERS[material] if names is None else names
+    bounds = BOUNDS if bounds is None else bounds
+    lo = np.log([bounds[k][0] for k in names])
+    hi = np.log([bounds[k][1] for k in names])
     start = {"k_phi": 1e6, "n": 1.0, "k_unload": 1e7, "friction_angle": 0.3}
     x0 = np.clip(np.log([start.get(k, max(getattr(base, k), 1e-3)) for k in names]), lo + 1e-6, hi - 1e-6)
+    if base != DEFAULT_MATERIALS[material]:  # a refinement starts from the parameters it is given
+        x0 = np.clip(np.log([max(getattr(base, k), 1e-9) for k in names]), lo + 1e-6, hi - 1e-6)
 
     def params(x):
         return replace(base, **{k: float(np.exp(v)) for k, v in zip(names, x)})
@@ -233,11 +265,13 @@ def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: i
         p = params(x)
         res = []
         for depth, c in data.items():
-            for key in ("fit", "drag"):
+            for key in branches:
+                if key not in c:
+                    continue
                 cur = c[key]
                 ref = voxel_average(cur["travel"], cur["F"], voxel)
                 got = _replay(material, depth, p, cur, dt)[:, cur["axis"]]
-                mask = past_first_contact_voxel(cur, voxel) if key == "fit" else np.ones(len(ref), bool)
+                mask = fit_mask(cur, ref, voxel) if key == "fit" else np.ones(len(ref), bool)
                 if mask.any():
                     res.append((got[mask] - ref[mask]) / max(np.abs(ref[mask]).max(), 1.0))
         return np.concatenate(res)

@@ -1,0 +1,75 @@
+"""The surrogate's fit to the shipped MPM reference curves: bounded parameters, held-out verdict, the
+surrogate's own static hold, and the preset it writes loading as a preset."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from softtrack.probes import reference_fit as R
+from softtrack.soil.surrogate import DEFAULT_MATERIALS, load_materials
+
+
+def test_the_shipped_curves_are_reference_cases_by_depth_and_speed():
+    cases = R.reference_cases("shipped", "sand", 0.01)
+    assert 0.14 in cases
+    per = cases[0.14]
+    assert 0.05 in per["vertical"] and "drag" in per
+    assert all(d["settings"]["sole"] == "foot" for d in per["vertical"].values())
+    assert R.reference_cases("shipped", "sand", 0.02) == {}  # no shipped 2 cm case
+
+
+def test_surrogate_hold_sinks_deeper_under_more_weight():
+    from softtrack.probes.guided import left_foot_shapes
+
+    _, sole = left_foot_shapes()
+    light, heavy = (R.surrogate_hold("sand", 0.14, DEFAULT_MATERIALS["sand"], w, 0.5, sole) for w in (80.0, 320.0))
+    assert 0 < light["sinkage_m"] < heavy["sinkage_m"] < 0.14
+
+
+def test_verdict_counts_only_held_out_checks_against_the_bars():
+    ok = {"rms_relative_force_error": 0.1, "sinkage_error_m": 0.002, "held_out": True}
+    fitted_bad = {"rms_relative_force_error": 0.9, "sinkage_error_m": 0.05, "held_out": False}
+    report = {"sand": {"errors": {"0.14": {"fit": fitted_bad, "heldout": ok},
+                                  "0.06": {"fit": ok, "drag": {**ok, "rms_relative_force_error": 0.31},
+                                           "hold": {"load_n": 163.5, "sinkage_error_m": 0.013, "held_out": True}}}}}
+    v = R.verdict(report)
+    assert not v["calibrated"] and v["held_out_checks"] == 5  # 14 cm: heldout + its sinkage; 6 cm: fit, drag, hold
+    assert len(v["bar_misses"]) == 2
+    assert any("6 cm drag" in m for m in v["bar_misses"]) and any("static hold" in m for m in v["bar_misses"])
+    assert R.verdict({"sand": {"errors": {"0.14": {"fit": fitted_bad}}}})["label"].endswith("no held-out probe to check it on")
+    good = {"sand": {"errors": {"0.14": {"heldout": ok}}}}
+    assert R.verdict(good)["calibrated"]
+
+
+def test_reference_fit_on_the_shipped_mud_curve_stays_in_its_bounds(tmp_path):
+    out = tmp_path / "cal"
+    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "calibrate", "--reference", "shipped", "--voxel", "0.01",
+                          "--materials", "mud", "--depths", "0.14", "--max-evaluations", "4", "--out", str(out)],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-2000:]
+    doc = json.loads((out / "surrogate_preset.json").read_text())
+    mud = doc["materials"]["mud"]
+    for k, (lo, hi) in R.REFERENCE_BOUNDS["mud"].items():
+        assert lo * (1 - 1e-9) <= mud[k] <= hi * (1 + 1e-9), (k, mud[k])
+    assert doc["fitted_to"]["voxel_m"] == 0.01 and doc["code_revision"] and doc["date"]
+    assert doc["calibrated"] is False and "no held-out probe" in doc["label"]  # one depth, one speed: nothing held out
+    (hashes,) = doc["errors"]["mud"]["reference_cases"].values()
+    assert len(hashes) == 1 and len(hashes[0]) == 64
+    mats, info = load_materials(str(out / "surrogate_preset.json"))
+    assert mats["mud"].relax_K == pytest.approx(mud["relax_K"]) and info["calibrated"] is False
+    e = doc["errors"]["mud"]["errors"]["0.14"]["fit"]
+    assert np.isfinite(e["rms_relative_force_error"]) and np.isfinite(e["sinkage_error_m"])
+    # even a few evaluations move the fit below the hand-set preset's error on the same curve
+    from softtrack.probes.guided import left_foot_shapes
+
+    _, sole = left_foot_shapes()
+    data = {0.14: R._data(R.reference_cases("shipped", "mud", 0.01), 0.14, 0.05, 0.10, sole)}
+    hand = R.validate_material("mud", DEFAULT_MATERIALS["mud"], data, 0.01, sole, [0.14])["0.14"]["fit"]
+    assert e["rms_relative_force_error"] < hand["rms_relative_force_error"]
+    bad = subprocess.run([sys.executable, "-m", "softtrack.cli", "calibrate", "--reference", "shipped", "--voxel", "0.02",
+                          "--materials", "mud", "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "no mud foot case at voxel 0.02" in bad.stderr
+    assert not (tmp_path / "x").exists()

@@ -39,6 +39,23 @@ def test_small_study_caches_its_cases_and_reports_the_change_between_voxels(tmp_
     assert [c["force_n_at"] for c in _mine(again, in_this_run=True)] == [c["force_n_at"] for c in mine]
 
 
+def test_the_page_shows_the_tables_numbers_and_the_band_of_the_finest_curves(tmp_path):
+    import re
+
+    cfg = FidelityConfig(materials=("sand",), depths=(0.06,), soles=("plate",), voxels=(0.08,), drag=False,
+                         out=tmp_path / "p")
+    res = run_fidelity(cfg, progress=False)
+    page = (tmp_path / "p" / "fidelity.html").read_text()
+    assert page.startswith("<!doctype html>") and page.count("<img") == 3  # force-depth, convergence, band
+    (mine,) = _mine(res, in_this_run=True)
+    assert f"<td>{mine['force_n_at']['2cm']:.0f}</td>" in page
+    # the band check covers the finest 14 cm curves (the shipped 1 cm ones), each depth with a verdict
+    band = res["band"]["curves"]
+    assert set(band) >= {"sand foot voxel 0.01", "sand plate voxel 0.01", "mud foot voxel 0.01"}
+    assert len(re.findall(r"<td>(inside|BELOW|ABOVE)</td>", page)) == 4 * len(band)
+    assert res["reference_settings"]["voxel_m"] == 0.01
+
+
 def test_richardson_extrapolation_matches_a_hand_computed_series():
     from softtrack.probes.fidelity import richardson
 

@@ -310,7 +310,9 @@ def _fidelity(cfg: FidelityConfig) -> int:
         print(f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm {s['sole']} ({s['max_iterations']} it, "
               f"h/{s['particles_per_voxel']}), voxels {[p['voxel_m'] for p in s['voxels']]}; "
               f"two finest: {', '.join(parts) or 'one voxel only'}")
-    print(f"wrote {cfg.out / 'fidelity.json'}, {cfg.out / 'force_depth.png'} and {cfg.out / 'convergence.png'}")
+    ref = r["reference_settings"]
+    print(ref["text"])
+    print(f"wrote {cfg.out / 'fidelity.html'} (the page), fidelity.json, force_depth.png, convergence.png, band.png")
     return 0
 
 

@@ -14,9 +14,9 @@ from rich.console import Console
 from rich.table import Table
 
 from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
+from softtrack.pages import image_tag, page, table
 from softtrack.provenance import atomic_write_text
 from softtrack.report.figures import pelvis_tracking_figure
-from softtrack.report.html import image_tag, page, table
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.mpm import MPMConfig
 

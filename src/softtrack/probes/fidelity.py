@@ -130,15 +130,63 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True) -> dict:
                 for k, doc in docs.items()]
         rows.sort(key=_order)
         result = {"cases": rows, "series": series(rows), "table_depths_m": list(TABLE_DEPTHS_M),
-                  "reference_speed_mps": REFERENCE_SPEED_MPS, "converged_below": CONVERGED_BELOW}
+                  "reference_speed_mps": REFERENCE_SPEED_MPS, "converged_below": CONVERGED_BELOW,
+                  "default_bed_m": {"x": list(ProbeBed().x), "y": list(ProbeBed().y)},
+                  "reference_settings": reference_settings(rows)}
+        band = band_check(rows, docs, cfg.out / "band.png")
+        result["band"] = band
         write_json(cfg.out / "fidelity.json", result)
         force_figure(rows, docs, cfg.out / "force_depth.png")
         convergence_figure(result["series"], cfg.out / "convergence.png")
+        from softtrack.probes.fidelity_page import write_page
+
+        write_page(cfg.out, result, band)
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
     run.finish("ok")
     return result
+
+
+def _reference_rows(rows: list[dict]) -> list[dict]:
+    """The vertical cases at the reference speed with the report's solver settings (50 iterations, h/2) on
+    the default bed; among them the finest voxel of each (material, bed depth, sole)."""
+    bed = {"x": list(ProbeBed().x), "y": list(ProbeBed().y)}
+    pool = [r for r in rows if r["kind"] == "vertical" and r["speed_mps"] == REFERENCE_SPEED_MPS
+            and r["max_iterations"] == 50 and r["particles_per_voxel"] == 2 and r["bed_m"] == bed]
+    best: dict[tuple, dict] = {}
+    for r in pool:
+        k = (r["material"], r["bed_depth_m"], r["sole"])
+        if k not in best or r["voxel_m"] < best[k]["voxel_m"]:
+            best[k] = r
+    return [best[k] for k in sorted(best)]
+
+
+def reference_settings(rows: list[dict]) -> dict:
+    """The settings of the reference curves: the finest voxel run with the report's solver settings."""
+    ref = _reference_rows(rows)
+    if not ref:
+        return {"text": "no case yet"}
+    voxel = min(r["voxel_m"] for r in ref)
+    return {"voxel_m": voxel, "max_iterations": 50, "particles_per_voxel": 2, "grid": "fixed, padding 2 (CPU profile)",
+            "cases": [f"{r['material']} {r['bed_depth_m'] * 100:.0f} cm {r['sole']} at {r['voxel_m']} m"
+                      for r in ref if r["voxel_m"] == voxel],
+            "text": f"The reference curves are the finest voxel afforded here ({voxel * 100:g} cm) at the report's "
+                    "solver settings (50 iterations, particles at h/2); see the convergence table for how far they "
+                    "are from converged."}
+
+
+def band_check(rows: list[dict], docs: dict[str, dict], png: Path) -> dict | None:
+    """The finest reference curves of the 14 cm beds against the classical band (``probes.terramechanics``)."""
+    from softtrack.probes.terramechanics import band_description, band_figure, band_rows
+
+    ref = [r for r in _reference_rows(rows) if r["bed_depth_m"] == 0.14]
+    if not ref:
+        return None
+    named = {f"{r['material']} {r['sole']} voxel {r['voxel_m']}": docs[r["settings_sha256"]] for r in ref}
+    brows = band_rows(named, np.array([0.02, 0.04, 0.06, 0.08]))
+    band_figure(brows, png)
+    return {"band": band_description(), "curves": brows}
 
 
 def all_cases(store: Path, shipped: dict) -> dict[str, dict]:
@@ -321,7 +369,8 @@ def convergence_figure(ser: list[dict], path: Path) -> None:
         ax.set_xlabel("voxel (cm), finer to the right")
         ax.set_ylabel("static sinkage (cm)" if q == "static_sinkage_m" else "loading force (N)")
         ax.set_title(q.replace("_", " "), fontsize=9)
-        ax.legend(fontsize=5)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=5)
     fig.tight_layout()
     save_figure(fig, path, dpi=100)
     plt.close(fig)

@@ -174,8 +174,41 @@ def material_bands(z) -> dict[str, dict]:
                                   MUD.explicit["viscosity"], BAND_SPEED_MPS)}
 
 
+def band_rows(docs: dict[str, dict], z) -> dict[str, dict]:
+    """Per force-depth case (name -> case document): its loading force at sinkages ``z`` (m), its material's
+    classical band there, whether it lies inside, and the RFT zeta it implies."""
+    from softtrack.probes.reference_curves import loading_force
+
+    bands = material_bands(z)
+    rows = {}
+    for name, doc in docs.items():
+        s = doc["settings"]
+        band = bands[s["material"]]
+        mpm = np.array([np.nan if f is None else f for f in loading_force(doc, z)])
+        rows[name] = {"material": s["material"], "sole": s["sole"], "voxel_m": s["voxel_m"],
+                      "depths_m": np.asarray(z).tolist(), "mpm_force_n": mpm.tolist(), "band_low_n": band["low"].tolist(),
+                      "band_high_n": band["high"].tolist(),
+                      "curves_n": {k: v.tolist() for k, v in band["curves"].items()},
+                      "inside": ((mpm >= band["low"]) & (mpm <= band["high"])).tolist(),
+                      "rft_zeta_implied_n_per_cm3": rft_zeta_implied(z, np.nan_to_num(mpm), PLATE_WIDTH_M * PLATE_LENGTH_M)}
+    return rows
+
+
+def band_description() -> dict:
+    """What the band is made of, with its sources (written beside every band check)."""
+    return {"plate_m": [PLATE_WIDTH_M, PLATE_LENGTH_M],
+            "sand": {"density_kg_m3": 1600.0, "friction_angle_deg": math.degrees(math.atan(0.75)),
+                     "bekker": [DRY_SAND.name + ", " + DRY_SAND.source],
+                     "bearing_capacity": "Terzaghi with Vesic factors, De Beer shape factors, no depth factors"},
+            "mud": {"density_kg_m3": 1500.0, "yield_stress_pa": 300.0, "viscosity_pa_s": 100.0,
+                    "speed_mps": BAND_SPEED_MPS,
+                    "bearing_capacity": "undrained (phi = 0): Prandtl N_c, De Beer s_c, Skempton; c_u from s/sqrt(2) "
+                                        "to s + eta v / B"},
+            "rft_generic": "Li, Zhang & Goldman 2013 (zeta implied, not asserted)"}
+
+
 def run_band(cfg: BandConfig) -> dict:
-    from softtrack.probes.reference_curves import load_curve, loading_force, shipped_curves
+    from softtrack.probes.reference_curves import load_curve, shipped_curves
     from softtrack.provenance import RunDir, write_json
 
     names = list(cfg.curves) or shipped_curves()
@@ -184,27 +217,9 @@ def run_band(cfg: BandConfig) -> dict:
     run = RunDir(out, "probe band", cfg)
     z = np.array(cfg.depths_cm) / 100.0
     rows = {}
-    bands = material_bands(z)
     try:
-        for name, doc in docs.items():
-            s = doc["settings"]
-            band = bands[s["material"]]
-            mpm = np.array([np.nan if f is None else f for f in loading_force(doc, z)])
-            rows[name] = {"material": s["material"], "sole": s["sole"], "voxel_m": s["voxel_m"],
-                          "depths_m": z.tolist(), "mpm_force_n": mpm.tolist(), "band_low_n": band["low"].tolist(),
-                          "band_high_n": band["high"].tolist(),
-                          "curves_n": {k: v.tolist() for k, v in band["curves"].items()},
-                          "inside": ((mpm >= band["low"]) & (mpm <= band["high"])).tolist(),
-                          "rft_zeta_implied_n_per_cm3": rft_zeta_implied(z, mpm, PLATE_WIDTH_M * PLATE_LENGTH_M)}
-        result = {"band": {"plate_m": [PLATE_WIDTH_M, PLATE_LENGTH_M],
-                           "sand": {"density_kg_m3": 1600.0, "friction_angle_deg": math.degrees(math.atan(0.75)),
-                                    "bekker": [DRY_SAND.name + ", " + DRY_SAND.source],
-                                    "bearing_capacity": "Terzaghi with Vesic factors, De Beer shape factors, "
-                                                        "no depth factors"},
-                           "mud": {"density_kg_m3": 1500.0, "yield_stress_pa": 300.0, "viscosity_pa_s": 100.0,
-                                   "speed_mps": BAND_SPEED_MPS,
-                                   "bearing_capacity": "undrained (phi = 0): Prandtl N_c, De Beer s_c, Skempton"},
-                           "rft_generic": "Li, Zhang & Goldman 2013 (zeta implied, not asserted)"},
+        rows = band_rows(docs, z)
+        result = {"band": band_description(),
                   "curves": rows}
         write_json(out / "band.json", result)
         band_figure(rows, out / "band.png")

@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from softtrack.report.html import image_tag, page, table  # noqa: E402
+from softtrack.pages import image_tag, page, table  # noqa: E402
 
 SECTIONS = ("Verification summary", "Headline", "Practice admission", "Integration smoke test", "Training curves",
             "RMSE and contact per family",

@@ -1,4 +1,5 @@
-"""Self-contained HTML pages (figures embedded as base64 PNG)."""
+"""Self-contained HTML pages (figures embedded as base64 PNG): the demo report, the study report and the
+fidelity page build on these three helpers."""
 
 from __future__ import annotations
 

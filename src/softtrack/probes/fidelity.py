@@ -216,7 +216,40 @@ def case_row(doc: dict, source: str, in_this_run: bool) -> dict:
             "force_n_at": (dict(zip([f"{z * 100:.0f}cm" for z in TABLE_DEPTHS_M], loading_force(doc, TABLE_DEPTHS_M)))
                            if vertical else None),
             "drag_residual_n": _drag_residual(doc),
-            "static_sinkage_m": doc["hold"]["sinkage_m"] if "hold" in doc else None}
+            "static_sinkage_m": doc["hold"]["sinkage_m"] if "hold" in doc else None,
+            "artefacts": artefacts(doc) if vertical else None}
+
+
+def artefacts(doc: dict) -> dict:
+    """The loading curve's artefacts, measured: where contact starts (the sole's height above the surface
+    when |F| first exceeds 5 N; negative: below), the first-contact spike (the peak force within the first
+    voxel of penetration over the voxel-averaged force one voxel deep) and the saw-tooth (RMS of the raw
+    force about its one-voxel travel average, over that average's RMS, on the loaded part of the branch,
+    and the dominant spatial period of that residual)."""
+    from softtrack.probes.calibrate import voxel_average
+
+    (v,) = doc["vertical"]
+    h = doc["settings"]["voxel_m"]
+    n = v["loading_samples"]
+    z, f = np.array(v["sole_z_m"][:n]), np.array(v["force_z_n"][:n])
+    hit = np.flatnonzero(np.abs(f) > 5.0)
+    out = {"onset_height_m": float(z[hit[0]]) if len(hit) else None}
+    out["onset_height_voxels"] = None if out["onset_height_m"] is None else out["onset_height_m"] / h
+    avg = voxel_average(z, f, h)
+    if len(hit):
+        first = (z <= z[hit[0]]) & (z > z[hit[0]] - h)
+        at_one = np.argmin(np.abs(z - (z[hit[0]] - h)))
+        out["first_contact_spike_ratio"] = float(f[first].max() / avg[at_one]) if avg[at_one] > 0 else None
+    loaded = (avg > 0.1 * max(avg.max(), 1e-9)) & (z < -h)
+    if loaded.sum() > 8:
+        res = f[loaded] - avg[loaded]
+        out["sawtooth_rms_relative"] = float(np.sqrt(np.mean(res ** 2)) / np.sqrt(np.mean(avg[loaded] ** 2)))
+        dz = abs(float(np.median(np.diff(z))))
+        spec = np.abs(np.fft.rfft(res - res.mean()))
+        freq = np.fft.rfftfreq(len(res), d=dz)
+        k = int(np.argmax(spec[1:])) + 1
+        out["sawtooth_period_m"] = float(1.0 / freq[k])
+    return out
 
 
 def _order(r: dict):

@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from softtrack.probes.fidelity import FidelityConfig, run_fidelity
@@ -54,6 +55,25 @@ def test_the_page_shows_the_tables_numbers_and_the_band_of_the_finest_curves(tmp
     assert set(band) >= {"sand foot voxel 0.01", "sand plate voxel 0.01", "mud foot voxel 0.01"}
     assert len(re.findall(r"<td>(inside|BELOW|ABOVE)</td>", page)) == 4 * len(band)
     assert res["reference_settings"]["voxel_m"] == 0.01
+
+
+def test_artefacts_of_a_synthetic_curve_with_a_known_saw_tooth():
+    from softtrack.probes.fidelity import artefacts
+
+    h, dt, v = 0.02, 0.005, 0.05
+    down = np.linspace(0.01, -0.098, int(round(0.108 / (v * dt))) + 1)
+    z = np.concatenate([down, down[::-1][1:]])
+    depth = np.maximum(0.004 - z, 0.0)  # contact 4 mm above the surface
+    f = 1.0e4 * depth * (1 + 0.1 * np.sin(2 * np.pi * depth / h))
+    doc = {"settings": {"voxel_m": h},
+           "vertical": [{"speed_mps": v, "sole_z_m": z.tolist(), "force_z_n": f.tolist(), "loading_samples": len(down)}]}
+    a = artefacts(doc)
+    assert a["onset_height_m"] == pytest.approx(0.0035, abs=0.0006) and a["onset_height_voxels"] == pytest.approx(0.175, abs=0.03)
+    assert a["sawtooth_period_m"] == pytest.approx(h, rel=0.15)
+    assert 0.03 < a["sawtooth_rms_relative"] < 0.09  # 10 % amplitude, RMS ~ 7 %, less where the average bends
+    assert a["sawtooth_rms_relative_short_window"] <= a["sawtooth_rms_relative"]
+    flat = artefacts({**doc, "vertical": [{**doc["vertical"][0], "force_z_n": (1.0e4 * depth).tolist()}]})
+    assert flat["sawtooth_rms_relative"] < 0.1 * a["sawtooth_rms_relative"]
 
 
 def test_richardson_extrapolation_matches_a_hand_computed_series():

@@ -180,9 +180,9 @@ def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders(relax_K):
     selective reset in the middle; with and without shear relaxation."""
     from dataclasses import replace
 
-    from softtrack.soil.surrogate import DEFAULT_MATERIALS
     from softtrack.host.scene import build_model
     from softtrack.soil.coupling import collider_bodies_from_mujoco
+    from softtrack.soil.surrogate import DEFAULT_MATERIALS
     from softtrack.terrain.map import build_map
 
     model, _ = build_model()

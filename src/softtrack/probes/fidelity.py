@@ -37,6 +37,8 @@ TABLE_DEPTHS_M = (0.02, 0.04, 0.06)
 REFERENCE_SPEED_MPS = 0.05
 """The convergence series compare the vertical cases at this drive speed (the report's probe speed);
 cases at other speeds are held-out data for the surrogate's calibration."""
+SHORT_WINDOW_TICKS = 4
+"""The short averaging window of the artefact measure: 4 ticks of 5 ms, one control step."""
 CONVERGED_BELOW = 0.20
 """A quantity is converged when it changes by less than this fraction between the two finest voxels."""
 
@@ -225,7 +227,8 @@ def artefacts(doc: dict) -> dict:
     when |F| first exceeds 5 N; negative: below), the first-contact spike (the peak force within the first
     voxel of penetration over the voxel-averaged force one voxel deep) and the saw-tooth (RMS of the raw
     force about its one-voxel travel average, over that average's RMS, on the loaded part of the branch,
-    and the dominant spatial period of that residual)."""
+    and the dominant spatial period of that residual; and the saw-tooth left when the force is averaged
+    over a short window of SHORT_WINDOW_TICKS ticks instead of one tick)."""
     from softtrack.probes.calibrate import voxel_average
 
     (v,) = doc["vertical"]
@@ -240,10 +243,16 @@ def artefacts(doc: dict) -> dict:
         first = (z <= z[hit[0]]) & (z > z[hit[0]] - h)
         at_one = np.argmin(np.abs(z - (z[hit[0]] - h)))
         out["first_contact_spike_ratio"] = float(f[first].max() / avg[at_one]) if avg[at_one] > 0 else None
-    loaded = (avg > 0.1 * max(avg.max(), 1e-9)) & (z < -h)
+    # loaded, one voxel past the surface, and half a voxel short of the turn (where the travel average is one-sided)
+    loaded = (avg > 0.1 * max(avg.max(), 1e-9)) & (z < -h) & (z > z.min() + h / 2)
     if loaded.sum() > 8:
         res = f[loaded] - avg[loaded]
         out["sawtooth_rms_relative"] = float(np.sqrt(np.mean(res ** 2)) / np.sqrt(np.mean(avg[loaded] ** 2)))
+        # the same with the impulse averaged over a short window (4 ticks = one 50 Hz control step) before use
+        k = SHORT_WINDOW_TICKS
+        fw = np.convolve(np.pad(f, (k // 2, k - 1 - k // 2), mode="edge"), np.ones(k) / k, mode="valid")
+        res_w = fw[loaded] - avg[loaded]
+        out["sawtooth_rms_relative_short_window"] = float(np.sqrt(np.mean(res_w ** 2)) / np.sqrt(np.mean(avg[loaded] ** 2)))
         dz = abs(float(np.median(np.diff(z))))
         spec = np.abs(np.fft.rfft(res - res.mean()))
         freq = np.fft.rfftfreq(len(res), d=dz)

@@ -94,6 +94,25 @@ def write_page(out: Path, result: dict, band: dict | None) -> Path:
                              ("BELOW" if f < lo else "ABOVE")])
         sections.append(("Band check against classical terramechanics", "<p>" + html.escape(json.dumps(band["band"]))
                          + "</p>" + table(["curve", "depth (cm)", "MPM (N)", "band (N)", "verdict"], rows)))
+    art = []
+    for c in result["cases"]:
+        a = c.get("artefacts") or {}
+        if not a:
+            continue
+        art.append([f"{c['material']} {c['bed_depth_m'] * 100:.0f} cm {c['sole']}", f"{c['voxel_m'] * 100:g}",
+                    c["max_iterations"], c["particles_per_voxel"], c["speed_mps"],
+                    *(("–" if a.get(k) is None else f"{a[k] * m:.{d}f}") for k, m, d in (
+                        ("onset_height_m", 100, 2), ("onset_height_voxels", 1, 2), ("first_contact_spike_ratio", 1, 2),
+                        ("sawtooth_rms_relative", 100, 1), ("sawtooth_rms_relative_short_window", 100, 1),
+                        ("sawtooth_period_m", 100, 2)))])
+    sections.append(("Artefacts of the loading curves", "<p>Contact onset: the sole's height above the surface "
+                     "when |F| first exceeds 5 N (the drive starts 1 cm above it, so 1 cm means: force from the "
+                     "start). Spike: the peak in the first voxel of penetration over the voxel-averaged force one "
+                     "voxel deep. Saw-tooth: RMS of the raw force about its one-voxel travel average (in % of that "
+                     "average), per tick and averaged over one 4-tick control step, and its dominant spatial "
+                     "period.</p>" + table(["case", "voxel (cm)", "iterations", "per voxel", "speed (m/s)",
+                                            "onset (cm)", "onset (voxels)", "spike ratio", "saw-tooth (%)",
+                                            "saw-tooth, 4-tick window (%)", "period (cm)"], art)))
     sections.append(("Surrogate presets", presets_section()))
     cases = [[c["material"], f"{c['bed_depth_m'] * 100:.0f}", c["sole"], f"{c['voxel_m'] * 100:g}", c["max_iterations"],
               c["particles_per_voxel"], c["kind"], c["speed_mps"] or "–", c["particles"] or "–",

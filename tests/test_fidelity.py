@@ -124,3 +124,34 @@ def test_static_hold_sinks_deeper_under_a_heavier_load_and_fills_the_table(tmp_p
     assert case["static_sinkage_m"] is not None and case["static_sinkage_m"] > 0
     (s,) = [s for s in res["series"] if s["bed_depth_m"] == 0.06]
     assert s["voxels"][0]["static_sinkage_m"] == case["static_sinkage_m"]
+
+
+def test_sole_hull_is_a_closed_outward_convex_mesh_around_the_capsules():
+    from scipy.spatial import Delaunay
+
+    from softtrack.probes.force_depth import sole_shapes
+
+    (hull,), sole = sole_shapes("hull")
+    shapes, sole_foot = sole_shapes("foot")
+    assert hull.kind == "mesh" and sole == sole_foot
+    v, tris = np.array(hull.mesh[0]), np.array(hull.mesh[1])
+    # closed and outward: the divergence theorem gives a positive volume, every edge is shared by two faces
+    vol = np.einsum("ij,ij->i", v[tris[:, 0]], np.cross(v[tris[:, 1]], v[tris[:, 2]])).sum() / 6
+    assert vol > 0
+    edges = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert np.all(counts == 2)
+    # it contains every capsule's axis end points and lowest point
+    inside = Delaunay(v)
+    for s in shapes:
+        assert inside.find_simplex(np.array(s.pos)[None])[0] >= 0
+    assert v[:, 2].min() == pytest.approx(sole, abs=1e-9)
+    # and Newton's MPM takes it as a collider (8 cm voxel, a few ticks)
+    from softtrack.probes.force_depth import drive
+    from softtrack.probes.guided import guided_soil
+    from softtrack.soil.mpm import cpu_profile
+
+    soil = guided_soil("sand", 0.06, cpu_profile(0.08), 1.0e6, (hull,))
+    z = np.linspace(0.01, -0.03, 9)
+    F = drive(soil, np.stack([np.zeros(9), np.zeros(9), z - sole], axis=1), 0.005)
+    assert np.isfinite(F).all() and F[-1, 2] > 0

@@ -50,8 +50,9 @@ class FidelityConfig:
     materials: tuple[str, ...] = ("sand", "mud")
     depths: tuple[float, ...] = (0.14,)
     """Bed depths (m)."""
-    soles: tuple[Literal["plate", "foot"], ...] = ("plate", "foot")
-    """`plate` (one box over the left foot's footprint) and/or `foot` (the seven MJCF capsules)."""
+    soles: tuple[Literal["plate", "foot", "hull"], ...] = ("plate", "foot")
+    """`plate` (one box over the left foot's footprint), `foot` (the seven MJCF capsules) and/or `hull` (one
+    convex mesh around the capsules)."""
     voxels: tuple[float, ...] = (0.08, 0.04)
     """MPM voxels (m), coarse to fine; 0.02 takes minutes per case here, 0.01 about 40 minutes."""
     iterations: tuple[int, ...] = (50,)

@@ -34,8 +34,9 @@ class ForceDepthConfig:
     drag_depths_fraction: tuple[float, ...] = (0.5,)
     drag_speed_mps: float = 0.10
     drag_distance_m: float = 0.10
-    sole: Literal["foot", "plate"] = "foot"
-    """`foot` (the seven MJCF capsules) or `plate` (one box over the same footprint)."""
+    sole: Literal["foot", "plate", "hull"] = "foot"
+    """`foot` (the seven MJCF capsules), `plate` (one box over the same footprint) or `hull` (one convex mesh
+    around the capsules)."""
     dt: float = 0.005
     out: Path = Path("runs/probe-force-depth")
     force: bool = False
@@ -82,7 +83,40 @@ def sole_shapes(kind: str):
         box = ColliderShape("box", ((max(xs) + min(xs)) / 2, 0.0, sole + r), (1.0, 0.0, 0.0, 0.0),
                             ((max(xs) - min(xs)) / 2 + r, (max(ys) - min(ys)) / 2 + r, r))
         return (box,), sole
-    raise ValueError(f"unknown sole {kind!r}; use foot or plate")
+    if kind == "hull":
+        return (sole_hull(shapes),), sole
+    raise ValueError(f"unknown sole {kind!r}; use foot, plate or hull")
+
+
+def sole_hull(shapes, per_circle: int = 12):
+    """One convex triangle mesh around the foot's capsules (scipy's Qhull over points on their surfaces),
+    triangles wound outward: the sole without the gaps between the capsules."""
+    from scipy.spatial import ConvexHull
+
+    from softtrack.rotations import quat_apply
+
+    pts = []
+    a = np.linspace(0, 2 * np.pi, per_circle, endpoint=False)
+    for s in shapes:
+        r, half = s.size[0], s.size[1] if s.kind == "capsule" else 0.0
+        for u in (-1.0, -0.7, -0.35, -1e-6, 1e-6, 0.35, 0.7, 1.0):  # rings over the caps; +-1e-6: the cylinder's ends
+            z_off = half * np.sign(u) + r * u
+            rho = r * np.sqrt(max(1 - u * u, 0.0))
+            for ang in a:
+                local = np.array([rho * np.cos(ang), rho * np.sin(ang), z_off])  # capsule axis = local z
+                pts.append(np.asarray(s.pos) + quat_apply(np.asarray(s.quat_wxyz), local))
+    pts = np.array(pts)
+    hull = ConvexHull(pts)
+    verts = pts[hull.vertices]
+    index = {v: i for i, v in enumerate(hull.vertices)}
+    centre = verts.mean(axis=0)
+    tris = []
+    for simplex in hull.simplices:
+        i, j, k = (index[v] for v in simplex)
+        n = np.cross(verts[j] - verts[i], verts[k] - verts[i])
+        tris.append((i, j, k) if n @ (verts[i] - centre) > 0 else (i, k, j))
+    return ColliderShape("mesh", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (),
+                         (tuple(map(tuple, verts.tolist())), tuple(tris)))
 
 
 def drive(soil, path_pos: np.ndarray, dt: float, timing: dict | None = None) -> np.ndarray:

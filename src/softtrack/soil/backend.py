@@ -19,10 +19,11 @@ from softtrack.terrain.geometry import PATCH_X, PATCH_Y, Bed, Rock
 
 @dataclass(frozen=True)
 class ColliderShape:
-    kind: str  # capsule | sphere | box
+    kind: str  # capsule | sphere | box | mesh (MPM probes only: the sole hull)
     pos: tuple  # in the body frame
     quat_wxyz: tuple
-    size: tuple  # capsule (radius, half_length); sphere (radius,); box (hx, hy, hz)
+    size: tuple  # capsule (radius, half_length); sphere (radius,); box (hx, hy, hz); mesh: ()
+    mesh: tuple = ()  # mesh: (vertices ((x, y, z), ...), triangles ((i, j, k), ...)), outward winding
 
 
 @dataclass(frozen=True)

@@ -180,6 +180,10 @@ class MPMSoil:
                         b.add_shape_sphere(bid, xform=xf, radius=s.size[0])
                     elif s.kind == "box":
                         b.add_shape_box(bid, xform=xf, hx=s.size[0], hy=s.size[1], hz=s.size[2])
+                    elif s.kind == "mesh":
+                        verts, tris = s.mesh
+                        b.add_shape_mesh(bid, xform=xf, mesh=newton.Mesh(np.array(verts, np.float32),
+                                                                         np.array(tris, np.int32).ravel()))
                     else:
                         raise ValueError(f"collider shape {s.kind} of {body.name} is not supported")
                 self.body_index[e, k] = bid

@@ -1,7 +1,8 @@
 """Surrogate soil throughput, measured side by side in one run (CPU):
 
 (a) one environment on surrogate soil vs the same on rigid ground (target >= 50 % of the rigid rate),
-    with the default Warp kernel (and, for comparison, the NumPy reference implementation);
+    with the default Warp kernel (and, for comparison, the NumPy reference implementation), and
+    (a') with the preset fitted to the 1 cm MPM reference, whose shear relaxation adds work per point;
 (b) the surrogate's own soil step for 64 environments vs 1, per environment (target >= 5x cheaper:
     "it is vectorised"). Checked on the NumPy implementation, whose cost is array-operation
     overhead that batching amortises; the Warp kernel is printed beside it: compiled, one thread per
@@ -27,7 +28,7 @@ from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import collider_bodies_from_mujoco
 from softtrack.soil.mpm import MPMSoil, cpu_profile
 from softtrack.soil.setup import build_world
-from softtrack.soil.surrogate import SurrogateConfig, SurrogateSoil
+from softtrack.soil.surrogate import REFERENCE_PRESET, SurrogateConfig, SurrogateSoil, shipped_presets
 from softtrack.teacher import BatchedTeacher, OnnxTeacher
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map
@@ -36,11 +37,11 @@ from softtrack.terrain.placement import Placer
 STEPS = 100
 
 
-def _runner(tasks, soil: str, teacher, threads: int = 1, kernel: str = "warp"):
+def _runner(tasks, soil: str, teacher, threads: int = 1, kernel: str = "warp", preset: str = "default"):
     placer = Placer(build_map(0), seed=0)
     host, coupling = (None, None)
     if soil != "rigid":
-        soil_cfg = SoilConfig(backend=soil, surrogate=SurrogateConfig(kernel=kernel))
+        soil_cfg = SoilConfig(backend=soil, surrogate=SurrogateConfig(kernel=kernel, preset=preset))
         host, coupling = build_world(soil_cfg, [t.family for t in tasks], placer, threads)
     return TrackingRunner(tasks, TeacherPolicy(teacher), host=host, placer=placer, coupling=coupling)
 
@@ -64,6 +65,13 @@ def main() -> dict:
     print(f"(a) one environment: rigid {rigid:.0f} control steps/s, surrogate sand {sur:.0f}/s: "
           f"{a * 100:.0f} % (target >= 50 %): {'PASS' if a >= 0.5 else 'FAIL'}  "
           f"[NumPy implementation: {sur_np:.0f}/s, {sur_np / rigid * 100:.0f} %]")
+    # (a') the preset fitted to the 1 cm MPM reference (shear relaxation on): the same bar
+    a_ref = None
+    if REFERENCE_PRESET in shipped_presets():
+        sur_ref = _rate(_runner([EnvTask("sand", clip)], "surrogate", teacher, preset=REFERENCE_PRESET))
+        a_ref = sur_ref / rigid
+        print(f"(a') the same with the {REFERENCE_PRESET} preset: {sur_ref:.0f}/s: {a_ref * 100:.0f} % "
+              f"(target >= 50 %): {'PASS' if a_ref >= 0.5 else 'FAIL'}")
     # (b) the soil step alone, feet resting on the patch
     model, _ = build_model()
     bodies = collider_bodies_from_mujoco(model)
@@ -124,9 +132,11 @@ def main() -> dict:
     t_mpm = (time.perf_counter() - t) / 5
     print(f"(d) one world, one tick: surrogate {w1 * 1e3:.3f} ms (Warp; NumPy {t1 * 1e3:.3f}) vs coarse MPM (8 cm) "
           f"{t_mpm * 1e3:.0f} ms: {t_mpm / w1:.0f}x")
-    return {"a_surrogate_over_rigid_rate": a, "a_numpy_over_rigid_rate": sur_np / rigid, "b_per_env_speedup_64": b,
+    return {"a_surrogate_over_rigid_rate": a, "a_reference_preset_over_rigid_rate": a_ref,
+            "a_numpy_over_rigid_rate": sur_np / rigid, "b_per_env_speedup_64": b,
             "b_warp_per_env_speedup_64": w1 / (w64 / 64), "c_batch_over_sequential": c,
-            "d_mpm_over_surrogate_tick": t_mpm / w1, "pass": a >= 0.5 and b >= 5 and c >= 1.5}
+            "d_mpm_over_surrogate_tick": t_mpm / w1,
+            "pass": a >= 0.5 and (a_ref is None or a_ref >= 0.5) and b >= 5 and c >= 1.5}
 
 
 if __name__ == "__main__":

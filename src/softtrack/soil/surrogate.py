@@ -84,6 +84,8 @@ DEFAULT_MATERIALS = {
                              viscosity=100.0, suction=800.0),
 }
 MATERIAL_INDEX = {"none": 0, "sand": 1, "mud": 2}
+REFERENCE_PRESET = "mpm_voxel0.01"
+"""The shipped preset fitted to the 1 cm MPM reference curves (`softtrack calibrate --reference`)."""
 
 
 @dataclass(frozen=True)

@@ -408,9 +408,14 @@ def convergence_figure(ser: list[dict], path: Path) -> None:
                     label=f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm {s['sole']} {s['max_iterations']} it"
                           + ("" if s["particles_per_voxel"] == 2 else f" h/{s['particles_per_voxel']}"))
         ax.set_xscale("log")
+        ticks = sorted({p["voxel_m"] * 100 for s in ser for p in s["voxels"]}, reverse=True)
+        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+        ax.minorticks_off()
         ax.invert_xaxis()
         ax.set_xlabel("voxel (cm), finer to the right")
-        ax.set_ylabel("static sinkage (cm)" if q == "static_sinkage_m" else "loading force (N)")
+        ax.set_ylabel("static sinkage (cm)" if q == "static_sinkage_m" else "loading force (N), log scale")
+        if q != "static_sinkage_m" and ax.lines:
+            ax.set_yscale("log")  # sand's kilonewtons and mud's tens of newtons on one axis
         ax.set_title(q.replace("_", " "), fontsize=9)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=5)

@@ -92,8 +92,12 @@ def write_page(out: Path, result: dict, band: dict | None) -> Path:
             for z, f, lo, hi, ok in zip(r["depths_m"], r["mpm_force_n"], r["band_low_n"], r["band_high_n"], r["inside"]):
                 rows.append([name, f"{z * 100:.0f}", f"{f:.0f}", f"{lo:.0f}–{hi:.0f}", "inside" if ok else
                              ("BELOW" if f < lo else "ABOVE")])
-        sections.append(("Band check against classical terramechanics", "<p>" + html.escape(json.dumps(band["band"]))
-                         + "</p>" + table(["curve", "depth (cm)", "MPM (N)", "band (N)", "verdict"], rows)))
+        desc = [[f"{m}: {k}", json.dumps(v) if isinstance(v, list) else v] for m, d in band["band"].items()
+                if isinstance(d, dict) for k, v in d.items()]
+        desc += [[k, json.dumps(v) if isinstance(v, list) else v] for k, v in band["band"].items() if not isinstance(v, dict)]
+        sections.append(("Band check against classical terramechanics",
+                         table(["band", "value"], desc)
+                         + table(["curve", "depth (cm)", "MPM (N)", "band (N)", "verdict"], rows)))
     art = []
     for c in result["cases"]:
         a = c.get("artefacts") or {}

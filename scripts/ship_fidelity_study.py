@@ -1,0 +1,62 @@
+"""Ship a `softtrack fidelity` study into the package: its fine-voxel cases as reference curves
+(src/softtrack/data/fidelity/) and its summary (every case's table row and every series, no curves)
+as src/softtrack/data/fidelity_study.json, so that a refit, a test or a reviewer never needs hours of MPM.
+
+    python scripts/ship_fidelity_study.py runs/fidelity --revision REV [--max-voxel 0.01]
+
+REV is the code revision that computed the cases (the study's queue log records it). A case already
+shipped under its settings hash is left as it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from ship_probe_curve import ship_case  # noqa: E402
+from softtrack.probes.reference_curves import shipped_by_hash  # noqa: E402
+from softtrack.provenance import write_json  # noqa: E402
+
+
+def case_name(s: dict) -> str:
+    kind = f"hold{s['hold_load_n']:g}N" if not s["speeds_mps"] else (
+        "" if s["speeds_mps"][0] == 0.05 else f"v{s['speeds_mps'][0]:g}")
+    extra = [k for k in (kind, "" if s["mpm"]["max_iterations"] == 50 else f"it{s['mpm']['max_iterations']}",
+                         "" if s["mpm"].get("particles_per_voxel", 2) == 2 else f"h{s['mpm']['particles_per_voxel']}")
+             if k]
+    return "_".join([f"force_depth_{s['material']}_{s['bed_depth_m'] * 100:.0f}cm_{s['sole']}_voxel{s['voxel_m']}",
+                     *extra])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("study", type=Path, help="a `softtrack fidelity` --out folder")
+    ap.add_argument("--revision", required=True, help="the code revision that computed its cases")
+    ap.add_argument("--max-voxel", type=float, default=0.01, help="ship the cases at this voxel or finer (m)")
+    a = ap.parse_args()
+    data = HERE.parent / "src" / "softtrack" / "data"
+    have = shipped_by_hash()
+    for path in sorted((a.study / "cases").glob("*.json")):
+        doc = json.loads(path.read_text())
+        s = doc["settings"]
+        if s["voxel_m"] > a.max_voxel or doc["settings_sha256"] in have:
+            continue
+        name = case_name(s)
+        write_json(data / "fidelity" / f"{name}.json", ship_case(path, a.revision))
+        print(f"shipped {name}")
+    result = json.loads((a.study / "fidelity.json").read_text())
+    summary = {k: result[k] for k in ("cases", "series", "table_depths_m", "reference_speed_mps", "converged_below",
+                                      "reference_settings") if k in result}
+    summary["band"] = result.get("band")
+    summary["code_revision"] = a.revision
+    write_json(data / "fidelity_study.json", summary)
+    print(f"wrote {data / 'fidelity_study.json'} ({len(summary['cases'])} cases)")
+
+
+if __name__ == "__main__":
+    main()

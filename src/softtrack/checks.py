@@ -37,6 +37,8 @@ def flag(path: str) -> str:
         parts = parts[parts.index("soil") + 1:]
     if parts[-1] == "voxel" and parts[:-1] == ["mpm"]:
         parts = ["voxel"]
+    if parts == ["corridor_m"]:
+        parts = ["corridor"]
     return "--" + ".".join(parts).replace("_", "-")
 
 

@@ -92,7 +92,7 @@ class EnvCore:
             self.ref_offset[e, :2] = dxy
             self.tile_lo[e], self.tile_hi[e] = tile.walkable_lo, tile.walkable_hi
             state.root_pos = state.root_pos + self.ref_offset[e]
-            move_to_tile(self.host, self.coupling, e, tile, self.depth)
+            move_to_tile(self.host, self.coupling, e, tile, self.depth, path_xy=c.root_pos[start:, :2] + dxy)
         elif self.coupling is not None:
             self.coupling.reset(e)
         self.host.reset([e], state, reset_noise, rng)

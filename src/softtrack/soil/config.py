@@ -8,6 +8,7 @@ into a host and, for a soil backend, the material and its coupling.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
@@ -33,6 +34,10 @@ class SoilConfig:
     surrogate: Annotated[SurrogateConfig, tyro.conf.arg(name="surrogate", prefix_name=False)] = field(
         default_factory=SurrogateConfig)
     """Fast heightfield soil surrogate settings (`--soil surrogate`)."""
+    corridor_m: Annotated[float, tyro.conf.arg(name="corridor", prefix_name=False)] = 0.0
+    """MPM only: simulate only the material within this distance (m) of the reference root path an
+    environment was placed on (the path from the clip's start frame, known at placement): fewer particles,
+    so a finer voxel fits. 0: the whole patch. Walls bound the corridor inside the material world."""
     device: Annotated[str, tyro.conf.arg(name="soil-device", prefix_name=False)] = "cpu"
     """Warp device of the soil backend. `cpu` is the only one ever run here; `cuda:N` is accepted but
     untested (no GPU was lent), and there is no CUDA graph capture."""
@@ -44,6 +49,8 @@ class SoilConfig:
         if self.backend not in SOIL_BACKENDS:
             raise SoilConfigError(f"unknown soil backend {self.backend!r}; choose from {', '.join(SOIL_BACKENDS)}")
         bed_for_depth(self.depth)
+        if not (self.corridor_m >= 0 and math.isfinite(self.corridor_m)):
+            raise SoilConfigError(f"--corridor must be >= 0 m, got {self.corridor_m}")
         if self.backend == "surrogate":
             from softtrack.soil.surrogate import load_materials
 

@@ -78,6 +78,7 @@ class HostSoilCoupling:
     def __init__(self, host, soil, soil_envs: list[int], bodies, collider_mass: str = "isolated",
                  record: bool = False):
         self.host, self.soil, self.soil_envs = host, soil, list(soil_envs)
+        self.corridor_m = 0.0  # MPM corridor half-width around the placed path (soil/setup.move_to_tile); 0: off
         self.bodies = bodies
         self.names = [b.name for b in bodies]
         self.body_ids = np.array([host.body_id(n) for n in self.names])

@@ -50,6 +50,7 @@ def build_world(soil: SoilConfig, families: list[str], placer, host_threads: int
 
         material = MPMSoil(worlds, bodies, soil.mpm, dt=host.dt, device=soil.device)
     coupling = HostSoilCoupling(host, material, soil_envs, bodies, collider_mass=soil.mpm.collider_mass, record=record)
+    coupling.corridor_m = soil.corridor_m if soil.backend == "mpm" else 0.0
     host.on_tick = coupling
     return host, coupling
 
@@ -64,11 +65,36 @@ def set_host_tile(host, env: int, tile, bed) -> bool:
     return True
 
 
-def move_to_tile(host, coupling, env: int, tile, depth: float) -> None:
+def corridor_spec(tile, bed, path_xy, margin: float):
+    """The tile's material world cut to a corridor: the bounding box of ``path_xy`` (world frame, the
+    placed reference root path) grown by ``margin`` (m), inside the patch. None when the corridor holds
+    no soil (then the whole patch is kept)."""
+    import numpy as np
+
+    from softtrack.soil.backend import WorldSpec
+    from softtrack.terrain.geometry import PATCH_X, PATCH_Y, Strip
+
+    local = np.asarray(path_xy, float) - np.asarray(tile.origin, float)
+    x_lo, x_hi = max(PATCH_X[0], local[:, 0].min() - margin), min(PATCH_X[1], local[:, 0].max() + margin)
+    y_lo, y_hi = max(PATCH_Y[0], local[:, 1].min() - margin), min(PATCH_Y[1], local[:, 1].max() + margin)
+    strips = tuple(Strip(s.material, max(s.x0, x_lo), min(s.x1, x_hi)) for s in tile.strips
+                   if min(s.x1, x_hi) > max(s.x0, x_lo))
+    if y_hi <= y_lo or not any(s.material in ("sand", "mud") for s in strips):
+        return None
+    return WorldSpec(origin_xy=tile.origin, strips=strips, rocks=tile.rocks, bed=bed, patch_x=(x_lo, x_hi),
+                     patch_y=(y_lo, y_hi))
+
+
+def move_to_tile(host, coupling, env: int, tile, depth: float, path_xy=None) -> None:
     """Before a reset: environment ``env`` takes ``tile``'s rigid geometry on the host and, with a soil
     backend, its material world is moved there and reset (isolation of the other worlds checked).
-    On a host without tile geometry (rigid ground everywhere) only the coupling state is reset."""
+    On a host without tile geometry (rigid ground everywhere) only the coupling state is reset.
+    With a corridor (``coupling.corridor_m`` > 0, MPM) the world is cut to the corridor around
+    ``path_xy``, the placed reference root path (world frame), at every reset."""
     bed = bed_for_depth(depth)
     moved = host.has_tiles and set_host_tile(host, env, tile, bed)
     if coupling is not None:
-        coupling.reset(env, world_spec(tile, bed) if moved else None)
+        spec = world_spec(tile, bed) if moved else None
+        if getattr(coupling, "corridor_m", 0.0) > 0 and path_xy is not None:
+            spec = corridor_spec(tile, bed, path_xy, coupling.corridor_m) or world_spec(tile, bed)
+        coupling.reset(env, spec)

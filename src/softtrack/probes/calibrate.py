@@ -367,6 +367,12 @@ def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
 
 
 def figure(material: str, data: dict, params: SurrogateMaterial, cfg: CalibrateConfig, path: Path) -> Path:
+    return overlay_figure(material, data, params, cfg.mpm.voxel, path)
+
+
+def overlay_figure(material: str, data: dict, params: SurrogateMaterial, voxel: float, path: Path) -> Path:
+    """Per bed depth: MPM (raw and voxel-averaged) and the surrogate on the fit, held-out and drag curves
+    (a branch a depth does not have stays empty)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -375,9 +381,12 @@ def figure(material: str, data: dict, params: SurrogateMaterial, cfg: CalibrateC
     fig, axes = plt.subplots(len(data), 3, figsize=(13, 3.2 * len(data)), squeeze=False)
     for r, (d, c) in enumerate(data.items()):
         for k, key in enumerate(("fit", "heldout", "drag")):
-            cur = c[key]
             ax = axes[r, k]
-            ref = voxel_average(cur["travel"], cur["F"], cfg.mpm.voxel)
+            if key not in c:
+                ax.axis("off")
+                continue
+            cur = c[key]
+            ref = voxel_average(cur["travel"], cur["F"], voxel)
             got = _replay(material, d, params, cur, 0.005)[:, cur["axis"]]
             xs = -cur["travel"] * 100 if key != "drag" else cur["travel"] * 100
             ax.plot(xs, cur["F"], color="0.75", lw=0.8, label="MPM (raw)")

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from softtrack.errors import InputError
-from softtrack.probes.calibrate import CALIBRATION_BARS, CalibrateConfig, _replay, errors, fit_material
+from softtrack.probes.calibrate import CALIBRATION_BARS, CalibrateConfig, _replay, errors, fit_material, overlay_figure
 from softtrack.probes.force_depth import LATER_MPM_FIELDS
 from softtrack.probes.guided import GRAVITY, ProbeBed
 from softtrack.soil.surrogate import DEFAULT_MATERIALS, SurrogateMaterial
@@ -255,7 +255,7 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
                          "at_bound": [k for k in names if _at_bound(getattr(mats[m], k), REFERENCE_BOUNDS[m][k])],
                          "reference_cases": {f"{d:.2f}": _hashes(cases, d) for d in depths},
                          "errors": validate_material(m, mats[m], data, voxel, sole, fit_depths)}
-            figure(m, data, mats[m], voxel, cfg.out / f"calibration_{m}.png")
+            overlay_figure(m, data, mats[m], voxel, cfg.out / f"calibration_{m}.png")
         preset = {"materials": {k: asdict(v) for k, v in mats.items()},
                   "fitted_to": {"engine": "newton implicit MPM", "reference": str(cfg.reference), "voxel_m": voxel,
                                 "max_iterations": REFERENCE_ITERATIONS, "sole": "foot",
@@ -276,38 +276,3 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
 def _at_bound(v: float, bounds: tuple[float, float]) -> bool:
     lo, hi = bounds
     return bool(abs(math.log(v / lo)) < 0.02 or abs(math.log(hi / v)) < 0.02)
-
-
-def figure(material: str, data: dict, params: SurrogateMaterial, voxel: float, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from softtrack.probes.calibrate import voxel_average
-    from softtrack.provenance import save_figure
-
-    keys = ("fit", "heldout", "drag")
-    fig, axes = plt.subplots(len(data), 3, figsize=(13, 3.2 * len(data)), squeeze=False)
-    for r, (d, c) in enumerate(data.items()):
-        for k, key in enumerate(keys):
-            ax = axes[r, k]
-            if key not in c:
-                ax.axis("off")
-                continue
-            cur = c[key]
-            ref = voxel_average(cur["travel"], cur["F"], voxel)
-            got = _replay(material, d, params, cur, DT)[:, cur["axis"]]
-            xs = -cur["travel"] * 100 if key != "drag" else cur["travel"] * 100
-            ax.plot(xs, cur["F"], color="0.75", lw=0.8, label="MPM (raw)")
-            ax.plot(xs, ref, "k", lw=1.5, label="MPM, voxel-averaged")
-            ax.plot(xs, got, "tab:orange", lw=1.5, label="surrogate")
-            ax.set_title(f"{material} {d * 100:.0f} cm: {key}", fontsize=9)
-            ax.set_xlabel("sole depth (cm)" if key != "drag" else "drag travel (cm)")
-            ax.set_ylabel("force (N)")
-            if r == 0 and k == 0:
-                ax.legend(fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, path, dpi=90)
-    plt.close(fig)
-    return path

@@ -155,3 +155,16 @@ def test_sole_hull_is_a_closed_outward_convex_mesh_around_the_capsules():
     z = np.linspace(0.01, -0.03, 9)
     F = drive(soil, np.stack([np.zeros(9), np.zeros(9), z - sole], axis=1), 0.005)
     assert np.isfinite(F).all() and F[-1, 2] > 0
+
+
+def test_sole_plan_areas_order_foot_hull_plate():
+    from softtrack.probes.force_depth import sole_projected_area, sole_shapes
+
+    (box,), _ = sole_shapes("plate")
+    assert sole_projected_area("plate") == pytest.approx(4 * box.size[0] * box.size[1])
+    shapes, _ = sole_shapes("foot")
+    separate = sum(4 * s.size[0] * s.size[1] + np.pi * s.size[0] ** 2 for s in shapes)  # no overlaps counted
+    foot, hull = sole_projected_area("foot"), sole_projected_area("hull")
+    assert foot < separate  # the capsules overlap in plan
+    assert foot < hull < sole_projected_area("plate")
+    assert foot == pytest.approx(0.01198, rel=0.01)

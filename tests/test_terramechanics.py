@@ -81,8 +81,14 @@ def test_probe_band_command_on_the_shipped_curves(tmp_path):
         z = np.array(row["depths_m"])
         band = (T.classical_band(z, PLATE_B, PLATE_L, 1600.0, math.degrees(math.atan(0.75))) if row["material"] == "sand"
                 else T.undrained_band(z, PLATE_B, PLATE_L, 1500.0, 300.0, 100.0, 0.05))
-        np.testing.assert_allclose(row["band_low_n"], band["low"])
-        np.testing.assert_allclose(row["band_high_n"], band["high"])
+        # pressures on the footprint carried on the sole's own plan area (the plate's is the footprint)
+        scale = row["sole_area_m2"] / (PLATE_B * PLATE_L)
+        if row["sole"] == "plate":
+            assert scale == pytest.approx(1.0, abs=1e-3)
+        else:
+            assert 0.75 < scale < 0.85  # the seven capsules' union: 0.0120 of 0.0149 m^2
+        np.testing.assert_allclose(row["band_low_n"], band["low"] * scale)
+        np.testing.assert_allclose(row["band_high_n"], band["high"] * scale)
         mpm, lo, hi = (np.array(row[k]) for k in ("mpm_force_n", "band_low_n", "band_high_n"))
         assert row["inside"] == ((mpm >= lo) & (mpm <= hi)).tolist()
     bad = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "band", "--curves", "lava",

@@ -177,6 +177,7 @@ def material_bands(z) -> dict[str, dict]:
 def band_rows(docs: dict[str, dict], z) -> dict[str, dict]:
     """Per force-depth case (name -> case document): its loading force at sinkages ``z`` (m), its material's
     classical band there, whether it lies inside, and the RFT zeta it implies."""
+    from softtrack.probes.force_depth import sole_projected_area
     from softtrack.probes.reference_curves import loading_force
 
     bands = material_bands(z)
@@ -184,13 +185,17 @@ def band_rows(docs: dict[str, dict], z) -> dict[str, dict]:
     for name, doc in docs.items():
         s = doc["settings"]
         band = bands[s["material"]]
+        # the estimates are pressures on the footprint rectangle; a sole carries them on its own plan area
+        area = sole_projected_area(s["sole"])
+        scale = area / (PLATE_WIDTH_M * PLATE_LENGTH_M)
         mpm = np.array([np.nan if f is None else f for f in loading_force(doc, z)])
+        low, high = band["low"] * scale, band["high"] * scale
         rows[name] = {"material": s["material"], "sole": s["sole"], "voxel_m": s["voxel_m"],
-                      "depths_m": np.asarray(z).tolist(), "mpm_force_n": mpm.tolist(), "band_low_n": band["low"].tolist(),
-                      "band_high_n": band["high"].tolist(),
-                      "curves_n": {k: v.tolist() for k, v in band["curves"].items()},
-                      "inside": ((mpm >= band["low"]) & (mpm <= band["high"])).tolist(),
-                      "rft_zeta_implied_n_per_cm3": rft_zeta_implied(z, np.nan_to_num(mpm), PLATE_WIDTH_M * PLATE_LENGTH_M)}
+                      "sole_area_m2": area, "depths_m": np.asarray(z).tolist(), "mpm_force_n": mpm.tolist(),
+                      "band_low_n": low.tolist(), "band_high_n": high.tolist(),
+                      "curves_n": {k: (v * scale).tolist() for k, v in band["curves"].items()},
+                      "inside": ((mpm >= low) & (mpm <= high)).tolist(),
+                      "rft_zeta_implied_n_per_cm3": rft_zeta_implied(z, np.nan_to_num(mpm), area)}
     return rows
 
 

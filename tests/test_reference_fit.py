@@ -73,3 +73,22 @@ def test_reference_fit_on_the_shipped_mud_curve_stays_in_its_bounds(tmp_path):
                           "--materials", "mud", "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert bad.returncode == 2 and "no mud foot case at voxel 0.02" in bad.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_the_shipped_reference_preset_is_traceable_bounded_and_labelled_by_its_own_errors():
+    from softtrack.probes.reference_curves import shipped_by_hash
+    from softtrack.soil.surrogate import REFERENCE_PRESET
+
+    mats, info = load_materials(REFERENCE_PRESET)
+    assert info["fitted_to"]["voxel_m"] == 0.01 and info["fitted_to"]["sole"] == "foot"
+    v = R.verdict(info["errors"])
+    assert info["calibrated"] == v["calibrated"] and info["bar_misses"] == v["bar_misses"]
+    assert info["label"] == v["label"]
+    shipped = shipped_by_hash()
+    for m, rep in info["errors"].items():
+        for k, (lo, hi) in R.REFERENCE_BOUNDS[m].items():
+            assert lo * (1 - 1e-9) <= getattr(mats[m], k) <= hi * (1 + 1e-9), (m, k)
+        for depth, hashes in rep["reference_cases"].items():
+            # every case it was fitted or judged on ships in the package, so a reviewer can refit it
+            assert hashes and all(h in shipped for h in hashes), (m, depth)
+    assert mats["sand"].relax_K > 0 and mats["mud"].relax_K > 0

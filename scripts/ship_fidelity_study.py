@@ -27,7 +27,8 @@ def case_name(s: dict) -> str:
     kind = f"hold{s['hold_load_n']:g}N" if not s["speeds_mps"] else (
         "" if s["speeds_mps"][0] == 0.05 else f"v{s['speeds_mps'][0]:g}")
     extra = [k for k in (kind, "" if s["mpm"]["max_iterations"] == 50 else f"it{s['mpm']['max_iterations']}",
-                         "" if s["mpm"].get("particles_per_voxel", 2) == 2 else f"h{s['mpm']['particles_per_voxel']}")
+                         "" if s["mpm"].get("particles_per_voxel", 2) == 2 else f"h{s['mpm']['particles_per_voxel']}",
+                         f"settled{s['settle_s']:g}s" if s.get("settle_s") else "")
              if k]
     return "_".join([f"force_depth_{s['material']}_{s['bed_depth_m'] * 100:.0f}cm_{s['sole']}_voxel{s['voxel_m']}",
                      *extra])

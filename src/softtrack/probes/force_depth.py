@@ -49,6 +49,9 @@ class ForceDepthConfig:
     left to sink for --hold-s (163.5 N is half the G1's 33.34 kg); 0: no hold."""
     hold_s: float = 1.0
     """Duration of the static hold (s); its sinkage is the mean over the last 0.2 s."""
+    settle_s: float = 0.0
+    """Let the bed settle under gravity for this long (s) with the sole 10 cm above it before each motion
+    (the particles start on a regular lattice); 0: none (the shipped curves have none)."""
     """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default)."""
 
 
@@ -69,7 +72,8 @@ def case_settings(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
             "bed_m": {"x": list(cfg.bed.x), "y": list(cfg.bed.y)},
             "mpm": {k: v for k, v in asdict(cfg.mpm).items() if k != "voxel" and LATER_MPM_FIELDS.get(k, ...) != v},
             "device": "cpu",
-            **({"hold_load_n": cfg.hold_load_n, "hold_s": cfg.hold_s} if cfg.hold_load_n > 0 else {})}
+            **({"hold_load_n": cfg.hold_load_n, "hold_s": cfg.hold_s} if cfg.hold_load_n > 0 else {}),
+            **({"settle_s": cfg.settle_s} if cfg.settle_s > 0 else {})}
 
 
 def sole_shapes(kind: str):
@@ -168,11 +172,18 @@ def drive(soil, path_pos: np.ndarray, dt: float, timing: dict | None = None) -> 
     return forces
 
 
+def settle(soil, cfg: ForceDepthConfig, sole: float) -> None:
+    """``cfg.settle_s`` of material steps with the sole held 10 cm above the surface (out of reach)."""
+    for _ in range(int(round(cfg.settle_s / cfg.dt))):
+        material_step(soil, GuidedState(pos=np.array([0.0, 0.0, 0.10 - sole]), vel=np.zeros(3)))
+
+
 def static_hold(cfg: ForceDepthConfig, material: str, depth: float, shapes, sole: float) -> dict:
     """A free, rotation-locked sole of weight ``cfg.hold_load_n`` released at rest on the surface on a
     vertical guide: its sinkage after ``cfg.hold_s`` (the mean over the last 0.2 s)."""
     mass = cfg.hold_load_n / GRAVITY
     soil = guided_soil(material, depth, cfg.mpm, mass, shapes, cfg.bed)  # the same mass in MPM and the guide
+    settle(soil, cfg, sole)
     st = GuidedState(pos=np.array([0.0, 0.0, -sole]), vel=np.zeros(3))
     f_mat = np.zeros(3)
     n = int(round(cfg.hold_s / cfg.dt))
@@ -199,6 +210,7 @@ def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
            "bed_m": {"x": list(cfg.bed.x), "y": list(cfg.bed.y)}, "vertical": [], "drag": []}
     for v in cfg.speeds_mps:
         soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes, cfg.bed)
+        settle(soil, cfg, sole)
         out["particles"] = int(sum(soil.particle_counts))
         timing = {}
         n = int(round((start - bottom) / (v * cfg.dt)))
@@ -210,6 +222,7 @@ def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
                                 "loading_samples": int(n + 1), "finite": bool(np.isfinite(F).all() and soil.particles_finite())})
     for frac in cfg.drag_depths_fraction:
         soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes, cfg.bed)
+        settle(soil, cfg, sole)
         timing = {}
         zd = -frac * depth
         n_down = int(round((start - zd) / (0.05 * cfg.dt)))

@@ -88,7 +88,7 @@ def reference_cases(reference: str, material: str, voxel: float) -> dict[float, 
         s = doc["settings"]
         if (s["material"], s["sole"], s["voxel_m"], s["bed_m"]) != (material, "foot", voxel, bed):
             continue
-        if s["mpm"]["max_iterations"] != REFERENCE_ITERATIONS or any(
+        if s["mpm"]["max_iterations"] != REFERENCE_ITERATIONS or s.get("settle_s", 0.0) > 0 or any(
                 s["mpm"].get(k, v) != v for k, v in LATER_MPM_FIELDS.items()):
             continue
         per = out.setdefault(s["bed_depth_m"], {"vertical": {}})

@@ -28,7 +28,8 @@ def case_name(s: dict) -> str:
         "" if s["speeds_mps"][0] == 0.05 else f"v{s['speeds_mps'][0]:g}")
     extra = [k for k in (kind, "" if s["mpm"]["max_iterations"] == 50 else f"it{s['mpm']['max_iterations']}",
                          "" if s["mpm"].get("particles_per_voxel", 2) == 2 else f"h{s['mpm']['particles_per_voxel']}",
-                         f"settled{s['settle_s']:g}s" if s.get("settle_s") else "")
+                         f"settled{s['settle_s']:g}s" if s.get("settle_s") else "",
+                         f"margin{s['mpm']['collider_margin_m'] * 1000:g}mm" if s["mpm"].get("collider_margin_m") else "")
              if k]
     return "_".join([f"force_depth_{s['material']}_{s['bed_depth_m'] * 100:.0f}cm_{s['sole']}_voxel{s['voxel_m']}",
                      *extra])

@@ -47,6 +47,8 @@ def fidelity_command(s: dict) -> str:
     parts.append(f"--speeds-mps {s['speeds_mps'][0] if s['speeds_mps'] else 0.05}")
     if not s["drag_depths_fraction"] and s["speeds_mps"]:
         parts.append("--no-drag")
+    if mpm.get("collider_margin_m", 0.0):
+        parts.append(f"--collider-margin-m {mpm['collider_margin_m']}")
     if s.get("settle_s", 0.0) > 0:
         parts.append(f"--settle-s {s['settle_s']}")
     if "hold_load_n" in s:

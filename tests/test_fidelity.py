@@ -168,3 +168,25 @@ def test_sole_plan_areas_order_foot_hull_plate():
     assert foot < separate  # the capsules overlap in plan
     assert foot < hull < sole_projected_area("plate")
     assert foot == pytest.approx(0.01198, rel=0.01)
+
+
+def test_later_mpm_settings_enter_a_case_key_only_when_set():
+    from dataclasses import replace
+
+    from softtrack.hashing import sha256_json
+    from softtrack.probes.force_depth import ForceDepthConfig, case_settings, sole_shapes
+    from softtrack.probes.guided import guided_soil
+    from softtrack.soil.mpm import cpu_profile
+
+    base = ForceDepthConfig(sole="plate", mpm=cpu_profile(0.08))
+    plain = case_settings(base, "sand", 0.06)
+    assert "collider_margin_m" not in plain["mpm"] and "particles_per_voxel" not in plain["mpm"]
+    assert "settle_s" not in plain
+    moved = case_settings(replace(base, mpm=replace(base.mpm, collider_margin_m=-0.02), settle_s=0.5), "sand", 0.06)
+    assert moved["mpm"]["collider_margin_m"] == -0.02 and moved["settle_s"] == 0.5
+    assert sha256_json(moved) != sha256_json(plain)
+    # the margin reaches Newton's model on the sole's shapes only
+    shapes, _ = sole_shapes("plate")
+    soil = guided_soil("sand", 0.06, replace(cpu_profile(0.08), collider_margin_m=-0.02), 1.0e6, shapes)
+    margin, body = soil.model.shape_margin.numpy(), soil.model.shape_body.numpy()
+    assert np.allclose(margin[body >= 0], -0.02) and np.allclose(margin[body < 0], 0.0)

@@ -55,7 +55,7 @@ class ForceDepthConfig:
     """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default)."""
 
 
-LATER_MPM_FIELDS = {"particles_per_voxel": 2}
+LATER_MPM_FIELDS = {"particles_per_voxel": 2, "collider_margin_m": 0.0}
 """MPM settings added after reference curves were shipped: they enter a case's key only when they differ
 from these values (the ones every earlier case ran with), so the shipped curves keep their keys."""
 

@@ -56,6 +56,10 @@ class MPMConfig:
     """One isolated material world per environment inside one solve."""
     collider_mass: Literal["isolated", "articulated"] = "isolated"
     """`isolated` link mass/inertia (the report's approximation) or `articulated` effective mass."""
+    collider_margin_m: float = 0.0
+    """Signed offset (m) of the robot's collider surfaces as the material sees them (Newton's shape margin):
+    negative moves the contact inward, 0 (the report's) leaves it. The probes measure onset at h/4 above
+    the surface at every voxel; -h/4 asks whether an offset removes it."""
     particles_per_voxel: int = 2
     """Particles per voxel along each axis: 2 (target spacing h/2, the report's) or 3 (h/3, 3.4x the particles)."""
 
@@ -191,6 +195,10 @@ class MPMSoil:
         if sum(self.particle_counts) == 0:
             raise ValueError("MPM soil needs at least one soil particle (ground-only tiles have none)")
         self.model = b.finalize(device=self.device)
+        if cfg.collider_margin_m != 0.0:  # the robot's shapes only; walls, floor and rocks keep theirs
+            margin = self.model.shape_margin.numpy()
+            margin[self.model.shape_body.numpy() >= 0] = cfg.collider_margin_m
+            self.model.shape_margin.assign(margin)
         self.solver = SolverImplicitMPM(self.model, cfg.newton_config())
         # the collider mass given to MPM is the mass the free-velocity correction uses
         self.mass = np.array([body.mass for body in bodies])

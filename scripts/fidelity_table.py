@@ -33,7 +33,7 @@ def main() -> None:
         name = f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm, {s['sole']}, {s['max_iterations']} it" + (
             "" if s["particles_per_voxel"] == 2 else f", h/{s['particles_per_voxel']}") + (
             f", settled {s['settle_s']:g} s" if s.get("settle_s") else "") + (
-            f", collider margin {s['collider_margin_m'] * 100:g} cm" if s.get("collider_margin_m") else "")
+            f", collider margin {s['collider_margin_voxels']:g} voxel" if s.get("collider_margin_voxels") else "")
         by_voxel = {round(p["voxel_m"], 4): p for p in s["voxels"]}
         for q, label, unit in QUANTITIES:
             vals = [fmt(q, by_voxel.get(h, {}).get(q)) for h in (0.08, 0.04, 0.02, 0.01)]

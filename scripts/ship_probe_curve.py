@@ -48,7 +48,7 @@ def fidelity_command(s: dict) -> str:
     if not s["drag_depths_fraction"] and s["speeds_mps"]:
         parts.append("--no-drag")
     if mpm.get("collider_margin_m", 0.0):
-        parts.append(f"--collider-margin-m {mpm['collider_margin_m']}")
+        parts.append(f"--collider-margin-voxels {mpm['collider_margin_m'] / s['voxel_m']:g}")
     if s.get("settle_s", 0.0) > 0:
         parts.append(f"--settle-s {s['settle_s']}")
     if "hold_load_n" in s:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from softtrack.errors import InputError
 
-ALLOW_NEGATIVE = {"teacher_ankle_offset", "x", "y", "collider_margin_m"}  # handicaps, bed extents, inward offsets
+ALLOW_NEGATIVE = {"teacher_ankle_offset", "x", "y", "collider_margin_m", "collider_margin_voxels"}  # may be < 0
 ALLOW_INFINITE = {"episode_time_limit_s"}  # inf: no time limit (whole-reference runs)
 POSITIVE = {  # zero is refused too
     "duration", "voxel", "voxels", "iterations", "speed_mps", "hold_s", "soil_segment_s", "depth", "depths", "host_threads",

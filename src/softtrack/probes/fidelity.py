@@ -63,8 +63,9 @@ class FidelityConfig:
     """Vertical drive speeds (m/s), one case each; the convergence series use 0.05."""
     drag: bool = True
     """Also drag the sole sideways at half the bed depth (in the case at the first speed)."""
-    collider_margin_m: float = 0.0
-    """Signed offset of the sole's collider surface as MPM sees it (m; 0: the report's, as the shipped curves)."""
+    collider_margin_voxels: float = 0.0
+    """Signed offset of the sole's collider surface as MPM sees it, in voxels (-0.25: h/4 inward, where the
+    probes measure contact onset; 0: the report's, as the shipped curves)."""
     settle_s: float = 0.0
     """Let each bed settle under gravity this long (s) before the probe moves (0: none, as the shipped curves)."""
     hold_load_n: float = 0.0
@@ -87,7 +88,7 @@ def case_configs(cfg: FidelityConfig) -> list[tuple[ForceDepthConfig, str, float
                     for ppv in cfg.particles_per_voxel:
                         for h in cfg.voxels:
                             mpm = replace(cpu_profile(h), max_iterations=it, particles_per_voxel=ppv,
-                                          collider_margin_m=cfg.collider_margin_m)
+                                          collider_margin_m=cfg.collider_margin_voxels * h)
                             base = ForceDepthConfig(materials=(m,), depths=(d,), sole=sole, bed=cfg.bed, mpm=mpm,
                                                     settle_s=cfg.settle_s)
                             for k, v in enumerate(cfg.speeds_mps):
@@ -163,7 +164,7 @@ def _reference_rows(rows: list[dict]) -> list[dict]:
     bed = {"x": list(ProbeBed().x), "y": list(ProbeBed().y)}
     pool = [r for r in rows if r["kind"] == "vertical" and r["speed_mps"] == REFERENCE_SPEED_MPS
             and r["max_iterations"] == 50 and r["particles_per_voxel"] == 2 and r["bed_m"] == bed
-            and not r.get("settle_s") and not r.get("collider_margin_m")]
+            and not r.get("settle_s") and not r.get("collider_margin_voxels")]
     best: dict[tuple, dict] = {}
     for r in pool:
         k = (r["material"], r["bed_depth_m"], r["sole"])
@@ -220,7 +221,8 @@ def case_row(doc: dict, source: str, in_this_run: bool) -> dict:
     return {"material": s["material"], "bed_depth_m": s["bed_depth_m"], "sole": s["sole"], "voxel_m": s["voxel_m"],
             "max_iterations": s["mpm"]["max_iterations"], "particles_per_voxel": s["mpm"].get("particles_per_voxel", 2),
             "bed_m": s["bed_m"], "settle_s": s.get("settle_s", 0.0),
-            "collider_margin_m": s["mpm"].get("collider_margin_m", 0.0), "kind": "vertical" if vertical else "hold",
+            "collider_margin_voxels": round(s["mpm"].get("collider_margin_m", 0.0) / s["voxel_m"], 4),
+            "kind": "vertical" if vertical else "hold",
             "speed_mps": s["speeds_mps"][0] if vertical else None, "settings_sha256": doc["settings_sha256"],
             "source": source, "in_this_run": in_this_run, "wall_time_s": doc.get("wall_time_s"),
             "particles": doc.get("particles"),
@@ -293,7 +295,7 @@ def series(rows: list[dict]) -> list[dict]:
         if r["kind"] == "vertical" and r["speed_mps"] != REFERENCE_SPEED_MPS:
             continue
         key = (r["material"], r["bed_depth_m"], r["sole"], r["max_iterations"], r["particles_per_voxel"],
-               json.dumps(r["bed_m"], sort_keys=True), r.get("settle_s", 0.0), r.get("collider_margin_m", 0.0))
+               json.dumps(r["bed_m"], sort_keys=True), r.get("settle_s", 0.0), r.get("collider_margin_voxels", 0.0))
         per = groups.setdefault(key, {}).setdefault(r["voxel_m"], {"voxel_m": r["voxel_m"]})
         if r["kind"] == "vertical":
             per.update({f"force_{k}_n": v for k, v in r["force_n_at"].items()}, drag_residual_n=r["drag_residual_n"])
@@ -316,7 +318,7 @@ def series(rows: list[dict]) -> list[dict]:
                              "converged": ch is not None and abs(ch) < CONVERGED_BELOW,
                              "richardson": richardson([(p["voxel_m"], p[q]) for p in have[-3:]]) if len(have) >= 3 else None}
         out.append({"material": m, "bed_depth_m": d, "sole": sole, "max_iterations": it, "particles_per_voxel": ppv,
-                    "bed_m": json.loads(bed), "settle_s": settle_s, "collider_margin_m": margin, "voxels": vox,
+                    "bed_m": json.loads(bed), "settle_s": settle_s, "collider_margin_voxels": margin, "voxels": vox,
                     "steps": steps, "finest_pair": finest})
     return out
 

@@ -35,7 +35,7 @@ def convergence_rows(result: dict) -> list[list]:
         name = (f"{s['material']} {s['bed_depth_m'] * 100:.0f} cm {s['sole']}, {s['max_iterations']} it, "
                 f"h/{s['particles_per_voxel']}" + ("" if s["bed_m"] == result.get("default_bed_m") else ", other bed")
                 + (f", settled {s['settle_s']:g} s" if s.get("settle_s") else "")
-                + (f", collider margin {s['collider_margin_m'] * 100:g} cm" if s.get("collider_margin_m") else ""))
+                + (f", collider margin {s['collider_margin_voxels']:g} voxel" if s.get("collider_margin_voxels") else ""))
         for p in s["voxels"]:
             rows.append([name, f"{p['voxel_m'] * 100:g}", *(_fmt(q, p.get(q)) for q, _ in QUANTITIES)])
         fin = s["finest_pair"]

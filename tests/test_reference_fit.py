@@ -92,3 +92,13 @@ def test_the_shipped_reference_preset_is_traceable_bounded_and_labelled_by_its_o
             # every case it was fitted or judged on ships in the package, so a reviewer can refit it
             assert hashes and all(h in shipped for h in hashes), (m, depth)
     assert mats["sand"].relax_K > 0 and mats["mud"].relax_K > 0
+
+
+def test_surrogate_hold_stops_at_the_bed_floor():
+    from softtrack.probes.guided import left_foot_shapes
+
+    _, sole = left_foot_shapes()
+    weak = DEFAULT_MATERIALS["mud"].__class__(**{**DEFAULT_MATERIALS["mud"].__dict__, "k_phi": 10.0, "yield_stress": 0.0,
+                                                 "viscosity": 0.0})
+    held = R.surrogate_hold("mud", 0.06, weak, 300.0, 0.5, sole)
+    assert held["sinkage_m"] == pytest.approx(0.06, abs=1e-9)  # on the floor, not below it

@@ -122,7 +122,8 @@ def drag_curve(doc: dict, sole: float) -> dict:
 def surrogate_hold(material: str, depth: float, params: SurrogateMaterial, load_n: float, duration_s: float,
                    sole: float, dt: float = DT) -> dict:
     """The MPM static hold, on the surrogate: a free, rotation-locked foot of weight ``load_n`` released at rest
-    on the surface; its sinkage is the mean over the last 0.2 s (as ``force_depth.static_hold``)."""
+    on the surface, stopped by the rigid bed floor; its sinkage is the mean over the last 0.2 s (as
+    ``force_depth.static_hold``)."""
     from softtrack.probes.calibrate import surrogate_soil
 
     soil, step = surrogate_soil(material, depth, params, dt)
@@ -130,9 +131,12 @@ def surrogate_hold(material: str, depth: float, params: SurrogateMaterial, load_
     z, vz, fz = -sole, 0.0, 0.0
     n = int(round(duration_s / dt))
     zs = np.zeros(n)
+    floor = -depth - sole  # the rigid bed floor (a MuJoCo contact in closed loop; a static box in MPM)
     for k in range(n):
         vz += dt * (fz / mass - GRAVITY)
         z += dt * vz
+        if z < floor:
+            z, vz = floor, max(vz, 0.0)
         fz = step(np.array([0.0, 0.0, z]))[2]
         zs[k] = z + sole
     tail = max(1, int(round(0.2 / dt)))

@@ -48,6 +48,7 @@ class FidelityConfig:
     """The soil convergence study: force-depth cases over voxels and solver settings, cached and resumable.
     MPM runs the CPU profile (fixed grid, padding 2) with the report's other settings."""
     materials: tuple[str, ...] = ("sand", "mud")
+    """Materials: sand and/or mud (report section 4.2)."""
     depths: tuple[float, ...] = (0.14,)
     """Bed depths (m)."""
     soles: tuple[Literal["plate", "foot", "hull"], ...] = ("plate", "foot")
@@ -74,7 +75,8 @@ class FidelityConfig:
     bed: ProbeBed = field(default_factory=ProbeBed)
     """The material bed around the sole (m): --bed.x LO HI, --bed.y LO HI."""
     out: Path = Path("runs/fidelity")
-    """Study folder; an interrupted study resumes in it, reusing every finished case."""
+    """Study folder (fidelity.html, fidelity.json, figures, cases/); an interrupted study resumes in it, reusing
+    every finished case."""
     force: bool = False
     """Rerun over a finished study folder (its cached cases in OUT/cases are kept and reused)."""
 

@@ -24,8 +24,16 @@ from softtrack.provenance import write_json  # noqa: E402
 
 
 def case_name(s: dict) -> str:
-    kind = f"hold{s['hold_load_n']:g}N" if not s["speeds_mps"] else (
+    """A file stem naming every setting that differs from the default case (bed, drag, hold, solver)."""
+    from softtrack.hashing import sha256_json
+    from softtrack.probes.guided import ProbeBed
+
+    kind = f"hold{s['hold_load_n']:g}N{s['hold_s']:g}s" if not s["speeds_mps"] else (
         "" if s["speeds_mps"][0] == 0.05 else f"v{s['speeds_mps'][0]:g}")
+    if s["speeds_mps"] and not s["drag_depths_fraction"]:
+        kind += "_nodrag"
+    if s["bed_m"] != {"x": list(ProbeBed().x), "y": list(ProbeBed().y)}:
+        kind += f"_bed{sha256_json(s['bed_m'])[:6]}"
     extra = [k for k in (kind, "" if s["mpm"]["max_iterations"] == 50 else f"it{s['mpm']['max_iterations']}",
                          "" if s["mpm"].get("particles_per_voxel", 2) == 2 else f"h{s['mpm']['particles_per_voxel']}",
                          f"settled{s['settle_s']:g}s" if s.get("settle_s") else "",
@@ -49,7 +57,10 @@ def main() -> None:
         if s["voxel_m"] > a.max_voxel or doc["settings_sha256"] in have:
             continue
         name = case_name(s)
-        write_json(data / "fidelity" / f"{name}.json", ship_case(path, a.revision))
+        target = data / "fidelity" / f"{name}.json"
+        if target.is_file() and json.loads(target.read_text())["settings_sha256"] != doc["settings_sha256"]:
+            raise SystemExit(f"{target} exists with other settings; not overwritten ({path})")
+        write_json(target, ship_case(path, a.revision))
         print(f"shipped {name}")
     result = json.loads((a.study / "fidelity.json").read_text())
     summary = {k: result[k] for k in ("cases", "series", "table_depths_m", "reference_speed_mps", "converged_below",

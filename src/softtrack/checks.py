@@ -15,6 +15,7 @@ from softtrack.errors import InputError
 ALLOW_NEGATIVE = {"teacher_ankle_offset", "x", "y", "collider_margin_m", "collider_margin_voxels"}  # may be < 0
 ALLOW_INFINITE = {"episode_time_limit_s"}  # inf: no time limit (whole-reference runs)
 POSITIVE = {  # zero is refused too
+    "particles_per_voxel",
     "duration", "voxel", "voxels", "iterations", "speed_mps", "hold_s", "soil_segment_s", "depth", "depths", "host_threads",
     "envs", "rollouts",
     "checkpoint_every", "torch_threads", "steps_per_rollout", "epochs", "minibatches", "cycles", "mass_kg", "dt",

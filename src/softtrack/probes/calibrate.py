@@ -245,7 +245,8 @@ def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: i
                  branches: tuple[str, ...] = ("fit", "drag"),
                  base: SurrogateMaterial | None = None) -> tuple[SurrogateMaterial, dict]:
     """Least squares (log-parameters, within ``bounds``) of the surrogate's ``names`` on the ``branches``
-    (``fit``: the loading curve past MPM's first voxel of contact; ``drag``) of every depth in ``data``."""
+    (``fit``: the loaded phase of the vertical curve past MPM's first voxel of contact; ``drag``: the drag's
+    sideways force; ``drag_z``: its vertical force) of every depth in ``data``."""
     from scipy.optimize import least_squares
 
     base = DEFAULT_MATERIALS[material] if base is None else base
@@ -265,12 +266,17 @@ def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: i
         p = params(x)
         res = []
         for depth, c in data.items():
+            replays = {}
             for key in branches:
-                if key not in c:
+                name = "drag" if key == "drag_z" else key  # drag_z: the drag's vertical force
+                if name not in c or (key == "drag_z" and "Fz" not in c[name]):
                     continue
-                cur = c[key]
-                ref = voxel_average(cur["travel"], cur["F"], voxel)
-                got = _replay(material, depth, p, cur, dt)[:, cur["axis"]]
+                cur = c[name]
+                if name not in replays:
+                    replays[name] = _replay(material, depth, p, cur, dt)
+                F, axis = (cur["Fz"], 2) if key == "drag_z" else (cur["F"], cur["axis"])
+                ref = voxel_average(cur["travel"], F, voxel)
+                got = replays[name][:, axis]
                 mask = fit_mask(cur, ref, voxel) if key == "fit" else np.ones(len(ref), bool)
                 if mask.any():
                     res.append((got[mask] - ref[mask]) / max(np.abs(ref[mask]).max(), 1.0))

@@ -63,7 +63,7 @@ class FidelityConfig:
     speeds_mps: tuple[float, ...] = (REFERENCE_SPEED_MPS,)
     """Vertical drive speeds (m/s), one case each; the convergence series use 0.05."""
     drag: bool = True
-    """Also drag the sole sideways at half the bed depth (in the case at the first speed)."""
+    """Also drag the sole sideways at half the bed depth (in the case at 0.05 m/s, or else at the first speed)."""
     collider_margin_voxels: float = 0.0
     """Signed offset of the sole's collider surface as MPM sees it, in voxels (-0.25: h/4 inward, where the
     probes measure contact onset; 0: the report's, as the shipped curves)."""
@@ -83,6 +83,8 @@ class FidelityConfig:
 
 def case_configs(cfg: FidelityConfig) -> list[tuple[ForceDepthConfig, str, float]]:
     out = []
+    speeds = cfg.speeds_mps
+    drag_speed = REFERENCE_SPEED_MPS if REFERENCE_SPEED_MPS in speeds else (speeds[0] if speeds else None)
     for m in cfg.materials:
         for d in cfg.depths:
             for sole in cfg.soles:
@@ -93,8 +95,8 @@ def case_configs(cfg: FidelityConfig) -> list[tuple[ForceDepthConfig, str, float
                                           collider_margin_m=cfg.collider_margin_voxels * h)
                             base = ForceDepthConfig(materials=(m,), depths=(d,), sole=sole, bed=cfg.bed, mpm=mpm,
                                                     settle_s=cfg.settle_s)
-                            for k, v in enumerate(cfg.speeds_mps):
-                                drag = (0.5,) if cfg.drag and k == 0 else ()
+                            for v in cfg.speeds_mps:
+                                drag = (0.5,) if cfg.drag and v == drag_speed else ()
                                 out.append((replace(base, speeds_mps=(v,), drag_depths_fraction=drag), m, d))
                             if cfg.hold_load_n > 0:
                                 out.append((replace(base, speeds_mps=(), drag_depths_fraction=(),
@@ -299,8 +301,10 @@ def series(rows: list[dict]) -> list[dict]:
         key = (r["material"], r["bed_depth_m"], r["sole"], r["max_iterations"], r["particles_per_voxel"],
                json.dumps(r["bed_m"], sort_keys=True), r.get("settle_s", 0.0), r.get("collider_margin_voxels", 0.0))
         per = groups.setdefault(key, {}).setdefault(r["voxel_m"], {"voxel_m": r["voxel_m"]})
-        if r["kind"] == "vertical":
-            per.update({f"force_{k}_n": v for k, v in r["force_n_at"].items()}, drag_residual_n=r["drag_residual_n"])
+        if r["kind"] == "vertical":  # a case without drag never erases another's drag residual
+            per.update({f"force_{k}_n": v for k, v in r["force_n_at"].items()})
+            if r["drag_residual_n"] is not None:
+                per["drag_residual_n"] = r["drag_residual_n"]
         else:
             per["static_sinkage_m"] = r["static_sinkage_m"]
     quantities = [f"force_{z * 100:.0f}cm_n" for z in TABLE_DEPTHS_M] + ["drag_residual_n", "static_sinkage_m"]

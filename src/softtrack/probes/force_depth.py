@@ -9,6 +9,7 @@ sideways at set depths (drag curves). These curves calibrate the fast surrogate.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
@@ -92,36 +93,35 @@ def sole_shapes(kind: str):
     raise ValueError(f"unknown sole {kind!r}; use foot, plate or hull")
 
 
-def sole_projected_area(kind: str, cell: float = 5e-4) -> float:
-    """The sole's projected (plan-view) area in m^2, on a 0.5 mm grid: the union of the capsules for
-    `foot`, the convex mesh's outline for `hull`, the box for `plate`."""
-    from functools import lru_cache
+def sole_projected_area(kind: str) -> float:
+    """The sole's projected (plan-view) area in m^2: the union of the capsules for `foot` (on a 0.5 mm
+    grid), the convex mesh's outline for `hull`, the box for `plate`."""
+    return _plan_area(kind)
 
-    @lru_cache(maxsize=None)
-    def area(kind: str) -> float:
-        from scipy.spatial import ConvexHull
 
-        from softtrack.rotations import quat_apply
+@lru_cache(maxsize=None)
+def _plan_area(kind: str, cell: float = 5e-4) -> float:
+    from scipy.spatial import ConvexHull
 
-        shapes, _ = sole_shapes(kind)
-        if kind == "plate":
-            (b,) = shapes
-            return 4.0 * b.size[0] * b.size[1]
-        if kind == "hull":
-            (h,) = shapes
-            return float(ConvexHull(np.array(h.mesh[0])[:, :2]).volume)
-        xs, ys = np.arange(-0.1, 0.2, cell), np.arange(-0.06, 0.06, cell)
-        X, Y = np.meshgrid(xs, ys)
-        inside = np.zeros_like(X, bool)
-        for s in shapes:
-            r, half = s.size[0], s.size[1]
-            axis, p = quat_apply(np.asarray(s.quat_wxyz), np.array([0.0, 0.0, 1.0])), np.asarray(s.pos)
-            P = np.stack([X, Y, np.full_like(X, p[2])], -1) - p
-            t = np.clip(P @ axis, -half, half)
-            inside |= np.linalg.norm(P - t[..., None] * axis, axis=-1) <= r
-        return float(inside.sum() * cell * cell)
+    from softtrack.rotations import quat_apply
 
-    return area(kind)
+    shapes, _ = sole_shapes(kind)
+    if kind == "plate":
+        (b,) = shapes
+        return 4.0 * b.size[0] * b.size[1]
+    if kind == "hull":
+        (h,) = shapes
+        return float(ConvexHull(np.array(h.mesh[0])[:, :2]).volume)
+    xs, ys = np.arange(-0.1, 0.2, cell), np.arange(-0.06, 0.06, cell)
+    X, Y = np.meshgrid(xs, ys)
+    inside = np.zeros_like(X, bool)
+    for s in shapes:
+        r, half = s.size[0], s.size[1]
+        axis, p = quat_apply(np.asarray(s.quat_wxyz), np.array([0.0, 0.0, 1.0])), np.asarray(s.pos)
+        P = np.stack([X, Y, np.full_like(X, p[2])], -1) - p
+        t = np.clip(P @ axis, -half, half)
+        inside |= np.linalg.norm(P - t[..., None] * axis, axis=-1) <= r
+    return float(inside.sum() * cell * cell)
 
 
 def sole_hull(shapes, per_circle: int = 12):

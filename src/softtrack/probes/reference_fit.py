@@ -116,7 +116,8 @@ def drag_curve(doc: dict, sole: float) -> dict:
     n_down = int(round((0.01 - d["sole_z_m"]) / (0.05 * dt)))  # the probe's descent before the drag
     z_down = np.linspace(0.01, d["sole_z_m"], n_down + 1)
     descent = np.stack([np.zeros_like(z_down), np.zeros_like(z_down), z_down - sole], axis=1)
-    return {"pos": pos, "prefix": descent, "travel": x, "F": np.array(d["force_x_n"]), "axis": 0}
+    return {"pos": pos, "prefix": descent, "travel": x, "F": np.array(d["force_x_n"]), "axis": 0,
+            "Fz": np.array(d["force_z_n"])}
 
 
 def surrogate_hold(material: str, depth: float, params: SurrogateMaterial, load_n: float, duration_s: float,
@@ -172,9 +173,13 @@ def validate_material(material: str, params: SurrogateMaterial, data: dict, voxe
         row = {}
         for key in ("fit", "heldout", "drag"):
             if key in c:
-                e = errors(c[key], _replay(material, depth, params, c[key], DT), voxel)
+                F = _replay(material, depth, params, c[key], DT)
+                e = errors(c[key], F, voxel)
                 e["held_out"] = held_depth or key == "heldout"
                 row[key] = e
+                if key == "drag" and "Fz" in c[key]:  # the drag's vertical force (what shear relaxation is for)
+                    ez = errors({**c[key], "F": c[key]["Fz"], "axis": 2}, F, voxel)
+                    row["drag_z"] = {"rms_relative_force_error": ez["rms_relative_force_error"], "held_out": e["held_out"]}
         if "hold" in c:
             h = c["hold"]
             sur = surrogate_hold(material, depth, params, h["load_n"], h["duration_s"], sole)
@@ -192,7 +197,7 @@ def verdict(report: dict) -> dict:
     for m, r in report.items():
         for d, row in r["errors"].items():
             where = f"{m} {float(d) * 100:.0f} cm"
-            for key in ("fit", "heldout", "drag"):
+            for key in ("fit", "heldout", "drag", "drag_z"):
                 e = row.get(key)
                 if e is None or not e["held_out"]:
                     continue
@@ -223,7 +228,8 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
     plan = {}
     for m in cfg.materials:  # everything is looked up before the run directory exists
         cases = reference_cases(str(cfg.reference), m, voxel)
-        fit_depths = [d for d in cfg.depths if d in cases and cfg.fit_speed_mps in cases[d]["vertical"]]
+        fit_depths = [d for d in cfg.depths if d in cases and cfg.fit_speed_mps in cases[d]["vertical"]
+                      and d not in cfg.heldout_depths]  # a held-out depth is never fitted
         if not fit_depths:
             raise InputError(f"--reference {cfg.reference}: no {m} foot case at voxel {voxel} m and "
                              f"{cfg.fit_speed_mps} m/s on the bed depths {list(cfg.depths)} (have: "
@@ -238,8 +244,9 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
             names = REFERENCE_PARAMETERS[m]
             progress(f"fitting {m} ({', '.join(names)}) to {len(fit_depths)} bed depth(s) at voxel {voxel} m")
             fit_data = {d: data[d] for d in fit_depths}
-            # two stages: the normal response (Bekker modulus, exponent, unloading) from the vertical curves,
-            # then the horizontal one (lateral coefficient, shear, mud's viscosity and suction) from the drag
+            # two stages: the normal response (Bekker modulus, exponent, unloading, mud's suction) from the vertical
+            # curves, then the drag's (lateral coefficient, shear, mud's viscosity, shear relaxation) from its
+            # sideways and vertical forces
             # with the normal response fixed; one joint fit trades the loading curve for the drag (measured:
             # sand RMS 0.72 on its own loading curve), whose vertical pressure the surrogate cannot relax
             normal = tuple(k for k in names if k in NORMAL_PARAMETERS)
@@ -251,7 +258,8 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
             info1 = {**info1, "starts": [{"n0": n0, "cost": r[1]["cost"], "n": r[0].n, "k_phi": r[0].k_phi}
                                          for n0, r in zip(START_EXPONENTS, starts)]}
             mats[m], info2 = fit_material(m, fit_data, voxel, DT, cfg.max_evaluations, bounds=REFERENCE_BOUNDS[m],
-                                          names=tuple(k for k in names if k not in normal), branches=("drag",),
+                                          names=tuple(k for k in names if k not in normal),
+                                          branches=("drag", "drag_z"),
                                           base=replace(first, relax_K=0.01))
             info = {"normal": info1, "horizontal": info2}
             report[m] = {"optimizer": info, "fit_depths_m": fit_depths, "bounds": REFERENCE_BOUNDS[m],
@@ -264,7 +272,8 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
                   "fitted_to": {"engine": "newton implicit MPM", "reference": str(cfg.reference), "voxel_m": voxel,
                                 "max_iterations": REFERENCE_ITERATIONS, "sole": "foot",
                                 "fit_speed_mps": cfg.fit_speed_mps, "heldout_speed_mps": cfg.heldout_speed_mps,
-                                "fit_depths_m": list(cfg.depths), "heldout_depths_m": list(cfg.heldout_depths)},
+                                "fit_depths_m": sorted({d for _, fd in plan.values() for d in fd}),
+                                "heldout_depths_m": list(cfg.heldout_depths)},
                   "errors": report, "bars": CALIBRATION_BARS,
                   "date": _dt.date.today().isoformat(), "code_revision": git_revision()}
         preset.update(verdict(report))

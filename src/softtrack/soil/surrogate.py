@@ -398,6 +398,9 @@ class SurrogateSoil:
 
         for k in self._STATE:
             if k not in snap:  # a snapshot from before the state had this entry (elastic: zero then)
+                cur = getattr(self, k)
+                if isinstance(cur, np.ndarray):
+                    cur[...] = 0.0
                 continue
             cur, new = getattr(self, k), snap[k]
             if isinstance(cur, np.ndarray) and isinstance(new, np.ndarray) and cur.shape == new.shape:

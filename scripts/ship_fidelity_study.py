@@ -48,6 +48,7 @@ def main() -> None:
     ap.add_argument("study", type=Path, help="a `softtrack fidelity` --out folder")
     ap.add_argument("--revision", required=True, help="the code revision that computed its cases")
     ap.add_argument("--max-voxel", type=float, default=0.01, help="ship the cases at this voxel or finer (m)")
+    ap.add_argument("--note", default="", help="a line on where the study's cases were computed (kept in the summary)")
     a = ap.parse_args()
     data = HERE.parent / "src" / "softtrack" / "data"
     have = shipped_by_hash()
@@ -67,6 +68,7 @@ def main() -> None:
                                       "reference_settings") if k in result}
     summary["band"] = result.get("band")
     summary["code_revision"] = a.revision
+    summary["note"] = a.note
     write_json(data / "fidelity_study.json", summary)
     print(f"wrote {data / 'fidelity_study.json'} ({len(summary['cases'])} cases)")
 

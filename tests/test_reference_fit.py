@@ -55,9 +55,12 @@ def test_reference_fit_on_the_shipped_mud_curve_stays_in_its_bounds(tmp_path):
     for k, (lo, hi) in R.REFERENCE_BOUNDS["mud"].items():
         assert lo * (1 - 1e-9) <= mud[k] <= hi * (1 + 1e-9), (k, mud[k])
     assert doc["fitted_to"]["voxel_m"] == 0.01 and doc["code_revision"] and doc["date"]
-    assert doc["calibrated"] is False and "no held-out probe" in doc["label"]  # one depth, one speed: nothing held out
+    # the shipped mud cases: the fitted 0.05 m/s curve with its drag, and held out the 0.10 m/s curve and the hold
+    assert doc["held_out_checks"] == 2 and doc["label"] == R.verdict(doc["errors"])["label"]
+    row = doc["errors"]["mud"]["errors"]["0.14"]
+    assert row["heldout"]["held_out"] and row["hold"]["held_out"] and not row["fit"]["held_out"]
     (hashes,) = doc["errors"]["mud"]["reference_cases"].values()
-    assert len(hashes) == 1 and len(hashes[0]) == 64
+    assert len(hashes) == 3 and all(len(h) == 64 for h in hashes)
     mats, info = load_materials(str(out / "surrogate_preset.json"))
     assert mats["mud"].relax_K == pytest.approx(mud["relax_K"]) and info["calibrated"] is False
     e = doc["errors"]["mud"]["errors"]["0.14"]["fit"]

@@ -1,6 +1,7 @@
 """Training throughput on surrogate soil: transitions per second of collection + PPO update for
-1, 16 and 64 environments on this machine, and where the time goes (simulation, teacher,
-residual, critic, optimizer), all from one run.
+1, 16 and 64 environments on this machine under the report's training profile, and at 64
+environments under the cpu profile (rl.config.PROFILES), with where the time goes (simulation,
+teacher, residual, critic, optimizer), all from one run.
 
 Each size runs one warm-up rollout (not timed) and then ROLLOUTS timed rollouts of 24 control
 steps with the report's PPO settings (four epochs over the whole batch, critic 2048-...-512).
@@ -8,32 +9,36 @@ steps with the report's PPO settings (four epochs over the whole batch, critic 2
 the update; "optimizer" the four PPO epochs (actor and critic forward/backward and AdamW).
 The environments cycle over the four evaluation families (ground, sand, mud, mixed_rocks):
 64 robots need 16 exclusive tiles of each, and the map has only 8 sand+mud tiles.
-No target is set by the issue; the numbers are printed for the README.
+Target (issue 14): the cpu profile >= 1,000 transitions/s at 64 environments and >= 3x the report
+profile measured in the same run.
 """
 
 from __future__ import annotations
 
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from softtrack.env.tracking_env import EnvConfig
 from softtrack.provenance import RunDir
-from softtrack.rl.config import TrainConfig
+from softtrack.rl.config import TrainConfig, effective
 from softtrack.rl.train import Trainer
 
 ROLLOUTS = 2
 SIZES = (1, 16, 64)
+CPU_TARGET_TPS = 1000.0
+CPU_TARGET_RATIO = 3.0
 
 
-def measure(envs: int) -> dict:
+def measure(envs: int, profile: str = "report") -> dict:
     with tempfile.TemporaryDirectory() as d:
         env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"))
-        cfg = TrainConfig(envs=envs, rollouts=ROLLOUTS + 1, out=Path(d), env=env)
+        cfg = effective(TrainConfig(envs=envs, rollouts=ROLLOUTS + 1, out=Path(d), env=env, profile=profile))
         tr = Trainer(cfg, RunDir(Path(d), "bench", cfg), progress=False)
         with open(Path(d) / "train.jsonl", "a") as log:
             cfg_warm = cfg
-            tr.cfg = TrainConfig(envs=envs, rollouts=1, out=Path(d), env=env)
+            tr.cfg = replace(cfg, rollouts=1)
             tr.train(log)
             tr.timers = {k: 0.0 for k in tr.timers}
             tr.cfg = cfg_warm
@@ -42,19 +47,25 @@ def measure(envs: int) -> dict:
             wall = time.perf_counter() - t
     transitions = ROLLOUTS * 24 * envs
     shares = {k: v / wall for k, v in tr.timers.items()}
-    return {"envs": envs, "transitions": transitions, "wall_s": wall, "transitions_per_s": transitions / wall,
+    return {"profile": profile, "envs": envs, "transitions": transitions, "wall_s": wall, "transitions_per_s": transitions / wall,
             "shares": shares}
 
 
 def main() -> dict:
-    rows = [measure(n) for n in SIZES]
-    print(f"{'envs':>5} {'transitions/s':>14} " + " ".join(f"{k:>10}" for k in rows[0]["shares"]) + "  (share of wall time)")
+    rows = [measure(n) for n in SIZES] + [measure(SIZES[-1], "cpu")]
+    print(f"{'profile':>8} {'envs':>5} {'transitions/s':>14} " + " ".join(f"{k:>10}" for k in rows[0]["shares"])
+          + "  (share of wall time)")
     for r in rows:
-        print(f"{r['envs']:5d} {r['transitions_per_s']:14.1f} " + " ".join(f"{v:10.1%}" for v in r["shares"].values()))
+        print(f"{r['profile']:>8} {r['envs']:5d} {r['transitions_per_s']:14.1f} "
+              + " ".join(f"{v:10.1%}" for v in r["shares"].values()))
     base = rows[0]["transitions_per_s"]
-    for r in rows[1:]:
-        print(f"{r['envs']} environments: {r['transitions_per_s'] / base:.2f}x the transitions/s of one")
-    return {"rows": rows, "pass": True}
+    for r in rows[1:len(SIZES)]:
+        print(f"report, {r['envs']} environments: {r['transitions_per_s'] / base:.2f}x the transitions/s of one")
+    cpu, report = rows[-1]["transitions_per_s"], rows[len(SIZES) - 1]["transitions_per_s"]
+    ok = cpu >= CPU_TARGET_TPS and cpu / report >= CPU_TARGET_RATIO
+    print(f"cpu profile at {SIZES[-1]} environments: {cpu:.0f} transitions/s (target >= {CPU_TARGET_TPS:.0f}), "
+          f"{cpu / report:.2f}x the report profile (target >= {CPU_TARGET_RATIO:.0f}x): {'PASS' if ok else 'FAIL'}")
+    return {"rows": rows, "cpu_over_report": cpu / report, "pass": ok}
 
 
 if __name__ == "__main__":

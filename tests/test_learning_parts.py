@@ -9,7 +9,7 @@ import torch
 from softtrack.env import observations as O
 from softtrack.policy.critic import Critic, RunningNorm, critic_mlp
 from softtrack.policy.residual import ResidualActor, branch, check_start_preserved, parameter_count
-from softtrack.rl.config import PPOConfig
+from softtrack.rl.config import REPORT_CRITIC_HIDDEN, PPOConfig
 from softtrack.rl.errors import TrainingGuardError
 from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob, mean_kl
 from softtrack.robot import G1Spec
@@ -70,7 +70,7 @@ def test_corruption_stays_in_its_bounds_and_spares_previous_actions():
 # ---- residual actor ----------------------------------------------------------------------
 def test_branch_and_critic_parameter_counts_match_the_report():
     assert parameter_count(branch()) == 144_157  # report section 5.2, per 967-input branch
-    assert sum(p.numel() for p in critic_mlp(1645).parameters()) == 11_503_105  # report, 1,645 inputs
+    assert sum(p.numel() for p in critic_mlp(1645, REPORT_CRITIC_HIDDEN).parameters()) == 11_503_105  # report, 1,645 inputs
 
 
 def test_leg_mask_and_bounds_found_by_name():
@@ -173,7 +173,7 @@ def _small_actor(seed=0):
 
 def test_replay_check_passes_on_the_collected_batch_and_fails_on_a_perturbed_one():
     actor = _small_actor()
-    ppo = PPO(actor, Critic(20))
+    ppo = PPO(actor, Critic(20, (64, 64)))
     batch = _ppo_batch(actor)
     stats = ppo.update(batch, torch.Generator().manual_seed(0))
     assert stats["replay_mean_mismatch"] == 0.0 and stats["max_kl"] <= 0.10
@@ -181,16 +181,16 @@ def test_replay_check_passes_on_the_collected_batch_and_fails_on_a_perturbed_one
     bad["mean"] = bad["mean"].clone()
     bad["mean"][3, 5] += 1e-3  # over the 5e-4 mean-action tolerance
     with pytest.raises(TrainingGuardError, match="replay"):
-        PPO(actor, Critic(20)).replay_check(bad)
+        PPO(actor, Critic(20, (64, 64))).replay_check(bad)
     bad = _ppo_batch(actor, seed=2)
     bad["log_prob"] = bad["log_prob"] + 0.05
     with pytest.raises(TrainingGuardError, match="log-prob"):
-        PPO(actor, Critic(20)).replay_check(bad)
+        PPO(actor, Critic(20, (64, 64))).replay_check(bad)
 
 
 def test_kl_guard_aborts_an_excessive_update():
     actor = _small_actor()
-    ppo = PPO(actor, Critic(20), PPOConfig(actor_lr=0.5, actor_grad_norm=1e6))
+    ppo = PPO(actor, Critic(20, (64, 64)), PPOConfig(actor_lr=0.5, actor_grad_norm=1e6))
     batch = _ppo_batch(actor)
     with pytest.raises(TrainingGuardError, match="KL"):
         ppo.update(batch, torch.Generator().manual_seed(0))
@@ -204,12 +204,12 @@ def test_non_finite_values_abort_naming_them():
     batch["returns"] = batch["returns"].clone()
     batch["returns"][0] = float("nan")
     with pytest.raises(TrainingGuardError, match="non-finite"):
-        PPO(actor, Critic(20)).update(batch, torch.Generator().manual_seed(0))
+        PPO(actor, Critic(20, (64, 64))).update(batch, torch.Generator().manual_seed(0))
 
 
 def test_actor_and_critic_gradients_are_clipped_separately():
     actor = _small_actor()
-    ppo = PPO(actor, Critic(20), PPOConfig(epochs=1))
+    ppo = PPO(actor, Critic(20, (64, 64)), PPOConfig(epochs=1))
     stats = ppo.update(_ppo_batch(actor), torch.Generator().manual_seed(0))
     groups = {g["name"]: g for g in ppo.optimizer.param_groups}
     assert groups["actor"]["lr"] == 1e-4 and groups["critic"]["lr"] == 1e-4

@@ -1,6 +1,8 @@
 """Section 7 reward terms, each built from constructed states and compared with its formula."""
 
+import dataclasses
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -107,7 +109,44 @@ def test_total_is_scaled_weighted_sum_without_clipping():
     raw["joint_limit"] = np.array([1.0])
     total, _ = R.total_reward(raw)
     assert total[0] < 0  # a negative total is kept
-    assert set(weighted) == set(R.WEIGHTS) and len(R.WEIGHTS) == 12
+    # section 7's twelve terms carry weight; the thirteenth (pelvis XY velocity, terrain_task only) is zero
+    assert set(weighted) == set(R.WEIGHTS) and len(R.WEIGHTS) == 13
+    assert [k for k, w in R.WEIGHTS.items() if w == 0] == ["tracking_pelvis_xy_vel"]
+
+
+def test_alternative_profiles_are_section_7s_packages():
+    """Section 7: compliance changes action rate -0.1 -> -0.03, ankle acceleration -2.5e-6 -> -5e-7 and
+    removes anti-shake; terrain_task additionally sets relative body position 0.5 / width 0.4, relative
+    orientation 0.5 / 0.6, local torso/wrist tracking 1.0 / 0.18, body lin/ang velocity 0.5 / 0.25,
+    and adds pelvis XY velocity 1.0 / width 0.75. Everything else stays the recovery profile's."""
+    base = R.RewardConfig()
+    comp = R.RewardConfig(profile="compliance")
+    task = R.RewardConfig(profile="terrain_task")
+    changed = {k: v for k, v in comp.weight_dict().items() if v != base.weight_dict()[k]}
+    assert changed == {"action_rate_l2": -0.03, "feet_acc": -5e-7, "anti_shake_ang_vel": 0.0}
+    assert comp.widths == base.widths
+    tw = task.weight_dict()
+    assert {k: v for k, v in tw.items() if v != base.weight_dict()[k]} == {
+        **changed, "tracking_relative_body_pos": 0.5, "tracking_relative_body_ori": 0.5,
+        "tracking_vr_5point_local": 1.0, "tracking_body_linvel": 0.5, "tracking_body_angvel": 0.25,
+        "tracking_pelvis_xy_vel": 1.0}
+    assert (task.widths.body_pos, task.widths.body_ori, task.widths.vr_local, task.widths.pelvis_xy_vel) == (
+        0.4, 0.6, 0.18, 0.75)
+    assert task.widths.anchor_xy == base.widths.anchor_xy and task.widths.body_linvel == base.widths.body_linvel
+    # a named profile with hand-set weights is refused; `custom` takes them
+    with pytest.raises(ValueError, match="custom"):
+        R.RewardConfig(profile="compliance", weights=R.RewardWeights(joint_limit=-5.0))
+    assert R.RewardConfig(profile="custom", weights=R.RewardWeights(joint_limit=-5.0)).weights.joint_limit == -5.0
+    # a resolved profile survives dataclasses.replace (config reloads)
+    assert replace(task, anti_shake_threshold_radps=1.5) == task
+
+
+def test_pelvis_xy_velocity_kernel_by_hand():
+    v = np.array([[1.0, 0.0, 3.0], [0.0, 0.0, 0.0]])
+    ref = np.array([[0.25, 0.5, -2.0], [0.0, 0.0, 1.0]])
+    w = R.KernelWidths(pelvis_xy_vel=0.75)
+    # |dv_xy|^2 = 0.75^2 + 0.5^2 = 0.8125; z ignored
+    assert R.tracking_pelvis_xy_vel(v, ref, w) == pytest.approx([math.exp(-0.8125 / 0.5625), 1.0])
 
 
 def test_default_profile_is_the_reports_terrain_recovery_table_term_by_term():
@@ -118,7 +157,8 @@ def test_default_profile_is_the_reports_terrain_recovery_table_term_by_term():
         "tracking_anchor_pos": 0.5, "tracking_anchor_ori": 0.5, "tracking_relative_body_pos": 1.0,
         "tracking_relative_body_ori": 1.0, "tracking_body_linvel": 0.75, "tracking_body_angvel": 0.75,
         "tracking_vr_5point_local": 2.0, "action_rate_l2": -0.1, "joint_limit": -10.0,
-        "undesired_contacts": -0.1, "anti_shake_ang_vel": -0.005, "feet_acc": -2.5e-6}
+        "undesired_contacts": -0.1, "anti_shake_ang_vel": -0.005, "feet_acc": -2.5e-6,
+        "tracking_pelvis_xy_vel": 0.0}  # the report: "no explicit pelvis planar-velocity term"
     w = cfg.widths
     assert (w.anchor_xy, w.anchor_z, w.anchor_ori, w.body_pos, w.body_ori, w.body_linvel, w.body_angvel,
             w.vr_local) == (0.30, 0.45, 0.40, 0.30, 0.40, 1.50, 3.14, 0.10)
@@ -128,28 +168,47 @@ def test_default_profile_is_the_reports_terrain_recovery_table_term_by_term():
 def test_a_profile_changes_the_reward_it_computes():
     """A profile's widths and weights are the ones used: a wider anchor kernel raises that term, a
     zero weight removes it from the total."""
-    import dataclasses
-
     s = {"anchor_pos": np.array([[0.2, 0.0, 0.8]]), "ref_anchor_pos": np.array([[0.0, 0.0, 0.8]])}
     wide = dataclasses.replace(R.KernelWidths(), anchor_xy=0.6)
     assert R.tracking_anchor_pos(s["anchor_pos"], s["ref_anchor_pos"], wide)[0] > \
         R.tracking_anchor_pos(s["anchor_pos"], s["ref_anchor_pos"])[0]
     raw = {k: np.array([1.0]) for k in R.WEIGHTS}
-    cfg = dataclasses.replace(R.RewardConfig(), weights=dataclasses.replace(R.RewardWeights(), feet_acc=0.0))
+    cfg = R.RewardConfig(profile="custom", weights=dataclasses.replace(R.RewardWeights(), feet_acc=0.0))
     total, weighted = R.total_reward(raw, cfg.weight_dict())
     assert weighted["feet_acc"][0] == 0.0
     assert total[0] == pytest.approx(R.REWARD_SCALE * (sum(R.WEIGHTS.values()) - R.WEIGHTS["feet_acc"]))
 
 
-def test_the_run_records_its_reward_profile(tmp_path):
+PROFILE_FLAGS = {
+    "terrain_recovery": [], "compliance": ["--env.rewards.profile", "compliance"],
+    "terrain_task": ["--env.rewards.profile", "terrain_task"],
+    "custom": ["--env.rewards.profile", "custom", "--env.rewards.weights.action-rate-l2", "-0.03"],
+}
+
+
+@pytest.mark.parametrize("profile", list(PROFILE_FLAGS))
+def test_training_logs_the_weighted_terms_of_its_reward_profile(tmp_path, profile):
+    """Two rollouts of `softtrack train` per profile (real MuJoCo, teacher, PPO): config.json records
+    the profile's effective weights and widths, and every logged weighted term per step is
+    0.02 x that profile's weight x the logged raw term per step."""
+    import json
+
     from softtrack.cli import main
 
     out = tmp_path / "t"
-    assert main(["train", "--soil", "rigid", "--rollouts", "1", "--envs", "1", "--env.families", "ground",
-                 "--env.clips", "dev", "--env.rewards.weights.action-rate-l2", "-0.03",
-                 "--env.rewards.profile", "lighter_smoothing", "--out", str(out)]) == 0
-    import json
-
+    assert main(["train", "--soil", "rigid", "--rollouts", "2", "--envs", "1", "--env.families", "ground",
+                 "--env.clips", "dev", *PROFILE_FLAGS[profile], "--out", str(out)]) == 0
     rec = json.loads((out / "config.json").read_text())["env"]["rewards"]
-    assert rec["profile"] == "lighter_smoothing" and rec["weights"]["action_rate_l2"] == -0.03
-    assert rec["widths"]["body_angvel"] == 3.14
+    want = R.RewardConfig(profile=profile) if profile != "custom" else R.RewardConfig(
+        profile="custom", weights=R.RewardWeights(action_rate_l2=-0.03))
+    assert rec["profile"] == profile and rec["weights"] == want.weight_dict()
+    assert rec["widths"] == dataclasses.asdict(want.widths)
+    lines = [json.loads(x) for x in (out / "train.jsonl").read_text().splitlines()]
+    assert len(lines) == 2
+    for ln in lines:
+        assert set(ln["reward_terms_per_step"]) == set(want.weight_dict())
+        for k, w in want.weight_dict().items():
+            assert ln["reward_terms_per_step"][k] == pytest.approx(R.REWARD_SCALE * w * ln["raw_reward_terms_per_step"][k],
+                                                                   rel=1e-9, abs=1e-15), k
+        # the tracking kernels fired (not a vacuous zero == zero)
+        assert ln["raw_reward_terms_per_step"]["tracking_anchor_pos"] > 0.1

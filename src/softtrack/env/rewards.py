@@ -1,6 +1,8 @@
-"""Section 7's reward: twelve terms, each a small pure function, and the reward profile that
-weights them (``RewardConfig``, part of the environment config, so config.json records the
-profile a run used; the default is the report's terrain recovery profile).
+"""Section 7's reward: twelve terms (a thirteenth, pelvis XY velocity, for the terrain_task
+package), each a small pure function, and the reward profile that weights them (``RewardConfig``,
+part of the environment config, so config.json records the profile a run used and its effective
+weights; the default is the report's terrain recovery profile). Section 7 also names two earlier
+packages, ``compliance`` and ``terrain_task``, selectable by name (REWARD_PROFILES).
 
 reward = 0.02 * sum_i(weight_i * raw_term_i), no clipping of the total. Every raw term takes
 batched arrays (N, ...) and returns (N,). Positions are world-frame metres, quaternions wxyz.
@@ -8,7 +10,8 @@ batched arrays (N, ...) and returns (N,). Positions are world-frame metres, quat
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Literal
 
 import numpy as np
 
@@ -35,6 +38,8 @@ class RewardWeights:
     undesired_contacts: float = -0.1
     anti_shake_ang_vel: float = -0.005
     feet_acc: float = -2.5e-6
+    tracking_pelvis_xy_vel: float = 0.0
+    """Not in the recovery profile (section 7: "no explicit pelvis planar-velocity term"); terrain_task: 1.0."""
 
 
 @dataclass(frozen=True)
@@ -48,18 +53,53 @@ class KernelWidths:
     body_linvel: float = 1.50
     body_angvel: float = 3.14
     vr_local: float = 0.10
+    pelvis_xy_vel: float = 0.75
+
+
+# Section 7's "reward changes already tested", as changes to the recovery profile (weights, widths).
+_COMPLIANCE = {"action_rate_l2": -0.03, "feet_acc": -5e-7, "anti_shake_ang_vel": 0.0}
+REWARD_PROFILES: dict[str, tuple[dict, dict]] = {
+    "terrain_recovery": ({}, {}),
+    "compliance": (_COMPLIANCE, {}),
+    # "additionally": the compliance changes plus these
+    "terrain_task": ({**_COMPLIANCE, "tracking_relative_body_pos": 0.5, "tracking_relative_body_ori": 0.5,
+                      "tracking_vr_5point_local": 1.0, "tracking_body_linvel": 0.5, "tracking_body_angvel": 0.25,
+                      "tracking_pelvis_xy_vel": 1.0},
+                     {"body_pos": 0.4, "body_ori": 0.6, "vr_local": 0.18, "pelvis_xy_vel": 0.75}),
+}
+RewardProfile = Literal["terrain_recovery", "compliance", "terrain_task", "custom"]
+
+
+def profile_weights(name: str) -> tuple[RewardWeights, KernelWidths]:
+    w, k = REWARD_PROFILES[name]
+    return replace(RewardWeights(), **w), replace(KernelWidths(), **k)
 
 
 @dataclass(frozen=True)
 class RewardConfig:
     """A reward profile: its name, the weights and the kernel widths (default: the report's terrain
-    recovery profile, section 7)."""
-    profile: str = "terrain_recovery"
-    """Name recorded with the run (set it when changing weights or widths)."""
+    recovery profile, section 7). A named profile fills in its own weights and widths; to change
+    single weights or widths, name the profile ``custom`` (the recovery profile plus your flags)."""
+    profile: RewardProfile = "terrain_recovery"
+    """terrain_recovery (section 7's table), compliance, terrain_task (section 7's earlier packages) or custom."""
     weights: RewardWeights = field(default_factory=RewardWeights)
     widths: KernelWidths = field(default_factory=KernelWidths)
     anti_shake_threshold_radps: float = 1.5
     """Angular speed above which anti_shake_ang_vel penalises (rad/s)."""
+
+    def __post_init__(self):
+        if self.profile == "custom":
+            return
+        if self.profile not in REWARD_PROFILES:
+            raise ValueError(f"reward profile {self.profile!r}: one of {', '.join(REWARD_PROFILES)} or custom")
+        want_w, want_k = profile_weights(self.profile)
+        for got, want, default in ((self.weights, want_w, RewardWeights()), (self.widths, want_k, KernelWidths())):
+            if got not in (want, default):
+                changed = [f.name for f in fields(got) if getattr(got, f.name) != getattr(want, f.name)]
+                raise ValueError(f"reward profile {self.profile!r} sets its own weights and widths ({', '.join(changed)} "
+                                 "given); use --env.rewards.profile custom to set them yourself")
+        object.__setattr__(self, "weights", want_w)
+        object.__setattr__(self, "widths", want_k)
 
     def weight_dict(self) -> dict[str, float]:
         return asdict(self.weights)
@@ -125,6 +165,12 @@ def tracking_vr_5point_local(robot_local_pts, ref_local_pts, w: KernelWidths = W
     return np.exp(-np.mean(np.sum((robot_local_pts - ref_local_pts) ** 2, axis=-1), axis=-1) / w.vr_local ** 2)
 
 
+def tracking_pelvis_xy_vel(root_vel, ref_anchor_vel, w: KernelWidths = W):
+    """terrain_task's pelvis planar-velocity kernel: exp(-|v_xy - v_ref_xy|^2 / width^2) (world frame)."""
+    d = root_vel[:, :2] - ref_anchor_vel[:, :2]
+    return np.exp(-np.sum(d ** 2, axis=-1) / w.pelvis_xy_vel ** 2)
+
+
 def action_rate_l2(action, prev_action):
     """Squared change of the applied (+-20-clipped) normalized command, summed over the 29 joints."""
     return np.sum((action - prev_action) ** 2, axis=-1)
@@ -156,7 +202,8 @@ def total_reward(raw: dict[str, np.ndarray], weights: dict[str, float] | None = 
 
 
 def compute_raw_terms(s: StepState, cfg: RewardConfig | None = None) -> dict[str, np.ndarray]:
-    """All twelve raw terms from one step's state (env.state.StepState), with the profile's kernel widths."""
+    """All raw terms (section 7's twelve and pelvis XY velocity) from one step's state (env.state.StepState),
+    with the profile's kernel widths."""
     cfg = cfg or RewardConfig()
     w = cfg.widths
     r, ref = s.robot, s.ref
@@ -179,4 +226,5 @@ def compute_raw_terms(s: StepState, cfg: RewardConfig | None = None) -> dict[str
         "undesired_contacts": undesired_contacts(s.host_force, s.material_force, s.contact_selected),
         "anti_shake_ang_vel": anti_shake_ang_vel(r.body_angvel[:, s.wrists], cfg.anti_shake_threshold_radps),
         "feet_acc": feet_acc(r.ankle_acc),
+        "tracking_pelvis_xy_vel": tracking_pelvis_xy_vel(r.root_vel, ref.anchor_vel, w),
     }

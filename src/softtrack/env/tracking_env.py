@@ -1,7 +1,7 @@
 """Batched training environment: N robots on one MuJoCo host and one soil backend.
 
 Per control step (``step``): the action goes to the host (clip +-20, scale, offset, PD inside
-every tick, soil exchanged after every tick), then the twelve reward terms (section 7), the
+every tick, soil exchanged after every tick), then the reward terms of the run's profile (section 7), the
 terminations (section 8), the truncation bootstrap observation, the selective resets of the
 finished environments only, and the next observation groups (section 6).
 
@@ -77,6 +77,7 @@ class EnvConfig:
 class StepResult:
     reward: np.ndarray  # (N,)
     terms: dict[str, np.ndarray]  # weighted terms (N,) each, what the logs show
+    raw_terms: dict[str, np.ndarray]  # the same terms before weighting (N,) each
     failed: np.ndarray
     reference_end: np.ndarray
     truncated: np.ndarray
@@ -325,7 +326,7 @@ class TrackingEnv:
             self.obs = self._observe()  # the reset environments' new state
         else:
             self.obs = self._observe((st, rows, ref))
-        return StepResult(reward=reward, terms=weighted, failed=end.failed, reference_end=end.reference_end,
+        return StepResult(reward=reward, terms=weighted, raw_terms=raw, failed=end.failed, reference_end=end.reference_end,
                           truncated=end.time_limit, terminal_critic=terminal, criteria=criteria,
                           root_error_sq=root_error_sq)
 

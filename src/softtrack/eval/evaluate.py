@@ -59,6 +59,9 @@ class EvaluateConfig:
     host_threads: int = 1
     """Threads stepping the MuJoCo environments (results are identical for any count)."""
     placement: PlacementConfig = field(default_factory=PlacementConfig)
+    action_noise_std: float = 0.0
+    """Add Gaussian noise of this std to every normalized action, as training explores (0.10); a
+    diagnostic of the exploration noise's own cost. 0: mean actions, the protocol's evaluation."""
     record_soil: bool = False
     """Write soil_trace.npz: per tick, material force on and sole height of each foot (soil backends)."""
     force: bool = False
@@ -106,6 +109,13 @@ def prepare(cfg: EvaluateConfig):
         assets.asset_path(a)
     clips = resolve_clips(cfg.clips)
     policy, policy_info, teacher = make_policy(cfg.policy)
+    if not (cfg.action_noise_std >= 0 and np.isfinite(cfg.action_noise_std)):
+        raise EvaluationInputError(f"--action-noise-std must be >= 0, got {cfg.action_noise_std}")
+    if cfg.action_noise_std > 0:
+        from softtrack.eval.policies import NoisyPolicy
+
+        policy = NoisyPolicy(policy, cfg.action_noise_std, cfg.seed)
+        policy_info = {**policy_info, "action_noise_std": cfg.action_noise_std}
     return families, clips, policy, policy_info, teacher
 
 

@@ -5,6 +5,8 @@ never the loop that steps the environments. One with per-environment state (the 
 also has ``start(n_envs)`` and ``reset(env)``, which the loop calls.
 
 - ``TeacherPolicy``: the frozen teacher's mean action on its 154 values.
+- ``NoisyPolicy``: any of these with training's exploration noise added (a diagnostic: what the
+  stochastic policy that PPO collects with costs against its own mean).
 - ``ResidualPolicy``: a checkpoint from `softtrack train` (the frozen ONNX teacher + the bounded
   residual, mean actions). It sees exactly what ``--policy teacher`` sees (the teacher's 154 values,
   corrupted as in training unless --no-obs-noise, the same ONNX session) and builds the actor's 967
@@ -110,3 +112,20 @@ class ResidualPolicy:
             corr = self.actor.correction(self._torch.from_numpy(feats)).numpy()
         self.parts.append((mean.copy(), corr))
         return mean + corr
+
+
+class NoisyPolicy:
+    """A policy's mean plus independent Gaussian noise of ``std`` on each of the 29 normalized
+    actions, as training samples them (rl.config.ACTION_STD = 0.10), from its own seeded generator.
+    The recorded (teacher, correction) parts stay the wrapped policy's means."""
+
+    def __init__(self, policy, std: float, seed: int):
+        self.policy, self.std = policy, float(std)
+        self.rng = np.random.default_rng([seed, 0x6E6F697365])  # its own stream, apart from the observation noise
+        self.parts = getattr(policy, "parts", None)
+        if hasattr(policy, "start"):
+            self.start, self.reset = policy.start, policy.reset
+
+    def __call__(self, inp: PolicyInput) -> np.ndarray:
+        a = self.policy(inp)
+        return a + self.std * self.rng.standard_normal(a.shape)

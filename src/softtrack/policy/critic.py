@@ -1,15 +1,14 @@
 """The critic (report section 6): MLP 2048/2048/1024/1024/512/512, SiLU, scalar value, with running
-normalisation of its noiseless privileged input (layout in env.observations.CRITIC_LAYOUT)."""
+normalisation of its noiseless privileged input (layout in env.observations.CRITIC_LAYOUT). Other
+widths come from a training profile (rl.config.PROFILES)."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
 
-CRITIC_HIDDEN = (2048, 2048, 1024, 1024, 512, 512)
 
-
-def critic_mlp(n_in: int, hidden=CRITIC_HIDDEN) -> nn.Sequential:
+def critic_mlp(n_in: int, hidden: tuple[int, ...]) -> nn.Sequential:
     layers, k = [], n_in
     for h in hidden:
         layers += [nn.Linear(k, h), nn.SiLU()]
@@ -44,10 +43,11 @@ class RunningNorm(nn.Module):
 
 
 class Critic(nn.Module):
-    def __init__(self, n_in: int):
+    def __init__(self, n_in: int, hidden: tuple[int, ...]):
         super().__init__()
+        self.hidden = tuple(hidden)
         self.norm = RunningNorm(n_in)
-        self.net = critic_mlp(n_in)
+        self.net = critic_mlp(n_in, self.hidden)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(self.norm(obs)).squeeze(-1)

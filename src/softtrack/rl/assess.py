@@ -17,7 +17,8 @@ import torch
 from softtrack.env.tracking_env import EnvConfig, TrackingEnv
 
 TRACKING_TERMS = ("tracking_anchor_pos", "tracking_anchor_ori", "tracking_relative_body_pos",
-                  "tracking_relative_body_ori", "tracking_body_linvel", "tracking_body_angvel", "tracking_vr_5point_local")
+                  "tracking_relative_body_ori", "tracking_body_linvel", "tracking_body_angvel", "tracking_vr_5point_local",
+                  "tracking_pelvis_xy_vel")
 
 
 def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: int, seed: int = 0,

@@ -2,12 +2,24 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Literal
 
 from softtrack.env.tracking_env import EnvConfig
 
 ACTION_STD = 0.10  # fixed diagonal Gaussian around teacher + residual (section 9)
+REPORT_CRITIC_HIDDEN = (2048, 2048, 1024, 1024, 512, 512)  # section 6: 11.5 M parameters at 1,645 inputs
+
+# Training profiles: how the compute is spent, not what is learned. "report" is section 6/9 as
+# written; "cpu" is this project's 2-core profile (benchmarks/bench_train.py measures both side by
+# side): a 512/256/128 critic (rsl_rl's usual locomotion size) instead of the report's 11.5 M
+# parameters, whose four epochs were 70 % of the wall time at 64 environments, and two PyTorch threads.
+PROFILES = {
+    "report": {"critic_hidden": REPORT_CRITIC_HIDDEN, "torch_threads": 1},
+    "cpu": {"critic_hidden": (512, 256, 128), "torch_threads": 2},
+}
+ProfileName = Literal["report", "cpu"]
 
 
 @dataclass(frozen=True)
@@ -34,6 +46,8 @@ class PPOConfig:
     max_kl: float = 0.10
     replay_mean_tol: float = 5e-4
     replay_logp_tol: float = 0.02
+    critic_hidden: tuple[int, ...] | None = None
+    """Critic hidden widths; None: the training profile's (report: 2048/2048/1024/1024/512/512)."""
 
 
 @dataclass(frozen=True)
@@ -55,9 +69,19 @@ class TrainConfig:
     """Rollouts between periodic checkpoints (and resume points)."""
     teacher_ankle_offset: float = 0.0
     """Diagnostic handicap: add this constant to the teacher's ankle-pitch outputs (learning tests)."""
-    torch_threads: int = 1
-    """Intra-op threads for PyTorch (results are reproducible for a fixed count)."""
+    profile: ProfileName = "report"
+    """Training profile: report (section 6/9 as written) or cpu (small critic, two threads; see docs)."""
+    torch_threads: int | None = None
+    """Intra-op threads for PyTorch (results are reproducible for a fixed count); None: the profile's."""
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+
+
+def effective(cfg: TrainConfig) -> TrainConfig:
+    """The config a run uses: every setting left to the profile (None) filled from PROFILES."""
+    prof = PROFILES[cfg.profile]
+    ppo = cfg.ppo if cfg.ppo.critic_hidden is not None else replace(cfg.ppo, critic_hidden=tuple(prof["critic_hidden"]))
+    threads = cfg.torch_threads if cfg.torch_threads is not None else prof["torch_threads"]
+    return replace(cfg, ppo=ppo, torch_threads=threads)

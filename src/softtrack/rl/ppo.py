@@ -150,4 +150,5 @@ class PPO:
         with torch.no_grad():
             corr = self.actor.correction(batch["actor_obs"])
             log["max_normalized_correction"] = float((corr.abs() / bound).max())
+            log["rms_normalized_correction"] = float(((corr / bound) ** 2).mean().sqrt())
         return {**stats, **log}

@@ -42,7 +42,7 @@ from softtrack.provenance import (
     finished_run,
     write_json,
 )
-from softtrack.rl.config import TrainConfig
+from softtrack.rl.config import REPORT_CRITIC_HIDDEN, TrainConfig, effective
 from softtrack.rl.errors import TrainingGuardError, TrainInputError
 from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob
 from softtrack.teacher import TeacherIntegrityError
@@ -61,6 +61,7 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, run: RunDir, progress: bool = True, init: dict | None = None):
         from softtrack.teacher import OnnxTeacher, torch_teacher_from_onnx
 
+        cfg = effective(cfg)
         self.cfg, self.run, self.progress = cfg, run, progress
         # wall time per part (benchmarks/bench_train.py prints the shares)
         self.timers = {"simulation": 0.0, "teacher": 0.0, "residual": 0.0, "critic": 0.0, "optimizer": 0.0}
@@ -68,10 +69,15 @@ class Trainer:
         self.onnx = OnnxTeacher()
         self.actor = build_actor(torch_teacher_from_onnx(self.onnx.path), cfg.teacher_ankle_offset, cfg.seed)
         torch.manual_seed(cfg.seed + 1)
-        self.critic = Critic(CRITIC_SIZE)
+        self.critic = Critic(CRITIC_SIZE, cfg.ppo.critic_hidden)
         self.start_reference = None
         if cfg.init is not None:
             ck = init if init is not None else load_checkpoint(cfg.init, "--init")
+            widths = tuple(ck.get("critic_hidden", REPORT_CRITIC_HIDDEN))
+            if widths != self.critic.hidden:
+                raise TrainInputError(f"--init {cfg.init}: its critic is {'/'.join(map(str, widths))}, this run's "
+                                      f"(profile {cfg.profile}) is {'/'.join(map(str, self.critic.hidden))}; "
+                                      "use the same --profile (or --ppo.critic-hidden) as the run that wrote it")
             self.actor.load_residual(ck["residual"])
             self.critic.load_state_dict(ck["critic"], strict=True)
             # the starting policy, separately
@@ -112,6 +118,7 @@ class Trainer:
         buf["done"], buf["truncated"] = torch.zeros(T, N), torch.zeros(T, N)
         terminal = torch.zeros(T, N, CRITIC_SIZE)
         terms = {k: 0.0 for k in self.cfg.env.rewards.weight_dict()}
+        raw_terms = dict(terms)
         ends = {"failure": 0, "reference_end": 0, "time_limit": 0}
         criteria: dict[str, int] = {}
         starts_before = len(env.episode_starts)
@@ -140,6 +147,7 @@ class Trainer:
                 terminal[t] = torch.from_numpy(r.terminal_critic)
             for k, v in r.terms.items():
                 terms[k] += float(v.sum())
+                raw_terms[k] += float(r.raw_terms[k].sum())
             ends["failure"] += int(r.failed.sum())
             ends["reference_end"] += int(r.reference_end.sum())
             ends["time_limit"] += int(r.truncated.sum())
@@ -148,6 +156,7 @@ class Trainer:
         buf["last_critic_obs"] = torch.from_numpy(env.obs["critic"])
         buf["terminal_critic_obs"] = terminal
         info = {"reward_terms_per_step": {k: v / (T * N) for k, v in terms.items()},
+                "raw_reward_terms_per_step": {k: v / (T * N) for k, v in raw_terms.items()},
                 "mean_reward_per_step": float(buf["rewards"].mean()),
                 "negative_reward_fraction": float((buf["rewards"] < 0).float().mean()),
                 "ends": ends, "failure_criteria": criteria,
@@ -175,13 +184,15 @@ class Trainer:
         flat = {k: buf[k].reshape(T * N, *buf[k].shape[2:]) for k in
                 ("teacher_obs", "actor_obs", "critic_obs", "actions", "mean", "log_prob")}
         flat.update(values=values.reshape(-1), advantages=adv.reshape(-1), returns=ret.reshape(-1))
+        self.value_stats = value_diagnostics(values, ret, adv)
         return flat
 
     # ---- checkpoints ---------------------------------------------------------------------
     def weights(self) -> dict:
         return {"format": CHECKPOINT_FORMAT, "residual": self.actor.residual_state(), "critic": self.critic.state_dict(),
                 "rollout": self.rollout, "teacher_sha256": self.onnx.sha256, "teacher_tensor_digest": self.actor.teacher_digest,
-                "teacher_ankle_offset": self.cfg.teacher_ankle_offset, "actor_inputs": ACTOR_SIZE, "critic_inputs": CRITIC_SIZE}
+                "teacher_ankle_offset": self.cfg.teacher_ankle_offset, "actor_inputs": ACTOR_SIZE, "critic_inputs": CRITIC_SIZE,
+                "critic_hidden": list(self.critic.hidden), "profile": self.cfg.profile}
 
     def save_checkpoint(self, name: str) -> str:
         d = self.run.path / "checkpoints"
@@ -243,7 +254,7 @@ class Trainer:
                 self.actor.verify_teacher(f"after rollout {self.rollout}")
                 self.rollout += 1
                 self.transitions += int(buf["rewards"].numel())
-                rec = {"rollout": self.rollout, "transitions": self.transitions, **info, **stats,
+                rec = {"rollout": self.rollout, "transitions": self.transitions, **info, **self.value_stats, **stats,
                        "collect_s": round(t1 - t0, 3), "update_s": round(time.time() - t1, 3)}
                 append_jsonl(log_file, rec)
                 log_file.flush()
@@ -271,6 +282,16 @@ class Trainer:
         return self.save_checkpoint("final")
 
 
+def value_diagnostics(values: torch.Tensor, returns: torch.Tensor, adv: torch.Tensor) -> dict:
+    """How well the critic predicts the GAE returns before the update: explained variance
+    1 - Var(R - V) / Var(R) (1 perfect, 0 no better than a constant, < 0 worse), and the raw
+    advantage scale that the per-batch normalisation then hides."""
+    var_r = float(returns.var())
+    ev = 1.0 - float((returns - values).var()) / var_r if var_r > 0 else float("nan")
+    return {"explained_variance": ev, "return_mean": float(returns.mean()), "value_mean": float(values.mean()),
+            "advantage_mean_raw": float(adv.mean()), "advantage_std_raw": float(adv.std())}
+
+
 def _trim_jsonl(path: Path, rollout: int) -> None:
     """Drop log lines past the resume point (work after the last checkpoint is redone)."""
     if not path.exists():
@@ -288,6 +309,7 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
         cfg = replace(resume_state["config"], out=Path(cfg.resume), force=False)
     if cfg.rollouts < 1 or cfg.envs < 1:
         raise TrainInputError("--rollouts and --envs must be positive")
+    cfg = effective(cfg)  # config.json records the profile's values, not None
     from softtrack.env.tracking_env import check_tiles, env_families
     from softtrack.terrain.families import check_families
     from softtrack.terrain.map import build_map

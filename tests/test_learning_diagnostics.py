@@ -1,0 +1,143 @@
+"""Why training did not learn: checks on the real pipeline (MuJoCo host, surrogate soil, ONNX
+teacher's torch mirror, PyTorch PPO) that each link of the learning signal is what PPO assumes.
+
+- the action the environment applies is the action whose log-probability is stored;
+- one update on a frozen batch raises PPO's own surrogate objective on that batch;
+- advantages have the sign of the reward surprise, and the critic's explained variance is logged.
+"""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from softtrack.env.tracking_env import EnvConfig
+from softtrack.provenance import RunDir
+from softtrack.rl.config import PPOConfig, TrainConfig
+from softtrack.rl.ppo import compute_gae, gaussian_log_prob
+from softtrack.rl.train import Trainer, value_diagnostics
+from softtrack.soil.config import SoilConfig
+
+
+@pytest.fixture(scope="module")
+def trainer(tmp_path_factory):
+    out = tmp_path_factory.mktemp("diag")
+    env = EnvConfig(families=("sand", "mud"), soil=SoilConfig(backend="surrogate"))
+    cfg = TrainConfig(envs=2, rollouts=1, out=out, env=env, profile="cpu", seed=5)
+    return Trainer(cfg, RunDir(out, "diag", cfg), progress=False)
+
+
+def test_the_applied_action_is_the_action_whose_log_probability_is_stored(trainer):
+    host = trainer.env.host
+    seen, targets = [], []
+    real_step = host.step
+
+    def recording_step(action):
+        seen.append(np.array(action, copy=True))
+        out = real_step(action)
+        targets.append(host.targets.copy())
+        return out
+
+    host.step = recording_step
+    try:
+        buf, _ = trainer.collect()
+    finally:
+        host.step = real_step
+    T = trainer.cfg.ppo.steps_per_rollout
+    assert len(seen) == T
+    std = trainer.cfg.ppo.action_std
+    for t in range(T):
+        stored = buf["actions"][t]
+        # the host got exactly the stored sample (float32 -> float64 is exact) ...
+        assert np.array_equal(seen[t], stored.numpy().astype(np.float64))
+        # ... and held the joint targets that sample maps to
+        assert np.allclose(targets[t], trainer.env.robot.action_to_target(seen[t]), atol=1e-12)
+        # the stored log-probability is the sample's under the stored mean, and that mean is the
+        # policy's mean for the stored observations (teacher + residual)
+        assert torch.allclose(buf["log_prob"][t], gaussian_log_prob(stored, buf["mean"][t], std), atol=1e-5)
+        with torch.no_grad():
+            mean = trainer.actor(buf["teacher_obs"][t], buf["actor_obs"][t])
+        assert torch.allclose(mean, buf["mean"][t], atol=1e-6)
+    # exploration is there and of the stated size
+    noise = (buf["actions"] - buf["mean"]).reshape(-1)
+    assert abs(float(noise.std()) - std) < 0.1 * std
+
+
+def _surrogate(trainer, flat, adv):
+    cfg = trainer.cfg.ppo
+    with torch.no_grad():
+        mean = trainer.actor(flat["teacher_obs"], flat["actor_obs"])
+        ratio = torch.exp(gaussian_log_prob(flat["actions"], mean, cfg.action_std) - flat["log_prob"])
+        return float(torch.min(ratio * adv, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * adv).mean())
+
+
+def test_one_update_on_a_frozen_batch_raises_the_surrogate_objective(trainer):
+    buf, _ = trainer.collect()
+    flat = trainer.advantages(buf)
+    adv = flat["advantages"]
+    adv = (adv - adv.mean()) / (adv.std() + trainer.cfg.ppo.adv_eps)
+    before = _surrogate(trainer, flat, adv)
+    assert before == pytest.approx(0.0, abs=1e-4)  # ratio 1 on the collected batch, normalised advantages
+    saved = {k: v.clone() for k, v in trainer.actor.state_dict().items()}
+    ppo_cfg = trainer.ppo.cfg
+    try:
+        trainer.ppo.cfg = replace(ppo_cfg, epochs=1)
+        trainer.ppo.update(flat, torch.Generator().manual_seed(0))
+        after = _surrogate(trainer, flat, adv)
+    finally:
+        trainer.ppo.cfg = ppo_cfg
+        trainer.actor.load_state_dict(saved)
+    assert after > before + 1e-3, (before, after)
+
+
+def test_advantages_carry_the_sign_of_the_reward_surprise():
+    # a perfect critic (values = the discounted returns) gives zero advantages; a reward above what
+    # the critic expected gives a positive advantage at that step and a decaying one before it
+    gamma, lam, T = 0.99, 0.95, 6
+    rewards = torch.full((T, 1), 0.1)
+    done = torch.zeros(T, 1)
+    done[-1] = 1
+    ret = torch.zeros(T, 1)
+    acc = torch.zeros(1)
+    for t in reversed(range(T)):
+        acc = rewards[t] + gamma * acc * (1 - done[t])
+        ret[t] = acc
+    next_v = torch.cat([ret[1:], torch.zeros(1, 1)])
+    adv, _ = compute_gae(rewards, ret, next_v, done, gamma, lam)
+    assert torch.allclose(adv, torch.zeros_like(adv), atol=1e-6)
+    bumped = rewards.clone()
+    bumped[3] += 1.0
+    adv, _ = compute_gae(bumped, ret, next_v, done, gamma, lam)
+    assert adv[3] == pytest.approx(1.0, abs=1e-6)
+    assert float(adv[2]) == pytest.approx(gamma * lam, abs=1e-6) and float(adv[0]) > 0
+    assert torch.all(adv[4:].abs() < 1e-6)
+
+
+def test_explained_variance_by_hand():
+    r = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    assert value_diagnostics(r, r, r)["explained_variance"] == pytest.approx(1.0)
+    assert value_diagnostics(torch.full((4,), 2.5), r, r)["explained_variance"] == pytest.approx(0.0)
+    # V = R - (0.5, -0.5, 0.5, -0.5): 1 - Var(R - V)/Var(R) = 1 - 0.3333/1.6667 = 0.8
+    v = r - torch.tensor([0.5, -0.5, 0.5, -0.5])
+    assert value_diagnostics(v, r, r)["explained_variance"] == pytest.approx(0.8, abs=1e-6)
+
+
+def test_the_training_log_holds_the_value_and_correction_curves(tmp_path):
+    from softtrack.rl.train import run_training
+
+    cfg = TrainConfig(rollouts=2, envs=2, out=tmp_path / "t", profile="cpu",
+                      env=EnvConfig(families=("sand",), soil=SoilConfig(backend="surrogate")))
+    run_training(cfg, progress=False)
+    import json
+
+    lines = [json.loads(x) for x in (Path(cfg.out) / "train.jsonl").read_text().splitlines()]
+    for ln in lines:
+        for k in ("explained_variance", "value_loss", "advantage_std_raw", "return_mean", "rms_normalized_correction",
+                  "max_normalized_correction", "failure_criteria", "raw_reward_terms_per_step"):
+            assert k in ln, k
+        assert np.isfinite(ln["explained_variance"]) and ln["advantage_std_raw"] > 0
+    used = json.loads((Path(cfg.out) / "config.json").read_text())
+    assert used["profile"] == "cpu" and used["ppo"]["critic_hidden"] == [512, 256, 128] and used["torch_threads"] == 2
+    assert PPOConfig().critic_hidden is None  # the report profile's widths come from PROFILES, one place

@@ -272,3 +272,32 @@ def test_provenance_records_the_test_outcome_and_source_changes(tmp_path):
     v = {x["check"].split(" (")[0]: x["pass"] for x in rec["verification"]}
     assert v["test suite passed"] is False
     assert v["the package source did not change while the study ran"] is False
+
+
+def test_a_plans_train_table_becomes_train_flags_and_is_checked(tmp_path):
+    from softtrack.study.plan import planned_ppo, train_flags
+
+    base = (PLANS_DIR / "tiny.toml").read_text()
+    plan = tmp_path / "p.toml"
+    plan.write_text(base + '\n[train]\nprofile = "cpu"\nargs = ["--env.rewards.profile", "compliance"]\n'
+                    '[train.ppo]\nactor_lr = 3e-5\ncritic_hidden = [64, 32]\n')
+    p, _, _ = load_plan(str(plan))
+    flags = train_flags(p)
+    assert flags == ["--profile", "cpu", "--ppo.actor-lr", "3e-05", "--ppo.critic-hidden", "64", "32",
+                     "--env.rewards.profile", "compliance"]
+    ppo = planned_ppo(p)
+    assert ppo.actor_lr == 3e-5 and ppo.critic_hidden == (64, 32) and ppo.epochs == 4
+    # the flags parse as `softtrack train` options
+    from softtrack.cli import parse
+
+    cfg = parse(["train", *flags])
+    assert cfg.profile == "cpu" and cfg.ppo.actor_lr == 3e-5 and cfg.ppo.critic_hidden == (64, 32)
+    assert cfg.env.rewards.profile == "compliance"
+    # no [train] table: the report profile and section 9's PPO
+    p0, _, _ = load_plan("tiny")
+    assert train_flags(p0) == ["--profile", "report"]
+    for bad, msg in (('[train]\nprofile = "gpu"\n', "profile"), ('[train]\nlr = 1\n', "unknown keys"),
+                     ('[train.ppo]\nactor_learning_rate = 1\n', "unknown settings")):
+        plan.write_text(base + "\n" + bad)
+        with pytest.raises(PlanError, match=msg):
+            load_plan(str(plan))

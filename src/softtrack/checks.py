@@ -17,7 +17,7 @@ ALLOW_INFINITE = {"episode_time_limit_s"}  # inf: no time limit (whole-reference
 POSITIVE = {  # zero is refused too
     "particles_per_voxel",
     "duration", "voxel", "voxels", "iterations", "speed_mps", "hold_s", "soil_segment_s", "depth", "depths", "host_threads",
-    "envs", "rollouts",
+    "envs", "rollouts", "critic_hidden",
     "checkpoint_every", "torch_threads", "steps_per_rollout", "epochs", "minibatches", "cycles", "mass_kg", "dt",
     "samples_per_clip", "max_evaluations", "closed_loop_s", "cell", "samples_per_shape", "max_iterations",
     "tolerance", "speeds_mps", "drag_speed_mps", "drag_distance_m", "fit_speed_mps", "heldout_speed_mps",

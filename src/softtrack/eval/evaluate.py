@@ -35,7 +35,8 @@ from softtrack.terrain.placement import PlacementConfig, Placer
 class EvaluateConfig:
     """Evaluate a policy on reference clips (report sections 10.3 and 11)."""
     policy: str = "teacher"
-    """`teacher` (the frozen PPO teacher) or a checkpoint file from `softtrack train` (teacher + residual, mean actions)."""
+    """`teacher` (the frozen PPO teacher), the name of a policy shipped in the package (data/policies, e.g.
+    soil-residual-v1) or a checkpoint file from `softtrack train` (teacher + residual, mean actions)."""
     families: tuple[str, ...] = ("ground",)
     """Terrain families: ground, sand, mud, sand_mud, mixed_rocks."""
     clips: tuple[str, ...] = ("dev",)
@@ -86,16 +87,22 @@ def make_policy(name: str):
         teacher = OnnxTeacher()
         return TeacherPolicy(teacher, record=True), {"policy": "teacher", "teacher_file": teacher.path.name,
                                         "teacher_sha256": teacher.sha256}, teacher
-    if Path(name).is_file():
+    from softtrack.policy.checkpoint import shipped_policies, shipped_policy_path
+
+    shipped = shipped_policies()
+    if name in shipped or Path(name).is_file():
         from softtrack.eval.policies import ResidualPolicy
 
+        path = shipped_policy_path(name) if name in shipped else Path(name)
         teacher = OnnxTeacher()
         try:
-            policy = ResidualPolicy(Path(name), teacher)
+            policy = ResidualPolicy(path, teacher)
         except (ValueError, KeyError, RuntimeError) as e:
             raise EvaluationInputError(f"--policy {name}: {e}") from e
-        return policy, policy.info, teacher
-    raise EvaluationInputError(f"unknown policy {name!r}: use `teacher` or the path of a checkpoint (.pt) from softtrack train")
+        info = {**policy.info, "shipped_policy": name} if name in shipped else policy.info
+        return policy, info, teacher
+    raise EvaluationInputError(f"unknown policy {name!r}: use `teacher`, a shipped policy "
+                               f"({', '.join(shipped) or 'none shipped'}) or the path of a checkpoint (.pt) from softtrack train")
 
 
 def prepare(cfg: EvaluateConfig):

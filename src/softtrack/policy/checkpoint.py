@@ -95,3 +95,28 @@ def build_actor(teacher_module, ankle_offset: float = 0.0, seed: int = 23) -> Re
     """Teacher (handicapped if ``ankle_offset``) + the bounded residual, its output layers at zero."""
     teacher = HandicappedTeacher(teacher_module, ankle_offset) if ankle_offset else teacher_module
     return ResidualActor(teacher, zero_base=True, seed=seed)
+
+
+# ---- policies shipped in the package (data/policies/NAME.pt + NAME.json) ------------------------
+SHIPPED_DIR = Path(__file__).resolve().parent.parent / "data" / "policies"
+
+
+def shipped_policies() -> dict[str, dict]:
+    """Name -> provenance record of every policy shipped in the package (its checkpoint's SHA256,
+    how it was trained, the study summary and which gates it passes)."""
+    out = {}
+    for meta in sorted(SHIPPED_DIR.glob("*.json")):
+        out[meta.stem] = json.loads(meta.read_text())
+    return out
+
+
+def shipped_policy_path(name: str) -> Path:
+    """The checkpoint of a shipped policy, after its SHA256 matches its provenance record."""
+    known = shipped_policies()
+    if name not in known:
+        raise CheckpointError(f"no shipped policy {name!r} (shipped: {', '.join(known) or 'none'})")
+    path = SHIPPED_DIR / known[name]["file"]
+    if not path.is_file() or sha256_file(path) != known[name]["checkpoint_sha256"]:
+        raise CheckpointError(f"shipped policy {name}: {path.name} is missing or does not match the SHA256 in "
+                              f"{name}.json; reinstall the package")
+    return path

@@ -71,15 +71,19 @@ class Trainer:
         torch.manual_seed(cfg.seed + 1)
         self.critic = Critic(CRITIC_SIZE, cfg.ppo.critic_hidden)
         self.start_reference = None
+        self.init_note: str | None = None
         if cfg.init is not None:
             ck = init if init is not None else load_checkpoint(cfg.init, "--init")
             widths = tuple(ck.get("critic_hidden", REPORT_CRITIC_HIDDEN))
-            if widths != self.critic.hidden:
+            if ck["critic"] and widths != self.critic.hidden:
                 raise TrainInputError(f"--init {cfg.init}: its critic is {'/'.join(map(str, widths))}, this run's "
                                       f"(profile {cfg.profile}) is {'/'.join(map(str, self.critic.hidden))}; "
                                       "use the same --profile (or --ppo.critic-hidden) as the run that wrote it")
             self.actor.load_residual(ck["residual"])
-            self.critic.load_state_dict(ck["critic"], strict=True)
+            if ck["critic"]:
+                self.critic.load_state_dict(ck["critic"], strict=True)
+            else:  # a shipped policy carries no critic: the phase starts a fresh one
+                self.init_note = "the --init checkpoint carries no critic (a shipped policy): a fresh critic"
             # the starting policy, separately
             ref_actor = build_actor(torch_teacher_from_onnx(self.onnx.path), cfg.teacher_ankle_offset, cfg.seed)
             ref_actor.load_residual(ck["residual"])
@@ -329,7 +333,7 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
             "trainable_parameters": {"base": parameter_count(trainer.actor.base), "extra": parameter_count(trainer.actor.extra),
                                      "critic": parameter_count(trainer.critic)},
             "teacher_tensor_digest": trainer.actor.teacher_digest, "teacher_sha256": trainer.onnx.sha256,
-            "resumed_at_rollout": trainer.rollout if resume_state is not None else None}
+            "resumed_at_rollout": trainer.rollout if resume_state is not None else None, "init_note": trainer.init_note}
     if progress:
         p = info["trainable_parameters"]
         print(f"trainable parameters: base {p['base']:,}, extra {p['extra']:,}, critic {p['critic']:,}; "

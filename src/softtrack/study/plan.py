@@ -17,7 +17,7 @@ from softtrack.hashing import sha256_bytes, sha256_file, sha256_json
 from softtrack.provenance import atomic_write_text
 
 PLANS_DIR = Path(__file__).resolve().parent.parent / "data" / "plans"
-BUILTIN = ("report", "tiny")
+BUILTIN = ("report", "tiny", "cpu")
 REQUIRED = ("name", "soil", "voxel", "original_depth", "envs", "rollouts_per_phase", "phase_seeds", "arms",
             "evaluation", "admission", "gates", "options", "train_families", "smoke")
 
@@ -59,7 +59,57 @@ def load_plan(spec: str, soil: str | None = None) -> tuple[dict, Path, str]:
     for arm, a in plan["arms"].items():
         if len(a["depths"]) != len(plan["phase_seeds"]):
             raise PlanError(f"arm {arm}: {len(a['depths'])} depths for {len(plan['phase_seeds'])} phase seeds")
+    check_train_table(plan, path)
     return plan, path, sha256_bytes(raw)
+
+
+TRAIN_KEYS = ("profile", "ppo", "args")
+
+
+def check_train_table(plan: dict, path: Path) -> None:
+    """The optional [train] table: ``profile`` (rl.config.PROFILES), ``ppo`` (PPOConfig fields) and
+    ``args`` (further `softtrack train` flags, e.g. a reward profile), checked before anything runs."""
+    from dataclasses import fields
+
+    from softtrack.rl.config import PROFILES, PPOConfig
+
+    t = plan.get("train", {})
+    bad = [k for k in t if k not in TRAIN_KEYS]
+    if bad:
+        raise PlanError(f"{path}: [train] has unknown keys {bad}; allowed: {', '.join(TRAIN_KEYS)}")
+    if t.get("profile", "report") not in PROFILES:
+        raise PlanError(f"{path}: [train] profile {t['profile']!r}: one of {', '.join(PROFILES)}")
+    names = {f.name for f in fields(PPOConfig)}
+    unknown = [k for k in t.get("ppo", {}) if k not in names]
+    if unknown:
+        raise PlanError(f"{path}: [train.ppo] has unknown settings {unknown}")
+    if not all(isinstance(a, str) for a in t.get("args", [])):
+        raise PlanError(f"{path}: [train] args must be a list of strings")
+
+
+def _flag_value(v) -> list[str]:
+    return [str(x) for x in v] if isinstance(v, (list, tuple)) else [str(v)]
+
+
+def train_flags(plan: dict) -> list[str]:
+    """The [train] table as `softtrack train` flags (in a fixed order, so the argv is stable)."""
+    t = plan.get("train", {})
+    out = ["--profile", t.get("profile", "report")]
+    for k in sorted(t.get("ppo", {})):
+        out += [f"--ppo.{k.replace('_', '-')}", *_flag_value(t["ppo"][k])]
+    return out + list(t.get("args", []))
+
+
+def planned_ppo(plan: dict):
+    """The PPO settings the plan's phases must run with (section 9's defaults plus [train.ppo])."""
+    from dataclasses import replace
+
+    from softtrack.rl.config import PPOConfig
+
+    ppo = dict(plan.get("train", {}).get("ppo", {}))
+    if "critic_hidden" in ppo:
+        ppo["critic_hidden"] = tuple(ppo["critic_hidden"])
+    return replace(PPOConfig(), **ppo)
 
 
 def preregister(out: Path, spec: str, soil: str | None = None) -> dict:

@@ -24,7 +24,7 @@ from typing import Literal
 from softtrack.errors import RunError
 from softtrack.provenance import atomic_write_text, write_json
 from softtrack.study import gates as G
-from softtrack.study.plan import check_unchanged, preregister
+from softtrack.study.plan import check_unchanged, planned_ppo, preregister, train_flags
 
 CLI = [sys.executable, "-m", "softtrack.cli"]
 
@@ -148,6 +148,19 @@ class Study:
         ok = rate <= o["competence_max_soil_failures_per_minute"] and exposure["pass"]
         return {"depth_m": depth, "soil_failures_per_minute": rate, "exposure": exposure["value"], "competent": ok}
 
+    def train_argv(self, depth: float, rollouts: int, seed: int, outdir: Path, init: str | None,
+                   extra: list[str] = ()) -> list[str]:
+        """The `softtrack train` command of one phase: the plan's common settings, its [train] table
+        (profile, PPO settings, other flags) and the arm's own flags."""
+        p = self.plan
+        argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(rollouts),
+                      "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
+                      "--checkpoint-every", str(rollouts), "--voxel", str(p["voxel"]),
+                      "--env.families", *p["train_families"], *train_flags(p), *extra]
+        if init is not None:
+            argv += ["--init", init]
+        return argv
+
     def arm(self, arm: str, depths: list, start_ckpt: str | None, practice: float | None, extra: list[str],
             ladder: list[float] | None = None) -> dict:
         """Train an arm's phases; with ``ladder`` (competence progression) the depth advances along it
@@ -157,12 +170,7 @@ class Study:
         for k, (depth, seed) in enumerate(zip(depths, p["phase_seeds"])):
             depth = ladder[rung] if ladder is not None else (practice if depth == "admitted" else float(depth))
             outdir = self.out / "arms" / arm / f"phase{k}"
-            argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(p["rollouts_per_phase"]),
-                          "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
-                          "--checkpoint-every", str(p["rollouts_per_phase"]), "--voxel", str(p["voxel"]),
-                          "--env.families", *p["train_families"], *extra]
-            if prev is not None:
-                argv += ["--init", prev]
+            argv = self.train_argv(depth, p["rollouts_per_phase"], seed, outdir, prev, extra)
             st = self.step(f"train:{arm}:{k}", argv, outdir, "result.json", train=True)
             res = json.loads((outdir / "result.json").read_text())
             phases.append({"phase": k, "depth_m": depth, "seed": seed, "dir": str(outdir), "init": prev,
@@ -206,20 +214,13 @@ class Study:
             depth = float(p["original_depth"] if d == "admitted" and practice is None else practice if d == "admitted" else d)
             seed = p["phase_seeds"][min(k, len(p["phase_seeds"]) - 1)]
             outdir = self.out / "smoke" / f"phase{k}"
-            argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(sm["rollouts_per_phase"]),
-                          "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
-                          "--checkpoint-every", str(sm["rollouts_per_phase"]), "--voxel", str(p["voxel"]),
-                          "--env.families", *p["train_families"]]
-            if prev is not None:
-                argv += ["--init", prev]
+            argv = self.train_argv(depth, sm["rollouts_per_phase"], seed, outdir, prev)
             self.step(f"smoke:{k}", argv, outdir, "result.json", train=True)
             res = json.loads((outdir / "result.json").read_text())
             phases.append({"phase": k, "depth_m": depth, "seed": seed, "transitions": res["transitions"],
                            "rollouts": res["rollouts"], "final_sha256": res["final_sha256"], "init": prev})
             prev = res["final_checkpoint"]
-        from softtrack.rl.config import PPOConfig  # the study trains with the PPO defaults (section 9)
-
-        ppo = PPOConfig()
+        ppo = planned_ppo(p)
         rollouts = sm["phases"] * sm["rollouts_per_phase"]
         want = {"rollouts": rollouts, "transitions": rollouts * ppo.steps_per_rollout * p["envs"],
                 "optimizer_steps": rollouts * ppo.epochs * ppo.minibatches}

@@ -1,0 +1,88 @@
+"""Ship a trained residual in the package as a named policy (src/softtrack/data/policies/NAME.pt
+and NAME.json), so that `softtrack evaluate --policy NAME` works on a fresh clone.
+
+The shipped file is the checkpoint's residual without its critic (a few hundred kB instead of
+several MB; `--init NAME.pt` then starts a fresh critic). NAME.json records where it came from:
+the source checkpoint's SHA256 and training config, the code revision, the teacher's SHA256,
+the start and candidate evaluations it was judged on (per family) and the five usefulness gates
+recomputed from them, each with its verdict. A candidate that fails a gate ships labelled so.
+
+    python scripts/ship_policy.py runs/x/checkpoints/final.pt --name soil-residual-v1 \\
+        --start-eval runs/teacher/evaluation.json --candidate-eval runs/x_eval/evaluation.json \\
+        --command "softtrack train ..." --note "..."
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import time
+from pathlib import Path
+
+from softtrack.hashing import sha256_file
+from softtrack.policy.checkpoint import CHECKPOINT_FORMAT, SHIPPED_DIR, load_checkpoint, save_bytes
+from softtrack.provenance import write_json
+from softtrack.study.gates import usefulness_gates
+
+REPORT_GATES = {"soil_failure_reduction": 0.20, "ground_failures_max": 0, "rmse_regression_tolerance": 0.0,
+                "exposure_fraction": 0.25, "full_references_with_contact_min": 1}
+KEEP = ("task_failures", "full_references", "full_references_with_contact", "root_rmse_m",
+        "planar_velocity_rmse_mps", "soil_contact_s", "robot_seconds", "failures_by_criterion")
+
+
+def family_table(ev: dict) -> dict:
+    return {f: {k: v.get(k) for k in KEEP} for f, v in ev["families"].items()}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint", type=Path, help="final.pt (or any checkpoint) from softtrack train")
+    ap.add_argument("--name", required=True, help="policy name, e.g. soil-residual-v1")
+    ap.add_argument("--start-eval", type=Path, required=True, help="evaluation.json of the start (the teacher)")
+    ap.add_argument("--candidate-eval", type=Path, required=True, help="evaluation.json of this checkpoint")
+    ap.add_argument("--paired-start-eval", type=Path, help="the start at the paired seed (41), if run")
+    ap.add_argument("--paired-candidate-eval", type=Path, help="the candidate at the paired seed (41), if run")
+    ap.add_argument("--command", default="", help="the command(s) that trained it")
+    ap.add_argument("--note", default="", help="what was tried and what the curves showed")
+    a = ap.parse_args(argv)
+    ck = load_checkpoint(a.checkpoint)
+    run_dir = a.checkpoint.parent.parent
+    cfg = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").exists() else None
+    start, cand = json.loads(a.start_eval.read_text()), json.loads(a.candidate_eval.read_text())
+    if cand["policy"].get("checkpoint_sha256") != sha256_file(a.checkpoint):
+        raise SystemExit(f"{a.candidate_eval} evaluated {cand['policy'].get('checkpoint_sha256')}, not {a.checkpoint}")
+    if start["policy"]["policy"] != "teacher" or start["seed"] != cand["seed"]:
+        raise SystemExit("the start evaluation must be the teacher's at the candidate's seed")
+    gates = usefulness_gates(start["families"], cand["families"], REPORT_GATES)
+    paired = None
+    if a.paired_start_eval and a.paired_candidate_eval:
+        ps, pc = json.loads(a.paired_start_eval.read_text()), json.loads(a.paired_candidate_eval.read_text())
+        paired = {"seed": pc["seed"], "start": family_table(ps), "candidate": family_table(pc),
+                  "gates": usefulness_gates(ps["families"], pc["families"], REPORT_GATES)}
+    SHIPPED_DIR.mkdir(parents=True, exist_ok=True)
+    shipped = {**ck, "format": CHECKPOINT_FORMAT, "critic": {}, "critic_hidden": None}
+    sha = save_bytes(shipped, SHIPPED_DIR / f"{a.name}.pt")
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        rev = None
+    record = {
+        "name": a.name, "file": f"{a.name}.pt", "checkpoint_sha256": sha,
+        "source_checkpoint": str(a.checkpoint), "source_checkpoint_sha256": sha256_file(a.checkpoint),
+        "rollout": ck["rollout"], "teacher_sha256": ck["teacher_sha256"], "profile": ck.get("profile"),
+        "code_revision": rev, "shipped_unix": time.time(), "shipped_date": time.strftime("%Y-%m-%d"),
+        "train_config": cfg, "command": a.command, "note": a.note,
+        "evaluation": {"seed": cand["seed"], "soil_backend": cand["soil_backend"], "clips": sorted(cand["clips"]),
+                       "duration_per_clip_s": cand["duration_per_clip_s"],
+                       "start": family_table(start), "candidate": family_table(cand)},
+        "gates": gates, "passes_all_gates": all(g["pass"] for g in gates),
+        "gates_failed": [g["gate"] for g in gates if not g["pass"]], "paired": paired,
+    }
+    write_json(SHIPPED_DIR / f"{a.name}.json", record)
+    print(f"shipped {a.name}: {sha[:12]}, gates failed: {record['gates_failed'] or 'none'}")
+    return record
+
+
+if __name__ == "__main__":
+    main()

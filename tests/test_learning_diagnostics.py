@@ -141,3 +141,37 @@ def test_the_training_log_holds_the_value_and_correction_curves(tmp_path):
     used = json.loads((Path(cfg.out) / "config.json").read_text())
     assert used["profile"] == "cpu" and used["ppo"]["critic_hidden"] == [512, 256, 128] and used["torch_threads"] == 2
     assert PPOConfig().critic_hidden is None  # the report profile's widths come from PROFILES, one place
+
+
+def test_gradient_agreement_is_one_for_identical_halves_and_small_for_pure_noise():
+    from softtrack.env import observations as O
+    from softtrack.policy.critic import Critic
+    from softtrack.policy.residual import ResidualActor
+    from softtrack.rl.ppo import PPO
+
+    torch.manual_seed(0)
+    actor = ResidualActor(torch.nn.Sequential(torch.nn.Linear(154, 29)), zero_base=False, seed=1)
+    ppo = PPO(actor, Critic(20, (8,)))
+    n = 512
+    g = torch.Generator().manual_seed(3)
+    half_obs = torch.randn(n, 154, generator=g) * 0.1
+    half_feats = torch.randn(n, O.ACTOR_SIZE, generator=g)
+    with torch.no_grad():
+        half_mean = actor(half_obs, half_feats)
+    half_act = half_mean + 0.1 * torch.randn(half_mean.shape, generator=g)
+    half_adv = torch.randn(n, generator=g)
+    twice = {"teacher_obs": torch.cat([half_obs, half_obs]), "actor_obs": torch.cat([half_feats, half_feats]),
+             "actions": torch.cat([half_act, half_act]), "env": torch.cat([torch.zeros(n), torch.ones(n)]).long()}
+    with torch.no_grad():
+        tm = actor.teacher_mean(twice["teacher_obs"])
+    assert ppo.gradient_agreement(twice, torch.cat([half_adv, half_adv]), tm) == pytest.approx(1.0, abs=1e-5)
+    # independent samples with advantages unrelated to the actions: the two gradients do not agree
+    obs = torch.randn(2 * n, 154, generator=g) * 0.1
+    feats = torch.randn(2 * n, O.ACTOR_SIZE, generator=g)
+    with torch.no_grad():
+        mean = actor(obs, feats)
+    noise = {"teacher_obs": obs, "actor_obs": feats, "actions": mean + 0.1 * torch.randn(mean.shape, generator=g),
+             "env": torch.cat([torch.zeros(n), torch.ones(n)]).long()}
+    with torch.no_grad():
+        tm = actor.teacher_mean(obs)
+    assert abs(ppo.gradient_agreement(noise, torch.randn(2 * n, generator=g), tm)) < 0.2

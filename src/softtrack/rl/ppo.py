@@ -87,6 +87,24 @@ class PPO:
                                      f"{cfg.replay_mean_tol}), log-prob mismatch {logp_err:.3g} (limit {cfg.replay_logp_tol})")
         return {"replay_mean_mismatch": mean_err, "replay_logp_mismatch": logp_err}
 
+    def gradient_agreement(self, batch: dict, adv: torch.Tensor, teacher_mean: torch.Tensor) -> float:
+        """Cosine between the policy gradients of two halves of the batch split by environment
+        (a diagnostic, no update): near 1 when the batch's gradient is mostly signal, near 0 when it
+        is mostly sampling noise (for equal halves, cos ~ SNR^2 / (1 + SNR^2))."""
+        env = batch.get("env")
+        if env is None or int(env.max()) < 1:
+            return float("nan")
+        params = self.actor.residual_parameters()
+        grads = []
+        for half in (env < (int(env.max()) + 1) // 2, env >= (int(env.max()) + 1) // 2):
+            mean = teacher_mean[half] + self.actor.correction(batch["actor_obs"][half])
+            logp = gaussian_log_prob(batch["actions"][half], mean, self.cfg.action_std)
+            g = torch.autograd.grad((adv[half] * logp).mean(), params, allow_unused=True)
+            grads.append(torch.cat([(x if x is not None else torch.zeros_like(p)).reshape(-1) for x, p in zip(g, params)]))
+        a, b = grads
+        denom = float(a.norm() * b.norm())
+        return float(a @ b) / denom if denom > 0 else float("nan")
+
     def update(self, batch: dict, generator: torch.Generator) -> dict:
         """Four epochs of one shuffled minibatch over the flattened (T*N) batch."""
         cfg = self.cfg
@@ -102,6 +120,7 @@ class PPO:
         steps = 0
         with torch.no_grad():
             teacher_mean = self.actor.teacher_mean(batch["teacher_obs"])
+        stats["gradient_half_cosine"] = self.gradient_agreement(batch, adv, teacher_mean)
         for epoch in range(cfg.epochs):
             perm = torch.randperm(n, generator=generator)
             for mb in perm.chunk(cfg.minibatches):

@@ -187,7 +187,8 @@ class Trainer:
         adv, ret = compute_gae(rewards, values, next_values, buf["done"], cfg.gamma, cfg.lam)
         flat = {k: buf[k].reshape(T * N, *buf[k].shape[2:]) for k in
                 ("teacher_obs", "actor_obs", "critic_obs", "actions", "mean", "log_prob")}
-        flat.update(values=values.reshape(-1), advantages=adv.reshape(-1), returns=ret.reshape(-1))
+        flat.update(values=values.reshape(-1), advantages=adv.reshape(-1), returns=ret.reshape(-1),
+                    env=torch.arange(N).repeat(T))  # flattened t * N + n: the environment of each sample
         self.value_stats = value_diagnostics(values, ret, adv)
         return flat
 

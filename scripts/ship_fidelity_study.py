@@ -43,12 +43,36 @@ def case_name(s: dict) -> str:
                      *extra])
 
 
+SERIES_KEY = ("material", "bed_depth_m", "sole", "max_iterations", "particles_per_voxel", "bed_m", "settle_s",
+              "collider_margin_voxels")
+
+
+def merged(old: dict, new: dict) -> dict:
+    """The shipped summary plus a partial study: cases by settings hash (the new study's winning) and
+    series by their settings (the one with more voxels winning); each earlier revision and note kept."""
+    key = lambda x: json.dumps([x.get(k) for k in SERIES_KEY], sort_keys=True)  # noqa: E731
+    have = {c["settings_sha256"] for c in new["cases"]}
+    out = dict(new)
+    out["cases"] = [c for c in old["cases"] if c["settings_sha256"] not in have] + new["cases"]
+    series = {key(x): x for x in old["series"]}
+    for x in new["series"]:  # a series of the partial study replaces one only if it has as many voxels
+        if len(x["voxels"]) >= len(series.get(key(x), {}).get("voxels", [])):
+            series[key(x)] = x
+    out["series"] = list(series.values())
+    out["band"] = new.get("band") or old.get("band")
+    out["earlier"] = old.get("earlier", []) + [{"code_revision": old.get("code_revision"), "note": old.get("note")}]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("study", type=Path, help="a `softtrack fidelity` --out folder")
     ap.add_argument("--revision", required=True, help="the code revision that computed its cases")
     ap.add_argument("--max-voxel", type=float, default=0.01, help="ship the cases at this voxel or finer (m)")
     ap.add_argument("--note", default="", help="a line on where the study's cases were computed (kept in the summary)")
+    ap.add_argument("--merge", action="store_true",
+                    help="add this study's cases and series to the shipped summary instead of replacing it "
+                         "(for a study folder that holds only some of the cases)")
     a = ap.parse_args()
     data = HERE.parent / "src" / "softtrack" / "data"
     have = shipped_by_hash()
@@ -69,6 +93,8 @@ def main() -> None:
     summary["band"] = result.get("band")
     summary["code_revision"] = a.revision
     summary["note"] = a.note
+    if a.merge and (data / "fidelity_study.json").is_file():
+        summary = merged(json.loads((data / "fidelity_study.json").read_text()), summary)
     write_json(data / "fidelity_study.json", summary)
     print(f"wrote {data / 'fidelity_study.json'} ({len(summary['cases'])} cases)")
 

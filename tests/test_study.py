@@ -275,6 +275,9 @@ def test_provenance_records_the_test_outcome_and_source_changes(tmp_path):
 
 
 def test_a_plans_train_table_becomes_train_flags_and_is_checked(tmp_path):
+    from dataclasses import replace
+
+    from softtrack.rl.config import PPOConfig
     from softtrack.study.plan import planned_ppo, train_flags
 
     base = (PLANS_DIR / "tiny.toml").read_text()
@@ -296,6 +299,11 @@ def test_a_plans_train_table_becomes_train_flags_and_is_checked(tmp_path):
     # no [train] table: the report profile and section 9's PPO
     p0, _, _ = load_plan("tiny")
     assert train_flags(p0) == ["--profile", "report"]
+    # the built-in cpu plan: the cpu profile, 96-step rollouts of 64 environments, section 9 otherwise
+    pc, _, _ = load_plan("cpu")
+    cc = parse(["train", *train_flags(pc)])
+    assert (cc.profile, cc.ppo.steps_per_rollout, pc["envs"]) == ("cpu", 96, 64)
+    assert planned_ppo(pc) == replace(PPOConfig(), steps_per_rollout=96)
     for bad, msg in (('[train]\nprofile = "gpu"\n', "profile"), ('[train]\nlr = 1\n', "unknown keys"),
                      ('[train.ppo]\nactor_learning_rate = 1\n', "unknown settings")):
         plan.write_text(base + "\n" + bad)

@@ -33,7 +33,7 @@ CLI = [sys.executable, "-m", "softtrack.cli"]
 class StudyConfig:
     """Run a pre-registered depth study (report sections 10-12, 15)."""
     plan: str = "tiny"
-    """Built-in plan (`report`, `tiny`) or a TOML file."""
+    """Built-in plan (`report`, `tiny`, `cpu`) or a TOML file."""
     out: Path = Path("runs/study")
     """Study directory (re-running continues it; a changed plan is refused)."""
     soil: Literal["rigid", "surrogate", "mpm"] | None = None

@@ -1,0 +1,92 @@
+"""How much of a PPO batch's policy gradient is signal: collect rollouts with a checkpoint's policy
+and critic (real MuJoCo host, surrogate soil, teacher), then, for several GAE lambdas and batch
+sizes, the cosine between the policy gradients of two disjoint groups of environments. Near 0: the
+batch's gradient is sampling noise, and Adam's normalised steps random-walk the residual.
+
+    python scripts/gradient_snr.py runs/train/checkpoints/final.pt --envs 16 --rollouts 8 --out snr.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softtrack.env.tracking_env import EnvConfig
+from softtrack.provenance import RunDir, write_json
+from softtrack.rl.config import TrainConfig
+from softtrack.rl.ppo import compute_gae, gaussian_log_prob
+from softtrack.rl.train import Trainer
+
+
+def group_gradient(tr: Trainer, flat: dict, adv: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    params = tr.actor.residual_parameters()
+    with torch.no_grad():
+        tm = tr.actor.teacher_mean(flat["teacher_obs"][mask])
+    mean = tm + tr.actor.correction(flat["actor_obs"][mask])
+    logp = gaussian_log_prob(flat["actions"][mask], mean, tr.cfg.ppo.action_std)
+    g = torch.autograd.grad((adv[mask] * logp).mean(), params, allow_unused=True)
+    return torch.cat([(x if x is not None else torch.zeros_like(p)).reshape(-1) for x, p in zip(g, params)])
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint", type=Path, help="a checkpoint with its critic (checkpoints/*.pt of softtrack train)")
+    ap.add_argument("--envs", type=int, default=16)
+    ap.add_argument("--rollouts", type=int, default=8, help="rollouts of 24 steps collected with the frozen policy")
+    ap.add_argument("--lambdas", type=float, nargs="+", default=[0.95, 0.8, 0.5, 0.0])
+    ap.add_argument("--splits", type=int, default=20, help="random splits of the environments into two groups")
+    ap.add_argument("--seed", type=int, default=23)
+    ap.add_argument("--out", type=Path, required=True)
+    a = ap.parse_args(argv)
+    env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"))
+    with tempfile.TemporaryDirectory() as d:
+        cfg = TrainConfig(envs=a.envs, rollouts=1, out=Path(d), env=env, profile="cpu", seed=a.seed, init=a.checkpoint)
+        tr = Trainer(cfg, RunDir(Path(d), "snr", cfg), progress=False)
+        bufs = [tr.collect()[0] for _ in range(a.rollouts)]
+    T, N = bufs[0]["rewards"].shape
+    gamma = tr.cfg.ppo.gamma
+    rows = []
+    g = torch.Generator().manual_seed(a.seed)
+    for lam in a.lambdas:
+        flats, advs = [], []
+        for buf in bufs:
+            with torch.no_grad():
+                values = tr.critic(buf["critic_obs"].reshape(T * N, -1)).reshape(T, N)
+                last = tr.critic(buf["last_critic_obs"])
+                succ = torch.zeros(T, N)
+                if buf["truncated"].any():
+                    idx = buf["truncated"].bool()
+                    succ[idx] = tr.critic(buf["terminal_critic_obs"][idx])
+            rewards = buf["rewards"] + gamma * succ * buf["truncated"]
+            adv, ret = compute_gae(rewards, values, torch.cat([values[1:], last[None]]), buf["done"], gamma, lam)
+            flats.append({k: buf[k].reshape(T * N, *buf[k].shape[2:]) for k in ("teacher_obs", "actor_obs", "actions")})
+            advs.append(adv.reshape(-1))
+        flat = {k: torch.cat([f[k] for f in flats]) for k in flats[0]}
+        adv = torch.cat(advs)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        env_of = torch.arange(N).repeat(T * a.rollouts)
+        cos = []
+        for _ in range(a.splits):
+            perm = torch.randperm(N, generator=g)
+            ga = group_gradient(tr, flat, adv, torch.isin(env_of, perm[: N // 2]))
+            gb = group_gradient(tr, flat, adv, torch.isin(env_of, perm[N // 2:]))
+            cos.append(float(ga @ gb / (ga.norm() * gb.norm())))
+        c = np.array(cos)
+        # for equal halves, cos = s / (1 + s) with s the per-half signal-to-noise power ratio; the whole
+        # batch has twice the samples, so its ratio is 2s
+        s = max(c.mean(), 1e-6) / max(1 - c.mean(), 1e-6)
+        rows.append({"lambda": lam, "samples_per_half": int(T * N * a.rollouts / 2), "cosine_mean": float(c.mean()),
+                     "cosine_sd": float(c.std()), "batch_snr_power": 2 * s})
+        print(f"lambda {lam}: cosine {c.mean():+.3f} +- {c.std():.3f} over {a.splits} splits of "
+              f"{T * N * a.rollouts} samples")
+    out = {"checkpoint": str(a.checkpoint), "envs": N, "rollouts": a.rollouts, "rows": rows}
+    write_json(a.out, out)
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -43,6 +43,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--candidate-eval", type=Path, required=True, help="evaluation.json of this checkpoint")
     ap.add_argument("--paired-start-eval", type=Path, help="the start at the paired seed (41), if run")
     ap.add_argument("--paired-candidate-eval", type=Path, help="the candidate at the paired seed (41), if run")
+    ap.add_argument("--reserved-start-eval", type=Path, help="the start on the reserved windows (--clips reserved)")
+    ap.add_argument("--reserved-candidate-eval", type=Path, help="the candidate on the reserved windows")
     ap.add_argument("--command", default="", help="the command(s) that trained it")
     ap.add_argument("--note", default="", help="what was tried and what the curves showed")
     a = ap.parse_args(argv)
@@ -55,11 +57,17 @@ def main(argv=None) -> dict:
     if start["policy"]["policy"] != "teacher" or start["seed"] != cand["seed"]:
         raise SystemExit("the start evaluation must be the teacher's at the candidate's seed")
     gates = usefulness_gates(start["families"], cand["families"], REPORT_GATES)
-    paired = None
-    if a.paired_start_eval and a.paired_candidate_eval:
-        ps, pc = json.loads(a.paired_start_eval.read_text()), json.loads(a.paired_candidate_eval.read_text())
-        paired = {"seed": pc["seed"], "start": family_table(ps), "candidate": family_table(pc),
-                  "gates": usefulness_gates(ps["families"], pc["families"], REPORT_GATES)}
+    def confirmation(start_path, cand_path):
+        if not (start_path and cand_path):
+            return None
+        ps, pc = json.loads(start_path.read_text()), json.loads(cand_path.read_text())
+        if pc["policy"].get("checkpoint_sha256") != sha256_file(a.checkpoint) or ps["policy"]["policy"] != "teacher":
+            raise SystemExit(f"{cand_path} / {start_path}: not this checkpoint against the teacher")
+        return {"seed": pc["seed"], "clips": sorted(pc["clips"]), "start": family_table(ps), "candidate": family_table(pc),
+                "gates": usefulness_gates(ps["families"], pc["families"], REPORT_GATES)}
+
+    paired = confirmation(a.paired_start_eval, a.paired_candidate_eval)
+    reserved = confirmation(a.reserved_start_eval, a.reserved_candidate_eval)
     SHIPPED_DIR.mkdir(parents=True, exist_ok=True)
     shipped = {**ck, "format": CHECKPOINT_FORMAT, "critic": {}, "critic_hidden": None}
     sha = save_bytes(shipped, SHIPPED_DIR / f"{a.name}.pt")
@@ -77,7 +85,7 @@ def main(argv=None) -> dict:
                        "duration_per_clip_s": cand["duration_per_clip_s"],
                        "start": family_table(start), "candidate": family_table(cand)},
         "gates": gates, "passes_all_gates": all(g["pass"] for g in gates),
-        "gates_failed": [g["gate"] for g in gates if not g["pass"]], "paired": paired,
+        "gates_failed": [g["gate"] for g in gates if not g["pass"]], "paired": paired, "reserved": reserved,
     }
     write_json(SHIPPED_DIR / f"{a.name}.json", record)
     print(f"shipped {a.name}: {sha[:12]}, gates failed: {record['gates_failed'] or 'none'}")

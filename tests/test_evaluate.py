@@ -129,6 +129,10 @@ def test_demo_writes_table_figure_and_page(tmp_path):
         assert (out / f).is_file(), f
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "dev1_8s" in html
+    # the shipped residual beside the teacher, with its gate verdict
+    shipped = json.loads((out / "surrogate_policy" / "evaluation.json").read_text())
+    assert shipped["policy"]["shipped_policy"] == "soil-residual-v1"
+    assert "soil-residual-v1" in html and "gates" in html
 
 
 def test_help_for_every_command():

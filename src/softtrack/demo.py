@@ -49,6 +49,9 @@ class DemoConfig:
     """Robot-seconds of the coarse-MPM sand segment (0 to skip)."""
     segment_soil: SoilConfig = field(default_factory=lambda: SoilConfig(backend="mpm", mpm=MPMConfig(voxel=0.08)))
     """The coarse-MPM sand segment's ground: --soil mpm, --depth 0.14, --voxel 0.08 (coarse: CPU)."""
+    policy: str = "soil-residual-v1"
+    """A policy shipped in the package, evaluated beside the teacher on the surrogate soil families
+    (the same clips, seed and duration); empty to skip."""
     study_plan: str = "tiny"
     """Depth-study plan run at the end on surrogate soil (`tiny`; empty to skip). A finished study in
     OUT/study is reused; delete that folder to run it again."""
@@ -77,9 +80,51 @@ def surrogate_soil(cfg: DemoConfig, console) -> str:
     console.print(t)
     fig = pelvis_tracking_figure(runner.tasks, runner.traces, cfg.out / "surrogate_tracking.png")
     preset = res["soil"]["preset"]
-    return (f"<p>Soil backend <code>surrogate</code>, preset <code>{preset.get('preset', preset)}</code>; "
+    html = (f"<p>Soil backend <code>surrogate</code>, preset <code>{preset.get('preset', preset)}</code>; "
             "run directory <code>surrogate/</code>.</p>"
             + table(["family", "clip", *LABELS, "soil contact s"], body) + image_tag(fig, "surrogate tracking"))
+    if cfg.policy:
+        html += shipped_policy(cfg, console, res)
+    return html
+
+
+SIDE = ("task_failures", "full_references", "root_rmse_m", "planar_velocity_rmse_mps")
+
+
+def shipped_policy(cfg: DemoConfig, console, teacher_res: dict) -> str:
+    """The shipped residual on the same soil families, clips, seed and duration as the teacher,
+    side by side per family, with the gate verdicts its provenance record holds."""
+    from softtrack.policy.checkpoint import shipped_policies
+
+    record = shipped_policies().get(cfg.policy)
+    if record is None:
+        console.print(f"no shipped policy {cfg.policy!r}; skipped")
+        return f"<p>No shipped policy <code>{cfg.policy}</code> in this package.</p>"
+    ecfg = EvaluateConfig(policy=cfg.policy, families=cfg.soil_families, clips=("dev",), seed=cfg.seed,
+                          duration=cfg.duration, out=cfg.out / "surrogate_policy",
+                          soil=SoilConfig(backend="surrogate", depth=0.14), force=cfg.force)
+    res = run_evaluation(ecfg, progress=False)
+    res.pop("_runner")
+    res.pop("_coupling", None)
+    t = Table(title=f"Teacher vs shipped `{cfg.policy}` (surrogate, same clips and seed)")
+    for h in ("family", "policy", "fail", "full", "root m", "vel m/s"):
+        t.add_column(h, justify="right")
+    body = []
+    for fam in cfg.soil_families:
+        for name, r in (("teacher", teacher_res), (cfg.policy, res)):
+            row = [fam, name] + [_fmt(r["families"][fam][k]) for k in SIDE]
+            t.add_row(*[str(x) for x in row])
+            body.append(row)
+    console.print(t)
+    failed = record.get("gates_failed") or []
+    verdict = ("passes all five usefulness gates" if record.get("passes_all_gates") else
+               f"fails the gates {', '.join(failed)} (seed {record['evaluation']['seed']}, against the teacher)")
+    console.print(f"{cfg.policy}: {verdict}; trained by: {record.get('command') or 'see its record'}")
+    return (f"<p>The residual shipped as <code>{cfg.policy}</code> ({record['checkpoint_sha256'][:12]}, rollout "
+            f"{record['rollout']}) on the same clips, seed and duration: it {verdict}. Run directory "
+            "<code>surrogate_policy/</code>; its provenance is <code>src/softtrack/data/policies/"
+            f"{cfg.policy}.json</code>.</p>"
+            + table(["family", "policy", "failures", "full refs", "root RMSE m", "planar vel RMSE m/s"], body))
 
 
 def soil_segment(cfg: DemoConfig, console) -> str:

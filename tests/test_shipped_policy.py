@@ -1,0 +1,68 @@
+"""The residual shipped in the package (data/policies): found by name, SHA256-checked, and its
+recorded evaluation and gate verdicts reproduced by a fresh evaluation (real MuJoCo host,
+surrogate soil, ONNX teacher, PyTorch residual)."""
+
+import json
+import shutil
+
+import pytest
+
+from softtrack.cli import main
+from softtrack.policy import checkpoint as C
+from softtrack.study.gates import usefulness_gates
+
+NAME = "soil-residual-v1"
+GATES = {"soil_failure_reduction": 0.20, "ground_failures_max": 0, "rmse_regression_tolerance": 0.0,
+         "exposure_fraction": 0.25, "full_references_with_contact_min": 1}
+KEYS = ("task_failures", "full_references", "full_references_with_contact", "root_rmse_m",
+        "planar_velocity_rmse_mps", "soil_contact_s", "robot_seconds")
+
+
+@pytest.fixture(scope="module")
+def record():
+    rec = C.shipped_policies().get(NAME)
+    if rec is None:
+        pytest.fail(f"{NAME} is not shipped in this package")
+    return rec
+
+
+def test_shipped_policy_is_small_named_and_traceable(record):
+    path = C.shipped_policy_path(NAME)
+    assert path.stat().st_size < 3_000_000
+    ck = C.load_checkpoint(path)
+    assert ck["teacher_sha256"] == record["teacher_sha256"] and ck["critic"] == {}
+    for k in ("source_checkpoint_sha256", "code_revision", "train_config", "command", "gates", "evaluation"):
+        assert record[k], k
+    assert record["passes_all_gates"] == all(g["pass"] for g in record["gates"])
+    assert record["gates_failed"] == [g["gate"] for g in record["gates"] if not g["pass"]]
+
+
+def test_a_changed_shipped_file_is_refused(record, tmp_path, monkeypatch):
+    d = tmp_path / "policies"
+    shutil.copytree(C.SHIPPED_DIR, d)
+    p = d / record["file"]
+    data = bytearray(p.read_bytes())
+    data[-10] ^= 0xFF
+    p.write_bytes(bytes(data))
+    monkeypatch.setattr(C, "SHIPPED_DIR", d)
+    with pytest.raises(C.CheckpointError, match="does not match the SHA256"):
+        C.shipped_policy_path(NAME)
+
+
+def test_a_fresh_evaluation_reproduces_the_recorded_result_and_verdicts(record, tmp_path):
+    ev = record["evaluation"]
+    fams = list(ev["candidate"])
+    out = {}
+    for who, policy in (("start", "teacher"), ("candidate", NAME)):
+        d = tmp_path / who
+        assert main(["evaluate", "--policy", policy, "--soil", "surrogate", "--families", *fams, "--clips", "dev",
+                     "--seed", str(ev["seed"]), "--duration", str(ev["duration_per_clip_s"]), "--out", str(d)]) == 0
+        out[who] = json.loads((d / "evaluation.json").read_text())
+    assert out["candidate"]["policy"]["shipped_policy"] == NAME
+    assert sorted(out["candidate"]["clips"]) == ev["clips"]  # the dev windows it was judged on
+    for who in ("start", "candidate"):
+        for f in fams:
+            for k in KEYS:
+                assert out[who]["families"][f][k] == pytest.approx(ev[who][f][k], rel=1e-9, abs=1e-12), (who, f, k)
+    gates = usefulness_gates(out["start"]["families"], out["candidate"]["families"], GATES)
+    assert [g["pass"] for g in gates] == [g["pass"] for g in record["gates"]]

@@ -18,7 +18,7 @@ import torch
 from softtrack.env.tracking_env import EnvConfig
 from softtrack.provenance import RunDir, write_json
 from softtrack.rl.config import TrainConfig
-from softtrack.rl.ppo import compute_gae, gaussian_log_prob
+from softtrack.rl.ppo import gaussian_log_prob
 from softtrack.rl.train import Trainer
 
 
@@ -48,21 +48,12 @@ def main(argv=None) -> dict:
         tr = Trainer(cfg, RunDir(Path(d), "snr", cfg), progress=False)
         bufs = [tr.collect()[0] for _ in range(a.rollouts)]
     T, N = bufs[0]["rewards"].shape
-    gamma = tr.cfg.ppo.gamma
     rows = []
     g = torch.Generator().manual_seed(a.seed)
     for lam in a.lambdas:
         flats, advs = [], []
         for buf in bufs:
-            with torch.no_grad():
-                values = tr.critic(buf["critic_obs"].reshape(T * N, -1)).reshape(T, N)
-                last = tr.critic(buf["last_critic_obs"])
-                succ = torch.zeros(T, N)
-                if buf["truncated"].any():
-                    idx = buf["truncated"].bool()
-                    succ[idx] = tr.critic(buf["terminal_critic_obs"][idx])
-            rewards = buf["rewards"] + gamma * succ * buf["truncated"]
-            adv, ret = compute_gae(rewards, values, torch.cat([values[1:], last[None]]), buf["done"], gamma, lam)
+            _, adv, _ = tr.gae(buf, lam)
             flats.append({k: buf[k].reshape(T * N, *buf[k].shape[2:]) for k in ("teacher_obs", "actor_obs", "actions")})
             advs.append(adv.reshape(-1))
         flat = {k: torch.cat([f[k] for f in flats]) for k in flats[0]}

@@ -175,3 +175,23 @@ def test_gradient_agreement_is_one_for_identical_halves_and_small_for_pure_noise
     with torch.no_grad():
         tm = actor.teacher_mean(obs)
     assert abs(ppo.gradient_agreement(noise, torch.randn(2 * n, generator=g), tm)) < 0.2
+
+
+def test_gradient_snr_script_runs_on_a_real_checkpoint(tmp_path):
+    import importlib.util
+    import json
+
+    from softtrack.rl.train import run_training
+
+    cfg = TrainConfig(rollouts=1, envs=2, out=tmp_path / "t", profile="cpu",
+                      env=EnvConfig(families=("sand", "mud"), soil=SoilConfig(backend="surrogate")))
+    res = run_training(cfg, progress=False)
+    spec = importlib.util.spec_from_file_location("snr", Path(__file__).parent.parent / "scripts" / "gradient_snr.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main([res["final_checkpoint"], "--envs", "4", "--rollouts", "1", "--lambdas", "0.95", "0.0",
+                    "--splits", "3", "--out", str(tmp_path / "snr.json")])
+    assert [r["lambda"] for r in out["rows"]] == [0.95, 0.0]
+    for r in out["rows"]:
+        assert -1.0 <= r["cosine_mean"] <= 1.0 and r["samples_per_half"] == 48
+    assert json.loads((tmp_path / "snr.json").read_text())["envs"] == 4

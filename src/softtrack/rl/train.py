@@ -168,12 +168,12 @@ class Trainer:
                 "episode_starts": len(env.episode_starts) - starts_before}
         return buf, info
 
-    def advantages(self, buf: dict) -> dict:
-        """Normaliser update, values, the truncation bootstrap and GAE; then flatten (T*N)."""
+    def gae(self, buf: dict, lam: float | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Values, advantages and returns (T, N) of a collected rollout under the current critic: the
+        truncation bootstrap from the pre-reset successor, then GAE (lambda: the config's unless given)."""
         cfg = self.cfg.ppo
         T, N = buf["rewards"].shape
         t0 = time.perf_counter()
-        self.critic.norm.update(buf["critic_obs"].reshape(T * N, -1))
         with torch.no_grad():
             values = self.critic(buf["critic_obs"].reshape(T * N, -1)).reshape(T, N)
             last = self.critic(buf["last_critic_obs"])
@@ -184,7 +184,14 @@ class Trainer:
         self.timers["critic"] += time.perf_counter() - t0
         rewards = bootstrap_truncation(buf["rewards"], buf["truncated"], succ, cfg.gamma)
         next_values = torch.cat([values[1:], last[None]])
-        adv, ret = compute_gae(rewards, values, next_values, buf["done"], cfg.gamma, cfg.lam)
+        adv, ret = compute_gae(rewards, values, next_values, buf["done"], cfg.gamma, cfg.lam if lam is None else lam)
+        return values, adv, ret
+
+    def advantages(self, buf: dict) -> dict:
+        """Normaliser update, values, the truncation bootstrap and GAE; then flatten (T*N)."""
+        T, N = buf["rewards"].shape
+        self.critic.norm.update(buf["critic_obs"].reshape(T * N, -1))
+        values, adv, ret = self.gae(buf)
         flat = {k: buf[k].reshape(T * N, *buf[k].shape[2:]) for k in
                 ("teacher_obs", "actor_obs", "critic_obs", "actions", "mean", "log_prob")}
         flat.update(values=values.reshape(-1), advantages=adv.reshape(-1), returns=ret.reshape(-1),

@@ -31,7 +31,7 @@ def case_name(s: dict) -> str:
     kind = f"hold{s['hold_load_n']:g}N{s['hold_s']:g}s" if not s["speeds_mps"] else (
         "" if s["speeds_mps"][0] == 0.05 else f"v{s['speeds_mps'][0]:g}")
     if s["speeds_mps"] and not s["drag_depths_fraction"]:
-        kind += "_nodrag"
+        kind = f"{kind}_nodrag" if kind else "nodrag"
     if s["bed_m"] != {"x": list(ProbeBed().x), "y": list(ProbeBed().y)}:
         kind += f"_bed{sha256_json(s['bed_m'])[:6]}"
     extra = [k for k in (kind, "" if s["mpm"]["max_iterations"] == 50 else f"it{s['mpm']['max_iterations']}",

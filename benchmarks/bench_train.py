@@ -3,7 +3,7 @@
 environments under the cpu profile (rl.config.PROFILES), with where the time goes (simulation,
 teacher, residual, critic, optimizer), all from one run.
 
-Each size runs one warm-up rollout (not timed) and then ROLLOUTS timed rollouts of 24 control
+Each size runs WARMUP untimed rollouts and then ROLLOUTS timed rollouts of 24 control
 steps with the report's PPO settings (four epochs over the whole batch, critic 2048-...-512).
 "simulation" is the host + soil + observation/reward code; "critic" the value passes before
 the update; "optimizer" the four PPO epochs (actor and critic forward/backward and AdamW).
@@ -23,36 +23,38 @@ from pathlib import Path
 from softtrack.env.tracking_env import EnvConfig
 from softtrack.provenance import RunDir
 from softtrack.rl.config import TrainConfig, effective
-from softtrack.rl.train import Trainer
+from softtrack.rl.train import GRADIENT_DIAGNOSTIC_EVERY, Trainer
 
 ROLLOUTS = 2
+WARMUP = 4  # untimed rollouts first: Warp kernels, and each new tile's MuJoCo model compiles once per run (~0.1 s)
 SIZES = (1, 16, 64)
 CPU_TARGET_TPS = 1000.0
 CPU_TARGET_RATIO = 3.0
 
 
-def measure(envs: int, profile: str = "report") -> dict:
+def measure(envs: int, profile: str = "report", rollouts: int = ROLLOUTS) -> dict:
     with tempfile.TemporaryDirectory() as d:
         env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"))
-        cfg = effective(TrainConfig(envs=envs, rollouts=ROLLOUTS + 1, out=Path(d), env=env, profile=profile))
+        cfg = effective(TrainConfig(envs=envs, rollouts=rollouts + WARMUP, out=Path(d), env=env, profile=profile))
         tr = Trainer(cfg, RunDir(Path(d), "bench", cfg), progress=False)
         with open(Path(d) / "train.jsonl", "a") as log:
             cfg_warm = cfg
-            tr.cfg = replace(cfg, rollouts=1)
+            tr.cfg = replace(cfg, rollouts=WARMUP)  # compiles kernels and the first tiles' host models
             tr.train(log)
             tr.timers = {k: 0.0 for k in tr.timers}
             tr.cfg = cfg_warm
             t = time.perf_counter()
             tr.train(log)
             wall = time.perf_counter() - t
-    transitions = ROLLOUTS * 24 * envs
+    transitions = rollouts * 24 * envs
     shares = {k: v / wall for k, v in tr.timers.items()}
     return {"profile": profile, "envs": envs, "transitions": transitions, "wall_s": wall, "transitions_per_s": transitions / wall,
             "shares": shares}
 
 
 def main() -> dict:
-    rows = [measure(n) for n in SIZES] + [measure(SIZES[-1], "cpu")]
+    # the cpu row over GRADIENT_DIAGNOSTIC_EVERY rollouts, so it pays for one gradient-agreement measurement
+    rows = [measure(n) for n in SIZES] + [measure(SIZES[-1], "cpu", GRADIENT_DIAGNOSTIC_EVERY)]
     print(f"{'profile':>8} {'envs':>5} {'transitions/s':>14} " + " ".join(f"{k:>10}" for k in rows[0]["shares"])
           + "  (share of wall time)")
     for r in rows:

@@ -74,11 +74,12 @@ class PPO:
             {"params": list(critic.net.parameters()), "lr": cfg.critic_lr, "name": "critic"},
         ], betas=cfg.betas, eps=cfg.eps, weight_decay=cfg.weight_decay)
 
-    def replay_check(self, batch: dict) -> dict:
-        """Recompute the collected behaviour before any update; stop on mismatch (section 9)."""
+    def replay_check(self, batch: dict, teacher_mean: torch.Tensor | None = None) -> dict:
+        """Recompute the collected behaviour before any update; stop on mismatch (section 9).
+        ``teacher_mean``: the teacher's output for ``batch["teacher_obs"]``, when already computed."""
         cfg = self.cfg
         with torch.no_grad():
-            mean = self.actor(batch["teacher_obs"], batch["actor_obs"])
+            mean = self.actor(batch["teacher_obs"], batch["actor_obs"], teacher_mean)
             logp = gaussian_log_prob(batch["actions"], mean, cfg.action_std)
         mean_err = float((mean - batch["mean"]).abs().max())
         logp_err = float((logp - batch["log_prob"]).abs().max())
@@ -105,10 +106,13 @@ class PPO:
         denom = float(a.norm() * b.norm())
         return float(a @ b) / denom if denom > 0 else float("nan")
 
-    def update(self, batch: dict, generator: torch.Generator) -> dict:
-        """Four epochs of one shuffled minibatch over the flattened (T*N) batch."""
+    def update(self, batch: dict, generator: torch.Generator, diagnose: bool = True) -> dict:
+        """Four epochs of one shuffled minibatch over the flattened (T*N) batch; with ``diagnose`` also
+        the gradient agreement of the batch's two environment halves (two extra half-batch passes)."""
         cfg = self.cfg
-        stats = self.replay_check(batch)
+        with torch.no_grad():
+            teacher_mean = self.actor.teacher_mean(batch["teacher_obs"])
+        stats = self.replay_check(batch, teacher_mean)
         adv = batch["advantages"]
         adv = (adv - adv.mean()) / (adv.std() + cfg.adv_eps)  # over time and environments
         n = adv.shape[0]
@@ -118,9 +122,7 @@ class PPO:
         log = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clip_fraction": 0.0, "kl": 0.0,
                "max_kl": 0.0, "actor_grad_norm": 0.0, "critic_grad_norm": 0.0}
         steps = 0
-        with torch.no_grad():
-            teacher_mean = self.actor.teacher_mean(batch["teacher_obs"])
-        stats["gradient_half_cosine"] = self.gradient_agreement(batch, adv, teacher_mean)
+        stats["gradient_half_cosine"] = self.gradient_agreement(batch, adv, teacher_mean) if diagnose else None
         for epoch in range(cfg.epochs):
             perm = torch.randperm(n, generator=generator)
             for mb in perm.chunk(cfg.minibatches):

@@ -47,6 +47,8 @@ from softtrack.rl.errors import TrainingGuardError, TrainInputError
 from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob
 from softtrack.teacher import TeacherIntegrityError
 
+GRADIENT_DIAGNOSTIC_EVERY = 4  # rollouts between gradient-agreement measurements (each costs ~ one epoch)
+
 
 class Interrupted(Exception):
     def __init__(self, signum: int):
@@ -261,7 +263,7 @@ class Trainer:
                 t1 = time.time()
                 flat = self.advantages(buf)
                 t2 = time.perf_counter()
-                stats = self.ppo.update(flat, self.gen)
+                stats = self.ppo.update(flat, self.gen, diagnose=self.rollout % GRADIENT_DIAGNOSTIC_EVERY == 0)
                 self.timers["optimizer"] += time.perf_counter() - t2
                 self.actor.verify_teacher(f"after rollout {self.rollout}")
                 self.rollout += 1

@@ -55,20 +55,37 @@ def _rate(runner, steps=STEPS) -> float:
     return steps / (time.perf_counter() - t)
 
 
+REPEATS = 5
+
+
+def _interleaved(runners: dict) -> dict:
+    """Control steps/s of each runner as the median of REPEATS blocks of STEPS, the runners taking
+    turns, so a load spike or a reset's one-off tile compile (~0.2 s) lands in one block only."""
+    rates = {k: [] for k in runners}
+    for _ in range(REPEATS):
+        for k, r in runners.items():
+            rates[k].append(_rate(r))
+    return {k: float(np.median(v)) for k, v in rates.items()}
+
+
 def main() -> dict:
     teacher = OnnxTeacher()
     clip = window_set("dev")[0]
-    rigid = _rate(_runner([EnvTask("ground", clip)], "rigid", teacher))
-    sur = _rate(_runner([EnvTask("sand", clip)], "surrogate", teacher))
-    sur_np = _rate(_runner([EnvTask("sand", clip)], "surrogate", teacher, kernel="numpy"))
+    runners = {"rigid": _runner([EnvTask("ground", clip)], "rigid", teacher),
+               "sur": _runner([EnvTask("sand", clip)], "surrogate", teacher),
+               "sur_np": _runner([EnvTask("sand", clip)], "surrogate", teacher, kernel="numpy")}
+    if REFERENCE_PRESET in shipped_presets():
+        runners["sur_ref"] = _runner([EnvTask("sand", clip)], "surrogate", teacher, preset=REFERENCE_PRESET)
+    rates = _interleaved(runners)
+    rigid, sur, sur_np = rates["rigid"], rates["sur"], rates["sur_np"]
     a = sur / rigid
     print(f"(a) one environment: rigid {rigid:.0f} control steps/s, surrogate sand {sur:.0f}/s: "
           f"{a * 100:.0f} % (target >= 50 %): {'PASS' if a >= 0.5 else 'FAIL'}  "
           f"[NumPy implementation: {sur_np:.0f}/s, {sur_np / rigid * 100:.0f} %]")
     # (a') the preset fitted to the 1 cm MPM reference (shear relaxation on): the same bar
     a_ref = None
-    if REFERENCE_PRESET in shipped_presets():
-        sur_ref = _rate(_runner([EnvTask("sand", clip)], "surrogate", teacher, preset=REFERENCE_PRESET))
+    if "sur_ref" in rates:
+        sur_ref = rates["sur_ref"]
         a_ref = sur_ref / rigid
         print(f"(a') the same with the {REFERENCE_PRESET} preset: {sur_ref:.0f}/s: {a_ref * 100:.0f} % "
               f"(target >= 50 %): {'PASS' if a_ref >= 0.5 else 'FAIL'}")

@@ -26,7 +26,7 @@ def test_small_study_caches_its_cases_and_reports_the_change_between_voxels(tmp_
     assert (tmp_path / "fid" / "force_depth.png").is_file() and (tmp_path / "fid" / "convergence.png").is_file()
     assert {c["source"] for c in first["cases"] if not c["in_this_run"]} == {"shipped"}  # the table covers them too
     coarse, fine = mine
-    (series,) = [s for s in first["series"] if s["bed_depth_m"] == 0.06]
+    (series,) = [s for s in first["series"] if s["bed_depth_m"] == 0.06 and s["sole"] == "plate"]  # not the shipped 6 cm foot
     (step,) = series["steps"]
     assert (step["from_voxel_m"], step["to_voxel_m"]) == (0.08, 0.06)
     assert fine["force_n_at"]["6cm"] is None and step["relative_change"]["force_6cm_n"] is None  # stops at 4.2 cm
@@ -122,7 +122,7 @@ def test_static_hold_sinks_deeper_under_a_heavier_load_and_fills_the_table(tmp_p
     (case,) = _mine(res, in_this_run=True)
     assert case["kind"] == "hold" and case["force_n_at"] is None
     assert case["static_sinkage_m"] is not None and case["static_sinkage_m"] > 0
-    (s,) = [s for s in res["series"] if s["bed_depth_m"] == 0.06]
+    (s,) = [s for s in res["series"] if s["bed_depth_m"] == 0.06 and s["sole"] == "plate"]
     assert s["voxels"][0]["static_sinkage_m"] == case["static_sinkage_m"]
 
 

@@ -85,11 +85,14 @@ class ResidualPolicy:
         self.actor = build_actor(torch_teacher_from_onnx(onnx_teacher.path), self.offset)
         self.actor.load_residual(ck["residual"])
         self.actor.eval()
+        # one PyTorch thread: float32 sums depend on the thread count, and an evaluation must give the
+        # same evaluation.json whatever the process ran before (training sets its own count)
+        torch.set_num_threads(1)
         self._torch = torch
         self._offset_vec = ankle_pitch_offset(self.offset)
         self.info = {"policy": "residual", "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                      "rollout": ck["rollout"], "teacher_file": onnx_teacher.path.name,
-                     "teacher_sha256": onnx_teacher.sha256, "teacher_ankle_offset": self.offset}
+                     "teacher_sha256": onnx_teacher.sha256, "teacher_ankle_offset": self.offset, "torch_threads": 1}
         self.history = None
         self.parts: list[tuple[np.ndarray, np.ndarray]] = []  # (teacher mean, correction) per step
 

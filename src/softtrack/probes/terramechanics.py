@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from softtrack.errors import InputError
+
 GRAVITY = 9.81
 
 
@@ -218,6 +220,10 @@ def run_band(cfg: BandConfig) -> dict:
 
     names = list(cfg.curves) or shipped_curves()
     docs = {n: load_curve(n) for n in names}  # an unknown name is refused before the run directory exists
+    holds = [n for n, d in docs.items() if not d["vertical"]]
+    if cfg.curves and holds:
+        raise InputError(f"--curves {', '.join(holds)}: static holds have no loading curve to put in the band")
+    docs = {n: d for n, d in docs.items() if d["vertical"]}  # the band is about loading curves, not holds
     out = cfg.out
     run = RunDir(out, "probe band", cfg)
     z = np.array(cfg.depths_cm) / 100.0

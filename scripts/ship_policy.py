@@ -16,13 +16,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import time
 from pathlib import Path
 
 from softtrack.hashing import sha256_file
 from softtrack.policy.checkpoint import CHECKPOINT_FORMAT, SHIPPED_DIR, load_checkpoint, save_bytes
-from softtrack.provenance import write_json
+from softtrack.provenance import git_revision, write_json
 from softtrack.study.gates import usefulness_gates
 
 REPORT_GATES = {"soil_failure_reduction": 0.20, "ground_failures_max": 0, "rmse_regression_tolerance": 0.0,
@@ -51,33 +50,34 @@ def main(argv=None) -> dict:
     ck = load_checkpoint(a.checkpoint)
     run_dir = a.checkpoint.parent.parent
     cfg = json.loads((run_dir / "config.json").read_text()) if (run_dir / "config.json").exists() else None
-    start, cand = json.loads(a.start_eval.read_text()), json.loads(a.candidate_eval.read_text())
-    if cand["policy"].get("checkpoint_sha256") != sha256_file(a.checkpoint):
-        raise SystemExit(f"{a.candidate_eval} evaluated {cand['policy'].get('checkpoint_sha256')}, not {a.checkpoint}")
-    if start["policy"]["policy"] != "teacher" or start["seed"] != cand["seed"]:
-        raise SystemExit("the start evaluation must be the teacher's at the candidate's seed")
-    gates = usefulness_gates(start["families"], cand["families"], REPORT_GATES)
+    source_sha = sha256_file(a.checkpoint)
+
+    def judged(start_path: Path, cand_path: Path) -> tuple[dict, dict]:
+        """Both evaluations, checked to be this checkpoint against the teacher at the same seed."""
+        ps, pc = json.loads(start_path.read_text()), json.loads(cand_path.read_text())
+        if pc["policy"].get("checkpoint_sha256") != source_sha or ps["policy"]["policy"] != "teacher" \
+                or ps["seed"] != pc["seed"]:
+            raise SystemExit(f"{cand_path} / {start_path}: not this checkpoint against the teacher at the same seed")
+        return ps, pc
+
     def confirmation(start_path, cand_path):
         if not (start_path and cand_path):
             return None
-        ps, pc = json.loads(start_path.read_text()), json.loads(cand_path.read_text())
-        if pc["policy"].get("checkpoint_sha256") != sha256_file(a.checkpoint) or ps["policy"]["policy"] != "teacher":
-            raise SystemExit(f"{cand_path} / {start_path}: not this checkpoint against the teacher")
+        ps, pc = judged(start_path, cand_path)
         return {"seed": pc["seed"], "clips": sorted(pc["clips"]), "start": family_table(ps), "candidate": family_table(pc),
                 "gates": usefulness_gates(ps["families"], pc["families"], REPORT_GATES)}
 
+    start, cand = judged(a.start_eval, a.candidate_eval)
+    gates = usefulness_gates(start["families"], cand["families"], REPORT_GATES)
     paired = confirmation(a.paired_start_eval, a.paired_candidate_eval)
     reserved = confirmation(a.reserved_start_eval, a.reserved_candidate_eval)
     SHIPPED_DIR.mkdir(parents=True, exist_ok=True)
     shipped = {**ck, "format": CHECKPOINT_FORMAT, "critic": {}, "critic_hidden": None}
     sha = save_bytes(shipped, SHIPPED_DIR / f"{a.name}.pt")
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        rev = None
+    rev = git_revision()["revision"]
     record = {
         "name": a.name, "file": f"{a.name}.pt", "checkpoint_sha256": sha,
-        "source_checkpoint": str(a.checkpoint), "source_checkpoint_sha256": sha256_file(a.checkpoint),
+        "source_checkpoint": str(a.checkpoint), "source_checkpoint_sha256": source_sha,
         "rollout": ck["rollout"], "teacher_sha256": ck["teacher_sha256"], "profile": ck.get("profile"),
         "code_revision": rev, "shipped_unix": time.time(), "shipped_date": time.strftime("%Y-%m-%d"),
         "train_config": cfg, "command": a.command, "note": a.note,

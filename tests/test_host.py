@@ -128,3 +128,32 @@ def test_threaded_stepping_matches_serial(embedded_clip):
             h.step(rng.uniform(-1, 1, (4, 29)))
         out.append(np.stack([d.qpos.copy() for d in h.datas]))
     assert np.array_equal(out[0], out[1])
+
+
+def test_visual_meshes_dropped_without_changing_the_physics():
+    """The physics model leaves out the MJCF's visual meshes (71 MB, 0.8 s per compile); a G1
+    falling and kicking onto a tile's boxes moves bit for bit as with the meshes kept."""
+    from dataclasses import replace
+
+    from softtrack.host.scene import SceneConfig, build_model
+    from softtrack.terrain.geometry import bed_for_depth
+    from softtrack.terrain.rigid import rigid_boxes
+
+    boxes = rigid_boxes((-1.0, -0.5), (), (), bed_for_depth(0.06))
+    cfg = SceneConfig(terrain_slots=len(boxes))
+    lean = build_model(cfg, boxes=boxes)[0]
+    full = build_model(replace(cfg, visual_meshes=True), boxes=boxes)[0]
+    mesh = mujoco.mjtGeom.mjGEOM_MESH
+    assert int((lean.geom_type == mesh).sum()) == 0 and int((full.geom_type == mesh).sum()) > 30
+    assert lean.nbuffer < full.nbuffer / 100
+    assert np.array_equal(lean.body_mass, full.body_mass) and np.array_equal(lean.body_inertia, full.body_inertia)
+    states = []
+    for m in (lean, full):
+        d = mujoco.MjData(m)
+        d.qpos[:3] = [0.0, 0.0, 0.9]
+        d.ctrl[:] = 0.3 * np.sin(np.arange(m.nu))
+        for _ in range(300):
+            mujoco.mj_step(m, d)
+        assert d.ncon > 0
+        states.append(np.concatenate([d.qpos, d.qvel]))
+    assert np.array_equal(states[0], states[1])

@@ -37,6 +37,10 @@ class SceneConfig:
     terrain_slots: int = 0
     """Box slots for a tile's rigid parts (aprons, bed, ground strips, rocks); with slots the
     infinite floor drops to the box bottom (-0.20 m) and the slots carry the tile."""
+    visual_meshes: bool = False
+    """Keep the MJCF's visual meshes (contype = conaffinity = 0). Only a renderer needs them; the
+    physics never reads them (every body's inertia is given in the MJCF), yet they are 99.9 % of
+    the compiled model: 71 MB and a 0.8 s compile with them, 0.09 MB and 1 ms without."""
 
 
 def build_spec(cfg: SceneConfig, mjcf: Path | None = None) -> mujoco.MjSpec:
@@ -44,6 +48,8 @@ def build_spec(cfg: SceneConfig, mjcf: Path | None = None) -> mujoco.MjSpec:
     spec = mujoco.MjSpec.from_file(str(mjcf))
     spec.option.timestep = cfg.physics_dt
     spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{cfg.integrator.upper()}")
+    if not cfg.visual_meshes:
+        drop_visual_meshes(spec)
     if cfg.ground:
         floor = spec.worldbody.add_geom()
         floor.name = "floor"
@@ -73,6 +79,21 @@ def build_spec(cfg: SceneConfig, mjcf: Path | None = None) -> mujoco.MjSpec:
             if g.name and g.name.endswith("_collision") and "_foot" in g.name:
                 g.friction = list(RIGID_FRICTION)
     return spec
+
+
+def drop_visual_meshes(spec: mujoco.MjSpec) -> None:
+    """Delete the mesh geoms that take part in no collision, then the meshes nothing uses.
+    Refused if a body would lose the geometry its inertia comes from."""
+    for body in spec.bodies:
+        if body.name != "world" and not body.explicitinertial:
+            raise ValueError(f"body {body.name} takes its inertia from its geoms; keep the visual meshes")
+    for g in list(spec.geoms):
+        if g.type == mujoco.mjtGeom.mjGEOM_MESH and g.contype == 0 and g.conaffinity == 0:
+            spec.delete(g)
+    used = {g.meshname for g in spec.geoms if g.type == mujoco.mjtGeom.mjGEOM_MESH}
+    for mesh in list(spec.meshes):
+        if mesh.name not in used:
+            spec.delete(mesh)
 
 
 def configure_drives(model: mujoco.MjModel, robot: G1Spec) -> None:

@@ -195,3 +195,27 @@ def test_gradient_snr_script_runs_on_a_real_checkpoint(tmp_path):
     for r in out["rows"]:
         assert -1.0 <= r["cosine_mean"] <= 1.0 and r["samples_per_half"] == 48
     assert json.loads((tmp_path / "snr.json").read_text())["envs"] == 4
+
+
+def test_critic_warmup_trains_the_critic_and_leaves_the_residual(tmp_path):
+    """--ppo.critic-warmup-rollouts 1: the first rollout's update moves the critic and not the
+    residual; the second moves both (the residual's weights compared bit for bit)."""
+    from softtrack.rl.train import run_training
+
+    def weights(path):
+        ck = torch.load(path, weights_only=False)
+        residual = {f"{part}.{k}": v for part, sd in ck["residual"].items() for k, v in sd.items()}
+        return residual, ck["critic"]
+
+    base = dict(envs=2, profile="cpu", env=EnvConfig(families=("sand",), soil=SoilConfig(backend="surrogate")),
+                ppo=PPOConfig(steps_per_rollout=8, critic_warmup_rollouts=1), checkpoint_every=1)
+    run_training(TrainConfig(rollouts=2, out=tmp_path / "w", **base), progress=False)
+    ck = tmp_path / "w" / "checkpoints"
+    (r0, c0), (r1, c1), (r2, _) = (weights(ck / n) for n in ("start.pt", "rollout_00001.pt", "final.pt"))
+    assert all(torch.equal(r0[k], r1[k]) for k in r0)
+    assert any(not torch.equal(c0[k], c1[k]) for k in c0)
+    assert any(not torch.equal(r1[k], r2[k]) for k in r1)
+    import json
+
+    lines = [json.loads(x) for x in (tmp_path / "w" / "train.jsonl").read_text().splitlines()]
+    assert [ln["actor_updated"] for ln in lines] == [False, True]

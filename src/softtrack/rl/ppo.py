@@ -106,9 +106,10 @@ class PPO:
         denom = float(a.norm() * b.norm())
         return float(a @ b) / denom if denom > 0 else float("nan")
 
-    def update(self, batch: dict, generator: torch.Generator, diagnose: bool = True) -> dict:
+    def update(self, batch: dict, generator: torch.Generator, diagnose: bool = True, actor: bool = True) -> dict:
         """Four epochs of one shuffled minibatch over the flattened (T*N) batch; with ``diagnose`` also
-        the gradient agreement of the batch's two environment halves (two extra half-batch passes)."""
+        the gradient agreement of the batch's two environment halves (two extra half-batch passes).
+        ``actor=False`` (critic warm-up): the policy loss is logged but not followed."""
         cfg = self.cfg
         with torch.no_grad():
             teacher_mean = self.actor.teacher_mean(batch["teacher_obs"])
@@ -137,7 +138,7 @@ class PPO:
                 value_loss = torch.max((value - ret) ** 2, (v_clipped - ret) ** 2).mean()
                 # the std is fixed, so the entropy is a constant: logged, and it carries no gradient
                 entropy = torch.tensor(gaussian_entropy(mean.shape[-1], cfg.action_std))
-                loss = surrogate + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+                loss = (surrogate if actor else 0.0) + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
                 check_finite("loss", loss)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -172,4 +173,4 @@ class PPO:
             corr = self.actor.correction(batch["actor_obs"])
             log["max_normalized_correction"] = float((corr.abs() / bound).max())
             log["rms_normalized_correction"] = float(((corr / bound) ** 2).mean().sqrt())
-        return {**stats, **log}
+        return {**stats, **log, "actor_updated": actor}

@@ -263,7 +263,8 @@ class Trainer:
                 t1 = time.time()
                 flat = self.advantages(buf)
                 t2 = time.perf_counter()
-                stats = self.ppo.update(flat, self.gen, diagnose=self.rollout % GRADIENT_DIAGNOSTIC_EVERY == 0)
+                stats = self.ppo.update(flat, self.gen, diagnose=self.rollout % GRADIENT_DIAGNOSTIC_EVERY == 0,
+                                        actor=self.rollout >= cfg.ppo.critic_warmup_rollouts)
                 self.timers["optimizer"] += time.perf_counter() - t2
                 self.actor.verify_teacher(f"after rollout {self.rollout}")
                 self.rollout += 1

@@ -199,7 +199,8 @@ def test_gradient_snr_script_runs_on_a_real_checkpoint(tmp_path):
 
 def test_critic_warmup_trains_the_critic_and_leaves_the_residual(tmp_path):
     """--ppo.critic-warmup-rollouts 1: the first rollout's update moves the critic and not the
-    residual; the second moves both (the residual's weights compared bit for bit)."""
+    residual; the second moves both (the residual's weights compared bit for bit); a later phase
+    that starts from that run's critic moves the residual at once."""
     from softtrack.rl.train import run_training
 
     def weights(path):
@@ -219,3 +220,7 @@ def test_critic_warmup_trains_the_critic_and_leaves_the_residual(tmp_path):
 
     lines = [json.loads(x) for x in (tmp_path / "w" / "train.jsonl").read_text().splitlines()]
     assert [ln["actor_updated"] for ln in lines] == [False, True]
+    # a phase that inherits the critic (--init with one) has no warm-up
+    run_training(TrainConfig(rollouts=1, out=tmp_path / "p2", init=ck / "final.pt", **base), progress=False)
+    r3, _ = weights(tmp_path / "p2" / "checkpoints" / "final.pt")
+    assert any(not torch.equal(r2[k], r3[k]) for k in r2)

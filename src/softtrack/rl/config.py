@@ -49,9 +49,10 @@ class PPOConfig:
     critic_hidden: tuple[int, ...] | None = None
     """Critic hidden widths; None: the training profile's (report: 2048/2048/1024/1024/512/512)."""
     critic_warmup_rollouts: int = 0
-    """The phase's first rollouts in which only the critic learns (the residual stays where the phase
-    started). 0: the report (actor and critic from the first rollout, when a fresh critic's explained
-    variance is about 0 and its advantages are noise)."""
+    """With a fresh critic (no --init, or one that carries none), the first rollouts in which only the
+    critic learns (the residual stays where it started); a phase that inherits a critic has none.
+    0: the report (actor and critic from the first rollout, when a fresh critic's explained variance
+    is about 0 and its advantages are noise)."""
 
 
 @dataclass(frozen=True)

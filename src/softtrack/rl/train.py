@@ -74,6 +74,7 @@ class Trainer:
         self.critic = Critic(CRITIC_SIZE, cfg.ppo.critic_hidden)
         self.start_reference = None
         self.init_note: str | None = None
+        self.fresh_critic = True  # a critic warm-up (--ppo.critic-warmup-rollouts) only for a fresh critic
         if cfg.init is not None:
             ck = init if init is not None else load_checkpoint(cfg.init, "--init")
             widths = tuple(ck.get("critic_hidden", REPORT_CRITIC_HIDDEN))
@@ -84,6 +85,7 @@ class Trainer:
             self.actor.load_residual(ck["residual"])
             if ck["critic"]:
                 self.critic.load_state_dict(ck["critic"], strict=True)
+                self.fresh_critic = False
             else:  # a shipped policy carries no critic: the phase starts a fresh one
                 self.init_note = "the --init checkpoint carries no critic (a shipped policy): a fresh critic"
             # the starting policy, separately
@@ -264,7 +266,7 @@ class Trainer:
                 flat = self.advantages(buf)
                 t2 = time.perf_counter()
                 stats = self.ppo.update(flat, self.gen, diagnose=self.rollout % GRADIENT_DIAGNOSTIC_EVERY == 0,
-                                        actor=self.rollout >= cfg.ppo.critic_warmup_rollouts)
+                                        actor=not self.fresh_critic or self.rollout >= cfg.ppo.critic_warmup_rollouts)
                 self.timers["optimizer"] += time.perf_counter() - t2
                 self.actor.verify_teacher(f"after rollout {self.rollout}")
                 self.rollout += 1

@@ -51,7 +51,8 @@ def main(argv=None) -> dict:
         rms = np.sqrt(v["sq"] / np.maximum(v["n"], 1))
         out["families"][f] = {"root_rms_m": [round(float(x), 4) if n else None for x, n in zip(rms, v["n"])],
                               "robot_seconds": [round(float(n * dt), 2) for n in v["n"]]}
-        print(f"{f:12s} root RMS by age {BINS_S}: " + " ".join(f"{x:.3f}({n * dt:.0f}s)" if n else "-" for x, n in zip(rms, v["n"])))
+        cells = [f"{x:.3f}({n * dt:.0f}s)" if n else "-" for x, n in zip(rms, v["n"])]
+        print(f"{f:12s} root RMS by age {BINS_S}: " + " ".join(cells))
     write_json(a.out, out)
     return out
 

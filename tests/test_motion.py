@@ -119,6 +119,15 @@ def test_window_sets_load(embedded_clip):
         L.window_set("holdout", embedded_clip)
 
 
+def test_one_window_by_name():
+    one = L.resolve_clips(("dev:dev1_8s",))
+    assert [c.name for c in one] == ["dev1_8s"] and round(one[0].duration, 6) == 8.0
+    dev = {c.name: c for c in L.resolve_clips(("dev",))}
+    assert np.array_equal(one[0].body_pos_w, dev["dev1_8s"].body_pos_w)
+    with pytest.raises(ClipError, match="has no window 'dev9'; it has dev0_5s, dev1_8s, dev2_6s"):
+        L.resolve_clips(("dev:dev9",))
+
+
 def test_phase_sampling_formula():
     rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
     for length in (0.5, 2.0, 7.3, 131.46):

@@ -119,17 +119,26 @@ def window_set(name: str, clip: MotionClip | None = None) -> list[MotionClip]:
 
 
 def resolve_clips(spec: tuple[str, ...]) -> list[MotionClip]:
-    """Clips from window-set names (dev, train, reserved) and npz paths, in order; names must be unique."""
+    """Clips from window-set names (dev, train, reserved), single windows as SET:NAME (e.g.
+    dev:dev1_8s) and npz paths, in order; names must be unique."""
     if not spec:
-        raise ClipError("no clips given; use --clips dev|train|reserved or npz paths")
+        raise ClipError("no clips given; use --clips dev|train|reserved, SET:WINDOW or npz paths")
     clips: list[MotionClip] = []
     for s in spec:
         if s in WINDOW_SETS:
             clips.extend(window_set(s))
+        elif s.split(":")[0] in WINDOW_SETS and ":" in s:
+            set_name, window = s.split(":", 1)
+            found = [c for c in window_set(set_name) if c.name == window]
+            if not found:
+                names = ", ".join(c.name for c in window_set(set_name))
+                raise ClipError(f"--clips {s!r}: the {set_name} set has no window {window!r}; it has {names}")
+            clips.extend(found)
         elif s.endswith(".npz") or Path(s).exists():
             clips.append(load_clip(s))
         else:
-            raise ClipError(f"--clips {s!r} is neither a window set ({', '.join(WINDOW_SETS)}) nor an npz file")
+            raise ClipError(f"--clips {s!r} is neither a window set ({', '.join(WINDOW_SETS)}), a SET:WINDOW "
+                            "nor an npz file")
     names = [c.name for c in clips]
     if len(set(names)) != len(names):
         raise ClipError(f"clip names must be unique, got {names}")

@@ -66,14 +66,20 @@ def main(argv=None) -> dict:
             ga = group_gradient(tr, flat, adv, torch.isin(env_of, perm[: N // 2]))
             gb = group_gradient(tr, flat, adv, torch.isin(env_of, perm[N // 2:]))
             cos.append(float(ga @ gb / (ga.norm() * gb.norm())))
+        # the split the training log uses (PPO.gradient_agreement): environments below N/2 vs the rest
+        low = torch.arange(N) < N // 2
+        ga = group_gradient(tr, flat, adv, low[env_of])
+        gb = group_gradient(tr, flat, adv, ~low[env_of])
+        index_cos = float(ga @ gb / (ga.norm() * gb.norm()))
         c = np.array(cos)
         # for equal halves, cos = s / (1 + s) with s the per-half signal-to-noise power ratio; the whole
         # batch has twice the samples, so its ratio is 2s
         s = max(c.mean(), 1e-6) / max(1 - c.mean(), 1e-6)
         rows.append({"lambda": lam, "samples_per_half": int(T * N * a.rollouts / 2), "cosine_mean": float(c.mean()),
-                     "cosine_sd": float(c.std()), "batch_snr_power": 2 * s})
+                     "cosine_sd": float(c.std()), "batch_snr_power": 2 * s,
+                     "index_halves_cosine": index_cos})
         print(f"lambda {lam}: cosine {c.mean():+.3f} +- {c.std():.3f} over {a.splits} splits of "
-              f"{T * N * a.rollouts} samples")
+              f"{T * N * a.rollouts} samples; the training log's index halves: {index_cos:+.3f}")
     out = {"checkpoint": str(a.checkpoint), "envs": N, "rollouts": a.rollouts, "rows": rows}
     write_json(a.out, out)
     return out

@@ -127,12 +127,13 @@ def resolve_clips(spec: tuple[str, ...]) -> list[MotionClip]:
     for s in spec:
         if s in WINDOW_SETS:
             clips.extend(window_set(s))
-        elif s.split(":")[0] in WINDOW_SETS and ":" in s:
-            set_name, window = s.split(":", 1)
-            found = [c for c in window_set(set_name) if c.name == window]
+        elif s.partition(":")[1] and s.partition(":")[0] in WINDOW_SETS:
+            set_name, _, window = s.partition(":")
+            windows = window_set(set_name)
+            found = [c for c in windows if c.name == window]
             if not found:
-                names = ", ".join(c.name for c in window_set(set_name))
-                raise ClipError(f"--clips {s!r}: the {set_name} set has no window {window!r}; it has {names}")
+                raise ClipError(f"--clips {s!r}: the {set_name} set has no window {window!r}; "
+                                f"it has {', '.join(c.name for c in windows)}")
             clips.extend(found)
         elif s.endswith(".npz") or Path(s).exists():
             clips.append(load_clip(s))

@@ -207,5 +207,5 @@ def test_probe_cli(tmp_path):
     assert (out / "effective_mass.png").is_file() and (out / "receipt.json").is_file()
     bad = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "guided-foot", "--materials", "clay",
                           "--out", str(tmp_path / "gf")], capture_output=True, text=True)
-    assert bad.returncode == 2 and "unknown material 'clay'" in bad.stderr
+    assert bad.returncode == 2 and "clay" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "gf" / "guided_foot.json").exists()

@@ -27,17 +27,29 @@ ANTI_SHAKE_THRESHOLD = 1.5  # rad/s
 class RewardWeights:
     """Weight of each term (section 7's table; negative terms are penalties)."""
     tracking_anchor_pos: float = 0.5
+    """Pelvis (anchor) position kernel, XY and Z widths apart (section 7: +0.5)."""
     tracking_anchor_ori: float = 0.5
+    """Pelvis (anchor) orientation kernel (section 7: +0.5)."""
     tracking_relative_body_pos: float = 1.0
+    """Body position kernel against the heading-aligned relative reference (section 7: +1.0)."""
     tracking_relative_body_ori: float = 1.0
+    """Body orientation kernel against the relative reference (section 7: +1.0)."""
     tracking_body_linvel: float = 0.75
+    """World-frame body linear-velocity kernel (section 7: +0.75)."""
     tracking_body_angvel: float = 0.75
+    """World-frame body angular-velocity kernel (section 7: +0.75)."""
     tracking_vr_5point_local: float = 2.0
+    """Torso and wrist reward points in the anchor frame (three points despite the name; section 7: +2.0)."""
     action_rate_l2: float = -0.1
+    """Penalty on the squared change of the applied normalized action, summed over 29 joints (section 7: -0.1)."""
     joint_limit: float = -10.0
+    """Penalty on the joint-position excess beyond the soft limits, not squared (section 7: -10.0)."""
     undesired_contacts: float = -0.1
+    """Penalty per selected body above 5 N of host or material contact force (section 7: -0.1)."""
     anti_shake_ang_vel: float = -0.005
+    """Penalty on the wrists' angular speed above the threshold, squared (section 7: -0.005)."""
     feet_acc: float = -2.5e-6
+    """Penalty on the summed squared ankle-joint accelerations (section 7: -2.5e-6)."""
     tracking_pelvis_xy_vel: float = 0.0
     """Not in the recovery profile (section 7: "no explicit pelvis planar-velocity term"); terrain_task: 1.0."""
 
@@ -46,14 +58,23 @@ class RewardWeights:
 class KernelWidths:
     """Kernel widths of the tracking terms (m, rad, m/s, rad/s): reward sensitivity, not thresholds."""
     anchor_xy: float = 0.30
+    """Width (m) of the anchor position kernel along X and along Y (section 7: 0.30)."""
     anchor_z: float = 0.45
+    """Width (m) of the anchor position kernel along Z, wider than XY (section 7: 0.45)."""
     anchor_ori: float = 0.40
+    """Width (rad) of the anchor orientation kernel (section 7: 0.40)."""
     body_pos: float = 0.30
+    """Width (m) of the relative body position kernel (section 7: 0.30; terrain_task 0.4)."""
     body_ori: float = 0.40
+    """Width (rad) of the relative body orientation kernel (section 7: 0.40; terrain_task 0.6)."""
     body_linvel: float = 1.50
+    """Width (m/s) of the body linear-velocity kernel (section 7: 1.50)."""
     body_angvel: float = 3.14
+    """Width (rad/s) of the body angular-velocity kernel (section 7: 3.14)."""
     vr_local: float = 0.10
+    """Width (m) of the local torso/wrist reward-point kernel (section 7: 0.10; terrain_task 0.18)."""
     pelvis_xy_vel: float = 0.75
+    """Width (m/s) of the pelvis XY velocity kernel (terrain_task only, section 7: 0.75)."""
 
 
 # Section 7's "reward changes already tested", as changes to the recovery profile (weights, widths).

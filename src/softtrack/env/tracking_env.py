@@ -69,7 +69,10 @@ class EnvConfig:
     zero_start_fraction: float = 0.0
     """Section 13 priority 1: this fraction of resets starts at reference time zero (full-reference starts)."""
     terrain_seed: int = 0
+    """Seed of the tiled terrain map: which tile of each level holds which mix of ground, sand, mud and rock,
+    and the rocks' sizes and places."""
     host_threads: int = 1
+    """Threads stepping the MuJoCo environments (results are identical for any count)."""
     placement: PlacementConfig = field(default_factory=PlacementConfig)
 
 

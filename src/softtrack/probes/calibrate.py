@@ -16,6 +16,7 @@ from __future__ import annotations
 import datetime as _dt
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -37,11 +38,17 @@ LOAD_N = 163.0  # half the G1's weight: the sinkage comparison load
 @dataclass(frozen=True)
 class CalibrateConfig:
     """Fit the surrogate to MPM probe curves, or validate a preset (--validate)."""
-    materials: tuple[str, ...] = ("sand", "mud")
+    materials: tuple[Literal["sand", "mud"], ...] = ("sand", "mud")
+    """Materials to fit (or validate); each gets its own surrogate parameters."""
     depths: tuple[float, ...] = (0.02, 0.06, 0.14)
+    """Bed depths (m, each in [0.02, 0.14]) of the MPM probe curves; one fit per material spans them all
+    (less --heldout-depths)."""
     fit_speed_mps: float = 0.05
+    """Vertical drive speed (m/s) of the loading/unloading curves the surrogate is fitted to."""
     heldout_speed_mps: float = 0.10
+    """Vertical drive speed (m/s) of the held-out curves, which judge the fit without entering it."""
     out: Path = Path("runs/calibrate")
+    """Run directory: calibration.json, a fit's surrogate_preset.json, the cached MPM curves and the figures."""
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
     validate: Path | None = None

@@ -22,9 +22,13 @@ LINKS = ("left_ankle_roll_link", "right_ankle_roll_link")
 class EffectiveMassConfig:
     """Articulated vertical effective mass at the ankle-roll links over dev-clip states."""
     clips: tuple[str, ...] = ("dev",)
+    """Clips whose reference poses are sampled: window sets (dev, train, reserved), SET:WINDOW or npz paths."""
     samples_per_clip: int = 50
+    """Frames sampled per clip, without repeats (every frame of a shorter clip)."""
     seed: int = 0
+    """Seed of the frame sampling."""
     out: Path = Path("runs/probe-effective-mass")
+    """Run directory: effective_mass.json, effective_mass.png and the receipt."""
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
 

@@ -26,23 +26,33 @@ DRIVEN_MASS_KG = 1.0e6  # effectively kinematic; the same mass goes to MPM and t
 @dataclass(frozen=True)
 class ForceDepthConfig:
     """Force-depth, unloading and drag curves of a driven sole (report section 12.6)."""
-    materials: tuple[str, ...] = ("sand", "mud")
+    materials: tuple[Literal["sand", "mud"], ...] = ("sand", "mud")
+    """Bed materials; each runs at every --depths."""
     depths: tuple[float, ...] = (0.02, 0.06, 0.14)
+    """Bed depths (m, each in [0.02, 0.14]); the sole goes down to --max-depth-fraction of each."""
     speeds_mps: tuple[float, ...] = (0.05,)
     """Vertical drive speeds."""
     max_depth_fraction: float = 0.7
     """Deepest sole position as a fraction of the bed depth."""
     drag_depths_fraction: tuple[float, ...] = (0.5,)
+    """Sole depths of the drag curves as fractions of the bed depth, each on a fresh bed after a 0.05 m/s
+    descent; empty: no drag."""
     drag_speed_mps: float = 0.10
+    """Sideways (+x) drag speed (m/s)."""
     drag_distance_m: float = 0.10
+    """Sideways drag distance (m); the sole stops 0.2 m short of the bed's +x edge."""
     sole: Literal["foot", "plate", "hull"] = "foot"
     """`foot` (the seven MJCF capsules), `plate` (one box over the same footprint) or `hull` (one convex mesh
     around the capsules)."""
     dt: float = 0.005
+    """Time step (s) of the driven path; the MPM material always steps 0.005 s (guided_soil), so another value
+    changes the effective speeds: keep the default."""
     out: Path = Path("runs/probe-force-depth")
+    """Run directory: force_depth.json, force_depth.png and the receipt."""
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
     mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
+    """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default)."""
     bed: ProbeBed = field(default_factory=ProbeBed)
     """The material bed (m, around the sole): --bed.x LO HI, --bed.y LO HI."""
     hold_load_n: float = 0.0
@@ -53,7 +63,6 @@ class ForceDepthConfig:
     settle_s: float = 0.0
     """Let the bed settle under gravity for this long (s) with the sole 10 cm above it before each motion
     (the particles start on a regular lattice); 0: none (the shipped curves have none)."""
-    """Newton implicit-MPM settings (CPU profile); the voxel is --voxel (4 cm by default)."""
 
 
 LATER_MPM_FIELDS = {"particles_per_voxel": 2, "collider_margin_m": 0.0}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -22,23 +23,41 @@ from softtrack.soil.mpm import MPMConfig, cpu_profile
 @dataclass(frozen=True)
 class GuidedFootConfig:
     """Guided-foot extraction probe (report section 10.1)."""
-    materials: tuple[str, ...] = ("sand", "mud")
+    materials: tuple[Literal["sand", "mud"], ...] = ("sand", "mud")
+    """Bed materials, sand and/or mud; each runs at every --depths."""
     depths: tuple[float, ...] = (0.02, 0.04, 0.14)
+    """Bed depths (m, each in [0.02, 0.14]; section 10.1: 2, 4 and 14 cm)."""
     cycles: int = 2
+    """Load/lift/hold cycles per case (section 10.1: two)."""
     mass_kg: float = 18.0
+    """Guided vertical mass (kg) that carries the foot, also its collider mass in MPM (section 10.1: 18)."""
     kp: float = 4000.0
+    """Guide stiffness (N/m) on the sole height error (section 10.1: 4000)."""
     kd: float = 160.0
+    """Guide damping (N s/m) on the vertical velocity (section 10.1: 160)."""
     force_cap_n: float = 350.0
+    """Limit (N) of the guide force, PD plus gravity compensation, both directions (section 10.1: 350)."""
     load_s: float = 0.75
+    """Load phase of each cycle (s): the sole target is the bed floor (section 10.1: 0.75)."""
     lift_s: float = 0.5
+    """Lift phase of each cycle (s): the sole target is --lift-target-m (section 10.1: 0.5)."""
     hold_s: float = 0.25
+    """Hold phase that ends each cycle (s), the target still at --lift-target-m (section 10.1: 0.25)."""
     lift_target_m: float = 0.10
+    """Sole target height (m) above the initial surface during lift and hold (section 10.1: +0.10)."""
     release_force_n: float = 5.0
+    """Release test: material force on the foot below this (N) (section 10.1: 5)."""
     release_height_m: float = 0.02
+    """Release test: sole above this height (m) over the initial surface (section 10.1: +0.02)."""
     release_hold_s: float = 0.10
+    """Release test: both conditions held this long (s) after the lift starts (section 10.1: 100 ms)."""
     floor_tolerance_m: float = 0.01
+    """Largest sole penetration (m) below the bed floor a cycle may show and still pass (section 10.1: 1 cm)."""
     dt: float = 0.005
+    """Time step (s) of the guide and the cycle schedule; the MPM material always steps 0.005 s (guided_soil),
+    so keep the default."""
     out: Path = Path("runs/probe-guided-foot")
+    """Run directory: guided_foot.json, guided_foot.png and the receipt."""
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
     mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))

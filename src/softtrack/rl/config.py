@@ -26,26 +26,52 @@ ProfileName = Literal["report", "cpu"]
 class PPOConfig:
     """PPO settings (report section 9's values)."""
     steps_per_rollout: int = 24
+    """Control steps each environment collects per rollout (section 9: 24 x 4 environments = 96 transitions)."""
     epochs: int = 4
+    """Passes over each rollout's batch, reshuffled every pass (section 9: four)."""
     minibatches: int = 1
+    """Minibatches each epoch's shuffled batch is cut into, one optimizer step each (section 9: one)."""
     gamma: float = 0.99
+    """Discount factor of the returns and of the GAE, also of the truncation bootstrap (section 9)."""
     lam: float = 0.95
+    """GAE lambda (section 9)."""
     clip: float = 0.2
+    """Policy clip: the likelihood ratio is clipped to [1 - clip, 1 + clip] in the surrogate (section 9)."""
     value_clip: float = 0.2
+    """Value clip: the new value may move at most this far from the stored one in the clipped value loss
+    (section 9)."""
     value_coef: float = 1.0
+    """Weight of the clipped value loss in the total loss (section 9)."""
     entropy_coef: float = 0.01
+    """Weight of the entropy bonus (section 9); the action std is fixed, so it is a constant with no gradient."""
     action_std: float = ACTION_STD
+    """Fixed std of the diagonal Gaussian around teacher + residual, per normalized action (section 9: 0.10);
+    used to sample actions and in the log-probabilities and the KL."""
     actor_lr: float = 1e-4
+    """Learning rate of the actor's (residual's) AdamW group, constant (section 9)."""
     critic_lr: float = 1e-4
+    """Learning rate of the critic's AdamW group, constant (section 9)."""
     betas: tuple[float, float] = (0.9, 0.999)
+    """AdamW beta1 and beta2 (section 9)."""
     eps: float = 1e-8
+    """AdamW epsilon (section 9)."""
     weight_decay: float = 0.0
+    """AdamW weight decay (section 9: 0)."""
     actor_grad_norm: float = 0.1
+    """Largest gradient norm of the actor's parameters, clipped separately from the critic's (section 9)."""
     critic_grad_norm: float = 1.0
+    """Largest gradient norm of the critic's parameters, clipped separately from the actor's (section 9)."""
     adv_eps: float = 1e-8
+    """Epsilon added to the std when advantages are normalized over rollout time and environments (section 9)."""
     max_kl: float = 0.10
+    """Largest mean KL divergence from the collected policy allowed after any optimizer step; above it
+    the run aborts (section 9's post-update guard)."""
     replay_mean_tol: float = 5e-4
+    """Replay check before each update: largest |mean action recomputed - collected| allowed, per normalized
+    action; above it the run aborts (section 9)."""
     replay_logp_tol: float = 0.02
+    """Replay check before each update: largest |log-probability recomputed - collected| allowed; above it
+    the run aborts (section 9)."""
     critic_hidden: tuple[int, ...] | None = None
     """Critic hidden widths; None: the training profile's (report: 2048/2048/1024/1024/512/512)."""
     critic_warmup_rollouts: int = 0

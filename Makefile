@@ -4,15 +4,29 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-slow bench assets clean-venv
+.PHONY: demo test test-slow bench assets system-deps clean-venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[test]'
 	touch $(STAMP)
 
-assets: $(STAMP)
+assets: $(STAMP) system-deps
 	$(BIN)/softtrack assets --fetch
+
+# Debian packages: Mesa's EGL (offscreen video rendering) and Chromium (the browser tests). Installed
+# with apt-get where missing and where this user may (root); elsewhere a note, and the tests that
+# need them skip with their reason.
+system-deps:
+	@missing=""; \
+	[ -e /usr/lib/x86_64-linux-gnu/libEGL.so.1 ] || [ -n "$$(ldconfig -p 2>/dev/null | grep libEGL.so.1)" ] || missing="$$missing libegl1 libgl1-mesa-dri"; \
+	command -v chromium >/dev/null 2>&1 || missing="$$missing chromium"; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing Debian packages:$$missing"; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing) >/dev/null; \
+	  else echo "note: missing Debian packages$$missing (videos or browser tests will say so)"; fi; \
+	fi
 
 demo: assets
 	$(BIN)/softtrack demo --force

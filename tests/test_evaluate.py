@@ -125,10 +125,20 @@ def test_missing_asset_one_line_error(tmp_path):
 def test_demo_writes_table_figure_and_page(tmp_path):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--duration", "3"]) == 0
-    for f in ("evaluation.json", "config.json", "receipt.json", "pelvis_tracking.png", "report.html"):
+    for f in ("evaluation.json", "config.json", "receipt.json", "figures/pelvis_ground.png", "report.html",
+              "report_ground.html", "surrogate/report.html", "surrogate/figures/pelvis_mud.png"):
         assert (out / f).is_file(), f
     html = (out / "report.html").read_text()
-    assert "data:image/png;base64," in html and "dev1_8s" in html
+    assert "data:image/png;base64," in html and "study/report.html" in html
+    assert "dev1_8s" in (out / "report_ground.html").read_text()
+    # one video per family and policy: the first episode of each family's first clip
+    for run, fams in (("", {"ground"}), ("surrogate/", {"sand", "mud", "mixed_rocks"}),
+                      ("surrogate_policy/", {"sand", "mud", "mixed_rocks"})):
+        vids = json.loads((out / run / "videos" / "videos.json").read_text())["videos"]
+        assert {v["family"] for v in vids} == fams and len(vids) == len(fams)
+        for v in vids:
+            assert (out / run / "videos" / v["file"]).stat().st_size > 5_000
+            assert f"{run}videos/{v['file']}" in html
     # the shipped residual beside the teacher, with its gate verdict
     shipped = json.loads((out / "surrogate_policy" / "evaluation.json").read_text())
     assert shipped["policy"]["shipped_policy"] == "soil-residual-v1"

@@ -26,6 +26,8 @@ from softtrack.rl.config import TrainConfig
 from softtrack.study.report import ReportConfig
 from softtrack.study.runner import StudyConfig
 from softtrack.terrain.describe import TerrainConfig
+from softtrack.view.render import RenderConfig
+from softtrack.view.viewer import ViewConfig
 
 ProbeKinds = Union[
     Annotated[GuidedFootConfig, tyro.conf.subcommand("guided-foot")],
@@ -217,6 +219,8 @@ Commands = Union[
     Annotated[StudyConfig, tyro.conf.subcommand("study")],
     Annotated[ReportConfig, tyro.conf.subcommand("report")],
     Annotated[FidelityConfig, tyro.conf.subcommand("fidelity")],
+    Annotated[RenderConfig, tyro.conf.subcommand("render")],
+    Annotated[ViewConfig, tyro.conf.subcommand("view")],
 ]
 
 
@@ -230,13 +234,44 @@ def _demo(cfg: DemoConfig) -> int:
 def _evaluate(cfg: EvaluateConfig) -> int:
     from softtrack.eval.evaluate import run_evaluation
 
+    if cfg.video:  # before anything is written: a machine that cannot render says so first
+        from softtrack.view.render import check_gl
+
+        check_gl()
     res = run_evaluation(cfg)
     for fam, r in res["families"].items():
         print(f"{fam}: failures {r['task_failures']}, full references {r['full_references']}, "
               f"root RMSE {r['root_rmse_m']:.3f} m, planar velocity RMSE {r['planar_velocity_rmse_mps']:.3f} m/s, "
               f"{r['robot_seconds']:.1f} robot-s")
+    from softtrack.view.evaluation_page import evaluation_figures, write_evaluation_page
+
+    evaluation_figures(cfg.out, res["_runner"])
     print(f"wrote {cfg.out / 'evaluation.json'} (soil_backend: {res['soil_backend']}, observation noise: "
-          f"{'on' if res['observation_noise'] else 'off'})")
+          f"{'on' if res['observation_noise'] else 'off'}) and {write_evaluation_page(cfg.out)}")
+    if cfg.video:
+        _render(RenderConfig(run_dir=cfg.out, episodes=cfg.video_episodes))
+    return 0
+
+
+def _render(cfg: RenderConfig) -> int:
+    from softtrack.view.render import render_run
+
+    index = render_run(cfg)
+    if cfg.out is None and (cfg.run_dir / "evaluation.json").is_file():
+        from softtrack.view.evaluation_page import write_evaluation_page
+
+        print(f"updated {write_evaluation_page(cfg.run_dir)}")
+    last = index["last_render"]
+    out = cfg.out or cfg.run_dir / "videos"
+    print(f"wrote {last['frames']} frames in {len(index['videos'])} videos to {out} "
+          f"({last['frames_per_s'] or 0:.1f} frames/s); index {out / 'videos.json'}")
+    return 0
+
+
+def _view(cfg: ViewConfig) -> int:
+    from softtrack.view.viewer import serve
+
+    serve(cfg)
     return 0
 
 
@@ -292,8 +327,9 @@ def _terrain(cfg: TerrainConfig) -> int:
     if cfg.json:
         print(json.dumps(desc, indent=1))
     elif cfg.out is None:
+        axes = ", ".join(f"{m} {' x '.join(map(str, n))}" for m, n in desc["particles_per_axis"].items())
         print(f"{cfg.family}: tile {desc['tile']['index']} (level {desc['tile']['level']}), depth {cfg.depth} m, "
-              f"voxel {cfg.voxel} m: {desc['particle_count']} particles {desc['particles_per_axis']}")
+              f"voxel {cfg.voxel} m: {desc['particle_count']} particles" + (f" ({axes})" if axes else ""))
     return 0
 
 
@@ -319,7 +355,7 @@ def _fidelity(cfg: FidelityConfig) -> int:
 HANDLERS = {DemoConfig: _demo, EvaluateConfig: _evaluate, AssetsConfig: _assets, ClipsConfig: _clips,
             ProbeConfig: lambda cfg: _probe(cfg.probe), CalibrateConfig: _calibrate, TrainConfig: _train,
             StudyConfig: _study, ReportConfig: _report, TerrainConfig: _terrain,
-            FidelityConfig: _fidelity}
+            FidelityConfig: _fidelity, RenderConfig: _render, ViewConfig: _view}
 
 
 def dispatch(cfg) -> int:
@@ -331,11 +367,18 @@ _BOX = re.compile(r"[\u2500-\u257f]+")
 
 def one_line(text: str) -> str:
     """tyro's boxed parse error as one line: its title and first message line."""
-    lines = [_BOX.sub(" ", ln).strip().strip("|+").strip() for ln in text.splitlines()]
-    lines = [ln for ln in lines if ln.strip("-=_ ")]
-    title = lines[0] if lines else "bad arguments"
-    body = [ln for ln in lines[1:] if not ln.startswith(("For full helptext", "Argument helptext"))]
-    return f"{title}: {body[0]}" if body else title
+    raw = [_BOX.sub(" ", ln).strip().strip("|+").strip() for ln in text.splitlines()]
+    title = next((ln for ln in raw if ln.strip("-=_ ")), "bad arguments")
+    # the first paragraph of the message, its wrapped lines joined (a rule or a blank line ends it)
+    body, started = [], False
+    for ln in raw[raw.index(title) + 1:] if title in raw else []:
+        if not ln.strip("-=_ ") or ln.startswith(("For full helptext", "Argument helptext")):
+            if started:
+                break
+            continue
+        started = True
+        body.append(ln)
+    return f"{title}: {' '.join(body)}" if body else title
 
 
 def parse(argv: list[str] | None):

@@ -1,8 +1,9 @@
 """`softtrack demo`: the main job on built-in defaults.
 
 The frozen teacher on rigid ground on the development clips, the same on surrogate sand, mud
-and mixed + rocks, a short coarse-MPM sand segment, and finally the `tiny` depth study
-(pre-registration, admission, matched arms, gates, report) on the surrogate soil.
+and mixed + rocks beside the shipped residual, a short coarse-MPM sand segment, one video per
+family and policy, and finally the `tiny` depth study (pre-registration, admission, matched arms,
+gates, report) on the surrogate soil. OUT/report.html links every part.
 """
 
 from __future__ import annotations
@@ -14,11 +15,18 @@ from rich.console import Console
 from rich.table import Table
 
 from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
-from softtrack.pages import image_tag, page, table
+from softtrack.pages import Raw, definitions, fmt, image_tag, intro, page, table, video_grid
 from softtrack.provenance import atomic_write_text
-from softtrack.report.figures import pelvis_tracking_figure
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.mpm import MPMConfig
+from softtrack.view.evaluation_page import (
+    CLIPS_NOTE,
+    METRICS,
+    evaluation_figures,
+    video_caption,
+    videos_of,
+    write_evaluation_page,
+)
 
 COLUMNS = ("task_failures", "full_references", "root_rmse_m", "planar_velocity_rmse_mps",
            "mean_local_body_error_m", "robot_seconds")
@@ -36,7 +44,8 @@ def make_console() -> Console:
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """The demo's built-in defaults."""
+    """Run the main job on built-in defaults: the teacher on rigid ground and surrogate soil beside the
+    shipped residual, a coarse-MPM sand segment, videos, and the `tiny` depth study; OUT/report.html."""
     out: Path = Path("runs/demo")
     """Run directory."""
     seed: int = 23
@@ -55,43 +64,66 @@ class DemoConfig:
     study_plan: str = "tiny"
     """Depth-study plan run at the end on surrogate soil (`tiny`; empty to skip). A finished study in
     OUT/study is reused; delete that folder to run it again."""
+    video: bool = True
+    """Record and render one video per family and policy (the first episode of each family's first
+    clip); needs OpenGL (EGL or OSMesa). --no-video skips them."""
     force: bool = False
     """Replace a finished demo in --out (`make demo` passes it); the study folder is still reused."""
 
 
-def surrogate_soil(cfg: DemoConfig, console) -> str:
+def _evaluate(cfg: DemoConfig, ecfg: EvaluateConfig, progress: bool = True) -> dict:
+    """One of the demo's evaluations with its own page (and videos), as `softtrack evaluate` writes them."""
+    res = run_evaluation(ecfg, progress=progress)
+    runner = res.pop("_runner")
+    res.pop("_coupling", None)
+    evaluation_figures(ecfg.out, runner)
+    if cfg.video:
+        from softtrack.view.render import RenderConfig, render_run
+
+        render_run(RenderConfig(run_dir=ecfg.out, first_clip_only=True), progress=progress)
+    write_evaluation_page(ecfg.out)
+    return res
+
+
+def family_table(results: dict[str, dict], families) -> str:
+    """Families as columns, one block of rows per policy."""
+    rows = []
+    for name, res in results.items():
+        for key, label, _ in METRICS[:5]:
+            rows.append([name, label, *[fmt(res["families"][f][key]) for f in families]])
+    return table(["policy", "metric (pooled over clips)", *families], rows)
+
+
+def surrogate_soil(cfg: DemoConfig, console) -> tuple[str, dict]:
     """The teacher on every soil family, full dev clips, on the surrogate (seconds on a CPU)."""
     out = cfg.out / "surrogate"
     ecfg = EvaluateConfig(policy="teacher", families=cfg.soil_families, clips=("dev",), seed=cfg.seed,
                           duration=cfg.duration, out=out, soil=SoilConfig(backend="surrogate", depth=0.14),
-                          force=cfg.force)
-    res = run_evaluation(ecfg)
-    runner = res.pop("_runner")
-    res.pop("_coupling", None)
+                          force=cfg.force, record=cfg.video)
+    res = _evaluate(cfg, ecfg)
     t = Table(title="Frozen teacher on 14 cm soil (surrogate, uncalibrated default preset unless stated)")
     for h in ("family", "clip") + SHORT + ("soil s",):
         t.add_column(h, justify="right")
-    body = []
     for fam, r in res["families"].items():
         for clip, c in list(r["clips"].items()) + [("pooled", r)]:
-            row = [fam, clip] + [_fmt(c[k]) for k in COLUMNS] + [_fmt(c["soil_contact_s"])]
-            t.add_row(*[str(x) for x in row])
-            body.append(row)
+            t.add_row(*[str(x) for x in [fam, clip] + [_fmt(c[k]) for k in COLUMNS] + [_fmt(c["soil_contact_s"])]])
     console.print(t)
-    fig = pelvis_tracking_figure(runner.tasks, runner.traces, cfg.out / "surrogate_tracking.png")
     preset = res["soil"]["preset"]
-    html = (f"<p>Soil backend <code>surrogate</code>, preset <code>{preset.get('preset', preset)}</code>; "
-            "run directory <code>surrogate/</code>.</p>"
-            + table(["family", "clip", *LABELS, "soil contact s"], body) + image_tag(fig, "surrogate tracking"))
+    results = {"teacher": res}
+    note = ""
     if cfg.policy:
-        html += shipped_policy(cfg, console, res)
-    return html
+        pol, note = shipped_policy(cfg, console, res)
+        if pol is not None:
+            results[cfg.policy] = pol
+    html = (f"<p>Soil backend <code>surrogate</code>, preset <code>{preset.get('preset', preset)}</code> "
+            "(hand-set; see the soil-fidelity notes in the README), 14 cm beds. Pages: "
+            "<a href='surrogate/report.html'>teacher</a>"
+            + (f", <a href='surrogate_policy/report.html'>{cfg.policy}</a>" if len(results) > 1 else "") + ".</p>"
+            + note + family_table(results, cfg.soil_families))
+    return html, results
 
 
-SIDE = ("task_failures", "full_references", "root_rmse_m", "planar_velocity_rmse_mps")
-
-
-def shipped_policy(cfg: DemoConfig, console, teacher_res: dict) -> str:
+def shipped_policy(cfg: DemoConfig, console, teacher_res: dict) -> tuple[dict | None, str]:
     """The shipped residual on the same soil families, clips, seed and duration as the teacher,
     side by side per family, with the gate verdicts its provenance record holds."""
     from softtrack.policy.checkpoint import shipped_policies
@@ -99,32 +131,28 @@ def shipped_policy(cfg: DemoConfig, console, teacher_res: dict) -> str:
     record = shipped_policies().get(cfg.policy)
     if record is None:
         console.print(f"no shipped policy {cfg.policy!r}; skipped")
-        return f"<p>No shipped policy <code>{cfg.policy}</code> in this package.</p>"
+        return None, f"<p>No shipped policy <code>{cfg.policy}</code> in this package.</p>"
     ecfg = EvaluateConfig(policy=cfg.policy, families=cfg.soil_families, clips=("dev",), seed=cfg.seed,
                           duration=cfg.duration, out=cfg.out / "surrogate_policy",
-                          soil=SoilConfig(backend="surrogate", depth=0.14), force=cfg.force)
-    res = run_evaluation(ecfg, progress=False)
-    res.pop("_runner")
-    res.pop("_coupling", None)
+                          soil=SoilConfig(backend="surrogate", depth=0.14), force=cfg.force, record=cfg.video)
+    res = _evaluate(cfg, ecfg, progress=False)
     t = Table(title=f"Teacher vs shipped `{cfg.policy}` (surrogate, same clips and seed)")
     for h in ("family", "policy", "fail", "full", "root m", "vel m/s"):
         t.add_column(h, justify="right")
-    body = []
     for fam in cfg.soil_families:
         for name, r in (("teacher", teacher_res), (cfg.policy, res)):
-            row = [fam, name] + [_fmt(r["families"][fam][k]) for k in SIDE]
-            t.add_row(*[str(x) for x in row])
-            body.append(row)
+            t.add_row(*[str(x) for x in [fam, name] + [_fmt(r["families"][fam][k]) for k in SIDE]])
     console.print(t)
     failed = record.get("gates_failed") or []
     verdict = ("passes all five usefulness gates" if record.get("passes_all_gates") else
                f"fails the gates {', '.join(failed)} (seed {record['evaluation']['seed']}, against the teacher)")
     console.print(f"{cfg.policy}: {verdict}; trained by: {record.get('command') or 'see its record'}")
-    return (f"<p>The residual shipped as <code>{cfg.policy}</code> ({record['checkpoint_sha256'][:12]}, rollout "
-            f"{record['rollout']}) on the same clips, seed and duration: it {verdict}. Run directory "
-            "<code>surrogate_policy/</code>; its provenance is <code>src/softtrack/data/policies/"
-            f"{cfg.policy}.json</code>.</p>"
-            + table(["family", "policy", "failures", "full refs", "root RMSE m", "planar vel RMSE m/s"], body))
+    return res, (f"<p>The residual shipped as <code>{cfg.policy}</code> ({record['checkpoint_sha256'][:12]}, rollout "
+                 f"{record['rollout']}) ran on the same clips, seed and duration: it {verdict}. Its provenance is "
+                 f"<code>src/softtrack/data/policies/{cfg.policy}.json</code>.</p>")
+
+
+SIDE = ("task_failures", "full_references", "root_rmse_m", "planar_velocity_rmse_mps")
 
 
 def soil_segment(cfg: DemoConfig, console) -> str:
@@ -154,7 +182,9 @@ def soil_segment(cfg: DemoConfig, console) -> str:
     return (f"<p>{cfg.soil_segment_s} s of <code>{first.name}</code> on a 14 cm sand patch, Newton implicit MPM at "
             f"{cfg.segment_soil.mpm.voxel} m voxels (coarse, for a CPU), two-way coupled: "
             f"soil contact {fam['soil_contact_s']:.2f} s, "
-            f"failures {fam['task_failures']}. Run directory <code>sand_segment/</code>.</p>" + image_tag(fig, "sand segment"))
+            f"failures {fam['task_failures']}. Run directory <code>sand_segment/</code>. The figure's sinkage is the "
+            "sole's depth below the undisturbed surface (positive down), as everywhere in softtrack.</p>"
+            + image_tag(fig, "sand segment"))
 
 
 def rows(result: dict) -> list[list]:
@@ -170,12 +200,54 @@ def _fmt(v):
     return f"{v:.3f}" if isinstance(v, float) else v
 
 
+def demo_videos(cfg: DemoConfig) -> str:
+    """Teacher and candidate side by side per family, from the evaluations' video indexes."""
+    vids = videos_of(cfg.out) + videos_of(cfg.out / "surrogate", "surrogate/") + \
+        videos_of(cfg.out / "surrogate_policy", "surrogate_policy/")
+    if not vids:
+        return "<p>No videos (--no-video, or this machine cannot render).</p>"
+    out = []
+    for fam in dict.fromkeys(v["family"] for v in vids):
+        mine = [v for v in vids if v["family"] == fam]
+        out.append(f"<h3>{fam}</h3>" + video_grid([(v["src"], video_caption(v)) for v in mine]))
+    return ("<p>Rendered offscreen with MuJoCo from each run's recording (nothing simulated again): the robot "
+            "solid, its reference as a blue ghost, the soil surface with its footprints, foot forces as arrows "
+            "(orange on soil). On soil families the teacher is on the left, the shipped residual on the right.</p>"
+            + "".join(out))
+
+
+def demo_verdict(ground: dict, soil: dict, policy: str) -> str:
+    g = sum(r["task_failures"] for r in ground["families"].values())
+    parts = [f"On rigid ground the frozen teacher fails {g} time{'s' if g != 1 else ''} in "
+             f"{sum(r['robot_seconds'] for r in ground['families'].values()):.0f} robot-seconds"]
+    t = soil.get("teacher")
+    if t:
+        fails = {f: r["task_failures"] for f, r in t["families"].items()}
+        parts.append(f"on surrogate soil {sum(fails.values())} times ({fmt(fails)})")
+    p = soil.get(policy)
+    if p:
+        fails = {f: r["task_failures"] for f, r in p["families"].items()}
+        parts.append(f"the shipped residual {policy} {sum(fails.values())} times on the same clips and seed "
+                     "(it fails usefulness gates: see its row in the README)")
+    return "; ".join(parts) + "."
+
+
 def run_demo(cfg: DemoConfig) -> Path:
     console = make_console()
+    if cfg.video:
+        from softtrack.errors import InputError
+        from softtrack.view.render import check_gl
+
+        try:
+            check_gl()
+        except InputError as e:
+            console.print(f"[yellow]no videos:[/yellow] {e}")
+            from dataclasses import replace
+
+            cfg = replace(cfg, video=False)
     ecfg = EvaluateConfig(policy="teacher", families=("ground",), clips=("dev",), seed=cfg.seed,
-                          duration=cfg.duration, out=cfg.out, force=cfg.force)
-    result = run_evaluation(ecfg)
-    runner = result.pop("_runner")
+                          duration=cfg.duration, out=cfg.out, force=cfg.force, record=cfg.video)
+    result = _evaluate(cfg, ecfg)
     t = Table(title="Frozen teacher on rigid ground, development clips")
     for h in ("family", "clip") + SHORT:
         t.add_column(h, justify="right")
@@ -183,23 +255,42 @@ def run_demo(cfg: DemoConfig) -> Path:
         t.add_row(*[str(x) for x in r])
     console.print(t)
     console.print(LEGEND)
-    result.pop("_coupling", None)
-    fig = pelvis_tracking_figure(runner.tasks, runner.traces, cfg.out / "pelvis_tracking.png")
-    surrogate_section = []
+    surrogate_section, soil_results = [], {}
     if cfg.soil_families:
-        surrogate_section = [("Sand, mud and mixed + rocks on the fast surrogate soil", surrogate_soil(cfg, console))]
+        html, soil_results = surrogate_soil(cfg, console)
+        surrogate_section = [("Sand, mud and mixed + rocks on the fast surrogate soil", html)]
     soil_section = []
     if cfg.soil_segment_s > 0:
         soil_section = [("Coarse-MPM sand segment", soil_segment(cfg, console))]
-    html = page("softtrack demo: frozen teacher on rigid ground", [
-        ("Tracking metrics (report section 11)", table(["family", "clip", *LABELS], rows(result))),
-        ("Pelvis path and height", image_tag(fig, "pelvis tracking")),
-        *surrogate_section,
-        *soil_section,
-        ("Run", f"<p>Soil backend: <code>{result['soil_backend']}</code>; seed {result['seed']}; "
-                f"{result['duration_per_clip_s']} robot-seconds per clip. Files: <code>evaluation.json</code>, "
-                "<code>config.json</code>, <code>receipt.json</code>, <code>episodes.jsonl</code>.</p>"),
-    ])
+    study_link = ("<p>The <code>tiny</code> depth study's page: <a href='study/report.html'>study/report.html</a> "
+                  "(toy budgets: it shows the pipeline works, not that a policy improved).</p>" if cfg.study_plan else "")
+    figs = sorted((cfg.out / "figures").glob("pelvis_*.png"))
+    what = ("The frozen holosoma teacher on rigid ground on the development clips; the same teacher and the shipped "
+            f"residual <code>{cfg.policy or 'none'}</code> on surrogate sand, mud and mixed + rocks; "
+            f"{cfg.soil_segment_s:g} s on coarse Newton MPM sand; "
+            + (f"the <code>{cfg.study_plan}</code> depth study. " if cfg.study_plan else "no study. ")
+            + f"Evaluation seed {cfg.seed}, {cfg.duration:g} robot-seconds per clip and family. {CLIPS_NOTE}")
+    how = ("Tables put families in columns. Fewer failures and smaller errors are better (definitions below). "
+           "Each evaluation has its own page with per-clip numbers and figures; the videos show what the numbers "
+           "mean.")
+    html = page("softtrack demo: the frozen teacher and the shipped residual on rigid ground, surrogate soil "
+                "and coarse MPM", [
+                    ("Rigid ground (report section 11)", family_table({"teacher": result}, list(result["families"]))
+                     + "<p>Page: <a href='report_ground.html'>rigid-ground evaluation</a>.</p>"),
+                    *surrogate_section,
+                    ("What the columns mean", definitions({label: text for _, label, text in METRICS})),
+                    ("Videos", demo_videos(cfg)),
+                    ("Pelvis path and height on rigid ground", "".join(image_tag(p, p.stem) for p in figs)),
+                    *soil_section,
+                    ("Depth study", study_link or "<p>skipped (--study-plan '')</p>"),
+                    ("Files", table(["file", "what"], [
+                        [Raw("<a href='evaluation.json'>evaluation.json</a>"), "rigid-ground metrics"],
+                        [Raw("<a href='config.json'>config.json</a>"), "every setting of that run"],
+                        [Raw("<a href='receipt.json'>receipt.json</a>"), "code, data and asset hashes"],
+                        [Raw("<a href='episodes.jsonl'>episodes.jsonl</a>"), "how each episode ended"]])),
+                ], lead=intro(what, how, demo_verdict(result, soil_results, cfg.policy)))
+    # the rigid-ground evaluation's own page keeps its numbers; the demo page takes report.html
+    (cfg.out / "report.html").replace(cfg.out / "report_ground.html")
     atomic_write_text(cfg.out / "report.html", html)
     console.print(f"run directory: {cfg.out}  (report: {cfg.out / 'report.html'})")
     if cfg.study_plan:

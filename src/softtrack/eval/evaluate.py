@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -65,6 +66,14 @@ class EvaluateConfig:
     diagnostic of the exploration noise's own cost. 0: mean actions, the protocol's evaluation."""
     record_soil: bool = False
     """Write soil_trace.npz: per tick, material force on and sole height of each foot (soil backends)."""
+    record: bool = False
+    """Write recording.npz/.json (robot, reference, feet, soil surface per step) for `softtrack render`
+    and `softtrack view`. Reading only: evaluation.json is the same with or without it."""
+    video: bool = False
+    """Record, then render MP4 videos into OUT/videos (`softtrack render`'s defaults: the first episode
+    of each family and clip). Needs OpenGL (EGL or OSMesa); `--video-episodes` picks others."""
+    video_episodes: Literal["first", "failures", "all"] = "first"
+    """With --video: the first episode of each family and clip, every failed episode, or all."""
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
 
@@ -137,11 +146,22 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
         host, coupling = build_world(cfg.soil, [t.family for t in tasks], placer, cfg.host_threads, record_soil)
         if coupling is not None:
             write_json(run.path / "soil_readback.json", coupling.soil.describe())
+        recorder = None
+
+        def episode_end(rec):
+            append_jsonl(episodes_log, rec)
+            if recorder is not None:
+                recorder.episode_end(rec)
+
         with open(run.log_path("episodes.jsonl"), "w") as episodes_log:
             runner = TrackingRunner(tasks, policy, cfg.terminations, ResetNoise() if cfg.reset_noise else None,
-                                    cfg.seed, host=host, on_episode_end=lambda rec: append_jsonl(episodes_log, rec),
+                                    cfg.seed, host=host, on_episode_end=episode_end,
                                     placer=placer, coupling=coupling,
                                     obs_noise=ObservationNoise() if cfg.obs_noise else None, depth=cfg.soil.depth)
+            if cfg.record or cfg.video:
+                from softtrack.eval.recording import Recorder
+
+                recorder = runner.on_step = Recorder(runner)
             total = len(tasks) * cfg.duration
             if progress:
                 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -178,6 +198,8 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
                                 sole_z_m=np.array(tr["sole_z_m"]),
                                 family=np.array([tasks[e].family for e in coupling.soil_envs]),
                                 clip=np.array([tasks[e].clip.name for e in coupling.soil_envs]))
+        if recorder is not None:
+            recorder.save(run.path, tasks, placer, cfg.soil.backend, cfg.soil.depth)
         write_json(run.path / "evaluation.json", result)
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")

@@ -113,6 +113,7 @@ class TrackingRunner:
         self.episode_stats = [TrackingStats(control_dt=h.control_dt) for _ in tasks]
         self.log = StepLog(n, h.model.nbody, h.model.nq, h.model.nv)
         self.on_episode_end = on_episode_end
+        self.on_step: Callable[["TrackingRunner"], None] | None = None  # after each step's log row
         self.robot = h.robot
         self.tracked_ids = np.array([h.body_id(b) for b in TRACKED_BODIES])
         self.torso_id = h.body_id(TEACHER_REF_BODY)
@@ -176,6 +177,8 @@ class TrackingRunner:
         refs, rows = self.refs, self.refs.offset + core.frame
         # metrics are computed in bulk from this log (see `stats`), keeping the loop lean
         self.log.append(core.frame, self.ep_index, b["qstate"], b["xpos"], core.ref_offset)
+        if self.on_step is not None:  # a reader only (eval.recording.Recorder): it changes nothing
+            self.on_step(self)
         _, end = core.ends(root_p, root_q, refs.root_pos[rows] + core.ref_offset, refs.root_quat[rows], always=False)
         if end is None:
             return

@@ -46,6 +46,22 @@ def map_figure(terrain, path: Path) -> Path:
     return path
 
 
+def draw_tile(ax, tile, labels: bool = True) -> None:
+    """A tile in its own frame: the walkable apron, the patch's strips by material, the rocks."""
+    ax.add_patch(Rectangle(WALKABLE_LO, WALKABLE_HI[0] - WALKABLE_LO[0], WALKABLE_HI[1] - WALKABLE_LO[1],
+                           facecolor="#f2f2f2", edgecolor="k", lw=1,
+                           label="walkable tile (rigid apron z = 0)" if labels else None))
+    seen = set()
+    for s in tile.strips:
+        lab = f"{s.material} strip" if labels and s.material not in seen else None
+        seen.add(s.material)
+        ax.add_patch(Rectangle((s.x0, PATCH_Y[0]), s.x1 - s.x0, PATCH_Y[1] - PATCH_Y[0],
+                               facecolor=MATERIAL_COLOURS[s.material], edgecolor="k", lw=0.5, alpha=0.8, label=lab))
+    for k, r in enumerate(tile.rocks):
+        ax.add_patch(Rectangle((r.cx - r.hx, r.cy - r.hy), 2 * r.hx, 2 * r.hy, facecolor=MATERIAL_COLOURS["rock"],
+                               label="rock" if labels and k == 0 else None))
+
+
 def family_tile_figure(terrain, family: str, path: Path, seed: int = 0, clip=None) -> Path:
     from softtrack.terrain.placement import lookahead_path, place
 
@@ -57,14 +73,7 @@ def family_tile_figure(terrain, family: str, path: Path, seed: int = 0, clip=Non
     rng = np.random.default_rng(seed)
     rec = place(tile, lookahead_path(clip.root_pos[:, :2], 0, clip.fps), rng)
     fig, ax = plt.subplots(figsize=(6.5, 6))
-    ax.add_patch(Rectangle(WALKABLE_LO, WALKABLE_HI[0] - WALKABLE_LO[0], WALKABLE_HI[1] - WALKABLE_LO[1],
-                           facecolor="#f2f2f2", edgecolor="k", lw=1, label="walkable tile (rigid apron z = 0)"))
-    for s in tile.strips:
-        ax.add_patch(Rectangle((s.x0, PATCH_Y[0]), s.x1 - s.x0, PATCH_Y[1] - PATCH_Y[0],
-                               facecolor=MATERIAL_COLOURS[s.material], edgecolor="k", lw=0.5, label=f"{s.material} strip"))
-    for k, r in enumerate(tile.rocks):
-        ax.add_patch(Rectangle((r.cx - r.hx, r.cy - r.hy), 2 * r.hx, 2 * r.hy, facecolor=MATERIAL_COLOURS["rock"],
-                               label="rock" if k == 0 else None))
+    draw_tile(ax, tile)
     local = clip.root_pos[:, :2] + np.array(rec["translation_xy"]) - tile.origin
     n = rec["lookahead_samples"]
     ax.plot(local[:, 0], local[:, 1], color="0.5", lw=0.8, ls="--", label="rest of the reference")

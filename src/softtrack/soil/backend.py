@@ -86,3 +86,8 @@ class SoilBackend(Protocol):
 
     def describe(self) -> dict:
         """Every effective parameter, defaults included, read back from the engine where there is one."""
+
+    def surface_window(self, i: int, lo_xy: np.ndarray, n: int, cell: float) -> np.ndarray:
+        """World ``i``'s material surface height (m, world z) on an ``n`` x ``n`` grid of ``cell``-sized
+        squares whose lower corner is ``lo_xy`` (world frame): the lowest surface in each square (so a
+        footprint shows), NaN where there is no material. Read-only: videos and the viewer draw it."""

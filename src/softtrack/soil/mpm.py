@@ -30,6 +30,16 @@ from softtrack.terrain.geometry import particle_layout
 
 WALL_THICKNESS_M = 0.20  # pit walls as boxes this thick around the patch
 
+# The string options' accepted values, as newton 1.8 spells them (newton/_src/solvers/implicit_mpm/
+# solver_implicit_mpm.py: _RheologySolverName, _MPM*BasisName and SolverImplicitMPM.Config's Literal fields).
+# Newton also takes any "picN" basis (and a solver sequence); the command line offers the named values.
+RheologySolver = Literal["auto", "gs", "gauss-seidel", "gs-soa", "gauss-seidel-soa", "gs-batched",
+                         "gauss-seidel-batched", "jacobi", "cg", "conjugate-gradient", "cr", "conjugate-residual",
+                         "gmres", "generalized-minimal-residual"]
+StrainBasis = Literal["P0", "P1d", "Q1", "Q1d", "pic", "pic8", "pic27"]
+VelocityBasis = Literal["Q1", "B2", "B3"]
+ColliderBasis = Literal["Q1", "S2", "pic", "pic8", "pic27"]
+
 
 @dataclass(frozen=True)
 class MPMConfig:
@@ -37,21 +47,42 @@ class MPMConfig:
     voxel: Annotated[float, tyro.conf.arg(name="voxel", prefix_name=False)] = 0.02
     """Grid voxel size h (m); particles at target spacing h/2. The report's 0.02 needs a GPU; a CPU
     affords 0.08 in closed loop, 0.04 and finer in the probes."""
-    solver: str = "auto"
-    warmstart_mode: str = "auto"
+    solver: RheologySolver = "auto"
+    """Rheology (stress) solver: auto (the report's) picks gs (Gauss-Seidel) for the Q1 velocity basis and
+    gs-batched for B2/B3; a short name (gs, gs-soa, gs-batched, cg, cr, gmres) is its long name's solver."""
+    warmstart_mode: Literal["none", "auto", "particles", "grid", "smoothed"] = "auto"
+    """Warm start of the rheology solve from the last step's stress: auto (the report's) keeps it on the
+    particles for P1d/Q1d strain bases, on the grid otherwise; or particles, grid, smoothed (linear on the grid),
+    none (a cold start)."""
     max_iterations: int = 50
+    """Most rheology-solver iterations per material step (the report's 50; Newton's own default is 250)."""
     tolerance: float = 1.0e-4
+    """Convergence tolerance of the rheology solver (the report's 1e-4)."""
     grid_type: Literal["sparse", "dense", "fixed"] = "sparse"
     """sparse (the report's), dense or fixed (CPU profile)."""
     grid_padding: int = 0
-    transfer_scheme: str = "apic"
-    integration_scheme: str = "pic"
-    strain_basis: str = "P0"
-    velocity_basis: str = "Q1"
-    collider_basis: str = "S2"
-    collider_velocity_mode: str = "forward"
+    """Empty cells added around the particles when the grid is allocated (the report's 0; the CPU profile's
+    fixed grid, and a sparse grid run on the CPU as fixed, use at least 2)."""
+    transfer_scheme: Literal["apic", "pic"] = "apic"
+    """Particle-grid transfer: apic (affine PIC, carries each particle's velocity gradient; the report's) or pic."""
+    integration_scheme: Literal["pic", "gimp"] = "pic"
+    """Shape-function support: pic (particles as points; the report's) or gimp (each particle's cube, at most
+    one voxel wide, integrated over the grid cells it overlaps)."""
+    strain_basis: StrainBasis = "P0"
+    """Strain (stress) basis: P0 (constant per cell; the report's), P1d or Q1d (discontinuous linear), Q1
+    (trilinear), or per particle: pic, picN (at most N points per cell)."""
+    velocity_basis: VelocityBasis = "Q1"
+    """Velocity basis: Q1 (trilinear; the report's), B2 or B3 (quadratic or cubic B-spline)."""
+    collider_basis: ColliderBasis = "S2"
+    """Collider basis: S2 (quadratic serendipity; the report's), Q1 (trilinear), or per particle: pic, picN
+    (at most N points per cell)."""
+    collider_velocity_mode: Literal["forward", "backward"] = "forward"
+    """Collider velocity the material sees: forward (the body's current velocity; the report's) or backward
+    (from its position at the previous step)."""
     critical_fraction: float = 0.0
+    """Particle fraction, in [0, 1], under which the yield surface collapses (the report's 0)."""
     air_drag: float = 1.0
+    """Numerical drag of the background air (Newton's air_drag; the report's 1)."""
     separate_worlds: bool = True
     """One isolated material world per environment inside one solve."""
     collider_mass: Literal["isolated", "articulated"] = "isolated"
@@ -332,6 +363,19 @@ class MPMSoil:
             a, b = self.world_particles[e]
             out.append(sha256_parts((q[a:b].tobytes(), qd[a:b].tobytes())))
         return out
+
+    def surface_window(self, i: int, lo_xy: np.ndarray, n: int, cell: float) -> np.ndarray:
+        """SoilBackend.surface_window: the highest particle of each square (the free surface as the
+        particles carry it; a square below a sole shows the pit), NaN where the square holds none."""
+        a, b = self.world_particles[i]
+        q = self.state.particle_q.numpy()[a:b]
+        lo = np.asarray(lo_xy, float) - self.offset[i, :2]
+        ij = np.floor((q[:, :2] - lo) / cell).astype(np.int64)
+        ok = (ij >= 0).all(axis=1) & (ij < n).all(axis=1)
+        out = np.full(n * n, -np.inf)
+        np.maximum.at(out, ij[ok, 0] * n + ij[ok, 1], q[ok, 2])
+        out[~np.isfinite(out)] = np.nan
+        return out.reshape(n, n)
 
     def particles_finite(self) -> bool:
         return bool(np.isfinite(self.state.particle_q.numpy()).all() and np.isfinite(self.state.particle_qd.numpy()).all())

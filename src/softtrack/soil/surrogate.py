@@ -375,6 +375,26 @@ class SurrogateSoil:
     def contact_force(self) -> np.ndarray:
         return self.force_norm
 
+    def surface_window(self, i: int, lo_xy: np.ndarray, n: int, cell: float) -> np.ndarray:
+        """SoilBackend.surface_window: the heightfield's lowest cell per square (its own cells are finer)."""
+        k = max(1, int(round(cell / self.cfg.cell)))
+        if abs(k * self.cfg.cell - cell) > 1e-9:
+            raise ValueError(f"surface squares of {cell} m are not a multiple of the heightfield's {self.cfg.cell} m cells")
+        lo = np.asarray(lo_xy, float) - self.offset[i, :2]
+        # a corner on a cell boundary up to rounding (a patch corner from the tile origin) starts at that cell
+        i0 = int(np.floor((lo[0] - self.x0) / self.cfg.cell + 1e-6))
+        j0 = int(np.floor((lo[1] - self.y0) / self.cfg.cell + 1e-6))
+        out = np.full((n * k, n * k), np.nan)
+        a0, a1 = max(i0, 0), min(i0 + n * k, self.nx)
+        b0, b1 = max(j0, 0), min(j0 + n * k, self.ny)
+        if a1 > a0 and b1 > b0:
+            h = np.where(self.mat[i, a0:a1, b0:b1] > 0, self.height[i, a0:a1, b0:b1], np.nan)
+            out[a0 - i0:a1 - i0, b0 - j0:b1 - j0] = h
+        blocks = out.reshape(n, k, n, k)
+        empty = np.isnan(blocks).all(axis=(1, 3))  # no material in the square
+        low = np.where(np.isnan(blocks), np.inf, blocks).min(axis=(1, 3))
+        return np.where(empty, np.nan, low)
+
     def reset(self, env_ids) -> None:
         for e in np.atleast_1d(env_ids):
             self.height[e] = self.surface0[e]

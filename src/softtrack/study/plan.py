@@ -116,7 +116,7 @@ def preregister(out: Path, spec: str, soil: str | None = None) -> dict:
     """Write DIR/preregistration.json, or check an existing one against the plan (refuse on change)."""
     plan, path, file_sha = load_plan(spec, soil)
     record = {"plan": plan, "plan_sha256": canonical_hash(plan), "plan_file": str(path), "plan_file_sha256": file_sha,
-              "soil_override": soil}
+              "plan_text": Path(path).read_text(), "soil_override": soil}
     target = out / "preregistration.json"
     if target.exists():
         old = json.loads(target.read_text())

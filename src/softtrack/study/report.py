@@ -22,9 +22,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from softtrack.pages import image_tag, page, table  # noqa: E402
+from softtrack.pages import fmt, image_tag, intro, page, table, video_grid  # noqa: E402
 
-SECTIONS = ("Verification summary", "Headline", "Practice admission", "Integration smoke test", "Training curves",
+SECTIONS = ("Verification summary", "Headline", "Videos", "Practice admission", "Integration smoke test", "Training curves",
             "RMSE and contact per family",
             "Failure diagnostics", "Action accounting", "Contact and sinkage traces", "Reward-sign rates per phase",
             "Computation", "The plan", "What changed since the last study")
@@ -43,6 +43,37 @@ def _fmt(v, nd=3):
     if isinstance(v, float):
         return "–" if v != v else f"{v:.{nd}f}"
     return "–" if v is None else v
+
+
+def git_text(git) -> str:
+    """The code revision as a sentence, not a Python repr."""
+    if not isinstance(git, dict) or not git.get("revision"):
+        return "revision not recorded (not a git checkout)"
+    return f"revision {git['revision'][:12]}" + (" with uncommitted changes" if git.get("dirty") else " (clean)")
+
+
+def tests_text(tests: dict) -> str:
+    if not tests or tests.get("outcome") is None:
+        return ("not recorded for this study (give `--tests-result FILE`, e.g. .test-results/default.xml from "
+                "`make test`, or `--run-tests`)")
+    counts = ", ".join(f"{tests[k]} {k}" for k in ("passed", "failed", "errors", "skipped") if k in tests)
+    return f"{tests['outcome']} ({counts})"
+
+
+def plan_section(prereg: dict) -> str:
+    """The plan file as its authors wrote it (comments, order and warnings kept), else its settings."""
+    text = prereg.get("plan_text")
+    if text is None and prereg.get("plan_file") and Path(prereg["plan_file"]).is_file():
+        from softtrack.hashing import sha256_file
+
+        path = Path(prereg["plan_file"])
+        if sha256_file(path) == prereg.get("plan_file_sha256"):
+            text = path.read_text()
+    if text is None:
+        return ("<p>The plan file is not at hand; its settings as registered:</p>"
+                f"<pre>{html.escape(json.dumps(prereg['plan'], indent=1))}</pre>")
+    return f"<p>Plan file <code>{html.escape(Path(prereg.get('plan_file', '')).name)}</code>, as registered:</p>" \
+           f"<pre>{html.escape(text)}</pre>"
 
 
 def _flatten(d, prefix=""):
@@ -82,13 +113,22 @@ def _curves(out: Path, comp: dict, fig_dir: Path) -> Path:
         tracking = [sum(v for t, v in r["reward_terms_per_step"].items() if t.startswith("tracking")) for r in recs]
         for ax, ys, lab in zip(axes, ([r["mean_reward_per_step"] for r in recs], tracking,
                                       [r["max_kl"] for r in recs], [r["max_normalized_correction"] for r in recs]),
-                               ("reward / step", "tracking reward / step", "max KL", "max normalised correction")):
-            ax.plot(x, ys, label=arm)
+                               ("mean reward per step", "tracking reward per step", "largest KL of an update",
+                                "largest normalised correction")):
+            ax.plot(x, ys, label=f"{arm} arm")
             ax.set_title(lab, fontsize=10)
+            ax.set_ylabel(lab, fontsize=9)
             ax.set_xlabel("rollout (phases concatenated)")
         for b in bounds[:-1]:
             for ax in axes:
                 ax.axvline(b + 0.5, color="0.8", lw=0.8, ls=":")
+    from softtrack.rl.config import PPOConfig
+
+    kl = PPOConfig().max_kl
+    axes[2].axhline(kl, color="r", ls="--", lw=0.8, label=f"KL guard {kl} (update rejected above)")
+    axes[2].legend(fontsize=7)
+    axes[3].axhline(1.0, color="k", ls=":", lw=0.8, label="tanh bound")
+    axes[3].legend(fontsize=7)
     axes[0].legend(fontsize=8)
     return _save(fig, fig_dir / "training_curves.png")
 
@@ -105,8 +145,11 @@ def _tilts(comp: dict, fig_dir: Path) -> Path:
                 ax.hist(np.degrees(t), bins=np.degrees(bins), alpha=0.5, label=f"{name} ({len(t)})")
         ax.set_title(f"{f}: pelvis tilt at failure", fontsize=10)
         ax.set_xlabel("tilt from vertical (deg)")
+        ax.set_ylabel("failed episodes")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no failures", ha="center", va="center", transform=ax.transAxes, fontsize=12, color="0.4")
     return _save(fig, fig_dir / "failure_tilt.png")
 
 
@@ -129,9 +172,15 @@ def _rmse_bars(comp: dict, fig_dir: Path) -> Path:
     return _save(fig, fig_dir / "rmse_contact.png")
 
 
+def eval_labels(out: Path, comp: dict) -> list[tuple[str, str]]:
+    """(evaluation folder, label) of the teacher's start evaluation and each arm's final one."""
+    pairs = [("start_d14cm", "teacher (start)")] if (out / "eval" / "start_d14cm").exists() else []
+    return pairs + [(f"{a}_final", f"{a} arm, final") for a in comp["arms"]]
+
+
 def _traces(out: Path, comp: dict, fig_dir: Path) -> Path | None:
-    names = ["start_d14cm" if (out / "eval" / "start_d14cm").exists() else None] + [f"{a}_final" for a in comp["arms"]]
-    files = [(n, out / "eval" / n / "soil_trace.npz") for n in names if n and (out / "eval" / n / "soil_trace.npz").exists()]
+    files = [(label, out / "eval" / n / "soil_trace.npz") for n, label in eval_labels(out, comp)
+             if (out / "eval" / n / "soil_trace.npz").exists()]
     if not files:
         return None
     fams = sorted({str(f) for _, p in files for f in np.load(p)["family"]})
@@ -144,14 +193,65 @@ def _traces(out: Path, comp: dict, fig_dir: Path) -> Path | None:
             if not len(cols) or not len(t):
                 continue
             force = z["foot_force_n"][:, cols].max(axis=-1).mean(axis=1)  # the harder-pressed foot, mean over clips
-            sole = z["sole_z_m"][:, cols].min(axis=-1).mean(axis=1)
+            sink = np.maximum(-z["sole_z_m"][:, cols].min(axis=-1), 0.0).mean(axis=1)  # positive below the surface
             axes[0, j].plot(t, force, lw=0.8, label=name)
-            axes[1, j].plot(t, sole * 100, lw=0.8, label=name)
-            axes[0, j].set_title(f"{f}: material force on the feet", fontsize=10)
-            axes[1, j].set_title(f"{f}: lowest sole height (cm; surface at 0)", fontsize=10)
+            axes[1, j].plot(t, sink * 100, lw=0.8, label=name)
+            axes[0, j].set_title(f"{f}: material force on the harder-pressed foot", fontsize=10)
+            axes[0, j].set_ylabel("force (N)")
+            axes[1, j].set_title(f"{f}: sinkage of the deeper sole", fontsize=10)
+            axes[1, j].set_ylabel("sinkage (cm below the surface)")
             axes[1, j].set_xlabel("time (s, all clips' environments run together)")
     axes[0, 0].legend(fontsize=7)
     return _save(fig, fig_dir / "contact_sinkage.png")
+
+
+def plan_note(prereg: dict) -> str:
+    """The plan file's opening comment (e.g. the tiny plan's toy-budget warning)."""
+    text = prereg.get("plan_text") or ""
+    lines = []
+    for ln in text.splitlines():
+        if not ln.startswith("#"):
+            break
+        lines.append(ln.lstrip("# ").strip())
+    return " ".join(x for x in lines if x)
+
+
+def _intro(comp: dict, prereg: dict, fams: list[str]) -> str:
+    arms = list(comp["arms"])
+    ev = prereg["plan"].get("evaluation", {})
+    what = (f"The pre-registered plan <code>{html.escape(comp['plan'])}</code> on the {html.escape(comp['soil'])} "
+            f"soil: the teacher's admission at the original and practice depths, then the matched arms "
+            f"{', '.join(arms) or '(none ran)'} trained with PPO, each evaluated beside the frozen teacher on "
+            f"{', '.join(fams)} (clips {', '.join(ev.get('clips', ['dev']))}, seed {ev.get('seed', '?')}). "
+            + (f"Plan note: <i>{html.escape(plan_note(prereg))}</i>" if plan_note(prereg) else ""))
+    how = ("Pooled soil failures add the failures on every soil family; a candidate is useful only if it passes "
+           "all five gates of the Headline table (fewer pooled soil failures by at least 20 %, no family worse, "
+           "root RMSE not worse, no new failure mode, enough material exposure). Verification says whether the run "
+           "itself can be trusted.")
+    passing = [a for a, x in comp["arms"].items() if x["passes_all_gates"]]
+    if passing:
+        verdict = f"{', '.join(passing)} pass{'es' if len(passing) == 1 else ''} every gate."
+    elif comp["arms"]:
+        fails = "; ".join(f"{a} fails {', '.join(g['gate'] for g in x['gates'] if not g['pass'])}"
+                          for a, x in comp["arms"].items())
+        verdict = f"No arm passes every gate ({fails}): no candidate is better than the teacher by this protocol."
+    else:
+        verdict = "No arm ran."
+    return intro(what, how, html.escape(verdict))
+
+
+def _videos(out: Path, comp: dict) -> str:
+    from softtrack.view.evaluation_page import video_caption, videos_of
+
+    vids = [v for n, _ in eval_labels(out, comp) for v in videos_of(out / "eval" / n, f"eval/{n}/")]
+    if not vids:
+        return ("<p>No videos in this study (run it with <code>--video</code>, or "
+                "<code>softtrack render DIR/eval/NAME</code> on an evaluation recorded with --record).</p>")
+    parts = []
+    for fam in dict.fromkeys(v["family"] for v in vids):
+        parts.append(f"<h3>{html.escape(fam)}</h3>" + video_grid([(v["src"], video_caption(v)) for v in vids
+                                                                   if v["family"] == fam]))
+    return "<p>Teacher at the start and each arm's final policy, side by side per family.</p>" + "".join(parts)
 
 
 def write_report(out: Path, previous: Path | None = None) -> Path:
@@ -168,9 +268,8 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
     tests = prov.get("tests", {})
     verdict_of = {True: "PASS", False: "FAIL", None: "NOT CHECKED"}
     sec["Verification summary"] = table(["check", "verdict"], [[v["check"], verdict_of[v["pass"]]] for v in ver]) + \
-        f"<p>plan SHA256 <code>{prereg['plan_sha256']}</code>; git {html.escape(str(prov.get('git')))}; " \
-        f"test suite: {html.escape(str(tests.get('outcome')))} " \
-        f"({html.escape(', '.join(f'{k} {tests[k]}' for k in ('passed', 'failed', 'errors', 'skipped') if k in tests))})</p>"
+        f"<p>plan SHA256 <code>{prereg['plan_sha256'][:16]}</code>; code: {html.escape(git_text(prov.get('git')))}; " \
+        f"test suite: {html.escape(tests_text(tests))}</p>"
     sm = comp.get("smoke_test")
     sec["Integration smoke test"] = "<p>not run</p>" if sm is None else (
         f"<p>{'PASSED' if sm['passed'] else 'FAILED'}: completed {html.escape(json.dumps(sm['completed']))}, planned "
@@ -183,24 +282,24 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
     grows = []
     for arm, a in comp["arms"].items():
         for g in a["gates"]:
-            value = json.dumps(g["value"]) if not isinstance(g["value"], float) else _fmt(g["value"])
-            grows.append([arm, g["gate"], html.escape(value),
-                          g["threshold"], "PASS" if g["pass"] else "FAIL", g["note"]])
+            grows.append([arm, g["gate"], fmt(g["value"]), fmt(g["threshold"]), "PASS" if g["pass"] else "FAIL", g["note"]])
     if "curriculum_benefit" in comp:
         g = comp["curriculum_benefit"]
-        grows.append(["scheduled vs direct", g["gate"], _fmt(g["value"]), g["threshold"], "PASS" if g["pass"] else "FAIL",
-                      g["note"]])
+        grows.append(["scheduled vs direct", g["gate"], fmt(g["value"]), fmt(g["threshold"]),
+                      "PASS" if g["pass"] else "FAIL", g["note"]])
     paired = comp["paired_evaluation"]
     sec["Headline"] = head + table(["arm", "gate", "value", "threshold", "verdict", "note"], grows) + (
         f"<p>Paired seed-{paired['seed']} evaluation: "
         f"{'run for ' + ', '.join(paired['candidates']) if paired['run'] else html.escape(paired.get('note', ''))}</p>")
     adm = comp["admission"]
-    arows = [[r["depth_m"], r["role"], r["soil_failures"], r["ground_failures"],
-              json.dumps(r["full_references_with_contact"]), json.dumps({k: round(v, 3) for k, v in r["root_rmse_m"].items()}),
+    afams = sorted({f for r in adm["rows"] for f in r["root_rmse_m"]})
+    arows = [[r["depth_m"], r["role"], r["soil_failures"], r["ground_failures"], fmt(r["full_references_with_contact"]),
+              *[fmt(r["root_rmse_m"].get(f)) for f in afams],
               "baseline" if r["role"] == "original" else ("admitted" if r.get("admitted") else "rejected"), r.get("why", "")]
              for r in adm["rows"]]
     sec["Practice admission"] = table(["depth (m)", "role", "soil failures", "ground failures",
-                                       "full refs with ≥1 s contact", "root RMSE (m)", "result", "why"], arows) + \
+                                       "full refs with ≥ 1 s contact", *[f"{f} root RMSE (m)" for f in afams],
+                                       "result", "why"], arows) + \
         f"<p>admitted depth: {adm['admitted_depth_m']}; practice depth used: {adm['practice_depth_m']} " \
         f"(rule if none admitted: <code>{adm['if_none_admitted']}</code>)</p>"
     sec["Training curves"] = image_tag(_curves(out, comp, fig_dir), "training curves") if comp["arms"] else "<p>no arms ran</p>"
@@ -209,7 +308,7 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
              for name, p in pols.items() for f in fams]
     sec["RMSE and contact per family"] = image_tag(_rmse_bars(comp, fig_dir), "rmse") + \
         table(["policy", "family", "root RMSE (m)", "planar vel. RMSE (m/s)", "material contact (s)", "robot-s"], rrows)
-    frows = [[name, f, json.dumps(p["families"][f]["failures_by_criterion"]),
+    frows = [[name, f, fmt({k: v for k, v in p["families"][f]["failures_by_criterion"].items() if v}),
               ", ".join(f"{a:.2f}" for a in p["families"][f]["failure_ages_s"][:12])]
              for name, p in pols.items() for f in fams]
     sec["Failure diagnostics"] = table(["policy", "family", "criteria", "failing episode ages (s)"], frows) + \
@@ -238,7 +337,7 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
              for arm, a in comp["arms"].items()]
     sec["Computation"] = table(["arm", "retained transitions", "discarded transitions", "physical transitions",
                                 "processes", "discarded attempts"], crows)
-    sec["The plan"] = f"<pre>{html.escape(json.dumps(prereg['plan'], indent=1, sort_keys=True))}</pre>"
+    sec["The plan"] = plan_section(prereg)
     if previous is not None and (Path(previous) / "preregistration.json").exists():
         old = _flatten(json.loads((Path(previous) / "preregistration.json").read_text())["plan"])
         new = _flatten(prereg["plan"])
@@ -248,7 +347,9 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
     else:
         sec["What changed since the last study"] = ("<p>no previous study given "
                                                     "(<code>softtrack report --dir DIR --previous OLD</code>)</p>")
-    doc = page(f"softtrack study: {comp['plan']} ({comp['soil']})", [(s, sec[s]) for s in SECTIONS])
+    sec["Videos"] = _videos(out, comp)
+    doc = page(f"softtrack study: {comp['plan']} ({comp['soil']})", [(s, sec[s]) for s in SECTIONS],
+               lead=_intro(comp, prereg, fams))
     target = out / "report.html"
     atomic_write_text(target, doc)
     return target

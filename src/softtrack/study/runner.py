@@ -45,6 +45,9 @@ class StudyConfig:
     its passed / failed / skipped counts go into the provenance."""
     run_tests: bool = False
     """Run the default test suite first (pytest -m "not slow", minutes) and record its outcome."""
+    video: bool = False
+    """Record the teacher's start evaluation and each arm's final one, and render one video per family
+    of each (the first episode of the family's first clip) for the report; needs OpenGL."""
 
 
 class StudyStepError(RunError):
@@ -108,7 +111,12 @@ class Study:
         argv = CLI + ["evaluate", "--policy", policy, "--families", *e["families"], "--clips", *e["clips"],
                       "--seed", str(seed), "--duration", str(e["duration_s"]), "--soil", p["soil"],
                       "--depth", str(depth), "--voxel", str(p["voxel"]), "--record-soil", "--out", str(outdir)]
+        videos = self.cfg.video and (name.startswith("start_d") or name.endswith("_final"))
+        if videos:
+            argv.append("--record")  # reading only: the same evaluation.json as without it
         self.step(f"eval:{name}", argv, outdir, "evaluation.json")
+        if videos:
+            self.step(f"render:{name}", CLI + ["render", str(outdir), "--first-clip-only"], outdir / "videos", "videos.json")
         return json.loads((outdir / "evaluation.json").read_text())
 
     def admission(self, start_policy: str) -> dict:

@@ -1,0 +1,1 @@
+"""Seeing a run: videos rendered from recordings and the interactive replay."""

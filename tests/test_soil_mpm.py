@@ -209,3 +209,17 @@ def test_probe_cli(tmp_path):
                           "--out", str(tmp_path / "gf")], capture_output=True, text=True)
     assert bad.returncode == 2 and "clay" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "gf" / "guided_foot.json").exists()
+
+
+def test_surface_window_reads_the_top_particles_and_bridges_squares_finer_than_their_spacing():
+    """The surface a video draws (SoilBackend.surface_window) on an untouched bed: the top layer of
+    particle centres in every square over the material (2 cm squares, 4 cm spacing at an 8 cm voxel:
+    empty squares take their neighbours' top), NaN beyond it."""
+    soil = MPMSoil([small_world(origin=(3.0, -2.0))], [box_body(5.0)], cpu_profile(0.08))
+    q = soil.state.particle_q.numpy()
+    top = q[:, 2].max()
+    lo = np.array([3.0 - 0.4, -2.0 + soil.worlds[0].patch_y[0]])
+    win = soil.surface_window(0, lo, 40, 0.02)  # 0.8 m along x: the strip (x -0.3..0.3) and 0.1 m beyond each side
+    inside = win[6:34]  # squares whose centres lie over the strip (x from -0.28 to 0.27)
+    assert np.isfinite(inside[:, :20]).all() and np.allclose(inside[:, :20], top)
+    assert np.isnan(win[:3]).all() and np.isnan(win[-3:]).all()

@@ -13,7 +13,7 @@ import html
 import json
 from pathlib import Path
 
-from softtrack.pages import image_tag, page, table
+from softtrack.pages import fmt, image_tag, intro, page, table
 
 QUANTITIES = (("force_2cm_n", "F 2 cm (N)"), ("force_4cm_n", "F 4 cm (N)"), ("force_6cm_n", "F 6 cm (N)"),
               ("drag_residual_n", "drag residual (N)"), ("static_sinkage_m", "static sinkage (cm)"))
@@ -94,9 +94,8 @@ def write_page(out: Path, result: dict, band: dict | None) -> Path:
             for z, f, lo, hi, ok in zip(r["depths_m"], r["mpm_force_n"], r["band_low_n"], r["band_high_n"], r["inside"]):
                 rows.append([name, f"{z * 100:.0f}", f"{f:.0f}", f"{lo:.0f}–{hi:.0f}", "inside" if ok else
                              ("BELOW" if f < lo else "ABOVE")])
-        desc = [[f"{m}: {k}", json.dumps(v) if isinstance(v, list) else v] for m, d in band["band"].items()
-                if isinstance(d, dict) for k, v in d.items()]
-        desc += [[k, json.dumps(v) if isinstance(v, list) else v] for k, v in band["band"].items() if not isinstance(v, dict)]
+        desc = [[f"{m}: {k}", fmt(v)] for m, d in band["band"].items() if isinstance(d, dict) for k, v in d.items()]
+        desc += [[k, fmt(v)] for k, v in band["band"].items() if not isinstance(v, dict)]
         sections.append(("Band check against classical terramechanics",
                          table(["band", "value"], desc)
                          + table(["curve", "depth (cm)", "MPM (N)", "band (N)", "verdict"], rows)))
@@ -129,5 +128,14 @@ def write_page(out: Path, result: dict, band: dict | None) -> Path:
     path = out / "fidelity.html"
     from softtrack.provenance import atomic_write_text
 
-    atomic_write_text(path, page("softtrack soil fidelity", sections))
+    n = len(result["cases"])
+    voxels = sorted({c["voxel_m"] for c in result["cases"]})
+    what = (f"{n} force-depth cases of Newton implicit MPM (a plate, the G1's foot capsules or a sole hull pressed "
+            f"into, held in and dragged through sand and mud beds) at voxels {', '.join(f'{v * 100:g}' for v in voxels)} "
+            "cm and the solver settings named per series, each cached by its settings hash.")
+    how = ("A quantity is converged when it changes by less than 20 % between the two finest voxels of its series "
+           "(or its Richardson limit is given); the band check puts the finest curves beside classical "
+           "terramechanics computed from cited coefficients. Forces are in newtons, sinkage in cm below the surface.")
+    atomic_write_text(path, page("softtrack soil fidelity", sections,
+                                 lead=intro(what, how, html.escape(chosen.get("text", "no reference chosen")))))
     return path

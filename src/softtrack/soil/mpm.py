@@ -374,8 +374,15 @@ class MPMSoil:
         ok = (ij >= 0).all(axis=1) & (ij < n).all(axis=1)
         out = np.full(n * n, -np.inf)
         np.maximum.at(out, ij[ok, 0] * n + ij[ok, 1], q[ok, 2])
+        out = out.reshape(n, n)
+        reach = int(np.ceil(self.cfg.voxel / self.cfg.particles_per_voxel / cell))
+        if reach > 1:  # squares finer than the particle spacing: an empty one takes its neighbours' top
+            from scipy.ndimage import maximum_filter
+
+            out = np.where(np.isfinite(out), out, maximum_filter(out, size=2 * reach - 1, mode="constant",
+                                                                 cval=-np.inf))
         out[~np.isfinite(out)] = np.nan
-        return out.reshape(n, n)
+        return out
 
     def particles_finite(self) -> bool:
         return bool(np.isfinite(self.state.particle_q.numpy()).all() and np.isfinite(self.state.particle_qd.numpy()).all())

@@ -303,11 +303,12 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
         f"<p>admitted depth: {adm['admitted_depth_m']}; practice depth used: {adm['practice_depth_m']} " \
         f"(rule if none admitted: <code>{adm['if_none_admitted']}</code>)</p>"
     sec["Training curves"] = image_tag(_curves(out, comp, fig_dir), "training curves") if comp["arms"] else "<p>no arms ran</p>"
-    rrows = [[name, f, _fmt(p["families"][f]["root_rmse_m"]), _fmt(p["families"][f]["planar_velocity_rmse_mps"]),
-              _fmt(p["families"][f]["soil_contact_s"], 2), _fmt(p["families"][f]["robot_seconds"], 1)]
-             for name, p in pols.items() for f in fams]
+    metrics = (("root_rmse_m", "root RMSE (m)", 3), ("planar_velocity_rmse_mps", "planar velocity RMSE (m/s)", 3),
+               ("soil_contact_s", "material contact (s)", 2), ("robot_seconds", "robot-s", 1))
+    rrows = [[name, label, *[_fmt(p["families"][f][key], nd) for f in fams]]
+             for name, p in pols.items() for key, label, nd in metrics]
     sec["RMSE and contact per family"] = image_tag(_rmse_bars(comp, fig_dir), "rmse") + \
-        table(["policy", "family", "root RMSE (m)", "planar vel. RMSE (m/s)", "material contact (s)", "robot-s"], rrows)
+        table(["policy", "metric", *fams], rrows)
     frows = [[name, f, fmt({k: v for k, v in p["families"][f]["failures_by_criterion"].items() if v}),
               ", ".join(f"{a:.2f}" for a in p["families"][f]["failure_ages_s"][:12])]
              for name, p in pols.items() for f in fams]

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Literal
 
 from softtrack.errors import RunError
+from softtrack.pages import fmt
 from softtrack.provenance import atomic_write_text, write_json
 from softtrack.study import gates as G
 from softtrack.study.plan import check_unchanged, planned_ppo, preregister, train_flags
@@ -131,7 +132,7 @@ class Study:
             ok = all(c["pass"] for c in checks)
             rows.append({"depth_m": d, "role": "candidate", **_admission_row(ev), "checks": checks, "admitted": ok,
                          "why": "passed all practice checks" if ok else
-                         "; ".join(f"{c['gate']} failed: {json.dumps(c['value'])} ({c['note']})" for c in checks
+                         "; ".join(f"{c['gate']} failed: {fmt(c['value'])} ({c['note']})" for c in checks
                                    if not c["pass"])})
             if ok:
                 admitted = d

@@ -363,8 +363,11 @@ def write_mp4(path: Path, frames, width: int, height: int, fps: int) -> int:
         for f in frames:
             w.send(np.ascontiguousarray(f))
             n += 1
-    finally:
+    except BaseException:
         w.close()
+        tmp.unlink(missing_ok=True)  # nothing half-written: an interrupted video leaves no file
+        raise
+    w.close()
     if n == 0:
         tmp.unlink(missing_ok=True)
         raise RenderInputError(f"{path.name}: the episode has no frames")

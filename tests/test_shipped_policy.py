@@ -14,8 +14,14 @@ from softtrack.study.gates import usefulness_gates
 NAME = "soil-residual-v1"
 GATES = {"soil_failure_reduction": 0.20, "ground_failures_max": 0, "rmse_regression_tolerance": 0.0,
          "exposure_fraction": 0.25, "full_references_with_contact_min": 1}
-KEYS = ("task_failures", "full_references", "full_references_with_contact", "root_rmse_m",
-        "planar_velocity_rmse_mps", "soil_contact_s", "robot_seconds")
+COUNTS = ("task_failures", "full_references", "full_references_with_contact", "robot_seconds")
+FLOATS = ("root_rmse_m", "planar_velocity_rmse_mps", "soil_contact_s")
+# Closed-loop numbers are bit-reproducible on one machine, not across processors: MuJoCo, ONNX Runtime and
+# NumPy take other SIMD paths on another CPU, and the dynamics on soil amplify the last-bit differences.
+# Measured 2026-12-17 on an AMD EPYC against the record made on the earlier machine (ba3bcf8's code and this
+# one alike): every count and every gate verdict the same, rigid-ground RMSEs within 2e-9 relative, soil
+# RMSEs up to 19 % apart (the residual's sand root RMSE 0.614 vs 0.516 m), soil contact within 1 %.
+RIGID_REL, SOIL_REL, CONTACT_REL = 1e-6, 0.25, 0.02
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +68,11 @@ def test_a_fresh_evaluation_reproduces_the_recorded_result_and_verdicts(record, 
     assert sorted(out["candidate"]["clips"]) == ev["clips"]  # the dev windows it was judged on
     for who in ("start", "candidate"):
         for f in fams:
-            for k in KEYS:
-                assert out[who]["families"][f][k] == pytest.approx(ev[who][f][k], rel=1e-9, abs=1e-12), (who, f, k)
+            got, want = out[who]["families"][f], ev[who][f]
+            for k in COUNTS:
+                assert got[k] == want[k], (who, f, k)
+            for k in FLOATS:
+                rel = CONTACT_REL if k == "soil_contact_s" else RIGID_REL if f == "ground" else SOIL_REL
+                assert got[k] == pytest.approx(want[k], rel=rel, abs=1e-9), (who, f, k)
     gates = usefulness_gates(out["start"]["families"], out["candidate"]["families"], GATES)
     assert [g["pass"] for g in gates] == [g["pass"] for g in record["gates"]]

@@ -56,7 +56,7 @@ CASES = [
     ("evaluate --mpm.voxel 0.04", "mpm.voxel"),
     ("evaluate --depth 0.5", "depth"),
     ("evaluate --soil lava", "--soil"),
-    ("evaluate --families lava", "unknown terrain family 'lava'"),
+    ("evaluate --families lava", "invalid choice 'lava'"),
     ("evaluate --clips {d}/missing.npz", "missing.npz"),
     ("evaluate --clips {d}/garbage.npz", "garbage.npz"),
     ("evaluate --policy {d}/missing.pt", "missing.pt"),
@@ -101,7 +101,7 @@ CASES = [
     ("probe effective-mass --samples-per-clip 0", "must be positive"),
     ("probe effective-mass --clips lava", "lava"),
     # terrain, assets, demo
-    ("terrain --family lava", "unknown terrain family"),
+    ("terrain --family lava", "invalid choice 'lava'"),
     ("terrain --voxel nan", "NaN"),
     ("terrain --depth 0", "must be positive"),
     ("assets --bogus", "--bogus"),

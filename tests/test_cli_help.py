@@ -119,3 +119,11 @@ def test_mpm_string_options_show_their_choices(train_help):
         assert set(choices) <= set(m.group(1).split(",")), f"{name} {opts[name]}"
     bare = [f"{n} {rest}" for n, rest in opts.items() if re.search(r"\bSTR\b", rest)]
     assert not bare, "options showing the bare metavar STR instead of their choices:\n" + "\n".join(bare)
+
+
+def test_the_family_choices_are_the_terrain_families():
+    import typing
+
+    from softtrack.terrain.families import FAMILIES, Family
+
+    assert set(typing.get_args(Family)) == set(FAMILIES)

@@ -19,6 +19,7 @@ from softtrack.pages import Raw, definitions, fmt, image_tag, intro, page, table
 from softtrack.provenance import atomic_write_text
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.mpm import MPMConfig
+from softtrack.terrain.families import Family
 from softtrack.view.evaluation_page import (
     CLIPS_NOTE,
     METRICS,
@@ -52,7 +53,7 @@ class DemoConfig:
     """Evaluation seed."""
     duration: float = 10.0
     """Robot-seconds per development clip."""
-    soil_families: tuple[str, ...] = ("sand", "mud", "mixed_rocks")
+    soil_families: tuple[Family, ...] = ("sand", "mud", "mixed_rocks")
     """Families evaluated on the fast surrogate soil (14 cm beds), the full duration per dev clip."""
     soil_segment_s: float = 0.5
     """Robot-seconds of the coarse-MPM sand segment (0 to skip)."""

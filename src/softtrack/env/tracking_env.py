@@ -37,6 +37,7 @@ from softtrack.soil.mpm import MPMConfig
 from softtrack.soil.setup import set_host_tile
 from softtrack.teacher import OBS_SIZE
 from softtrack.teacher import OBS_SLICES as S
+from softtrack.terrain.families import Family
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.placement import PlacementConfig
 
@@ -49,7 +50,7 @@ CORE_STATE = ("clip_of", "frame", "ep_steps", "ref_offset", "tile_lo", "tile_hi"
 @dataclass(frozen=True)
 class EnvConfig:
     """The training environment (report sections 6-8)."""
-    families: tuple[str, ...] = ("ground", "sand", "mud", "sand_mud")
+    families: tuple[Family, ...] = ("ground", "sand", "mud", "sand_mud")
     """Terrain families; environment e keeps family e mod len(families) (section 4.1: the training
     families, 25 % of the slots each; the mixed evaluation family adds rocks)."""
     clips: tuple[str, ...] = ("train",)

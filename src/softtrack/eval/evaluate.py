@@ -27,7 +27,7 @@ from softtrack.provenance import RunDir, append_jsonl, save_npz, write_json
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import isolation_receipt
 from softtrack.soil.setup import build_world
-from softtrack.terrain.families import check_families
+from softtrack.terrain.families import Family, check_families
 from softtrack.terrain.map import build_map
 from softtrack.terrain.placement import PlacementConfig, Placer
 
@@ -38,7 +38,7 @@ class EvaluateConfig:
     policy: str = "teacher"
     """`teacher` (the frozen PPO teacher), the name of a policy shipped in the package (data/policies, e.g.
     soil-residual-v1) or a checkpoint file from `softtrack train` (teacher + residual, mean actions)."""
-    families: tuple[str, ...] = ("ground",)
+    families: tuple[Family, ...] = ("ground",)
     """Terrain families: ground, sand, mud, sand_mud, mixed_rocks."""
     clips: tuple[str, ...] = ("dev",)
     """A named window set (dev, train, reserved), one window as SET:WINDOW (e.g. dev:dev1_8s) or paths to npz clip files."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from softtrack.terrain.families import check_families
+from softtrack.terrain.families import Family, check_families
 from softtrack.terrain.geometry import (
     BOX_BOTTOM_Z,
     PATCH_X,
@@ -22,7 +22,7 @@ from softtrack.terrain.map import TerrainMap
 @dataclass(frozen=True)
 class TerrainConfig:
     """Describe terrain patches (--json) or draw the map and tiles (--out DIR)."""
-    family: str = "sand"
+    family: Family = "sand"
     """Family whose first tile in the map is described: ground, sand, mud, sand_mud, mixed_rocks."""
     depth: float = 0.14
     """Bed depth in m, within [0.02, 0.14]; the rigid bed is raised, the top stays at 0."""

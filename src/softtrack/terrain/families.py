@@ -11,6 +11,7 @@ most two of sand/mud/rock; 3 sand, mud and rocks together.
 from __future__ import annotations
 
 from itertools import combinations
+from typing import Literal
 
 from softtrack.errors import InputError
 
@@ -21,6 +22,8 @@ SOILS = ("sand", "mud")
 TRAINING_FAMILIES = ("ground", "sand", "mud", "sand_mud")
 EVALUATION_FAMILIES = ("ground", "sand", "mud", "mixed_rocks")  # mixed = sand + mud strips + rocks
 FAMILIES = tuple(dict.fromkeys(TRAINING_FAMILIES + EVALUATION_FAMILIES))
+Family = Literal["ground", "sand", "mud", "sand_mud", "mixed_rocks"]
+"""A terrain family name, as the command line offers it (FAMILIES, checked equal in tests/test_cli_help.py)."""
 FAMILY_COMBINATION = {
     "ground": frozenset({"ground"}),
     "sand": frozenset({"sand"}),

@@ -95,7 +95,7 @@ def bad_clips(tmp_path, holosoma_clip_path):
 @pytest.mark.parametrize("args,needle", [
     (["--clips", "{d}/j28.npz"], "28 joints"),
     (["--clips", "{d}/nan.npz"], "NaN"),
-    (["--families", "lava"], "unknown terrain family 'lava'"),
+    (["--families", "lava"], "invalid choice 'lava'"),
     (["--clips", "nothing"], "neither a window set"),
     (["--policy", "ckpt.pt"], "unknown policy"),
 ])

@@ -55,6 +55,11 @@ def test_the_page_shows_the_tables_numbers_and_the_band_of_the_finest_curves(tmp
     assert set(band) >= {"sand foot voxel 0.01", "sand plate voxel 0.01", "mud foot voxel 0.01"}
     assert len(re.findall(r"<td>(inside|BELOW|ABOVE)</td>", page)) == 4 * len(band)
     assert res["reference_settings"]["voxel_m"] == 0.01
+    from test_view import CHROMIUM, check_page
+
+    if CHROMIUM is not None:  # the page in a real browser: no console error, every figure decoded
+        got = check_page(tmp_path / "p" / "fidelity.html", tmp_path / "p" / "screenshots")
+        assert "Verdict." in got["text"]
 
 
 def test_artefacts_of_a_synthetic_curve_with_a_known_saw_tooth():

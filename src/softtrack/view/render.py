@@ -300,19 +300,28 @@ def _caption(img: np.ndarray, lines: list[str], alert: str | None) -> np.ndarray
     return np.asarray(im)
 
 
-def episode_frames(meta, arrays, cfg: dict, env: int, ep: dict, width: int, height: int, fps: int):
-    """Yield the frames (height, width, 3 uint8) of one recorded episode."""
+def episode_tile(meta: dict, cfg: dict, ep: dict) -> tuple[list, set[str]] | None:
+    """The rigid boxes and soil materials of the tile a recorded episode ran on; None on rigid ground
+    (a rigid-backend run has no tile geometry). Videos and the viewer draw the same tile from this."""
     from softtrack.terrain.geometry import bed_for_depth
     from softtrack.terrain.map import build_map
     from softtrack.terrain.rigid import rigid_boxes
 
+    if meta["soil_backend"] == "rigid" or ep["tile"] is None:
+        return None
+    tile = build_map(cfg.get("terrain_seed", 0)).tiles[ep["tile"]]
+    boxes = rigid_boxes(tile.origin, tile.strips, tile.rocks, bed_for_depth(meta["depth_m"]))
+    return boxes, {s.material for s in tile.strips} & {"sand", "mud"}
+
+
+def episode_frames(meta, arrays, cfg: dict, env: int, ep: dict, width: int, height: int, fps: int):
+    """Yield the frames (height, width, 3 uint8) of one recorded episode."""
     info = meta["envs"][env]
     depth = meta["depth_m"]
     boxes, soil_family = [], None
-    if meta["soil_backend"] != "rigid" and ep["tile"] is not None:
-        tile = build_map(cfg.get("terrain_seed", 0)).tiles[ep["tile"]]
-        boxes = rigid_boxes(tile.origin, tile.strips, tile.rocks, bed_for_depth(depth))
-        mats = {s.material for s in tile.strips} & {"sand", "mud"}
+    tile = episode_tile(meta, cfg, ep)
+    if tile is not None:
+        boxes, mats = tile
         soil_family = "sand_mud" if mats == {"sand", "mud"} else (mats.pop() if mats else None)
     surf = arrays["surface_m"][:, env]
     has_surface = soil_family is not None and len(surf) and np.isfinite(surf.astype(np.float32)).any()

@@ -21,7 +21,7 @@ import numpy as np
 from tyro.conf import Positional
 
 from softtrack.eval.recording import reward_terms
-from softtrack.view.render import COLOURS, RenderInputError, _recording, light_spec, sinkage_text
+from softtrack.view.render import COLOURS, RenderInputError, _recording, episode_tile, light_spec, sinkage_text
 
 SIDE_OFFSET_M = 3.0
 SOIL_RGB = {"sand": (219, 189, 133), "mud": (115, 84, 56)}
@@ -91,26 +91,20 @@ class Side:
         self._soil_frame = -1
 
     def _tile_scene(self, cfg: dict) -> None:
-        from softtrack.terrain.geometry import bed_for_depth
-        from softtrack.terrain.map import build_map
-        from softtrack.terrain.rigid import rigid_boxes
-
         s = self.server
-        tile = None
-        if self.meta["soil_backend"] != "rigid" and self.ep["tile"] is not None:
-            tile = build_map(cfg.get("terrain_seed", 0)).tiles[self.ep["tile"]]
+        tile = episode_tile(self.meta, cfg, self.ep)
         if tile is None:
             c = self.arrays["qpos"][self.ep["first_step"], self.env, 0:2]
             s.scene.add_box(f"{self.root}/floor", dimensions=(8.0, 8.0, 0.02), color=(150, 155, 150),
                             position=(c[0] + self.origin[0], c[1] + self.origin[1], -0.01))
             self.material = None
             return
-        for k, b in enumerate(rigid_boxes(tile.origin, tile.strips, tile.rocks, bed_for_depth(self.meta["depth_m"]))):
+        boxes, mats = tile
+        for k, b in enumerate(boxes):
             rgb = tuple(int(c * 255) for c in COLOURS.get(b.kind, (0.6, 0.6, 0.6, 1))[:3])
             s.scene.add_box(f"{self.root}/tile/b{k}", dimensions=tuple(2 * np.array(b.half)), color=rgb,
                             position=tuple(np.array(b.centre) + self.origin))
-        mats = [m for m in ("sand", "mud") if any(st.material == m for st in tile.strips)]
-        self.material = mats[0] if mats else None
+        self.material = next((m for m in ("sand", "mud") if m in mats), None)
 
     def _soil(self, k: int) -> None:
         a = self.arrays

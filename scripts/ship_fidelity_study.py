@@ -43,22 +43,16 @@ def case_name(s: dict) -> str:
                      *extra])
 
 
-SERIES_KEY = ("material", "bed_depth_m", "sole", "max_iterations", "particles_per_voxel", "bed_m", "settle_s",
-              "collider_margin_voxels")
-
-
 def merged(old: dict, new: dict) -> dict:
-    """The shipped summary plus a partial study: cases by settings hash (the new study's winning) and
-    series by their settings (the one with more voxels winning); each earlier revision and note kept."""
-    key = lambda x: json.dumps([x.get(k) for k in SERIES_KEY], sort_keys=True)  # noqa: E731
+    """The shipped summary plus a partial study: cases by settings hash (the new study's winning) and the
+    series computed again from all of them (so a new voxel joins the series it belongs to); each earlier
+    revision and note kept."""
+    from softtrack.probes.fidelity import series
+
     have = {c["settings_sha256"] for c in new["cases"]}
     out = dict(new)
     out["cases"] = [c for c in old["cases"] if c["settings_sha256"] not in have] + new["cases"]
-    series = {key(x): x for x in old["series"]}
-    for x in new["series"]:  # a series of the partial study replaces one only if it has as many voxels
-        if len(x["voxels"]) >= len(series.get(key(x), {}).get("voxels", [])):
-            series[key(x)] = x
-    out["series"] = list(series.values())
+    out["series"] = series(out["cases"])
     out["band"] = new.get("band") or old.get("band")
     out["earlier"] = old.get("earlier", []) + [{"code_revision": old.get("code_revision"), "note": old.get("note")}]
     return out

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from softtrack.probes import reference_fit as R
-from softtrack.soil.surrogate import DEFAULT_MATERIALS, load_materials
+from softtrack.soil.surrogate import HANDSET_MATERIALS, load_materials
 
 
 def test_the_shipped_curves_are_reference_cases_by_depth_and_speed():
@@ -25,7 +25,7 @@ def test_surrogate_hold_sinks_deeper_under_more_weight():
     from softtrack.probes.guided import left_foot_shapes
 
     _, sole = left_foot_shapes()
-    light, heavy = (R.surrogate_hold("sand", 0.14, DEFAULT_MATERIALS["sand"], w, 0.5, sole) for w in (80.0, 320.0))
+    light, heavy = (R.surrogate_hold("sand", 0.14, HANDSET_MATERIALS["sand"], w, 0.5, sole) for w in (80.0, 320.0))
     assert 0 < light["sinkage_m"] < heavy["sinkage_m"] < 0.14
 
 
@@ -52,7 +52,11 @@ def test_reference_fit_on_the_shipped_mud_curve_stays_in_its_bounds(tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     doc = json.loads((out / "surrogate_preset.json").read_text())
     mud = doc["materials"]["mud"]
-    for k, (lo, hi) in R.REFERENCE_BOUNDS["mud"].items():
+    fitted = doc["errors"]["mud"]["fitted"]
+    assert "floor_length" not in fitted and mud["floor_length"] == 0.0  # one bed depth cannot tell the floor
+    assert "viscosity" not in fitted and mud["viscosity"] == 100.0  # the MPM mud's own
+    for k in fitted:
+        lo, hi = R.REFERENCE_BOUNDS["mud"][k]
         assert lo * (1 - 1e-9) <= mud[k] <= hi * (1 + 1e-9), (k, mud[k])
     assert doc["fitted_to"]["voxel_m"] == 0.01 and doc["code_revision"] and doc["date"]
     # the shipped mud cases: the fitted 0.05 m/s curve with its drag, and held out the 0.10 m/s curve and the hold
@@ -70,7 +74,7 @@ def test_reference_fit_on_the_shipped_mud_curve_stays_in_its_bounds(tmp_path):
 
     _, sole = left_foot_shapes()
     data = {0.14: R._data(R.reference_cases("shipped", "mud", 0.01), 0.14, 0.05, 0.10, sole)}
-    hand = R.validate_material("mud", DEFAULT_MATERIALS["mud"], data, 0.01, sole, [0.14])["0.14"]["fit"]
+    hand = R.validate_material("mud", HANDSET_MATERIALS["mud"], data, 0.01, sole, [0.14])["0.14"]["fit"]
     assert e["rms_relative_force_error"] < hand["rms_relative_force_error"]
     bad = subprocess.run([sys.executable, "-m", "softtrack.cli", "calibrate", "--reference", "shipped", "--voxel", "0.02",
                           "--materials", "mud", "--out", str(tmp_path / "x")], capture_output=True, text=True)
@@ -95,13 +99,20 @@ def test_the_shipped_reference_preset_is_traceable_bounded_and_labelled_by_its_o
             # every case it was fitted or judged on ships in the package, so a reviewer can refit it
             assert hashes and all(h in shipped for h in hashes), (m, depth)
     assert mats["sand"].relax_K > 0 and mats["mud"].relax_K > 0
+    # fitted to two bed depths, the floor term is in use; the default soil is this preset exactly when it
+    # meets its bars (the rule), else the hand-set one stays
+    assert all("floor_length" in rep["fitted"] and getattr(mats[m], "floor_length") > 0
+               for m, rep in info["errors"].items())
+    from softtrack.soil.surrogate import HANDSET_PRESET, SurrogateConfig
+
+    assert SurrogateConfig().preset == (REFERENCE_PRESET if info["calibrated"] else HANDSET_PRESET)
 
 
 def test_surrogate_hold_stops_at_the_bed_floor():
     from softtrack.probes.guided import left_foot_shapes
 
     _, sole = left_foot_shapes()
-    weak = DEFAULT_MATERIALS["mud"].__class__(**{**DEFAULT_MATERIALS["mud"].__dict__, "k_phi": 10.0, "yield_stress": 0.0,
+    weak = HANDSET_MATERIALS["mud"].__class__(**{**HANDSET_MATERIALS["mud"].__dict__, "k_phi": 10.0, "yield_stress": 0.0,
                                                  "viscosity": 0.0})
     held = R.surrogate_hold("mud", 0.06, weak, 300.0, 0.5, sole)
     assert held["sinkage_m"] == pytest.approx(0.06, abs=1e-9)  # on the floor, not below it

@@ -44,6 +44,32 @@ def test_force_rises_with_depth_and_unloads_stiffly(material):
     assert up[5] < 0.5 * F[-1]  # unloading falls far faster than loading rose (stiffer branch)
 
 
+def test_the_floor_term_stiffens_a_thin_layer_as_the_slab_method_says():
+    """The yield pressure times 1 + L_f / (layer left under the point): on a 6 cm bed with L_f = 2 cm the
+    loading force at 2 cm and 4 cm sinkage is (1 + 2/4) and (1 + 2/2) times the force without the term
+    (the capsule's bottom is 4 and 2 cm above the floor); on a 14 cm bed at 2 cm sinkage 1 + 2/12; and
+    L_f = 0 gives the same force bit for bit as a material without the field."""
+    from dataclasses import replace
+
+    from softtrack.soil.surrogate import HANDSET_MATERIALS
+
+    def loaded(depth, L, kernel="numpy"):
+        soil = SurrogateSoil([world("sand", depth)], [CAPSULE], SurrogateConfig(kernel=kernel))
+        soil.set_materials({"sand": replace(HANDSET_MATERIALS["sand"], floor_length=L)})
+        down = np.linspace(0.0, -0.04, 41)  # 1 mm per tick: always on the yield curve
+        F = press(soil, down)
+        return {d: F[np.argmin(np.abs(down + d))] for d in (0.02, 0.04)}
+
+    thin, plain = loaded(0.06, 0.02), loaded(0.06, 0.0)
+    assert thin[0.02] / plain[0.02] == pytest.approx(1.5, rel=1e-9)
+    assert thin[0.04] / plain[0.04] == pytest.approx(2.0, rel=1e-9)
+    assert loaded(0.14, 0.02)[0.02] / loaded(0.14, 0.0)[0.02] == pytest.approx(1 + 2 / 12, rel=1e-9)
+    soil = SurrogateSoil([world("sand", 0.06)], [CAPSULE], SurrogateConfig(kernel="numpy"))
+    soil.set_materials({"sand": HANDSET_MATERIALS["sand"]})
+    assert press(soil, np.linspace(0.0, -0.04, 41))[-1] == plain[0.04]
+    assert loaded(0.06, 0.02, "warp")[0.04] == pytest.approx(thin[0.04], rel=1e-12)
+
+
 def test_footprint_persists_after_unloading():
     soil = SurrogateSoil([world("sand")], [CAPSULE])
     press(soil, np.linspace(0.005, -0.04, 46))
@@ -68,11 +94,11 @@ def test_shear_relaxation_lets_the_pressure_under_a_sliding_sole_fall_over_its_s
     is read one tick after the surface moves), and a vertical press alone is unchanged."""
     from dataclasses import replace
 
-    from softtrack.soil.surrogate import DEFAULT_MATERIALS
+    from softtrack.soil.surrogate import HANDSET_MATERIALS
 
     def run(relax_K):
         soil = SurrogateSoil([world("sand")], [CAPSULE], SurrogateConfig(kernel="numpy"))
-        soil.set_materials({"sand": replace(DEFAULT_MATERIALS["sand"], relax_K=relax_K)})
+        soil.set_materials({"sand": replace(HANDSET_MATERIALS["sand"], relax_K=relax_K)})
         down = press(soil, np.linspace(0.005, -0.04, 46))
         xs = np.arange(1, 21) * 0.001  # 2 cm at 0.2 m/s
         fz = np.array([soil.step(links([x, 0.0, -0.04 + 0.01]))[0, 0, 2] for x in xs])
@@ -173,16 +199,16 @@ def test_both_soils_satisfy_the_backend_protocol():
         assert isinstance(soil.describe(), dict) and len(soil.world_digest(0)) == 64
 
 
-@pytest.mark.parametrize("relax_K", [0.0, 0.01])
-def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders(relax_K):
+@pytest.mark.parametrize("relax_K,floor_length", [(0.0, 0.0), (0.01, 0.0), (0.01, 0.02)])
+def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders(relax_K, floor_length):
     """The default Warp kernel and the NumPy implementation: same wrenches and heightfields over a
     pressing, sliding, lifting trajectory of all 14 G1 collision links on three rock tiles, with a
-    selective reset in the middle; with and without shear relaxation."""
+    selective reset in the middle; with and without shear relaxation and the floor term."""
     from dataclasses import replace
 
     from softtrack.host.scene import build_model
     from softtrack.soil.coupling import collider_bodies_from_mujoco
-    from softtrack.soil.surrogate import DEFAULT_MATERIALS
+    from softtrack.soil.surrogate import HANDSET_MATERIALS
     from softtrack.terrain.map import build_map
 
     model, _ = build_model()
@@ -191,7 +217,7 @@ def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders(relax_K):
     worlds = [WorldSpec(origin_xy=t.origin, strips=t.strips, rocks=t.rocks, bed=bed_for_depth(0.14)) for t in tiles]
     ref = SurrogateSoil(worlds, bodies, SurrogateConfig(kernel="numpy"))
     fast = SurrogateSoil(worlds, bodies, SurrogateConfig(kernel="warp"))
-    mats = {k: replace(v, relax_K=relax_K) for k, v in DEFAULT_MATERIALS.items()}
+    mats = {k: replace(v, relax_K=relax_K, floor_length=floor_length) for k, v in HANDSET_MATERIALS.items()}
     ref.set_materials(mats)
     fast.set_materials(mats)
     rng = np.random.default_rng(0)

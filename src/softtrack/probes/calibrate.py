@@ -25,7 +25,13 @@ from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.force_depth import run_case as mpm_force_depth
 from softtrack.provenance import save_figure, save_npz
 from softtrack.soil.mpm import MPMConfig, cpu_profile
-from softtrack.soil.surrogate import DEFAULT_MATERIALS, SurrogateConfig, SurrogateMaterial, SurrogateSoil
+from softtrack.soil.surrogate import (
+    HANDSET_MATERIALS,
+    HANDSET_PRESET,
+    SurrogateConfig,
+    SurrogateMaterial,
+    SurrogateSoil,
+)
 
 FIT_PARAMETERS = {"sand": ("k_phi", "n", "k_unload", "alpha_lateral", "friction_angle"),
                   "mud": ("k_phi", "n", "k_unload", "alpha_lateral", "viscosity", "suction")}
@@ -98,7 +104,7 @@ def surrogate_soil(material: str, depth: float, params: SurrogateMaterial, dt: f
     body = ColliderBody("guided_foot", shapes, 1.0, (0, 0, 0), (1.0, 1.0, 1.0), (1, 0, 0, 0))
     world = WorldSpec(origin_xy=np.zeros(2), strips=(Strip(material, *BED_X),), rocks=(), bed=bed_for_depth(depth),
                       patch_x=BED_X, patch_y=BED_Y)
-    soil = SurrogateSoil([world], [body], SurrogateConfig(), dt=dt)
+    soil = SurrogateSoil([world], [body], SurrogateConfig(preset=HANDSET_PRESET), dt=dt)  # materials set next
     soil.set_materials({material: params})
     quat, zero = np.array([[[1.0, 0, 0, 0]]]), np.zeros((1, 1, 3))
 
@@ -256,14 +262,14 @@ def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: i
     sideways force; ``drag_z``: its vertical force) of every depth in ``data``."""
     from scipy.optimize import least_squares
 
-    base = DEFAULT_MATERIALS[material] if base is None else base
+    base = HANDSET_MATERIALS[material] if base is None else base
     names = FIT_PARAMETERS[material] if names is None else names
     bounds = BOUNDS if bounds is None else bounds
     lo = np.log([bounds[k][0] for k in names])
     hi = np.log([bounds[k][1] for k in names])
     start = {"k_phi": 1e6, "n": 1.0, "k_unload": 1e7, "friction_angle": 0.3}
     x0 = np.clip(np.log([start.get(k, max(getattr(base, k), 1e-3)) for k in names]), lo + 1e-6, hi - 1e-6)
-    if base != DEFAULT_MATERIALS[material]:  # a refinement starts from the parameters it is given
+    if base != HANDSET_MATERIALS[material]:  # a refinement starts from the parameters it is given
         x0 = np.clip(np.log([max(getattr(base, k), 1e-9) for k in names]), lo + 1e-6, hi - 1e-6)
 
     def params(x):

@@ -27,12 +27,17 @@ from softtrack.errors import InputError
 from softtrack.probes.calibrate import CALIBRATION_BARS, CalibrateConfig, _replay, errors, fit_material, overlay_figure
 from softtrack.probes.force_depth import LATER_MPM_FIELDS
 from softtrack.probes.guided import GRAVITY, ProbeBed
-from softtrack.soil.surrogate import DEFAULT_MATERIALS, SurrogateMaterial
+from softtrack.soil.surrogate import HANDSET_MATERIALS, SurrogateMaterial
 
 DT = 0.005
-NORMAL_PARAMETERS = ("k_phi", "n", "k_unload", "suction")
-REFERENCE_PARAMETERS = {"sand": ("k_phi", "n", "k_unload", "alpha_lateral", "friction_angle", "relax_K"),
-                        "mud": ("k_phi", "n", "k_unload", "alpha_lateral", "viscosity", "suction", "relax_K")}
+NORMAL_PARAMETERS = ("k_phi", "n", "k_unload", "suction", "floor_length")
+REFERENCE_PARAMETERS = {"sand": ("k_phi", "n", "k_unload", "floor_length", "alpha_lateral", "friction_angle", "relax_K"),
+                        "mud": ("k_phi", "n", "k_unload", "floor_length", "alpha_lateral", "suction", "relax_K")}
+"""Mud's viscosity is not fitted: it stays the MPM mud's own 100 Pa s (report section 4.2). Measured 2026-12-17:
+fitted on the drag it fell to its 10 Pa s bound and the held-out 0.10 m/s loading curve missed (RMS 0.289),
+because MPM's loading force rises ~20 % from 0.05 to 0.10 m/s; at 100 Pa s it meets the bar (0.171)."""
+FLOOR_PARAMETERS = ("floor_length",)
+"""Fitted only where the fit spans two or more bed depths (one depth cannot tell the floor from the Bekker law)."""
 START_EXPONENTS = (0.3, 0.7, 1.1)
 """The normal stage starts from each Bekker exponent and keeps the best fit (one start fell into a local
 minimum on mud: n 0.89 where the curve is concave)."""
@@ -54,15 +59,17 @@ REFERENCE_ITERATIONS = 50
 # the MPM mud's; suction (extraction stress) up to 2 N_c c_u = 3 kPa.
 REFERENCE_BOUNDS = {
     "sand": {"k_phi": (5.0e5, 1.6e7), "n": (0.5, 1.5), "k_unload": (1.0e6, 5.0e8), "alpha_lateral": (1.0, 100.0),
-             "friction_angle": (math.radians(25.0), math.radians(40.0)), "relax_K": (0.001, 0.05)},
+             "friction_angle": (math.radians(25.0), math.radians(40.0)), "relax_K": (0.001, 0.05),
+             "floor_length": (1.0e-4, 0.036)},
     "mud": {"k_phi": (1.0e3, 1.0e6), "n": (0.05, 1.0), "k_unload": (1.0e5, 5.0e8), "alpha_lateral": (0.1, 20.0),
-            "viscosity": (10.0, 1000.0), "suction": (1.0, 3.0e3), "relax_K": (0.001, 0.05)},
+            "viscosity": (10.0, 1000.0), "suction": (1.0, 3.0e3), "relax_K": (0.001, 0.05),
+            "floor_length": (1.0e-4, 0.036)},
 }
 BOUND_SOURCES = {
     "sand": "Wong 2008 Table 2.3 sands (k_phi x3 each way), MPM sand phi 36.9 deg, Rankine K_p to RFT generic "
             "alpha_x (Li, Zhang & Goldman 2013), Wong 2008 section 2.4.3 unloading modulus x10",
     "mud": "the MPM mud's own rheology (report 4.2: 300 Pa, 100 Pa s) and its undrained bearing capacity "
-           "(Prandtl/Skempton); no published clay is this weak",
+           "(Prandtl/Skempton); no published clay is this weak; floor length as for sand",
 }
 
 
@@ -249,22 +256,26 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
             # sideways and vertical forces
             # with the normal response fixed; one joint fit trades the loading curve for the drag (measured:
             # sand RMS 0.72 on its own loading curve), whose vertical pressure the surrogate cannot relax
-            normal = tuple(k for k in names if k in NORMAL_PARAMETERS)
+            normal = tuple(k for k in names if k in NORMAL_PARAMETERS
+                           and (k not in FLOOR_PARAMETERS or len(fit_depths) > 1))
             starts = [fit_material(m, fit_data, voxel, DT, cfg.max_evaluations, bounds=REFERENCE_BOUNDS[m],
                                    names=normal, branches=("fit",),
-                                   base=replace(DEFAULT_MATERIALS[m], n=n0, k_phi=1.0e6 * 0.04 ** (1.0 - n0)))
+                                   base=replace(HANDSET_MATERIALS[m], n=n0, k_phi=1.0e6 * 0.04 ** (1.0 - n0)))
                       for n0 in START_EXPONENTS]
             first, info1 = min(starts, key=lambda r: r[1]["cost"])
             info1 = {**info1, "starts": [{"n0": n0, "cost": r[1]["cost"], "n": r[0].n, "k_phi": r[0].k_phi}
                                          for n0, r in zip(START_EXPONENTS, starts)]}
+            horizontal = tuple(k for k in names if k not in NORMAL_PARAMETERS)
             mats[m], info2 = fit_material(m, fit_data, voxel, DT, cfg.max_evaluations, bounds=REFERENCE_BOUNDS[m],
-                                          names=tuple(k for k in names if k not in normal),
+                                          names=horizontal,
                                           branches=("drag", "drag_z"),
                                           base=replace(first, relax_K=0.01))
             info = {"normal": info1, "horizontal": info2}
             report[m] = {"optimizer": info, "fit_depths_m": fit_depths, "bounds": REFERENCE_BOUNDS[m],
                          "bounds_source": BOUND_SOURCES[m],
-                         "at_bound": [k for k in names if _at_bound(getattr(mats[m], k), REFERENCE_BOUNDS[m][k])],
+                         "fitted": [*normal, *horizontal],
+                         "at_bound": [k for k in (*normal, *horizontal)
+                                      if _at_bound(getattr(mats[m], k), REFERENCE_BOUNDS[m][k])],
                          "reference_cases": {f"{d:.2f}": _hashes(cases, d) for d in depths},
                          "errors": validate_material(m, mats[m], data, voxel, sole, fit_depths)}
             overlay_figure(m, data, mats[m], voxel, cfg.out / f"calibration_{m}.png")

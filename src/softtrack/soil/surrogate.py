@@ -14,6 +14,15 @@ carries a contact patch of width 2r and its share of the shape's length. Forces 
   the steep elastic line back to zero pressure and leaves the footprint.
   Departure: the elastic layer replaces Wong's exponential unloading fit; it needs no
   per-point loading history.
+- **Finite layer over the floor** (the slab method for a plastic layer squeezed between a rough
+  indenter and a rigid base, Prandtl 1923 / Hill 1950 ch. VIII): friction on the base raises the
+  mean pressure over a footing of half-width a on a layer of thickness H by the factor
+  (H / 2 mu a)(exp(2 mu a / H) - 1) ~ 1 + mu a / H. The surrogate multiplies the Bekker yield
+  pressure by 1 + L_f / (z - z_bed), z - z_bed the layer left under the point (at least
+  ``FLOOR_GAP_MIN``), with the material's floor length L_f (mu a: the base's friction times the
+  sole's half-width; 0 turns it off; the hand-set preset has it off). Measured reason: on a 6 cm
+  bed MPM's foot carries 1.6x its 14 cm force at 2 cm sinkage and 2.3x at 4 cm, where a Bekker law
+  without a floor carries the same.
 - **Shear relaxation**: a pressed point that slips sideways shears the soil under it, which gives
   up its stored elastic stress: the elastic layer decays as exp(-slip / relax_K) and the relaxed
   volume flows aside (0 turns it off; the hand-set preset has it off). Measured reason: MPM's
@@ -57,6 +66,8 @@ from softtrack.soil.wrenches import CouplingError, check_finite, impulses_to_wre
 from softtrack.terrain.geometry import PATCH_X, PATCH_Y
 
 GRAVITY = 9.81
+FLOOR_GAP_MIN = 0.001
+"""Smallest layer thickness (m) the floor term divides by (a point 1 mm above the bed floor or closer)."""
 
 
 @dataclass(frozen=True)
@@ -76,16 +87,20 @@ class SurrogateMaterial:
     viscous_length: float = 0.02  # h_v (m): shear-layer thickness for eta * v / h_v
     suction: float = 0.0  # extraction stress (Pa) while immersed and moving up
     relax_K: float = 0.0  # slip length (m) over which sideways slip relaxes the elastic layer; 0: off
+    floor_length: float = 0.0  # L_f (m): yield pressure x (1 + L_f / layer left under the point); 0: off
 
 
-DEFAULT_MATERIALS = {
+HANDSET_MATERIALS = {
     "sand": SurrogateMaterial(density=1600.0),
     "mud": SurrogateMaterial(density=1500.0, k_phi=8.0e5, friction_angle=0.0, alpha_lateral=2.0, yield_stress=300.0,
                              viscosity=100.0, suction=800.0),
 }
 MATERIAL_INDEX = {"none": 0, "sand": 1, "mud": 2}
-REFERENCE_PRESET = "mpm_voxel0.01"
-"""The shipped preset fitted to the 1 cm MPM reference curves (`softtrack calibrate --reference`)."""
+HANDSET_PRESET = "handset"
+"""The hand-set parameters above (the default until 2026-12-17; every learning result before then ran on it)."""
+REFERENCE_PRESET = "mpm_voxel0.01_v2"
+"""The shipped preset fitted to the 1 cm MPM reference curves (`softtrack calibrate --reference`), with the
+floor term; the default. `mpm_voxel0.01` is its 2026-12-15 predecessor without it (kept: tables cite it)."""
 
 
 @dataclass(frozen=True)
@@ -97,8 +112,10 @@ class SurrogateConfig:
     """Points along each collision shape's axis."""
     pile_fraction: float = 0.5
     """Share of the displaced volume piled on the 4 neighbouring cells; the rest is lost (compaction)."""
-    preset: str = "default"
-    """`default` (hand-set, uncalibrated) or a calibrated preset name / JSON file."""
+    preset: str = REFERENCE_PRESET
+    """A shipped preset (`mpm_voxel0.01_v2`, the default: fitted to the 1 cm MPM reference; `handset`: the
+    hand-set parameters, the default until 2026-12-17, also read under its old name `default` so older run
+    directories resume unchanged) or a preset JSON file written by `softtrack calibrate`."""
     kernel: Literal["warp", "numpy"] = "warp"
     """`warp` (one compiled Warp kernel per tick, surrogate_warp.py) or `numpy` (the vectorised
     reference implementation of the same model; parity-tested to ~1e-14)."""
@@ -111,8 +128,8 @@ def shipped_presets() -> list[str]:
 
 def load_materials(preset: str) -> tuple[dict[str, SurrogateMaterial], dict]:
     """Material parameters of a preset and its provenance."""
-    if preset == "default":
-        return dict(DEFAULT_MATERIALS), {"preset": "default", "calibrated": False}
+    if preset in (HANDSET_PRESET, "default"):
+        return dict(HANDSET_MATERIALS), {"preset": HANDSET_PRESET, "calibrated": False}
     from pathlib import Path
 
     path = Path(preset)
@@ -121,7 +138,7 @@ def load_materials(preset: str) -> tuple[dict[str, SurrogateMaterial], dict]:
         try:
             text = resources.files("softtrack").joinpath("data", "surrogate", name).read_text()
         except FileNotFoundError:
-            raise InputError(f"unknown surrogate preset {preset!r}; use `default`, a shipped preset "
+            raise InputError(f"unknown surrogate preset {preset!r}; use `handset`, a shipped preset "
                              f"({', '.join(shipped_presets())}) or a preset JSON file") from None
     else:
         text = path.read_text()
@@ -131,7 +148,7 @@ def load_materials(preset: str) -> tuple[dict[str, SurrogateMaterial], dict]:
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise InputError(f"surrogate preset {preset}: not a preset file ({type(e).__name__}: {e}); "
                          "give one written by `softtrack calibrate`") from None
-    return mats, {k: v for k, v in doc.items() if k != "materials"}
+    return mats, {"preset": preset, **{k: v for k, v in doc.items() if k != "materials"}}
 
 
 def sample_points(bodies, k: int):
@@ -316,6 +333,8 @@ class SurrogateSoil:
         area = width * self.lengths[None]
         sink = np.maximum(self.surface0[env, ixc, iyc] - bottom, 0.0)  # below the original surface
         p_yield = (prm["k_c"] / width + prm["k_phi"]) * sink ** prm["n"]
+        # finite layer over the rigid bed floor: the squeezed layer stiffens as it thins (module docstring)
+        p_yield = p_yield * (1.0 + prm["floor_length"] / np.maximum(bottom - self.bed[:, None], FLOOR_GAP_MIN))
         v_h = vel[..., :2]
         speed_h = np.sqrt(np.einsum("npi,npi->np", v_h, v_h))
         # shear relaxation (relax_K > 0): the elastic penetration a point carries grows only by its own
@@ -450,4 +469,5 @@ class SurrogateSoil:
                 "collider_bodies": self.body_names, "worlds": self.n_envs}
 
 
-__all__ = ["SurrogateSoil", "SurrogateConfig", "SurrogateMaterial", "DEFAULT_MATERIALS", "CouplingError"]
+__all__ = ["SurrogateSoil", "SurrogateConfig", "SurrogateMaterial", "HANDSET_MATERIALS", "HANDSET_PRESET", "REFERENCE_PRESET",
+           "CouplingError"]

@@ -24,8 +24,10 @@ wp = init_warp()
 
 # column order of the parameter table = SurrogateMaterial's field order (checked at build)
 PARAMS = ("density", "k_c", "k_phi", "n", "k_unload", "cohesion", "friction_angle", "shear_K", "alpha_lateral",
-          "yield_stress", "viscosity", "viscous_length", "suction", "relax_K")
+          "yield_stress", "viscosity", "viscous_length", "suction", "relax_K",
+          "floor_length")
 GRAVITY = wp.constant(wp.float64(9.81))
+FLOOR_GAP_MIN = wp.constant(wp.float64(0.001))  # surrogate.FLOOR_GAP_MIN
 
 
 @wp.func
@@ -88,6 +90,7 @@ def points_one(e: wp.int32, p: wp.int32, pos: wp.array2d(dtype=wp.vec3d), quat: 
     area = width * lengths[p]
     sink = wp.max(surface0[e, ixc, iyc] - bottom, zero)
     p_yield = (k_c / width + k_phi) * wp.pow(sink, n_exp)
+    p_yield = p_yield * (wp.float64(1.0) + prm[m, 14] / wp.max(bottom - bed[e], FLOOR_GAP_MIN))  # finite layer
     speed_h = wp.sqrt(vel[0] * vel[0] + vel[1] * vel[1])
     relax_K = prm[m, 13]
     relaxing = contact and relax_K > zero  # shear relaxation (surrogate.py, point_forces)

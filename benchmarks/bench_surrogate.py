@@ -2,7 +2,8 @@
 
 (a) one environment on surrogate soil vs the same on rigid ground (target >= 50 % of the rigid rate),
     with the default Warp kernel (and, for comparison, the NumPy reference implementation), and
-    (a') with the preset fitted to the 1 cm MPM reference, whose shear relaxation adds work per point;
+    (a') with the hand-set preset (the default until 2026-12-17; the default is now the preset fitted to
+    the 1 cm MPM reference, whose shear relaxation and floor term add work per point);
 (b) the surrogate's own soil step for 64 environments vs 1, per environment (target >= 5x cheaper:
     "it is vectorised"). Checked on the NumPy implementation, whose cost is array-operation
     overhead that batching amortises; the Warp kernel is printed beside it: compiled, one thread per
@@ -28,7 +29,7 @@ from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import collider_bodies_from_mujoco
 from softtrack.soil.mpm import MPMSoil, cpu_profile
 from softtrack.soil.setup import build_world
-from softtrack.soil.surrogate import REFERENCE_PRESET, SurrogateConfig, SurrogateSoil, shipped_presets
+from softtrack.soil.surrogate import HANDSET_PRESET, SurrogateConfig, SurrogateSoil
 from softtrack.teacher import BatchedTeacher, OnnxTeacher
 from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.map import build_map
@@ -37,7 +38,7 @@ from softtrack.terrain.placement import Placer
 STEPS = 100
 
 
-def _runner(tasks, soil: str, teacher, threads: int = 1, kernel: str = "warp", preset: str = "default"):
+def _runner(tasks, soil: str, teacher, threads: int = 1, kernel: str = "warp", preset: str = SurrogateConfig().preset):
     placer = Placer(build_map(0), seed=0)
     host, coupling = (None, None)
     if soil != "rigid":
@@ -74,21 +75,17 @@ def main() -> dict:
     runners = {"rigid": _runner([EnvTask("ground", clip)], "rigid", teacher),
                "sur": _runner([EnvTask("sand", clip)], "surrogate", teacher),
                "sur_np": _runner([EnvTask("sand", clip)], "surrogate", teacher, kernel="numpy")}
-    if REFERENCE_PRESET in shipped_presets():
-        runners["sur_ref"] = _runner([EnvTask("sand", clip)], "surrogate", teacher, preset=REFERENCE_PRESET)
+    runners["sur_hand"] = _runner([EnvTask("sand", clip)], "surrogate", teacher, preset=HANDSET_PRESET)
     rates = _interleaved(runners)
     rigid, sur, sur_np = rates["rigid"], rates["sur"], rates["sur_np"]
     a = sur / rigid
-    print(f"(a) one environment: rigid {rigid:.0f} control steps/s, surrogate sand {sur:.0f}/s: "
+    print(f"(a) one environment: rigid {rigid:.0f} control steps/s, surrogate sand ({SurrogateConfig().preset}, "
+          f"the default) {sur:.0f}/s: "
           f"{a * 100:.0f} % (target >= 50 %): {'PASS' if a >= 0.5 else 'FAIL'}  "
           f"[NumPy implementation: {sur_np:.0f}/s, {sur_np / rigid * 100:.0f} %]")
-    # (a') the preset fitted to the 1 cm MPM reference (shear relaxation on): the same bar
-    a_ref = None
-    if "sur_ref" in rates:
-        sur_ref = rates["sur_ref"]
-        a_ref = sur_ref / rigid
-        print(f"(a') the same with the {REFERENCE_PRESET} preset: {sur_ref:.0f}/s: {a_ref * 100:.0f} % "
-              f"(target >= 50 %): {'PASS' if a_ref >= 0.5 else 'FAIL'}")
+    # (a') the hand-set preset, for comparison (no shear relaxation, no floor term)
+    a_hand = rates["sur_hand"] / rigid
+    print(f"(a') the same with the {HANDSET_PRESET} preset: {rates['sur_hand']:.0f}/s: {a_hand * 100:.0f} %")
     # (b) the soil step alone, feet resting on the patch
     model, _ = build_model()
     bodies = collider_bodies_from_mujoco(model)
@@ -149,11 +146,11 @@ def main() -> dict:
     t_mpm = (time.perf_counter() - t) / 5
     print(f"(d) one world, one tick: surrogate {w1 * 1e3:.3f} ms (Warp; NumPy {t1 * 1e3:.3f}) vs coarse MPM (8 cm) "
           f"{t_mpm * 1e3:.0f} ms: {t_mpm / w1:.0f}x")
-    return {"a_surrogate_over_rigid_rate": a, "a_reference_preset_over_rigid_rate": a_ref,
+    return {"a_surrogate_over_rigid_rate": a, "a_handset_preset_over_rigid_rate": a_hand,
             "a_numpy_over_rigid_rate": sur_np / rigid, "b_per_env_speedup_64": b,
             "b_warp_per_env_speedup_64": w1 / (w64 / 64), "c_batch_over_sequential": c,
             "d_mpm_over_surrogate_tick": t_mpm / w1,
-            "pass": a >= 0.5 and (a_ref is None or a_ref >= 0.5) and b >= 5 and c >= 1.5}
+            "pass": a >= 0.5 and b >= 5 and c >= 1.5}
 
 
 if __name__ == "__main__":

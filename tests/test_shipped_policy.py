@@ -62,6 +62,7 @@ def test_a_fresh_evaluation_reproduces_the_recorded_result_and_verdicts(record, 
     for who, policy in (("start", "teacher"), ("candidate", NAME)):
         d = tmp_path / who
         assert main(["evaluate", "--policy", policy, "--soil", "surrogate", "--families", *fams, "--clips", "dev",
+                     "--surrogate.preset", ev["surrogate_preset"],
                      "--seed", str(ev["seed"]), "--duration", str(ev["duration_per_clip_s"]), "--out", str(d)]) == 0
         out[who] = json.loads((d / "evaluation.json").read_text())
     assert out["candidate"]["policy"]["shipped_policy"] == NAME

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from softtrack.errors import InputError
 from softtrack.study import gates as G
 from softtrack.study.plan import PLANS_DIR, PlanError, check_unchanged, load_plan, preregister
 
@@ -309,3 +310,23 @@ def test_a_plans_train_table_becomes_train_flags_and_is_checked(tmp_path):
         plan.write_text(base + "\n" + bad)
         with pytest.raises(PlanError, match=msg):
             load_plan(str(plan))
+
+
+def test_a_surrogate_plan_registers_its_soil_preset_and_passes_it_to_every_run(tmp_path):
+    from softtrack.cli import parse
+    from softtrack.soil.surrogate import HANDSET_PRESET, SurrogateConfig
+    from softtrack.study.plan import soil_flags
+
+    p, _, _ = load_plan("tiny")  # no surrogate_preset key: the package default at registration
+    assert p["soil"] == "surrogate" and p["surrogate_preset"] == SurrogateConfig().preset
+    assert soil_flags(p) == ["--surrogate.preset", SurrogateConfig().preset]
+    base = (PLANS_DIR / "tiny.toml").read_text()
+    plan = tmp_path / "p.toml"
+    plan.write_text(f'surrogate_preset = "{HANDSET_PRESET}"\n' + base)
+    ph, _, _ = load_plan(str(plan))
+    assert parse(["train", "--soil", "surrogate", *soil_flags(ph)]).env.soil.surrogate.preset == HANDSET_PRESET
+    assert parse(["evaluate", "--soil", "surrogate", *soil_flags(ph)]).soil.surrogate.preset == HANDSET_PRESET
+    assert soil_flags(load_plan("report", soil="mpm")[0]) == []
+    plan.write_text('surrogate_preset = "nosuch"\n' + base)
+    with pytest.raises(InputError, match="unknown surrogate preset"):
+        load_plan(str(plan))

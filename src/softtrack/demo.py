@@ -102,7 +102,7 @@ def surrogate_soil(cfg: DemoConfig, console) -> tuple[str, dict]:
                           duration=cfg.duration, out=out, soil=SoilConfig(backend="surrogate", depth=0.14),
                           force=cfg.force, record=cfg.video)
     res = _evaluate(cfg, ecfg)
-    t = Table(title="Frozen teacher on 14 cm soil (surrogate, uncalibrated default preset unless stated)")
+    t = Table(title=f"Frozen teacher on 14 cm soil (surrogate, preset {res['soil']['preset'].get('preset', '?')})")
     for h in ("family", "clip") + SHORT + ("soil s",):
         t.add_column(h, justify="right")
     for fam, r in res["families"].items():
@@ -116,8 +116,11 @@ def surrogate_soil(cfg: DemoConfig, console) -> tuple[str, dict]:
         pol, note = shipped_policy(cfg, console, res)
         if pol is not None:
             results[cfg.policy] = pol
+    fitted = preset.get("fitted_to", {}).get("voxel_m")
+    label = (f"{preset.get('label', 'fitted')}, fitted to Newton MPM at a {fitted * 100:g} cm voxel" if fitted
+             else "hand-set, not calibrated")
     html = (f"<p>Soil backend <code>surrogate</code>, preset <code>{preset.get('preset', preset)}</code> "
-            "(hand-set; see the soil-fidelity notes in the README), 14 cm beds. Pages: "
+            f"({label}; see the soil-fidelity notes in the README), 14 cm beds. Pages: "
             "<a href='surrogate/report.html'>teacher</a>"
             + (f", <a href='surrogate_policy/report.html'>{cfg.policy}</a>" if len(results) > 1 else "") + ".</p>"
             + note + family_table(results, cfg.soil_families))
@@ -145,8 +148,12 @@ def shipped_policy(cfg: DemoConfig, console, teacher_res: dict) -> tuple[dict | 
             t.add_row(*[str(x) for x in [fam, name] + [_fmt(r["families"][fam][k]) for k in SIDE]])
     console.print(t)
     failed = record.get("gates_failed") or []
+    judged_on = record["evaluation"].get("surrogate_preset", "handset")
     verdict = ("passes all five usefulness gates" if record.get("passes_all_gates") else
                f"fails the gates {', '.join(failed)} (seed {record['evaluation']['seed']}, against the teacher)")
+    verdict += f" on the surrogate preset {judged_on}, as its record says"
+    if judged_on != res["soil"]["preset"].get("preset"):
+        verdict += f" (this demo's soil is the preset {res['soil']['preset'].get('preset')}: the numbers above are new)"
     console.print(f"{cfg.policy}: {verdict}; trained by: {record.get('command') or 'see its record'}")
     return res, (f"<p>The residual shipped as <code>{cfg.policy}</code> ({record['checkpoint_sha256'][:12]}, rollout "
                  f"{record['rollout']}) ran on the same clips, seed and duration: it {verdict}. Its provenance is "

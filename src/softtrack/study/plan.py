@@ -52,6 +52,14 @@ def load_plan(spec: str, soil: str | None = None) -> tuple[dict, Path, str]:
         raise PlanError(f"{path}: missing {', '.join(missing)}")
     if soil is not None:
         plan["soil"] = soil
+    if plan["soil"] == "surrogate":
+        # the soil a surrogate study ran on is part of its registration: a plan without the key gets the
+        # package's default preset at registration, so a later change of that default cannot change a
+        # registered study (its resume refuses: the plan hash differs)
+        from softtrack.soil.surrogate import SurrogateConfig, load_materials
+
+        plan.setdefault("surrogate_preset", SurrogateConfig().preset)
+        load_materials(str(plan["surrogate_preset"]))  # an unknown preset is refused before anything runs
     sm = plan["smoke"]
     if not (isinstance(sm.get("phases"), int) and sm["phases"] >= 1 and isinstance(sm.get("rollouts_per_phase"), int)
             and sm["rollouts_per_phase"] >= 1):
@@ -89,6 +97,11 @@ def check_train_table(plan: dict, path: Path) -> None:
 
 def _flag_value(v) -> list[str]:
     return [str(x) for x in v] if isinstance(v, (list, tuple)) else [str(v)]
+
+
+def soil_flags(plan: dict) -> list[str]:
+    """The plan's surrogate preset as a flag of every phase and evaluation (nothing for other soils)."""
+    return ["--surrogate.preset", str(plan["surrogate_preset"])] if plan["soil"] == "surrogate" else []
 
 
 def train_flags(plan: dict) -> list[str]:

@@ -25,7 +25,7 @@ from softtrack.errors import RunError
 from softtrack.pages import fmt
 from softtrack.provenance import atomic_write_text, write_json
 from softtrack.study import gates as G
-from softtrack.study.plan import check_unchanged, planned_ppo, preregister, train_flags
+from softtrack.study.plan import check_unchanged, planned_ppo, preregister, soil_flags, train_flags
 
 CLI = [sys.executable, "-m", "softtrack.cli"]
 
@@ -111,7 +111,8 @@ class Study:
         outdir = self.out / "eval" / name
         argv = CLI + ["evaluate", "--policy", policy, "--families", *e["families"], "--clips", *e["clips"],
                       "--seed", str(seed), "--duration", str(e["duration_s"]), "--soil", p["soil"],
-                      "--depth", str(depth), "--voxel", str(p["voxel"]), "--record-soil", "--out", str(outdir)]
+                      "--depth", str(depth), "--voxel", str(p["voxel"]), "--record-soil", "--out", str(outdir),
+                      *soil_flags(p)]
         videos = self.cfg.video and (name.startswith("start_d") or name.endswith("_final"))
         if videos:
             argv.append("--record")  # reading only: the same evaluation.json as without it
@@ -165,7 +166,7 @@ class Study:
         argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(rollouts),
                       "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
                       "--checkpoint-every", str(rollouts), "--voxel", str(p["voxel"]),
-                      "--env.families", *p["train_families"], *train_flags(p), *extra]
+                      "--env.families", *p["train_families"], *soil_flags(p), *train_flags(p), *extra]
         if init is not None:
             argv += ["--init", init]
         return argv
@@ -346,6 +347,7 @@ class Study:
     def compare(self, adm, results, finals, start_eval, skipped) -> dict:
         p, g = self.plan, self.plan["gates"]
         out = {"plan": p["name"], "plan_sha256": self.prereg["plan_sha256"], "soil": p["soil"],
+               "surrogate_preset": p.get("surrogate_preset"),
                "admission": {k: v for k, v in adm.items() if k != "original"}, "skipped_arms": skipped,
                "policies": {"start": _eval_numbers(start_eval)}, "arms": {}}
         passing = []

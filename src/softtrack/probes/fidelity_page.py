@@ -60,13 +60,15 @@ def _richardson(f: dict | None, q: str) -> str:
 def presets_section() -> str:
     from importlib import resources
 
-    from softtrack.soil.surrogate import shipped_presets
+    from softtrack.soil.surrogate import SurrogateConfig, shipped_presets
 
     rows = []
+    default = SurrogateConfig().preset
     for name in shipped_presets():
         doc = json.loads(resources.files("softtrack").joinpath("data", "surrogate", f"{name}.json").read_text())
         fitted = doc.get("fitted_to", {})
-        rows.append([name, fitted.get("voxel_m", "–"), fitted.get("reference", "MPM run"), doc.get("date", "–"),
+        rows.append([f"{name} (the default)" if name == default else name, fitted.get("voxel_m", "–"),
+                     fitted.get("reference", "MPM run"), doc.get("date", "–"),
                      doc.get("label", "–"), "; ".join(doc.get("bar_misses", [])[:6]) or "none"])
     return table(["preset", "reference voxel (m)", "reference", "date", "verdict", "bar misses (first 6)"], rows)
 

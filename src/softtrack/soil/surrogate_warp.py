@@ -321,11 +321,11 @@ def _cpu_replay(launches) -> list | None:
     """For recorded CPU launches, the kernel entry point with its argument struct packed once.
 
     Warp's CPU ``Launch.launch()`` builds a fresh ctypes struct of every argument on each call (36 ``setattr``
-    here): measured 2026-12-17, 87 us of a 200 us surrogate tick, enough to put one environment under half the
-    rigid-ground control rate. Every argument of our launch is a fixed buffer or a constant (a new parameter table
-    records the launch again), so one packed struct stays valid. This reads Warp internals (its per-kernel invoke
-    cache and hooks, warp 1.x); if any is missing, or on a GPU, it returns None and the public replay runs. The
-    Warp-vs-NumPy parity tests run through this path."""
+    here): measured 2026-12-17, one G1 world's tick takes 99-103 us with it and 63-66 us without, and the
+    difference put one environment under half the rigid-ground control rate. Every argument of our launch is a
+    fixed buffer or a constant (a new parameter table records the launch again), so one packed struct stays valid.
+    This reads Warp internals (its per-kernel invoke cache and hooks, warp 1.x); if any is missing, or on a GPU, it
+    returns None and the public replay runs. The Warp-vs-NumPy parity tests run through this path."""
     import ctypes
 
     out = []

@@ -238,5 +238,6 @@ def test_warp_kernel_matches_the_numpy_reference_on_the_g1_colliders(relax_K, fl
     flowed = float((ref.surface0 - ref.height).max())
     assert flowed > 0.01  # the trajectory really deformed the soil
     assert worst < 1e-10
+    assert fast._warp._fast is not None  # on the CPU the launch replays with its packed arguments (the fast path)
     np.testing.assert_allclose(fast.height, ref.height, atol=1e-12)
     np.testing.assert_allclose(fast.shear_j, ref.shear_j, atol=1e-12)

@@ -330,3 +330,21 @@ def test_a_surrogate_plan_registers_its_soil_preset_and_passes_it_to_every_run(t
     plan.write_text('surrogate_preset = "nosuch"\n' + base)
     with pytest.raises(InputError, match="unknown surrogate preset"):
         load_plan(str(plan))
+
+
+def test_registered_otherwise_tells_a_study_that_preregister_would_refuse(tmp_path):
+    from softtrack.study.plan import registered_otherwise
+
+    assert not registered_otherwise(tmp_path, "tiny")  # nothing registered yet
+    preregister(tmp_path, "tiny")
+    assert not registered_otherwise(tmp_path, "tiny")
+    # the same plan registered before the default soil preset existed in it (an older registration)
+    rec = json.loads((tmp_path / "preregistration.json").read_text())
+    del rec["plan"]["surrogate_preset"]
+    from softtrack.study.plan import canonical_hash
+
+    rec["plan_sha256"] = canonical_hash(rec["plan"])
+    (tmp_path / "preregistration.json").write_text(json.dumps(rec))
+    assert registered_otherwise(tmp_path, "tiny")
+    with pytest.raises(PlanError, match="changed after pre-registration"):
+        preregister(tmp_path, "tiny")

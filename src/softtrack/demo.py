@@ -64,12 +64,14 @@ class DemoConfig:
     (the same clips, seed and duration); empty to skip."""
     study_plan: str = "tiny"
     """Depth-study plan run at the end on surrogate soil (`tiny`; empty to skip). A finished study in
-    OUT/study is reused; delete that folder to run it again."""
+    OUT/study is reused; delete that folder to run it again (--force replaces it when it was registered
+    with another plan or soil preset)."""
     video: bool = True
     """Record and render one video per family and policy (the first episode of each family's first
     clip); needs OpenGL (EGL or OSMesa). --no-video skips them."""
     force: bool = False
-    """Replace a finished demo in --out (`make demo` passes it); the study folder is still reused."""
+    """Replace a finished demo in --out (`make demo` passes it); the study folder is still reused unless it
+    was registered with another plan or soil preset."""
 
 
 def _evaluate(cfg: DemoConfig, ecfg: EvaluateConfig, progress: bool = True) -> dict:
@@ -306,7 +308,17 @@ def run_demo(cfg: DemoConfig) -> Path:
 
         console.print(f"[bold]depth study `{cfg.study_plan}` on surrogate soil[/bold] (pre-registration, admission, "
                       "matched arms, gates)")
-        comp = run_study(StudyConfig(plan=cfg.study_plan, out=cfg.out / "study", soil="surrogate"))
+        from softtrack.study.plan import registered_otherwise
+
+        study_dir = cfg.out / "study"
+        if cfg.force and registered_otherwise(study_dir, cfg.study_plan, "surrogate"):
+            # a demo study registered under another plan or default soil preset (e.g. before the default
+            # changed) would be refused by its own pre-registration; --force replaces it, as it does the rest
+            import shutil
+
+            console.print(f"{study_dir} was registered with another plan or soil preset: --force replaces it")
+            shutil.rmtree(study_dir)
+        comp = run_study(StudyConfig(plan=cfg.study_plan, out=study_dir, soil="surrogate"))
         t = Table(title=f"Study `{cfg.study_plan}`: pooled soil failures and gates")
         for h in ("policy", "pooled soil failures", "passes every gate"):
             t.add_column(h, justify="right")

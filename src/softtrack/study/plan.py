@@ -125,6 +125,20 @@ def planned_ppo(plan: dict):
     return replace(PPOConfig(), **ppo)
 
 
+def _differs(old: dict, record: dict) -> bool:
+    return old["plan_sha256"] != record["plan_sha256"] or old["plan_file_sha256"] != record["plan_file_sha256"]
+
+
+def registered_otherwise(out: Path, spec: str, soil: str | None = None) -> bool:
+    """Whether DIR holds a registration of another plan (or of the same plan under another soil or default
+    preset) than ``spec`` would register now: `preregister` would refuse it."""
+    target = out / "preregistration.json"
+    if not target.exists():
+        return False
+    plan, _, file_sha = load_plan(spec, soil)
+    return _differs(json.loads(target.read_text()), {"plan_sha256": canonical_hash(plan), "plan_file_sha256": file_sha})
+
+
 def preregister(out: Path, spec: str, soil: str | None = None) -> dict:
     """Write DIR/preregistration.json, or check an existing one against the plan (refuse on change)."""
     plan, path, file_sha = load_plan(spec, soil)
@@ -133,7 +147,7 @@ def preregister(out: Path, spec: str, soil: str | None = None) -> dict:
     target = out / "preregistration.json"
     if target.exists():
         old = json.loads(target.read_text())
-        if old["plan_sha256"] != record["plan_sha256"] or old["plan_file_sha256"] != file_sha:
+        if _differs(old, record):
             raise PlanError(f"the plan changed after pre-registration ({target}: plan {old['plan_sha256'][:12]}, now "
                             f"{record['plan_sha256'][:12]}); start a new study directory instead")
         return old

@@ -115,3 +115,29 @@ def test_sigterm_checkpoint_and_resume_end_bit_identical(tmp_path):
     assert rb["resumed_at_rollout"] == receipt["rollout"]
     assert ra["final_sha256"] == rb["final_sha256"]
     assert [json.loads(x)["rollout"] for x in log.read_text().splitlines()] == [1, 2, 3, 4]
+
+
+def test_leg_only_exploration_leaves_arms_and_waist_at_the_teacher(tmp_path):
+    """--ppo.explore legs: only the twelve leg actions are sampled; after updates the residual's
+    correction on the other 17 actions is exactly zero and on the legs it is not."""
+    import numpy as np
+    import torch
+
+    from softtrack.policy.checkpoint import build_actor
+    from softtrack.rl.config import PPOConfig
+    from softtrack.robot import G1Spec
+    from softtrack.teacher import OnnxTeacher, torch_teacher_from_onnx
+
+    out = tmp_path / "legs"
+    run_training(TrainConfig(rollouts=3, envs=2, out=out, checkpoint_every=3, profile="cpu",
+                             ppo=PPOConfig(explore="legs")), progress=False)
+    assert json.loads((out / "config.json").read_text())["ppo"]["explore"] == "legs"
+    ck = load_checkpoint(out / "checkpoints" / "final.pt")
+    actor = build_actor(torch_teacher_from_onnx(OnnxTeacher().path))
+    actor.load_residual(ck["residual"])
+    feats = torch.from_numpy(np.random.default_rng(0).standard_normal((32, 967)).astype(np.float32))
+    with torch.no_grad():
+        corr = actor.correction(feats).numpy()
+    legs = G1Spec().leg_mask
+    assert np.array_equal(corr[:, ~legs], np.zeros_like(corr[:, ~legs]))
+    assert np.abs(corr[:, legs]).max() > 0

@@ -44,6 +44,10 @@ class PPOConfig:
     """Weight of the clipped value loss in the total loss (section 9)."""
     entropy_coef: float = 0.01
     """Weight of the entropy bonus (section 9); the action std is fixed, so it is a constant with no gradient."""
+    explore: Literal["all", "legs"] = "all"
+    """Which actions are sampled around the mean: `all` 29 (section 9) or `legs`, the twelve leg actions
+    only (arms and waist at the teacher's mean; their corrections get no gradient and stay zero): less
+    exploration cost and a policy gradient over 12 dimensions instead of 29."""
     action_std: float = ACTION_STD
     """Fixed std of the diagonal Gaussian around teacher + residual, per normalized action (section 9: 0.10);
     used to sample actions and in the log-probabilities and the KL."""

@@ -19,17 +19,36 @@ from softtrack.rl.config import PPOConfig
 from softtrack.rl.errors import TrainingGuardError
 
 
-def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, std: float) -> torch.Tensor:
-    return (-((actions - mean) ** 2) / (2 * std * std) - math.log(std) - 0.5 * math.log(2 * math.pi)).sum(-1)
+def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, std: float,
+                      explored: torch.Tensor | None = None) -> torch.Tensor:
+    """Log-density of the fixed-std diagonal Gaussian; ``explored`` (29,) 0/1: only the actions that are
+    sampled count (the others are the mean itself, a point mass, whose factor is the same for any
+    policy and drops out of every ratio)."""
+    terms = -((actions - mean) ** 2) / (2 * std * std) - math.log(std) - 0.5 * math.log(2 * math.pi)
+    return (terms if explored is None else terms * explored).sum(-1)
 
 
 def gaussian_entropy(dim: int, std: float) -> float:
     return dim * (0.5 + 0.5 * math.log(2 * math.pi) + math.log(std))
 
 
-def mean_kl(old_mean: torch.Tensor, new_mean: torch.Tensor, std: float) -> torch.Tensor:
-    """Mean over samples of KL(old || new) for diagonal Gaussians with the same fixed std."""
-    return (((new_mean - old_mean) ** 2) / (2 * std * std)).sum(-1).mean()
+def mean_kl(old_mean: torch.Tensor, new_mean: torch.Tensor, std: float,
+            explored: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean over samples of KL(old || new) for diagonal Gaussians with the same fixed std (over the
+    explored actions only, when given)."""
+    terms = ((new_mean - old_mean) ** 2) / (2 * std * std)
+    return (terms if explored is None else terms * explored).sum(-1).mean()
+
+
+def explored_actions(cfg: PPOConfig) -> torch.Tensor | None:
+    """The actions PPO samples around the mean: all 29 (None, the report) or the twelve leg actions
+    (``--ppo.explore legs``: the arms and waist stay at the teacher's mean, so their exploration costs
+    nothing and adds no noise to the policy gradient; their corrections get no gradient and stay 0)."""
+    if cfg.explore == "all":
+        return None
+    from softtrack.robot import G1Spec
+
+    return torch.tensor(G1Spec().leg_mask, dtype=torch.float32)
 
 
 def compute_gae(rewards, values, next_values, done, gamma: float, lam: float):
@@ -68,6 +87,7 @@ class PPO:
 
     def __init__(self, actor: ResidualActor, critic: Critic, cfg: PPOConfig = PPOConfig()):
         self.actor, self.critic, self.cfg = actor, critic, cfg
+        self.explored = explored_actions(cfg)
         # a fresh optimizer each phase: separate AdamW groups, constant learning rate
         self.optimizer = torch.optim.AdamW([
             {"params": actor.residual_parameters(), "lr": cfg.actor_lr, "name": "actor"},
@@ -80,7 +100,7 @@ class PPO:
         cfg = self.cfg
         with torch.no_grad():
             mean = self.actor(batch["teacher_obs"], batch["actor_obs"], teacher_mean)
-            logp = gaussian_log_prob(batch["actions"], mean, cfg.action_std)
+            logp = gaussian_log_prob(batch["actions"], mean, cfg.action_std, self.explored)
         mean_err = float((mean - batch["mean"]).abs().max())
         logp_err = float((logp - batch["log_prob"]).abs().max())
         if not (mean_err <= cfg.replay_mean_tol and logp_err <= cfg.replay_logp_tol):
@@ -99,7 +119,7 @@ class PPO:
         grads = []
         for half in (env < (int(env.max()) + 1) // 2, env >= (int(env.max()) + 1) // 2):
             mean = teacher_mean[half] + self.actor.correction(batch["actor_obs"][half])
-            logp = gaussian_log_prob(batch["actions"][half], mean, self.cfg.action_std)
+            logp = gaussian_log_prob(batch["actions"][half], mean, self.cfg.action_std, self.explored)
             g = torch.autograd.grad((adv[half] * logp).mean(), params, allow_unused=True)
             grads.append(torch.cat([(x if x is not None else torch.zeros_like(p)).reshape(-1) for x, p in zip(g, params)]))
         a, b = grads
@@ -128,7 +148,7 @@ class PPO:
             perm = torch.randperm(n, generator=generator)
             for mb in perm.chunk(cfg.minibatches):
                 mean = teacher_mean[mb] + self.actor.correction(batch["actor_obs"][mb])
-                logp = gaussian_log_prob(batch["actions"][mb], mean, cfg.action_std)
+                logp = gaussian_log_prob(batch["actions"][mb], mean, cfg.action_std, self.explored)
                 ratio = torch.exp(logp - batch["log_prob"][mb])
                 a = adv[mb]
                 surrogate = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
@@ -137,7 +157,8 @@ class PPO:
                 v_clipped = v_old + torch.clamp(value - v_old, -cfg.value_clip, cfg.value_clip)
                 value_loss = torch.max((value - ret) ** 2, (v_clipped - ret) ** 2).mean()
                 # the std is fixed, so the entropy is a constant: logged, and it carries no gradient
-                entropy = torch.tensor(gaussian_entropy(mean.shape[-1], cfg.action_std))
+                dims = mean.shape[-1] if self.explored is None else int(self.explored.sum())
+                entropy = torch.tensor(gaussian_entropy(dims, cfg.action_std))
                 loss = (surrogate if actor else 0.0) + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
                 check_finite("loss", loss)
                 self.optimizer.zero_grad(set_to_none=True)
@@ -154,7 +175,7 @@ class PPO:
                         check_finite(f"{name} parameter after the update", p.data)
                 with torch.no_grad():
                     new_mean = teacher_mean + self.actor.correction(batch["actor_obs"])
-                    kl = float(mean_kl(batch["mean"], new_mean, cfg.action_std))
+                    kl = float(mean_kl(batch["mean"], new_mean, cfg.action_std, self.explored))
                 if not kl <= cfg.max_kl:
                     raise TrainingGuardError(f"post-update mean KL {kl:.4g} exceeds {cfg.max_kl} (epoch {epoch})")
                 log["policy_loss"] += surrogate.item()

@@ -136,8 +136,9 @@ class Trainer:
             t0 = time.perf_counter()
             with torch.no_grad():
                 mean = torch.from_numpy(o["teacher_mean"]) + self.actor.correction(actor_obs)
-                action = mean + cfg.action_std * torch.randn(mean.shape, generator=self.gen)
-                logp = gaussian_log_prob(action, mean, cfg.action_std)
+                noise = cfg.action_std * torch.randn(mean.shape, generator=self.gen)
+                action = mean + (noise if self.ppo.explored is None else noise * self.ppo.explored)
+                logp = gaussian_log_prob(action, mean, cfg.action_std, self.ppo.explored)
             if not torch.isfinite(action).all():
                 raise TrainingGuardError(f"non-finite action at rollout {self.rollout}, step {t}")
             t1 = time.perf_counter()

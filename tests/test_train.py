@@ -124,16 +124,16 @@ def test_leg_only_exploration_leaves_arms_and_waist_at_the_teacher(tmp_path):
     import torch
 
     from softtrack.policy.checkpoint import build_actor
+    from softtrack.policy.teachers import load_teacher
     from softtrack.rl.config import PPOConfig
     from softtrack.robot import G1Spec
-    from softtrack.teacher import OnnxTeacher, torch_teacher_from_onnx
 
     out = tmp_path / "legs"
     run_training(TrainConfig(rollouts=3, envs=2, out=out, checkpoint_every=3, profile="cpu",
                              ppo=PPOConfig(explore="legs")), progress=False)
     assert json.loads((out / "config.json").read_text())["ppo"]["explore"] == "legs"
     ck = load_checkpoint(out / "checkpoints" / "final.pt")
-    actor = build_actor(torch_teacher_from_onnx(OnnxTeacher().path))
+    actor = build_actor(load_teacher().torch_module())
     actor.load_residual(ck["residual"])
     feats = torch.from_numpy(np.random.default_rng(0).standard_normal((32, 967)).astype(np.float32))
     with torch.no_grad():

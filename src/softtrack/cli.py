@@ -55,9 +55,15 @@ class AssetsConfig:
 
 @dataclass(frozen=True)
 class ClipsConfig:
-    """List the named window sets over the teacher's embedded reference."""
+    """List every motion clip softtrack can use: each registered teacher's embedded motion and its
+    dev / reserved / train windows (the clip sets of data/teachers.json), and the clips in the wheels,
+    with source, length, mean planar pelvis speed and the teacher each suits."""
+    teacher: str | None = None
+    """Only this registered teacher's clip sets (default: every registered teacher)."""
     write_windows: bool = False
-    """Recompute data/windows.json from the selection rule (developers)."""
+    """Recompute the teacher's windows file from the selection rule (developers; needs --teacher)."""
+    json: Path | None = None
+    """Also write the listing as JSON to this file."""
 
 
 def _assets(cfg: AssetsConfig) -> int:
@@ -76,23 +82,34 @@ def _assets(cfg: AssetsConfig) -> int:
 
 
 def _clips(cfg: ClipsConfig) -> int:
-    from softtrack.motion.extract import load_embedded_clip
-    from softtrack.motion.library import WINDOW_SETS, load_windows_document, windows_document
+    from softtrack.motion.listing import clip_listing, write_windows
 
-    clip = load_embedded_clip()
     if cfg.write_windows:
+        if cfg.teacher is None:
+            print("--write-windows needs --teacher NAME", file=sys.stderr)
+            return 2
+        print(f"wrote {write_windows(cfg.teacher)}")
+    listing = clip_listing(cfg.teacher)
+    for t in listing["teachers"]:
+        print(f"teacher {t['teacher']}: {t['about']}")
+        m = t["motion"]
+        print(f"  embedded motion {m['name']}: {m['duration_s']:.2f} s, {m['frames']} frames, "
+              f"mean planar speed {m['mean_planar_speed_mps']:.3f} m/s ({t['windows_file']})")
+        for s in ("dev", "reserved", "train"):
+            print(f"  {s}:")
+            for w in t[s]:
+                print(f"    {w['name']:>14}  start {w['start_s']:7.2f} s  {w['duration_s']:5.2f} s  "
+                      f"mean planar speed {w['mean_planar_speed_mps']:.3f} m/s")
+    if listing["wheel_clips"]:
+        print("clips in the wheels (--clips PATH; npz in the BeyondMimic / mjlab / holosoma convention):")
+        for c in listing["wheel_clips"]:
+            print(f"  {c['name']}: {c['duration_s']:.2f} s, mean planar speed {c['mean_planar_speed_mps']:.3f} m/s, "
+                  f"{c['source']}\n    {c['path']}\n    suits: {c['suits']}")
+    if cfg.json is not None:
         from softtrack.provenance import write_json
 
-        target = Path(__file__).parent / "data" / "windows.json"
-        write_json(target, windows_document(clip))
-        print(f"wrote {target}")
-    doc = load_windows_document()
-    print(f"source: {doc['source']['clip']} ({doc['source']['duration_s']:.2f} s, {doc['source']['frames']} frames)")
-    for s in WINDOW_SETS:
-        print(f"{s}:")
-        for w in doc[s]:
-            print(f"  {w['name']:>14}  start {w['start_s']:7.2f} s  {w['duration_s']:5.2f} s  "
-                  f"mean planar speed {w['mean_planar_speed_mps']:.3f} m/s")
+        write_json(cfg.json, listing)
+        print(f"wrote {cfg.json}")
     return 0
 
 

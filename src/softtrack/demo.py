@@ -19,6 +19,7 @@ from softtrack.pages import Raw, definitions, fmt, image_tag, intro, page, table
 from softtrack.provenance import atomic_write_text
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.mpm import MPMConfig
+from softtrack.teacher import DEFAULT_TEACHER
 from softtrack.terrain.families import Family
 from softtrack.view.evaluation_page import (
     CLIPS_NOTE,
@@ -59,6 +60,9 @@ class DemoConfig:
     """Robot-seconds of the coarse-MPM sand segment (0 to skip)."""
     segment_soil: SoilConfig = field(default_factory=lambda: SoilConfig(backend="mpm", mpm=MPMConfig(voxel=0.08)))
     """The coarse-MPM sand segment's ground: --soil mpm, --depth 0.14, --voxel 0.08 (coarse: CPU)."""
+    teacher: str = DEFAULT_TEACHER
+    """The frozen tracking teacher of every run (a registered name or an ONNX export's path; policy/teachers.py).
+    The shipped residual was trained over holosoma-ppo: with another teacher it is skipped."""
     policy: str = "soil-residual-v1"
     """A policy shipped in the package, evaluated beside the teacher on the surrogate soil families
     (the same clips, seed and duration); empty to skip."""
@@ -100,7 +104,8 @@ def family_table(results: dict[str, dict], families) -> str:
 def surrogate_soil(cfg: DemoConfig, console) -> tuple[str, dict]:
     """The teacher on every soil family, full dev clips, on the surrogate (seconds on a CPU)."""
     out = cfg.out / "surrogate"
-    ecfg = EvaluateConfig(policy="teacher", families=cfg.soil_families, clips=("dev",), seed=cfg.seed,
+    ecfg = EvaluateConfig(policy="teacher", teacher=cfg.teacher, families=cfg.soil_families, clips=("dev",),
+                          seed=cfg.seed,
                           duration=cfg.duration, out=out, soil=SoilConfig(backend="surrogate", depth=0.14),
                           force=cfg.force, record=cfg.video)
     res = _evaluate(cfg, ecfg)
@@ -138,7 +143,13 @@ def shipped_policy(cfg: DemoConfig, console, teacher_res: dict) -> tuple[dict | 
     if record is None:
         console.print(f"no shipped policy {cfg.policy!r}; skipped")
         return None, f"<p>No shipped policy <code>{cfg.policy}</code> in this package.</p>"
-    ecfg = EvaluateConfig(policy=cfg.policy, families=cfg.soil_families, clips=("dev",), seed=cfg.seed,
+    if record.get("teacher", DEFAULT_TEACHER) != cfg.teacher:
+        console.print(f"{cfg.policy} was trained over {record.get('teacher', DEFAULT_TEACHER)}, not --teacher "
+                      f"{cfg.teacher}; skipped")
+        return None, (f"<p>The shipped <code>{cfg.policy}</code> was trained over another teacher than "
+                      f"<code>{cfg.teacher}</code>: not shown.</p>")
+    ecfg = EvaluateConfig(policy=cfg.policy, teacher=cfg.teacher, families=cfg.soil_families, clips=("dev",),
+                          seed=cfg.seed,
                           duration=cfg.duration, out=cfg.out / "surrogate_policy",
                           soil=SoilConfig(backend="surrogate", depth=0.14), force=cfg.force, record=cfg.video)
     res = _evaluate(cfg, ecfg, progress=False)
@@ -174,11 +185,12 @@ def soil_segment(cfg: DemoConfig, console) -> str:
                   "(the first run compiles Warp kernels, about a minute)")
     from softtrack.motion.library import resolve_clips
 
-    first = resolve_clips(("dev",))[0]  # one clip only: MPM is slow on a CPU
+    first = resolve_clips(("dev",), cfg.teacher)[0]  # one clip only: MPM is slow on a CPU
     path = cfg.out / "clips" / f"{first.name}.npz"  # beside the runs, not inside one (--force clears a run's files)
     path.parent.mkdir(parents=True, exist_ok=True)
     first.save(path)
-    ecfg = EvaluateConfig(policy="teacher", families=("sand",), clips=(str(path),), seed=cfg.seed,
+    ecfg = EvaluateConfig(policy="teacher", teacher=cfg.teacher, families=("sand",), clips=(str(path),),
+                          seed=cfg.seed,
                           duration=cfg.soil_segment_s, out=out, soil=cfg.segment_soil,
                           force=cfg.force)
     res = run_evaluation(ecfg, record_soil=True)
@@ -255,7 +267,8 @@ def run_demo(cfg: DemoConfig) -> Path:
             from dataclasses import replace
 
             cfg = replace(cfg, video=False)
-    ecfg = EvaluateConfig(policy="teacher", families=("ground",), clips=("dev",), seed=cfg.seed,
+    ecfg = EvaluateConfig(policy="teacher", teacher=cfg.teacher, families=("ground",), clips=("dev",),
+                          seed=cfg.seed,
                           duration=cfg.duration, out=cfg.out, force=cfg.force, record=cfg.video)
     result = _evaluate(cfg, ecfg)
     t = Table(title="Frozen teacher on rigid ground, development clips")
@@ -311,14 +324,14 @@ def run_demo(cfg: DemoConfig) -> Path:
         from softtrack.study.plan import registered_otherwise
 
         study_dir = cfg.out / "study"
-        if cfg.force and registered_otherwise(study_dir, cfg.study_plan, "surrogate"):
+        if cfg.force and registered_otherwise(study_dir, cfg.study_plan, "surrogate", cfg.teacher):
             # a demo study registered under another plan or default soil preset (e.g. before the default
             # changed) would be refused by its own pre-registration; --force replaces it, as it does the rest
             import shutil
 
             console.print(f"{study_dir} was registered with another plan or soil preset: --force replaces it")
             shutil.rmtree(study_dir)
-        comp = run_study(StudyConfig(plan=cfg.study_plan, out=study_dir, soil="surrogate"))
+        comp = run_study(StudyConfig(plan=cfg.study_plan, out=study_dir, soil="surrogate", teacher=cfg.teacher))
         t = Table(title=f"Study `{cfg.study_plan}`: pooled soil failures and gates")
         for h in ("policy", "pooled soil failures", "passes every gate"):
             t.add_column(h, justify="right")

@@ -111,12 +111,36 @@ class Capsule:
 
 
 @dataclass(frozen=True)
+class Drive:
+    """A teacher's own PD drive, per joint in ``JOINT_NAMES`` order: stiffness (N*m/rad), damping
+    (N*m*s/rad), action scale (rad per normalized unit) and default pose (rad), with where they came
+    from. ``None`` on a spec means the report's section 5.1 drive (the table above), which every
+    holosoma teacher matches (tested); a teacher exported with other gains brings its own."""
+    kp: tuple[float, ...]
+    kd: tuple[float, ...]
+    action_scale: tuple[float, ...]
+    default_pos: tuple[float, ...]
+    source: str = ""
+
+    def __post_init__(self):
+        for name in ("kp", "kd", "action_scale", "default_pos"):
+            v = getattr(self, name)
+            if len(v) != len(JOINT_NAMES) or not all(math.isfinite(float(x)) for x in v):
+                raise ValueError(f"drive {name}: need {len(JOINT_NAMES)} finite values, got {len(v)}")
+        if min(self.kp) <= 0 or min(self.kd) < 0 or min(self.action_scale) <= 0:
+            raise ValueError("drive: stiffness and action scale must be > 0, damping >= 0")
+
+
+@dataclass(frozen=True)
 class G1Spec:
-    """Everything the rest of the package needs to know about the robot, per joint in teacher order."""
+    """Everything the rest of the package needs to know about the robot, per joint in ``JOINT_NAMES``
+    order (the holosoma teachers' ``dof_names``). ``drive``: a teacher's own gains, action scale and
+    default pose (None: the report's)."""
     joint_names: tuple[str, ...] = JOINT_NAMES
     hard_lower: np.ndarray = field(default_factory=lambda: np.zeros(29))
     hard_upper: np.ndarray = field(default_factory=lambda: np.zeros(29))
     foot_capsules: tuple[Capsule, ...] = ()
+    drive: Drive | None = None
 
     @cached_property
     def groups(self) -> tuple[DriveGroup, ...]:
@@ -128,11 +152,11 @@ class G1Spec:
 
     @cached_property
     def kp(self) -> np.ndarray:
-        return np.array([g.kp for g in self.groups])
+        return np.array(self.drive.kp if self.drive else [g.kp for g in self.groups])
 
     @cached_property
     def kd(self) -> np.ndarray:
-        return np.array([g.kd for g in self.groups])
+        return np.array(self.drive.kd if self.drive else [g.kd for g in self.groups])
 
     @cached_property
     def effort_limit(self) -> np.ndarray:
@@ -144,11 +168,11 @@ class G1Spec:
 
     @cached_property
     def action_scale(self) -> np.ndarray:
-        return np.array([g.action_scale for g in self.groups])
+        return np.array(self.drive.action_scale if self.drive else [g.action_scale for g in self.groups])
 
     @cached_property
     def default_pos(self) -> np.ndarray:
-        return np.array([DEFAULT_POSE.get(j, 0.0) for j in self.joint_names])
+        return np.array(self.drive.default_pos if self.drive else [DEFAULT_POSE.get(j, 0.0) for j in self.joint_names])
 
     @cached_property
     def soft_lower(self) -> np.ndarray:
@@ -187,8 +211,9 @@ class G1Spec:
         return self.default_pos + self.action_scale * np.minimum(np.maximum(command, -COMMAND_CLIP), COMMAND_CLIP)
 
 
-def read_spec_from_model(model) -> G1Spec:
-    """Build the spec from a compiled ``mujoco.MjModel`` of the G1 (joint ranges, foot capsules)."""
+def read_spec_from_model(model, drive: Drive | None = None) -> G1Spec:
+    """Build the spec from a compiled ``mujoco.MjModel`` of the G1 (joint ranges, foot capsules), with
+    a teacher's ``drive`` (None: the report's)."""
     import mujoco
 
     lo, hi = np.zeros(29), np.zeros(29)
@@ -209,4 +234,4 @@ def read_spec_from_model(model) -> G1Spec:
         axis = np.zeros(3)
         mujoco.mju_rotVecQuat(axis, np.array([0.0, 0.0, 1.0]), model.geom_quat[g])
         caps.append(Capsule(name, link, float(model.geom_size[g][0]), pos - half * axis, pos + half * axis))
-    return G1Spec(hard_lower=lo, hard_upper=hi, foot_capsules=tuple(caps))
+    return G1Spec(hard_lower=lo, hard_upper=hi, foot_capsules=tuple(caps), drive=drive)

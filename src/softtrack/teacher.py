@@ -36,8 +36,34 @@ OBS_PROPRIO = slice(OBS_SLICES["base_ang_vel"].start, OBS_SLICES["dof_vel"].stop
 """base_ang_vel, dof_pos and dof_vel: contiguous, so one gather fills them."""
 
 
+TEACHERS_FILE = "teachers.json"
+
+
 class TeacherIntegrityError(RunError):
     """The teacher file or weights differ from the pinned, frozen ones."""
+
+
+def teacher_registry() -> dict:
+    """data/teachers.json: the teachers known by name, the default, their files and clip sets."""
+    from importlib import resources
+
+    return json.loads(resources.files("softtrack").joinpath("data", TEACHERS_FILE).read_text())
+
+
+DEFAULT_TEACHER: str = teacher_registry()["default"]
+
+
+def known_teacher(name: str) -> dict | None:
+    """The registry entry of a teacher name (None if the name is not registered)."""
+    return teacher_registry()["teachers"].get(name)
+
+
+def teacher_asset(name: str) -> tuple[str, str]:
+    """The pinned asset of a registered teacher."""
+    entry = known_teacher(name)
+    if entry is None:
+        raise KeyError(name)
+    return getattr(assets, entry["asset"])
 
 
 def motion_ref_ori_b(robot_torso_quat: np.ndarray, ref_torso_quat: np.ndarray) -> np.ndarray:
@@ -58,25 +84,42 @@ def build_observation(prev_action, base_ang_vel_b, joint_pos_rel, joint_vel, ref
 
 @dataclass
 class OnnxTeacher:
-    """onnxruntime session on the pinned file; checked against its SHA256 at load."""
+    """onnxruntime session on a teacher file: a pinned asset (checked against its SHA256 at load) or,
+    with ``path``, any ONNX file (its SHA256 is read and recorded). Its own input is ``obs`` (batch 1,
+    ``input_size`` values) plus ``time_step``; ``act`` takes inputs already in the file's layout
+    (policy.teachers maps the canonical 154 values to it)."""
     asset: tuple[str, str] = assets.TEACHER_PPO
     threads: int = 1
+    path: Path | None = None
 
     def __post_init__(self):
         import onnxruntime as ort
 
-        self.path: Path = assets.asset_path(self.asset)  # verifies the SHA256
-        self.sha256 = assets.asset_sha256(self.asset)
+        if self.path is None:
+            self.path = assets.asset_path(self.asset)  # verifies the SHA256
+            self.sha256 = assets.asset_sha256(self.asset)
+        else:
+            self.path = Path(self.path)
+            if not self.path.is_file():
+                raise TeacherIntegrityError(f"teacher file {self.path} does not exist")
+            self.sha256 = sha256_file(self.path)
         so = ort.SessionOptions()
         so.intra_op_num_threads = self.threads
         so.inter_op_num_threads = 1
         so.log_severity_level = 3
         self.session = ort.InferenceSession(str(self.path), so, providers=["CPUExecutionProvider"])
-        self._ts = np.zeros((1, 1), np.float32)
+        inputs = {i.name: i.shape for i in self.session.get_inputs()}
+        if "obs" not in inputs or "actions" not in {o.name for o in self.session.get_outputs()}:
+            raise TeacherIntegrityError(f"{self.path.name}: a tracking teacher takes `obs` and returns `actions` "
+                                        f"(inputs {sorted(inputs)})")
+        self.input_size = int(inputs["obs"][-1])
+        self.output_names = [o.name for o in self.session.get_outputs()]
+        self._feeds = {"time_step": np.zeros((1, 1), np.float32)} if "time_step" in inputs else {}
         self._out = ["actions"]
 
     @cached_property
     def metadata(self) -> dict:
+        """The file's metadata, each value parsed as JSON where it is JSON, else kept as text."""
         raw = self.session.get_modelmeta().custom_metadata_map
         out = {}
         for k, v in raw.items():
@@ -87,19 +130,21 @@ class OnnxTeacher:
         return out
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Raw normalized action (N, 29) for observations (N, 154); the file takes batch 1."""
-        obs = np.asarray(obs, np.float32).reshape(-1, OBS_SIZE)
+        """Raw actions (N, outputs) for inputs (N, input_size) in the file's layout; the file takes batch 1."""
+        obs = np.asarray(obs, np.float32).reshape(-1, self.input_size)
         if len(obs) == 1:
-            return self.session.run(self._out, {"obs": obs, "time_step": self._ts})[0]
-        out = np.empty((len(obs), 29), np.float32)
-        for i in range(len(obs)):
-            out[i] = self.session.run(self._out, {"obs": obs[i:i + 1], "time_step": self._ts})[0][0]
+            return self.session.run(self._out, {"obs": obs, **self._feeds})[0]
+        first = self.session.run(self._out, {"obs": obs[:1], **self._feeds})[0]
+        out = np.empty((len(obs), first.shape[-1]), np.float32)
+        out[0] = first[0]
+        for i in range(1, len(obs)):
+            out[i] = self.session.run(self._out, {"obs": obs[i:i + 1], **self._feeds})[0][0]
         return out
 
-    def embedded_reference(self, step: int) -> dict[str, np.ndarray]:
-        names = ["joint_pos", "joint_vel", "ref_pos_xyz", "ref_quat_xyzw"]
-        res = self.session.run(names, {"obs": np.zeros((1, OBS_SIZE), np.float32),
-                                       "time_step": np.array([[step]], np.float32)})
+    def embedded_reference(self, step: int, names=("joint_pos", "joint_vel", "ref_pos_xyz", "ref_quat_xyzw")
+                           ) -> dict[str, np.ndarray]:
+        res = self.session.run(list(names), {"obs": np.zeros((1, self.input_size), np.float32),
+                                             "time_step": np.array([[step]], np.float32)})
         return {n: r[0] for n, r in zip(names, res)}
 
     def verify_unchanged(self) -> None:
@@ -130,45 +175,127 @@ class BatchedTeacher:
         self.onnx.verify_unchanged()
 
 
+# The ONNX operators a tracking policy's `obs -> actions` path may use. Written here because no
+# registry library converts ONNX to PyTorch without torchvision (onnx2torch needs it); this covers
+# the normalizer + MLP graphs that rsl_rl / mjlab / holosoma export (Gemm, ELU, LayerNorm spelled
+# out as ReduceMean/Pow/Sqrt, SiLU as Sigmoid*x, a tanh-bounded head), nothing more.
+def _gemm(x, w, b=None, alpha=1.0, beta=1.0, transA=0, transB=0):
+    import torch
+
+    x = x.transpose(-1, -2) if transA else x
+    if transB and alpha == 1.0 and beta == 1.0:
+        return torch.nn.functional.linear(x, w, b)  # bit-identical to nn.Linear
+    y = alpha * (x @ (w.transpose(-1, -2) if transB else w))
+    return y if b is None else y + beta * b
+
+
+def _slice(x, starts, ends, axes=None, steps=None):
+    idx = [slice(None)] * x.dim()
+    axes = axes.tolist() if axes is not None else list(range(len(starts)))
+    steps = steps.tolist() if steps is not None else [1] * len(axes)
+    for a, s0, s1, st in zip(axes, starts.tolist(), ends.tolist(), steps):
+        idx[a] = slice(int(s0), int(min(s1, 2**62)), int(st))
+    return x[tuple(idx)]
+
+
+def _ops():
+    import torch
+    import torch.nn.functional as F
+
+    return {
+        "Add": lambda a, b: a + b, "Sub": lambda a, b: a - b, "Mul": lambda a, b: a * b, "Div": lambda a, b: a / b,
+        "Pow": lambda a, b: torch.pow(a, b), "Sqrt": torch.sqrt, "Neg": torch.neg, "Exp": torch.exp,
+        "Tanh": torch.tanh, "Sigmoid": torch.sigmoid, "Relu": F.relu, "Identity": lambda x: x,
+        "Elu": lambda x, alpha=1.0: F.elu(x, alpha), "Softplus": F.softplus,
+        "Gemm": _gemm, "MatMul": torch.matmul, "Slice": _slice,
+        "Concat": lambda *xs, axis: torch.cat(xs, dim=axis),
+        "ReduceMean": lambda x, axes=None, keepdims=1: x.mean(dim=[int(a) for a in axes], keepdim=bool(keepdims)),
+        "Clip": lambda x, lo=None, hi=None: torch.clamp(x, lo, hi),
+    }
+
+
 def torch_teacher_from_onnx(path: Path):
-    """A torch.nn.Module with the ONNX initializers: (x - mean) / std -> 3 x (Linear, ELU) -> Linear."""
+    """A torch.nn.Module computing the file's ``actions`` from ``obs`` for any batch size: the
+    graph's nodes on that path, interpreted with torch operators, its tensors as frozen buffers.
+    Refused (TeacherIntegrityError) when the path uses an operator not listed above or another input."""
     import onnx
     import torch
     from onnx import numpy_helper
 
     model = onnx.load(str(path))
-    init = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
-    nodes = model.graph.node
-    sub = next(n for n in nodes if n.op_type == "Sub" and n.input[0] == "obs")
-    div = next(n for n in nodes if n.op_type == "Div" and n.input[0] == sub.output[0])
-    gemms = [n for n in nodes if n.op_type == "Gemm"]
-    acts = [n.op_type for n in nodes if n.op_type in ("Elu", "Relu", "Tanh", "Sigmoid")]
-    if acts != ["Elu"] * (len(gemms) - 1):
-        raise TeacherIntegrityError(f"unexpected teacher graph activations {acts}")
+    g = model.graph
+    consts = {t.name: numpy_helper.to_array(t) for t in g.initializer}
+    producer = {o: n for n in g.node for o in n.output}
+    for n in g.node:
+        if n.op_type == "Constant":
+            consts[n.output[0]] = numpy_helper.to_array(n.attribute[0].t)
+    needed, stack = [], ["actions"]
+    seen = set()
+    while stack:  # the nodes the actions depend on
+        name = stack.pop()
+        if name in seen or name in consts or name == "obs" or name == "":
+            continue
+        seen.add(name)
+        if name not in producer:
+            raise TeacherIntegrityError(f"{Path(path).name}: its actions depend on input {name!r}, not only `obs`")
+        node = producer[name]
+        needed.append(node)
+        stack.extend(node.input)
+    order = [n for n in g.node if n in needed and n.op_type != "Constant"]
+    ops = _ops()
+    unknown = sorted({n.op_type for n in order} - set(ops))
+    if unknown:
+        raise TeacherIntegrityError(f"{Path(path).name}: operators {unknown} on the obs -> actions path are not "
+                                    "supported by the PyTorch mirror")
+    # operator inputs that configure rather than compute (kept as Python values)
+    static_inputs = {"Slice": (1, 2, 3, 4), "ReduceMean": (1,)}
 
     class TorchTeacher(torch.nn.Module):
         def __init__(self):
             super().__init__()
-            self.register_buffer("obs_mean", torch.tensor(init[sub.input[1]]).reshape(-1))
-            self.register_buffer("obs_div", torch.tensor(init[div.input[1]]).reshape(-1))
-            layers = []
-            for k, g in enumerate(gemms):
-                w, b = init[g.input[1]], init[g.input[2]]
-                lin = torch.nn.Linear(w.shape[1], w.shape[0])
-                with torch.no_grad():
-                    lin.weight.copy_(torch.tensor(w))
-                    lin.bias.copy_(torch.tensor(b))
-                layers.append(lin)
-                if k < len(gemms) - 1:
-                    layers.append(torch.nn.ELU())
-            self.net = torch.nn.Sequential(*layers)
-            for p in self.parameters():
-                p.requires_grad_(False)
+            self._names = {}
+            used = {i for n in order for i in n.input if i in consts}
+            for k, name in enumerate(sorted(used)):
+                buf = f"c{k}"
+                self.register_buffer(buf, torch.tensor(np.array(consts[name])))
+                self._names[name] = buf
+            self._steps = []
+            for n in order:
+                attrs = {a.name: onnx.helper.get_attribute_value(a) for a in n.attribute}
+                static = static_inputs.get(n.op_type, ())
+                args, kwargs = [], dict(attrs)
+                for i, inp in enumerate(n.input):
+                    if i in static:
+                        val = consts[inp] if inp else None
+                        if n.op_type == "ReduceMean":
+                            kwargs["axes"] = val
+                        else:
+                            args.append(None if val is None else torch.tensor(val))
+                    else:
+                        args.append(inp)
+                self._steps.append((n.op_type, ops[n.op_type], args, kwargs, n.output[0]))
 
         def forward(self, obs):
-            return self.net((obs - self.obs_mean) / self.obs_div)
+            env = {"obs": obs}
+            for op_type, fn, args, kwargs, out in self._steps:
+                vals = []
+                for a in args:
+                    if isinstance(a, str):
+                        vals.append(None if a == "" else (env[a] if a in env else getattr(self, self._names[a])))
+                    else:
+                        vals.append(a)
+                if op_type == "Concat":
+                    env[out] = fn(*vals, axis=kwargs["axis"])
+                elif op_type == "Clip" and kwargs:  # opset < 11: bounds as attributes
+                    env[out] = fn(vals[0], kwargs.get("min"), kwargs.get("max"))
+                else:
+                    env[out] = fn(*vals, **kwargs)
+            return env["actions"]
 
-    return TorchTeacher()
+    module = TorchTeacher()
+    for p in module.parameters():
+        p.requires_grad_(False)
+    return module
 
 
 def tensor_digest(module) -> str:

@@ -116,8 +116,10 @@ class TrackingEnv:
     ``restore`` give exact resume for rigid and surrogate soil.
     """
 
-    def __init__(self, cfg: EnvConfig, n_envs: int, teacher_mean, seed: int = 0, clips: list[MotionClip] | None = None):
-        """``teacher_mean``: callable (N, 154) float32 -> (N, 29), the frozen teacher's mean action."""
+    def __init__(self, cfg: EnvConfig, n_envs: int, teacher_mean, seed: int = 0, clips: list[MotionClip] | None = None,
+                 drive=None):
+        """``teacher_mean``: callable (N, 154) float32 -> (N, 29), the frozen teacher's mean action in our
+        joint order; ``drive``: the teacher's PD drive (robot.Drive; None: the report's)."""
         from softtrack.motion.library import resolve_clips
         from softtrack.soil.setup import build_world
         from softtrack.terrain.families import check_families
@@ -134,7 +136,7 @@ class TrackingEnv:
         self.terrain = build_map(cfg.terrain_seed)
         check_tiles(self.families, self.terrain)
         self.placer = Placer(self.terrain, cfg.placement, seed=seed)
-        self.host, self.coupling = build_world(cfg.soil, self.families, self.placer, cfg.host_threads)
+        self.host, self.coupling = build_world(cfg.soil, self.families, self.placer, cfg.host_threads, drive=drive)
         h = self.host
         self.robot = h.robot
         self.refs = BodyReference(self.clips)

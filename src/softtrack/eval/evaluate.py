@@ -27,6 +27,7 @@ from softtrack.provenance import RunDir, append_jsonl, save_npz, write_json
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import isolation_receipt
 from softtrack.soil.setup import build_world
+from softtrack.teacher import DEFAULT_TEACHER
 from softtrack.terrain.families import Family, check_families
 from softtrack.terrain.map import build_map
 from softtrack.terrain.placement import PlacementConfig, Placer
@@ -36,8 +37,12 @@ from softtrack.terrain.placement import PlacementConfig, Placer
 class EvaluateConfig:
     """Evaluate a policy on reference clips (report sections 10.3 and 11)."""
     policy: str = "teacher"
-    """`teacher` (the frozen PPO teacher), the name of a policy shipped in the package (data/policies, e.g.
+    """`teacher` (the frozen --teacher itself), the name of a policy shipped in the package (data/policies, e.g.
     soil-residual-v1) or a checkpoint file from `softtrack train` (teacher + residual, mean actions)."""
+    teacher: str = DEFAULT_TEACHER
+    """The frozen tracking teacher: a registered name (holosoma-ppo, holosoma-fastsac; `softtrack clips`
+    lists their clip sets) or the path of an ONNX export in the holosoma or mjlab convention
+    (policy/teachers.py). A residual checkpoint must have been trained over the same teacher file."""
     families: tuple[Family, ...] = ("ground",)
     """Terrain families: ground, sand, mud, sand_mud, mixed_rocks."""
     clips: tuple[str, ...] = ("dev",)
@@ -89,13 +94,13 @@ def make_tasks(families, clips) -> list[EnvTask]:
     return [EnvTask(f, c) for f in families for c in clips]
 
 
-def make_policy(name: str):
-    from softtrack.teacher import OnnxTeacher
+def make_policy(name: str, teacher_spec: str | None = None):
+    """(policy, its info for evaluation.json, the teacher) for a --policy over a --teacher."""
+    from softtrack.policy.teachers import load_teacher
 
+    teacher = load_teacher(teacher_spec)
     if name == "teacher":
-        teacher = OnnxTeacher()
-        return TeacherPolicy(teacher, record=True), {"policy": "teacher", "teacher_file": teacher.path.name,
-                                        "teacher_sha256": teacher.sha256}, teacher
+        return TeacherPolicy(teacher, record=True), {"policy": "teacher", **teacher.info()}, teacher
     from softtrack.policy.checkpoint import shipped_policies, shipped_policy_path
 
     shipped = shipped_policies()
@@ -103,7 +108,6 @@ def make_policy(name: str):
         from softtrack.eval.policies import ResidualPolicy
 
         path = shipped_policy_path(name) if name in shipped else Path(name)
-        teacher = OnnxTeacher()
         try:
             policy = ResidualPolicy(path, teacher)
         except (ValueError, KeyError, RuntimeError) as e:
@@ -121,10 +125,8 @@ def prepare(cfg: EvaluateConfig):
     if not (cfg.duration > 0 and np.isfinite(cfg.duration)):
         raise EvaluationInputError(f"--duration must be a positive number of seconds, got {cfg.duration}")
     assets.asset_path(assets.G1_MJCF)
-    for a in (assets.G1_MJCF, assets.TEACHER_PPO):
-        assets.asset_path(a)
-    clips = resolve_clips(cfg.clips)
-    policy, policy_info, teacher = make_policy(cfg.policy)
+    policy, policy_info, teacher = make_policy(cfg.policy, cfg.teacher)
+    clips = resolve_clips(cfg.clips, teacher.name if teacher.registered else cfg.teacher)
     if not (cfg.action_noise_std >= 0 and np.isfinite(cfg.action_noise_std)):
         raise EvaluationInputError(f"--action-noise-std must be >= 0, got {cfg.action_noise_std}")
     if cfg.action_noise_std > 0:
@@ -143,7 +145,8 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     terrain = build_map(cfg.terrain_seed)
     placer = Placer(terrain, cfg.placement, seed=cfg.seed)
     try:
-        host, coupling = build_world(cfg.soil, [t.family for t in tasks], placer, cfg.host_threads, record_soil)
+        host, coupling = build_world(cfg.soil, [t.family for t in tasks], placer, cfg.host_threads, record_soil,
+                                     drive=teacher.drive)
         if coupling is not None:
             write_json(run.path / "soil_readback.json", coupling.soil.describe())
         recorder = None

@@ -51,7 +51,8 @@ class PolicyInput:
 
 
 class TeacherPolicy:
-    """Mean action of the frozen teacher (the residual wraps this later)."""
+    """Mean action of the frozen teacher (a policy.teachers.Teacher: its ONNX session behind its
+    adapter), in our joint order."""
 
     def __init__(self, teacher, record: bool = False):
         self.teacher = teacher
@@ -69,20 +70,21 @@ class ResidualPolicy:
     handicap, if any) plus the bounded residual's correction; refuses a checkpoint trained over
     another teacher."""
 
-    def __init__(self, checkpoint: Path, onnx_teacher):
+    def __init__(self, checkpoint: Path, teacher):
+        """``teacher``: a policy.teachers.Teacher (the adapter over the frozen file)."""
         import torch
 
         from softtrack.hashing import sha256_file
         from softtrack.policy.checkpoint import ankle_pitch_offset, build_actor, load_checkpoint
-        from softtrack.teacher import TeacherIntegrityError, torch_teacher_from_onnx
+        from softtrack.teacher import TeacherIntegrityError
 
         ck = load_checkpoint(checkpoint)
-        if ck["teacher_sha256"] != onnx_teacher.sha256:
+        if ck["teacher_sha256"] != teacher.sha256:
             raise TeacherIntegrityError(f"{checkpoint} was trained over teacher {ck['teacher_sha256'][:12]}, "
-                                        f"not the pinned {onnx_teacher.sha256[:12]}")
-        self.teacher = onnx_teacher
+                                        f"not --teacher {teacher.name} ({teacher.sha256[:12]})")
+        self.teacher = teacher
         self.offset = float(ck.get("teacher_ankle_offset", 0.0))
-        self.actor = build_actor(torch_teacher_from_onnx(onnx_teacher.path), self.offset)
+        self.actor = build_actor(teacher.torch_module(), self.offset)
         self.actor.load_residual(ck["residual"])
         self.actor.eval()
         # one PyTorch thread: float32 sums depend on the thread count, and an evaluation must give the
@@ -91,8 +93,8 @@ class ResidualPolicy:
         self._torch = torch
         self._offset_vec = ankle_pitch_offset(self.offset)
         self.info = {"policy": "residual", "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
-                     "rollout": ck["rollout"], "teacher_file": onnx_teacher.path.name,
-                     "teacher_sha256": onnx_teacher.sha256, "teacher_ankle_offset": self.offset, "torch_threads": 1}
+                     "rollout": ck["rollout"], **teacher.info(), "teacher_ankle_offset": self.offset,
+                     "torch_threads": 1}
         self.history = None
         self.parts: list[tuple[np.ndarray, np.ndarray]] = []  # (teacher mean, correction) per step
 

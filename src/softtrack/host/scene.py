@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from softtrack import assets
-from softtrack.robot import JOINT_NAMES, G1Spec, read_spec_from_model
+from softtrack.robot import JOINT_NAMES, Drive, G1Spec, read_spec_from_model
 
 PHYSICS_DT = 0.005  # 200 Hz physics, decimation 4: a 50 Hz policy (docs/engine-facts.md §3)
 DECIMATION = 4  # 50 Hz policy
@@ -41,6 +41,9 @@ class SceneConfig:
     """Keep the MJCF's visual meshes (contype = conaffinity = 0). Only a renderer needs them; the
     physics never reads them (every body's inertia is given in the MJCF), yet they are 99.9 % of
     the compiled model: 71 MB and a 0.8 s compile with them, 0.09 MB and 1 ms without."""
+    drive: Drive | None = None
+    """The teacher's own PD gains, action scale and default pose (policy.teachers); None: the report's
+    section 5.1 drive, which the holosoma teachers match."""
 
 
 def build_spec(cfg: SceneConfig, mjcf: Path | None = None) -> mujoco.MjSpec:
@@ -140,7 +143,7 @@ def build_model(cfg: SceneConfig = SceneConfig(), mjcf: Path | None = None, boxe
     if boxes is not None:
         place_terrain_slots(spec, boxes)
     model = spec.compile()
-    robot = read_spec_from_model(model)
+    robot = read_spec_from_model(model, cfg.drive)
     configure_drives(model, robot)
     model.dof_frictionloss[:] = np.where(np.arange(model.nv) >= 6, cfg.joint_frictionloss, 0.0)
     return model, robot

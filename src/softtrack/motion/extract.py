@@ -17,6 +17,7 @@ import numpy as np
 from softtrack import assets
 from softtrack.motion.clip import MotionClip, load_clip, validate_clip
 from softtrack.rotations import angular_velocity_from_quats, quat_apply, quat_apply_inverse, quat_conj, quat_mul
+from softtrack.teacher import DEFAULT_TEACHER, teacher_asset
 
 TEACHER_FPS = 50.0
 EMBEDDED_NAME = "teacher_dance"
@@ -88,7 +89,8 @@ def clip_from_teacher(teacher=None) -> MotionClip:
             bw[t, b - 1], bv[t, b - 1] = v6[:3], v6[3:]
     names = tuple(model.body(b).name for b in range(1, model.nbody))
     clip = MotionClip(
-        name=EMBEDDED_NAME, fps=TEACHER_FPS, joint_pos=jp, joint_vel=jv, body_names=names,
+        name=EMBEDDED_NAME if teacher.sha256 == assets.asset_sha256(assets.TEACHER_PPO) else Path(teacher.path).stem,
+        fps=TEACHER_FPS, joint_pos=jp, joint_vel=jv, body_names=names,
         body_pos_w=bp, body_quat_w=bq, body_lin_vel_w=bv, body_ang_vel_w=bw,
         source={"extracted_from": str(teacher.path.name), "teacher_sha256": teacher.sha256, "frames": T,
                 "method": "ONNX time_step queries + MuJoCo forward kinematics (pelvis from torso pose)"},
@@ -96,20 +98,30 @@ def clip_from_teacher(teacher=None) -> MotionClip:
     return validate_clip(clip)
 
 
-def embedded_clip_path(root: Path | None = None) -> Path:
-    sha = assets.asset_sha256(assets.TEACHER_PPO)
-    return (root or assets.cache_root()) / "derived" / f"{EMBEDDED_NAME}_{sha[:12]}.npz"
+def embedded_name(teacher: str = DEFAULT_TEACHER) -> str:
+    """The embedded reference's clip name: ``teacher_dance`` for the default teacher (as before
+    teachers were selectable), ``<teacher>_dance`` for another registered one."""
+    return EMBEDDED_NAME if teacher == DEFAULT_TEACHER else f"{teacher}_dance"
 
 
-def load_embedded_clip(rebuild: bool = False) -> MotionClip:
-    """The teacher's 131.5 s reference, extracted once into the cache (derived from pinned files)."""
-    path = embedded_clip_path()
+def embedded_clip_path(root: Path | None = None, teacher: str = DEFAULT_TEACHER) -> Path:
+    sha = assets.asset_sha256(teacher_asset(teacher))
+    return (root or assets.cache_root()) / "derived" / f"{embedded_name(teacher)}_{sha[:12]}.npz"
+
+
+def load_embedded_clip(rebuild: bool = False, teacher: str = DEFAULT_TEACHER) -> MotionClip:
+    """A registered teacher's embedded reference (the default's: the 131.5 s dance), extracted once
+    into the cache (derived from pinned files)."""
+    from softtrack.teacher import OnnxTeacher
+
+    path = embedded_clip_path(teacher=teacher)
     if rebuild or not path.is_file():
-        clip = clip_from_teacher()
+        clip = clip_from_teacher(OnnxTeacher(teacher_asset(teacher)))
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.stem + ".part.npz")
         clip.save(tmp)
         tmp.replace(path)
     clip = load_clip(path)
-    return MotionClip(**{**clip.__dict__, "name": EMBEDDED_NAME,
-                         "source": {"file": str(path), "teacher_sha256": assets.asset_sha256(assets.TEACHER_PPO)}})
+    return MotionClip(**{**clip.__dict__, "name": embedded_name(teacher),
+                         "source": {"file": str(path), "teacher": teacher,
+                                    "teacher_sha256": assets.asset_sha256(teacher_asset(teacher))}})

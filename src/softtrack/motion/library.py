@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from softtrack.motion.clip import ClipError, MotionClip, load_clip
+from softtrack.teacher import DEFAULT_TEACHER, known_teacher
 
 WINDOWS_FILE = "windows.json"
 DEV_DURATIONS_S = (5.0, 8.0, 6.0)
@@ -87,11 +88,11 @@ def choose_windows(clip: MotionClip) -> dict:
     return {"dev": dev, "reserved": reserved, "train": train}
 
 
-def windows_document(clip: MotionClip) -> dict:
+def windows_document(clip: MotionClip, teacher: str = DEFAULT_TEACHER) -> dict:
     return {
-        "about": "Named windows over the reference embedded in the PPO teacher; regenerate with "
-                 "`softtrack clips --write-windows` (a test checks this file against the rule).",
-        "source": {"clip": clip.name, "teacher_sha256": clip.source.get("teacher_sha256"),
+        "about": f"Named windows over the reference embedded in the teacher {teacher}; regenerate with "
+                 f"`softtrack clips --teacher {teacher} --write-windows` (a test checks this file against the rule).",
+        "source": {"clip": clip.name, "teacher": teacher, "teacher_sha256": clip.source.get("teacher_sha256"),
                    "frames": clip.num_frames, "fps": clip.fps, "duration_s": clip.duration},
         "rule": {"dev_durations_s": list(DEV_DURATIONS_S), "grid_s": WINDOW_GRID_S, "guard_s": GUARD_S,
                  "selection": "greedy highest mean planar pelvis speed, no overlap (guard gap); reserved = "
@@ -101,35 +102,44 @@ def windows_document(clip: MotionClip) -> dict:
     }
 
 
-def load_windows_document() -> dict:
-    return json.loads(resources.files("softtrack").joinpath("data", WINDOWS_FILE).read_text())
+def windows_file(teacher: str = DEFAULT_TEACHER) -> str:
+    """The data file of a registered teacher's clip sets (data/teachers.json names it)."""
+    entry = known_teacher(teacher)
+    if entry is None:
+        raise ClipError(f"teacher {teacher!r} has no clip sets (it is not registered in data/teachers.json): "
+                        "give --clips as npz files")
+    return entry["windows"]
 
 
-def window_set(name: str, clip: MotionClip | None = None) -> list[MotionClip]:
-    """The clips of a named window set (`dev`, `train`, `reserved`)."""
+def load_windows_document(teacher: str = DEFAULT_TEACHER) -> dict:
+    return json.loads(resources.files("softtrack").joinpath("data", windows_file(teacher)).read_text())
+
+
+def window_set(name: str, clip: MotionClip | None = None, teacher: str = DEFAULT_TEACHER) -> list[MotionClip]:
+    """The clips of a named window set (`dev`, `train`, `reserved`) of a registered teacher."""
     if name not in WINDOW_SETS:
         raise ClipError(f"unknown window set {name!r}; choose one of {list(WINDOW_SETS)} or give npz paths")
     from softtrack.motion.extract import load_embedded_clip
 
-    doc = load_windows_document()
-    clip = clip or load_embedded_clip()
+    doc = load_windows_document(teacher)
+    clip = clip or load_embedded_clip(teacher=teacher)
     if doc["source"]["teacher_sha256"] != clip.source.get("teacher_sha256"):
-        raise ClipError("windows.json was made from a different teacher file; regenerate it")
+        raise ClipError(f"{windows_file(teacher)} was made from a different teacher file; regenerate it")
     return [clip.window(w["start_s"], w["duration_s"], name=w["name"]) for w in doc[name]]
 
 
-def resolve_clips(spec: tuple[str, ...]) -> list[MotionClip]:
-    """Clips from window-set names (dev, train, reserved), single windows as SET:NAME (e.g.
-    dev:dev1_8s) and npz paths, in order; names must be unique."""
+def resolve_clips(spec: tuple[str, ...], teacher: str = DEFAULT_TEACHER) -> list[MotionClip]:
+    """Clips from window-set names (dev, train, reserved) of the teacher's clip sets, single windows
+    as SET:NAME (e.g. dev:dev1_8s) and npz paths, in order; names must be unique."""
     if not spec:
         raise ClipError("no clips given; use --clips dev|train|reserved, SET:WINDOW or npz paths")
     clips: list[MotionClip] = []
     for s in spec:
         if s in WINDOW_SETS:
-            clips.extend(window_set(s))
+            clips.extend(window_set(s, teacher=teacher))
         elif s.partition(":")[1] and s.partition(":")[0] in WINDOW_SETS:
             set_name, _, window = s.partition(":")
-            windows = window_set(set_name)
+            windows = window_set(set_name, teacher=teacher)
             found = [c for c in windows if c.name == window]
             if not found:
                 raise ClipError(f"--clips {s!r}: the {set_name} set has no window {window!r}; "

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from softtrack.env.tracking_env import EnvConfig, TrackingEnv
+from softtrack.rl.errors import TrainInputError
 
 TRACKING_TERMS = ("tracking_anchor_pos", "tracking_anchor_ori", "tracking_relative_body_pos",
                   "tracking_relative_body_ori", "tracking_body_linvel", "tracking_body_angvel", "tracking_vr_5point_local",
@@ -24,14 +25,19 @@ TRACKING_TERMS = ("tracking_anchor_pos", "tracking_anchor_ori", "tracking_relati
 def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: int, seed: int = 0,
                       obs_noise: bool = True) -> dict:
     from softtrack.policy.checkpoint import build_actor, load_checkpoint
-    from softtrack.teacher import OnnxTeacher, torch_teacher_from_onnx
+    from softtrack.policy.teachers import load_teacher
 
     ck = load_checkpoint(checkpoint)
-    onnx = OnnxTeacher()
-    actor = build_actor(torch_teacher_from_onnx(onnx.path), ck["teacher_ankle_offset"])
+    teacher = load_teacher(ck.get("teacher"))  # checkpoints before teachers were selectable: the default
+    if teacher.sha256 != ck["teacher_sha256"]:
+        raise TrainInputError(f"{checkpoint}: trained over teacher file {ck['teacher_sha256'][:12]}, not {teacher.name}'s")
+    actor = build_actor(teacher.torch_module(), ck["teacher_ankle_offset"])
     actor.load_residual(ck["residual"])
     env_cfg = replace(env_cfg, obs_noise=obs_noise, reset_noise=False)
-    env = TrackingEnv(env_cfg, n_envs, lambda o: actor.teacher_mean(torch.from_numpy(o)).numpy(), seed=seed)
+    from softtrack.motion.library import resolve_clips
+
+    env = TrackingEnv(env_cfg, n_envs, lambda o: actor.teacher_mean(torch.from_numpy(o)).numpy(), seed=seed,
+                      clips=resolve_clips(env_cfg.clips, teacher.name), drive=teacher.drive)
     tracking, root_sq, failures, steps_done = 0.0, 0.0, 0, 0
     for _ in range(steps):
         o = env.obs

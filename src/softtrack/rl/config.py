@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Literal
 
 from softtrack.env.tracking_env import EnvConfig
+from softtrack.teacher import DEFAULT_TEACHER
 
 ACTION_STD = 0.10  # fixed diagonal Gaussian around teacher + residual (section 9)
 REPORT_CRITIC_HIDDEN = (2048, 2048, 1024, 1024, 512, 512)  # section 6: 11.5 M parameters at 1,645 inputs
@@ -102,6 +103,10 @@ class TrainConfig:
     """Continue the interrupted run in this directory (its own config is used; other flags are ignored)."""
     checkpoint_every: int = 16
     """Rollouts between periodic checkpoints (and resume points)."""
+    teacher: str = DEFAULT_TEACHER
+    """The frozen tracking teacher under the residual: a registered name (holosoma-ppo, holosoma-fastsac)
+    or the path of an ONNX export in the holosoma or mjlab convention (policy/teachers.py); window-set
+    --env.clips are that teacher's clip sets."""
     teacher_ankle_offset: float = 0.0
     """Diagnostic handicap: add this constant to the teacher's ankle-pitch outputs (learning tests)."""
     profile: ProfileName = "report"

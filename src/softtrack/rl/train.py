@@ -61,15 +61,16 @@ class Trainer:
     """
 
     def __init__(self, cfg: TrainConfig, run: RunDir, progress: bool = True, init: dict | None = None):
-        from softtrack.teacher import OnnxTeacher, torch_teacher_from_onnx
+        from softtrack.motion.library import resolve_clips
+        from softtrack.policy.teachers import load_teacher
 
         cfg = effective(cfg)
         self.cfg, self.run, self.progress = cfg, run, progress
         # wall time per part (benchmarks/bench_train.py prints the shares)
         self.timers = {"simulation": 0.0, "teacher": 0.0, "residual": 0.0, "critic": 0.0, "optimizer": 0.0}
         torch.set_num_threads(cfg.torch_threads)
-        self.onnx = OnnxTeacher()
-        self.actor = build_actor(torch_teacher_from_onnx(self.onnx.path), cfg.teacher_ankle_offset, cfg.seed)
+        self.teacher = load_teacher(cfg.teacher)
+        self.actor = build_actor(self.teacher.torch_module(), cfg.teacher_ankle_offset, cfg.seed)
         torch.manual_seed(cfg.seed + 1)
         self.critic = Critic(CRITIC_SIZE, cfg.ppo.critic_hidden)
         self.start_reference = None
@@ -89,12 +90,14 @@ class Trainer:
             else:  # a shipped policy carries no critic: the phase starts a fresh one
                 self.init_note = "the --init checkpoint carries no critic (a shipped policy): a fresh critic"
             # the starting policy, separately
-            ref_actor = build_actor(torch_teacher_from_onnx(self.onnx.path), cfg.teacher_ankle_offset, cfg.seed)
+            ref_actor = build_actor(self.teacher.torch_module(), cfg.teacher_ankle_offset, cfg.seed)
             ref_actor.load_residual(ck["residual"])
             self.start_reference = ref_actor
         self.ppo = PPO(self.actor, self.critic, cfg.ppo)
         self.gen = torch.Generator().manual_seed(cfg.seed)
-        self.env = TrackingEnv(cfg.env, cfg.envs, self._teacher_mean, seed=cfg.seed)
+        clips = resolve_clips(cfg.env.clips, self.teacher.name if self.teacher.registered else cfg.teacher)
+        self.env = TrackingEnv(cfg.env, cfg.envs, self._teacher_mean, seed=cfg.seed, clips=clips,
+                               drive=self.teacher.drive)
         self.rollout = 0
         self.transitions = 0
         self.stop_signal: int | None = None
@@ -207,7 +210,8 @@ class Trainer:
     # ---- checkpoints ---------------------------------------------------------------------
     def weights(self) -> dict:
         return {"format": CHECKPOINT_FORMAT, "residual": self.actor.residual_state(), "critic": self.critic.state_dict(),
-                "rollout": self.rollout, "teacher_sha256": self.onnx.sha256, "teacher_tensor_digest": self.actor.teacher_digest,
+                "rollout": self.rollout, "teacher": self.cfg.teacher, "teacher_sha256": self.teacher.sha256,
+                "teacher_tensor_digest": self.actor.teacher_digest,
                 "teacher_ankle_offset": self.cfg.teacher_ankle_offset, "actor_inputs": ACTOR_SIZE, "critic_inputs": CRITIC_SIZE,
                 "critic_hidden": list(self.critic.hidden), "profile": self.cfg.profile}
 
@@ -296,7 +300,7 @@ class Trainer:
             if bar is not None:
                 bar.stop()
         self.actor.verify_teacher("phase end")
-        self.onnx.verify_unchanged()
+        self.teacher.verify_unchanged()
         return self.save_checkpoint("final")
 
 
@@ -346,7 +350,7 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     info = {"actor_inputs": ACTOR_SIZE, "critic_inputs": CRITIC_SIZE,
             "trainable_parameters": {"base": parameter_count(trainer.actor.base), "extra": parameter_count(trainer.actor.extra),
                                      "critic": parameter_count(trainer.critic)},
-            "teacher_tensor_digest": trainer.actor.teacher_digest, "teacher_sha256": trainer.onnx.sha256,
+            "teacher_tensor_digest": trainer.actor.teacher_digest, **trainer.teacher.info(),
             "resumed_at_rollout": trainer.rollout if resume_state is not None else None, "init_note": trainer.init_note}
     if progress:
         p = info["trainable_parameters"]

@@ -15,16 +15,19 @@ def world_spec(tile, bed):
     return WorldSpec(origin_xy=tile.origin, strips=tile.strips, rocks=tile.rocks, bed=bed)
 
 
-def build_world(soil: SoilConfig, families: list[str], placer, host_threads: int = 1, record: bool = False):
+def build_world(soil: SoilConfig, families: list[str], placer, host_threads: int = 1, record: bool = False,
+                drive=None):
     """(host, coupling) for environments of these terrain families (one per environment).
 
     ``rigid``: flat rigid ground everywhere, no tiles and no coupling (None). A soil backend: the host
     with each environment's tile (open pits, rigid strips and rocks), the material worlds of the
     soil tiles (surrogate or Newton MPM) and their coupling; coupling is None when no environment
-    stands on a soil tile. ``record`` keeps the coupling's per-tick foot trace."""
-    if soil.backend == "rigid":
-        return MujocoHost(len(families), threads=host_threads), None
+    stands on a soil tile. ``record`` keeps the coupling's per-tick foot trace. ``drive``: the
+    teacher's PD drive (robot.Drive; None: the report's)."""
     from softtrack.host.scene import SceneConfig
+
+    if soil.backend == "rigid":
+        return MujocoHost(len(families), SceneConfig(drive=drive), threads=host_threads), None
     from softtrack.soil.coupling import HostSoilCoupling, collider_bodies_from_mujoco
     from softtrack.terrain.rigid import rigid_boxes
 
@@ -33,7 +36,7 @@ def build_world(soil: SoilConfig, families: list[str], placer, host_threads: int
     # enough terrain slots for any tile of these families: a reset may move an environment to any of them
     slots = max(len(rigid_boxes(t.origin, t.strips, t.rocks, bed))
                 for f in set(families) for t in placer.terrain.tiles_of(f))
-    host = MujocoHost(len(families), SceneConfig(terrain_slots=slots),
+    host = MujocoHost(len(families), SceneConfig(terrain_slots=slots, drive=drive),
                       rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles],
                       threads=host_threads, tile_keys=[t.index for t in tiles])
     soil_envs = [e for e, t in enumerate(tiles) if any(s.material in ("sand", "mud") for s in t.strips)]

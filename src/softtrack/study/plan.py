@@ -15,6 +15,7 @@ from pathlib import Path
 from softtrack.errors import InputError
 from softtrack.hashing import sha256_bytes, sha256_file, sha256_json
 from softtrack.provenance import atomic_write_text
+from softtrack.teacher import DEFAULT_TEACHER
 
 PLANS_DIR = Path(__file__).resolve().parent.parent / "data" / "plans"
 BUILTIN = ("report", "tiny", "cpu")
@@ -39,8 +40,10 @@ def canonical_hash(plan: dict) -> str:
     return sha256_json(plan)
 
 
-def load_plan(spec: str, soil: str | None = None) -> tuple[dict, Path, str]:
-    """(plan, its file, the file's SHA256); ``soil`` overrides the plan's backend (recorded)."""
+def load_plan(spec: str, soil: str | None = None, teacher: str | None = None) -> tuple[dict, Path, str]:
+    """(plan, its file, the file's SHA256); ``soil`` overrides the plan's backend, ``teacher`` its teacher
+    (both recorded). The plan registers its teacher with the file's SHA256 (the default teacher when
+    the plan names none)."""
     path = plan_path(spec)
     raw = path.read_bytes()
     try:
@@ -60,6 +63,12 @@ def load_plan(spec: str, soil: str | None = None) -> tuple[dict, Path, str]:
 
         plan.setdefault("surrogate_preset", SurrogateConfig().preset)
         load_materials(str(plan["surrogate_preset"]))  # an unknown preset is refused before anything runs
+    from softtrack.policy.teachers import load_teacher
+
+    if teacher is not None:
+        plan["teacher"] = teacher
+    plan.setdefault("teacher", DEFAULT_TEACHER)
+    plan["teacher_sha256"] = load_teacher(str(plan["teacher"])).sha256  # an unknown teacher is refused here
     sm = plan["smoke"]
     if not (isinstance(sm.get("phases"), int) and sm["phases"] >= 1 and isinstance(sm.get("rollouts_per_phase"), int)
             and sm["rollouts_per_phase"] >= 1):
@@ -104,6 +113,11 @@ def soil_flags(plan: dict) -> list[str]:
     return ["--surrogate.preset", str(plan["surrogate_preset"])] if plan["soil"] == "surrogate" else []
 
 
+def teacher_flags(plan: dict) -> list[str]:
+    """The plan's teacher as a flag of every phase and evaluation."""
+    return ["--teacher", str(plan["teacher"])]
+
+
 def train_flags(plan: dict) -> list[str]:
     """The [train] table as `softtrack train` flags (in a fixed order, so the argv is stable)."""
     t = plan.get("train", {})
@@ -129,21 +143,21 @@ def _differs(old: dict, record: dict) -> bool:
     return old["plan_sha256"] != record["plan_sha256"] or old["plan_file_sha256"] != record["plan_file_sha256"]
 
 
-def registered_otherwise(out: Path, spec: str, soil: str | None = None) -> bool:
+def registered_otherwise(out: Path, spec: str, soil: str | None = None, teacher: str | None = None) -> bool:
     """Whether DIR holds a registration of another plan (or of the same plan under another soil or default
     preset) than ``spec`` would register now: `preregister` would refuse it."""
     target = out / "preregistration.json"
     if not target.exists():
         return False
-    plan, _, file_sha = load_plan(spec, soil)
+    plan, _, file_sha = load_plan(spec, soil, teacher)
     return _differs(json.loads(target.read_text()), {"plan_sha256": canonical_hash(plan), "plan_file_sha256": file_sha})
 
 
-def preregister(out: Path, spec: str, soil: str | None = None) -> dict:
+def preregister(out: Path, spec: str, soil: str | None = None, teacher: str | None = None) -> dict:
     """Write DIR/preregistration.json, or check an existing one against the plan (refuse on change)."""
-    plan, path, file_sha = load_plan(spec, soil)
+    plan, path, file_sha = load_plan(spec, soil, teacher)
     record = {"plan": plan, "plan_sha256": canonical_hash(plan), "plan_file": str(path), "plan_file_sha256": file_sha,
-              "plan_text": Path(path).read_text(), "soil_override": soil}
+              "plan_text": Path(path).read_text(), "soil_override": soil, "teacher_override": teacher}
     target = out / "preregistration.json"
     if target.exists():
         old = json.loads(target.read_text())

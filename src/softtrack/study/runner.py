@@ -25,7 +25,7 @@ from softtrack.errors import RunError
 from softtrack.pages import fmt
 from softtrack.provenance import atomic_write_text, write_json
 from softtrack.study import gates as G
-from softtrack.study.plan import check_unchanged, planned_ppo, preregister, soil_flags, train_flags
+from softtrack.study.plan import check_unchanged, planned_ppo, preregister, soil_flags, teacher_flags, train_flags
 
 CLI = [sys.executable, "-m", "softtrack.cli"]
 
@@ -39,6 +39,9 @@ class StudyConfig:
     """Study directory (re-running continues it; a changed plan is refused)."""
     soil: Literal["rigid", "surrogate", "mpm"] | None = None
     """Override the plan's soil backend (e.g. `surrogate` to run the report plan on a CPU); recorded."""
+    teacher: str | None = None
+    """Override the plan's teacher (a registered name or an ONNX export's path; default: the plan's, else
+    holosoma-ppo); registered with the file's SHA256 and passed to every phase and evaluation."""
     parallel: bool = False
     """Run the arms' processes at the same time (independent processes; on 2 cores, slower)."""
     tests_result: Path | None = None
@@ -63,7 +66,7 @@ class Study:
 
     def __init__(self, cfg: StudyConfig):
         self.cfg, self.out = cfg, Path(cfg.out)
-        self.prereg = preregister(self.out, cfg.plan, cfg.soil)
+        self.prereg = preregister(self.out, cfg.plan, cfg.soil, cfg.teacher)
         self.plan = self.prereg["plan"]
         self.state_path = self.out / "study_state.json"
         self.state = json.loads(self.state_path.read_text()) if self.state_path.exists() else {"steps": {}}
@@ -112,7 +115,7 @@ class Study:
         argv = CLI + ["evaluate", "--policy", policy, "--families", *e["families"], "--clips", *e["clips"],
                       "--seed", str(seed), "--duration", str(e["duration_s"]), "--soil", p["soil"],
                       "--depth", str(depth), "--voxel", str(p["voxel"]), "--record-soil", "--out", str(outdir),
-                      *soil_flags(p)]
+                      *soil_flags(p), *teacher_flags(p)]
         videos = self.cfg.video and (name.startswith("start_d") or name.endswith("_final"))
         if videos:
             argv.append("--record")  # reading only: the same evaluation.json as without it
@@ -166,7 +169,8 @@ class Study:
         argv = CLI + ["train", "--soil", p["soil"], "--depth", str(depth), "--rollouts", str(rollouts),
                       "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
                       "--checkpoint-every", str(rollouts), "--voxel", str(p["voxel"]),
-                      "--env.families", *p["train_families"], *soil_flags(p), *train_flags(p), *extra]
+                      "--env.families", *p["train_families"], *soil_flags(p), *teacher_flags(p),
+                      *train_flags(p), *extra]
         if init is not None:
             argv += ["--init", init]
         return argv
@@ -348,6 +352,7 @@ class Study:
         p, g = self.plan, self.plan["gates"]
         out = {"plan": p["name"], "plan_sha256": self.prereg["plan_sha256"], "soil": p["soil"],
                "surrogate_preset": p.get("surrogate_preset"),
+               "teacher": p.get("teacher"), "teacher_sha256": p.get("teacher_sha256"),
                "admission": {k: v for k, v in adm.items() if k != "original"}, "skipped_arms": skipped,
                "policies": {"start": _eval_numbers(start_eval)}, "arms": {}}
         passing = []
@@ -439,5 +444,5 @@ def run_study(cfg: StudyConfig) -> dict:
         junit_outcome(Path(cfg.tests_result))
     from softtrack.study.plan import load_plan
 
-    load_plan(cfg.plan, cfg.soil)  # likewise a bad plan
+    load_plan(cfg.plan, cfg.soil, cfg.teacher)  # likewise a bad plan (or teacher)
     return Study(cfg).run()

@@ -136,12 +136,20 @@ def _study(plan: Path, out: Path, **kw):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
 
 
-def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrupted_one(tmp_path):
-    plan = tmp_path / "mini.toml"
+@pytest.fixture(scope="module")
+def mini_local(tmp_path_factory):
+    """The mini plan run to its end by the local executor (shared by the resume and Ray tests)."""
+    root = tmp_path_factory.mktemp("mini")
+    plan = root / "mini.toml"
     plan.write_text(MINI)
-    a = _study(plan, tmp_path / "a")
+    a = _study(plan, root / "a")
     out_a, _ = a.communicate(timeout=900)
     assert a.returncode == 0, out_a[-3000:]
+    return plan, root / "a"
+
+
+def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrupted_one(tmp_path, mini_local):
+    plan, study_a = mini_local
     b = _study(plan, tmp_path / "b", start_new_session=True)
     phase = tmp_path / "b" / "arms" / "direct" / "phase0"
     t0 = time.time()
@@ -157,7 +165,7 @@ def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrup
     state = json.loads((tmp_path / "b" / "study_state.json").read_text())
     assert len(state["steps"]["train:direct:0"]["discarded"]) == 1
     assert "[study] eval:start_d14cm" not in out_c  # finished steps are not rerun
-    ca = json.loads((tmp_path / "a" / "comparison.json").read_text())
+    ca = json.loads((study_a / "comparison.json").read_text())
     cb = json.loads((tmp_path / "b" / "comparison.json").read_text())
     for arm in ("scheduled", "direct"):
         pa = Path(ca["arms"][arm]["final_checkpoint"]).read_bytes()
@@ -170,6 +178,36 @@ def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrup
 
     for s in SECTIONS:
         assert f"<h2>{s}</h2>" in report
+
+
+def test_the_ray_executor_runs_every_step_as_a_ray_task_with_the_same_comparison(tmp_path, mini_local):
+    """A local Ray instance started here; the study joins it with --executor ray --address and runs
+    each phase and evaluation as a Ray task; its comparison equals the local executor's, checkpoint
+    bytes included."""
+    ray = pytest.importorskip("ray")
+    plan, study_a = mini_local
+    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
+    try:
+        address = ray.get_runtime_context().gcs_address
+        proc = subprocess.run([sys.executable, "-m", "softtrack.cli", "study", "--plan", str(plan), "--out",
+                               str(tmp_path / "r"), "--executor", "ray", "--address", address],
+                              capture_output=True, text=True, timeout=900)
+    finally:
+        ray.shutdown()
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    state = json.loads((tmp_path / "r" / "study_state.json").read_text())
+    attempts = [a for st in state["steps"].values() for a in st["attempts"]]
+    assert attempts and all(a["executor"] == "ray" for a in attempts)
+    assert {a["resources"]["cpus"] for a in attempts} == {1.0}  # report profile: one thread per phase
+    assert state["executors"][0]["executor"] == "ray" and state["executors"][0]["address"] == address
+    ca = json.loads((study_a / "comparison.json").read_text())
+    cr = json.loads((tmp_path / "r" / "comparison.json").read_text())
+    for arm in ("scheduled", "direct"):
+        assert Path(ca["arms"][arm]["final_checkpoint"]).read_bytes() == \
+            Path(cr["arms"][arm]["final_checkpoint"]).read_bytes()
+    sa = json.dumps(ca, sort_keys=True).replace(str(study_a), "STUDY")
+    sr = json.dumps(cr, sort_keys=True).replace(str(tmp_path / "r"), "STUDY")
+    assert sa == sr
 
 
 def test_a_candidate_passing_every_gate_triggers_the_paired_seed_41_evaluation(tmp_path):

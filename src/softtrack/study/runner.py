@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 import sys
 import threading
 import time
@@ -44,6 +43,14 @@ class StudyConfig:
     holosoma-ppo); registered with the file's SHA256 and passed to every phase and evaluation."""
     parallel: bool = False
     """Run the arms' processes at the same time (independent processes; on 2 cores, slower)."""
+    executor: Literal["local", "ray"] = "local"
+    """Where each phase and evaluation process runs: `local` (a subprocess here) or `ray` (one Ray task
+    per process with its CPU/GPU resources; the study state stays in study_state.json with this driver,
+    so a killed driver continues where it stopped). Ray workers must see the study directory (this
+    machine, or a cluster with a shared filesystem)."""
+    address: str | None = None
+    """With --executor ray: the cluster to join (e.g. `auto` or `ray://HOST:10001`); None starts a local
+    Ray instance on this machine."""
     tests_result: Path | None = None
     """JUnit XML of the test run this study relies on (`make test` writes .test-results/default.xml):
     its passed / failed / skipped counts go into the provenance."""
@@ -71,6 +78,26 @@ class Study:
         self.state_path = self.out / "study_state.json"
         self.state = json.loads(self.state_path.read_text()) if self.state_path.exists() else {"steps": {}}
         self.lock = threading.Lock()
+        self._executor = None  # started at the first step that runs (a finished study starts no Ray)
+
+    @property
+    def executor(self):
+        if self._executor is None:
+            from softtrack.study.executors import make_executor
+
+            self._executor = make_executor(self.cfg.executor, self.cfg.address)
+            with self.lock:
+                self.state.setdefault("executors", []).append(self._executor.describe())
+        return self._executor
+
+    def resources(self, train: bool):
+        """A step's resources: a training phase the plan profile's PyTorch threads, an evaluation one CPU;
+        no GPU (the study's processes run on the CPU: no device option yet)."""
+        from softtrack.rl.config import PROFILES
+        from softtrack.study.executors import Resources
+
+        threads = PROFILES[self.plan.get("train", {}).get("profile", "report")]["torch_threads"]
+        return Resources(cpus=float(threads) if train else 1.0, gpus=0.0)
 
     # ---- bookkeeping ---------------------------------------------------------------------
     def _save(self) -> None:
@@ -96,15 +123,17 @@ class Study:
                 st["discarded"].append({"dir": str(dest), "receipt_status": status, "transitions": _transitions(dest)})
         t0 = time.time()
         print(f"[study] {name}: {' '.join(run_argv[2:])}", flush=True)
-        proc = subprocess.run(run_argv)
-        att = {"argv": run_argv[2:], "exit_status": proc.returncode, "wall_s": round(time.time() - t0, 2),
-               "resumed": run_argv is not argv}
+        res = self.resources(train)
+        returncode, host = self.executor.run(run_argv, res)
+        att = {"argv": run_argv[2:], "exit_status": returncode, "wall_s": round(time.time() - t0, 2),
+               "resumed": run_argv is not argv, "executor": self.executor.name, "host": host,
+               "resources": {"cpus": res.cpus, "gpus": res.gpus}}
         with self.lock:
             st["attempts"].append(att)
-            st["status"] = "done" if proc.returncode == 0 else "failed"
+            st["status"] = "done" if returncode == 0 else "failed"
         self._save()
-        if proc.returncode != 0:
-            raise StudyStepError(f"step {name} exited with status {proc.returncode}; rerun the same study command "
+        if returncode != 0:
+            raise StudyStepError(f"step {name} exited with status {returncode}; rerun the same study command "
                                  f"to continue ({self.out})")
         return st
 
@@ -445,4 +474,13 @@ def run_study(cfg: StudyConfig) -> dict:
     from softtrack.study.plan import load_plan
 
     load_plan(cfg.plan, cfg.soil, cfg.teacher)  # likewise a bad plan (or teacher)
-    return Study(cfg).run()
+    if cfg.executor == "local" and cfg.address is not None:
+        from softtrack.study.executors import ExecutorInputError
+
+        raise ExecutorInputError("--address is for --executor ray")
+    study = Study(cfg)
+    try:
+        return study.run()
+    finally:
+        if study._executor is not None:
+            study._executor.close()

@@ -312,12 +312,27 @@ def fastsac_action_scale(md: dict, bound: np.ndarray, ours: np.ndarray, default_
     return np.full(29, float(np.round(scale[0], 6)))
 
 
-def holosoma_adapter(session: OnnxTeacher, name: str) -> Teacher:
-    where = f"teacher {name}"
-    md = session.metadata
-    missing = [k for k in HOLOSOMA_KEYS if k not in md]
+def _metadata(session: OnnxTeacher, name: str, convention: str, keys: tuple[str, ...]) -> tuple[str, dict]:
+    """(where, metadata) after the convention's keys are all there."""
+    where, md = f"teacher {name}", session.metadata
+    missing = [k for k in keys if k not in md]
     if missing:
-        raise TeacherInputError(f"{where}: holosoma metadata lacks {', '.join(missing)}")
+        raise TeacherInputError(f"{where}: {convention} metadata lacks {', '.join(missing)}")
+    return where, md
+
+
+def _adapter(name: str, convention: str, session: OnnxTeacher, ours: np.ndarray, terms, drive_arrays,
+             source: str) -> Teacher:
+    """The Teacher for a file whose joints are ``ours`` (our index of each file joint), whose input is the
+    canonical ``terms`` in order and whose drive is (kp, kd, scale, default) in the file's joint order."""
+    drive, note = _drive(*drive_arrays, source, ours)
+    out_index = None if np.array_equal(ours, np.arange(29)) else np.argsort(ours)
+    return Teacher(name, convention, session, tuple(JOINT_NAMES[i] for i in ours), _input_index(list(terms), ours),
+                   out_index, drive, note, metadata_keys=tuple(sorted(session.metadata)))
+
+
+def holosoma_adapter(session: OnnxTeacher, name: str) -> Teacher:
+    where, md = _metadata(session, name, "holosoma", HOLOSOMA_KEYS)
     if session.input_size != OBS_SIZE:
         raise TeacherInputError(f"{where}: holosoma WBT teachers take {OBS_SIZE} inputs, this file {session.input_size}")
     ours = _joint_maps(_values(md["dof_names"], "dof_names", where), where)
@@ -339,20 +354,12 @@ def holosoma_adapter(session: OnnxTeacher, name: str) -> Teacher:
     else:
         scale, scale_from = np.full(29, cfg["policy_action_scale"]), "holosoma-inference wbt policy_action_scale"
     default = np.asarray(cfg["default_dof_angles"], float)[to_file]
-    drive, note = _drive(kp, kd, scale, default, f"metadata kp/kd, {scale_from}, holosoma-inference default_dof_angles",
-                         ours)
-    in_index = _input_index(list(HOLOSOMA_TERMS), ours)
-    out_index = None if np.array_equal(ours, np.arange(29)) else np.argsort(ours)
-    return Teacher(name, "holosoma", session, tuple(JOINT_NAMES[i] for i in ours), in_index, out_index, drive, note,
-                   metadata_keys=tuple(sorted(md)))
+    return _adapter(name, "holosoma", session, ours, HOLOSOMA_TERMS, (kp, kd, scale, default),
+                    f"metadata kp/kd, {scale_from}, holosoma-inference default_dof_angles")
 
 
 def mjlab_adapter(session: OnnxTeacher, name: str) -> Teacher:
-    where = f"teacher {name}"
-    md = session.metadata
-    missing = [k for k in MJLAB_KEYS if k not in md]
-    if missing:
-        raise TeacherInputError(f"{where}: mjlab metadata lacks {', '.join(missing)}")
+    where, md = _metadata(session, name, "mjlab", MJLAB_KEYS)
     ours = _joint_maps(_values(md["joint_names"], "joint_names", where), where)
     terms = [str(t) for t in _values(md["observation_names"], "observation_names", where)]
     needs = [t for t in terms if t in MJLAB_STATE_ESTIMATION_TERMS]
@@ -370,12 +377,8 @@ def mjlab_adapter(session: OnnxTeacher, name: str) -> Teacher:
     kd = _floats(md["joint_damping"], "joint_damping", where, 29)
     scale = _floats(md["action_scale"], "action_scale", where, 29)
     default = _floats(md["default_joint_pos"], "default_joint_pos", where, 29)
-    drive, note = _drive(kp, kd, scale, default, "metadata joint_stiffness/joint_damping/action_scale/default_joint_pos",
-                         ours)
-    in_index = _input_index(canon, ours)
-    out_index = None if np.array_equal(ours, np.arange(29)) else np.argsort(ours)
-    return Teacher(name, "mjlab", session, tuple(JOINT_NAMES[i] for i in ours), in_index, out_index, drive, note,
-                   metadata_keys=tuple(sorted(md)))
+    return _adapter(name, "mjlab", session, ours, canon, (kp, kd, scale, default),
+                    "metadata joint_stiffness/joint_damping/action_scale/default_joint_pos")
 
 
 ADAPTERS = {"holosoma": (HOLOSOMA_KEYS, holosoma_adapter), "mjlab": (MJLAB_KEYS, mjlab_adapter)}

@@ -141,3 +141,32 @@ def test_leg_only_exploration_leaves_arms_and_waist_at_the_teacher(tmp_path):
     legs = G1Spec().leg_mask
     assert np.array_equal(corr[:, ~legs], np.zeros_like(corr[:, ~legs]))
     assert np.abs(corr[:, legs]).max() > 0
+
+
+def test_device_given_explicitly_gives_the_same_run_and_is_recorded(small_run, tmp_path):
+    """--device cpu, given explicitly: the same final weights as the default run, every part's device in
+    the receipt; a CUDA device this machine lacks is refused before anything is written."""
+    import torch
+
+    from softtrack.errors import InputError
+
+    out0, _ = small_run
+    out = tmp_path / "cpu"
+    from dataclasses import replace
+
+    env = EnvConfig()
+    run_training(TrainConfig(rollouts=3, envs=2, out=out, checkpoint_every=2,
+                             env=replace(env, soil=replace(env.soil, device="cpu"))), progress=False)
+    a = load_checkpoint(out0 / "checkpoints" / "final.pt")
+    b = load_checkpoint(out / "checkpoints" / "final.pt")
+    for branch in ("base", "extra"):
+        for k, v in a["residual"][branch].items():
+            assert torch.equal(v, b["residual"][branch][k])
+    assert all(torch.equal(v, b["critic"][k]) for k, v in a["critic"].items())
+    devices = json.loads((out / "receipt.json").read_text())["devices"]
+    assert devices["residual_critic_teacher_mirror"] == "cpu" and devices["soil"] == "cpu"
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match="CUDA device"):
+            run_training(TrainConfig(out=tmp_path / "gpu", env=EnvConfig(soil=SoilConfig(device="cuda:0"))),
+                         progress=False)
+        assert not (tmp_path / "gpu").exists()

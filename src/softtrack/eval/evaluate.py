@@ -94,7 +94,7 @@ def make_tasks(families, clips) -> list[EnvTask]:
     return [EnvTask(f, c) for f in families for c in clips]
 
 
-def make_policy(name: str, teacher_spec: str | None = None):
+def make_policy(name: str, teacher_spec: str | None = None, device: str = "cpu"):
     """(policy, its info for evaluation.json, the teacher) for a --policy over a --teacher."""
     from softtrack.policy.teachers import load_teacher
 
@@ -109,7 +109,7 @@ def make_policy(name: str, teacher_spec: str | None = None):
 
         path = shipped_policy_path(name) if name in shipped else Path(name)
         try:
-            policy = ResidualPolicy(path, teacher)
+            policy = ResidualPolicy(path, teacher, device)
         except (ValueError, KeyError, RuntimeError) as e:
             raise EvaluationInputError(f"--policy {name}: {e}") from e
         info = {**policy.info, "shipped_policy": name} if name in shipped else policy.info
@@ -125,7 +125,7 @@ def prepare(cfg: EvaluateConfig):
     if not (cfg.duration > 0 and np.isfinite(cfg.duration)):
         raise EvaluationInputError(f"--duration must be a positive number of seconds, got {cfg.duration}")
     assets.asset_path(assets.G1_MJCF)
-    policy, policy_info, teacher = make_policy(cfg.policy, cfg.teacher)
+    policy, policy_info, teacher = make_policy(cfg.policy, cfg.teacher, cfg.soil.device)
     clips = resolve_clips(cfg.clips, teacher.name if teacher.registered else cfg.teacher)
     if not (cfg.action_noise_std >= 0 and np.isfinite(cfg.action_noise_std)):
         raise EvaluationInputError(f"--action-noise-std must be >= 0, got {cfg.action_noise_std}")

@@ -70,8 +70,9 @@ class ResidualPolicy:
     handicap, if any) plus the bounded residual's correction; refuses a checkpoint trained over
     another teacher."""
 
-    def __init__(self, checkpoint: Path, teacher):
-        """``teacher``: a policy.teachers.Teacher (the adapter over the frozen file)."""
+    def __init__(self, checkpoint: Path, teacher, device: str = "cpu"):
+        """``teacher``: a policy.teachers.Teacher (the adapter over the frozen file); ``device``: where the
+        residual runs (the teacher's mean always comes from its ONNX session on the CPU)."""
         import torch
 
         from softtrack.hashing import sha256_file
@@ -87,6 +88,8 @@ class ResidualPolicy:
         self.actor = build_actor(teacher.torch_module(), self.offset)
         self.actor.load_residual(ck["residual"])
         self.actor.eval()
+        self.device = torch.device(device)
+        self.actor.to(self.device)
         # one PyTorch thread: float32 sums depend on the thread count, and an evaluation must give the
         # same evaluation.json whatever the process ran before (training sets its own count)
         torch.set_num_threads(1)
@@ -94,7 +97,7 @@ class ResidualPolicy:
         self._offset_vec = ankle_pitch_offset(self.offset)
         self.info = {"policy": "residual", "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                      "rollout": ck["rollout"], **teacher.info(), "teacher_ankle_offset": self.offset,
-                     "torch_threads": 1}
+                     "torch_threads": 1, "residual_device": str(self.device)}
         self.history = None
         self.parts: list[tuple[np.ndarray, np.ndarray]] = []  # (teacher mean, correction) per step
 
@@ -114,7 +117,7 @@ class ResidualPolicy:
         feedback = O.feedback_features(qpos[:, 0:3], qpos[:, 3:7], qvel[:, 0:3], inp.ref_anchor_pos, inp.ref_anchor_vel)
         feats = O.actor_observation(self.history.flat(), mean, feedback)
         with self._torch.no_grad():
-            corr = self.actor.correction(self._torch.from_numpy(feats)).numpy()
+            corr = self.actor.correction(self._torch.from_numpy(feats).to(self.device)).cpu().numpy()
         self.parts.append((mean.copy(), corr))
         return mean + corr
 

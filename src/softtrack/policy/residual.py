@@ -93,8 +93,9 @@ class ResidualActor(nn.Module):
 def check_start_preserved(actor: ResidualActor, teacher_obs: np.ndarray, features: np.ndarray,
                           reference: np.ndarray) -> None:
     """The first forward must reproduce the starting policy exactly (bit for bit), else stop."""
+    dev = actor.leg_mask.device
     with torch.no_grad():
-        mu = actor(torch.from_numpy(teacher_obs), torch.from_numpy(features)).numpy()
+        mu = actor(torch.from_numpy(teacher_obs).to(dev), torch.from_numpy(features).to(dev)).cpu().numpy()
     if not np.array_equal(mu, reference):
         diff = float(np.abs(mu - reference).max())
         raise TeacherIntegrityError(f"the residual's first forward changes the starting policy (max |diff| {diff:.3g})")

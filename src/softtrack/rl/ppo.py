@@ -88,6 +88,8 @@ class PPO:
     def __init__(self, actor: ResidualActor, critic: Critic, cfg: PPOConfig = PPOConfig()):
         self.actor, self.critic, self.cfg = actor, critic, cfg
         self.explored = explored_actions(cfg)
+        if self.explored is not None:
+            self.explored = self.explored.to(actor.leg_mask.device)  # the networks' device
         # a fresh optimizer each phase: separate AdamW groups, constant learning rate
         self.optimizer = torch.optim.AdamW([
             {"params": actor.residual_parameters(), "lr": cfg.actor_lr, "name": "actor"},

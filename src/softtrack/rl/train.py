@@ -93,7 +93,15 @@ class Trainer:
             ref_actor = build_actor(self.teacher.torch_module(), cfg.teacher_ankle_offset, cfg.seed)
             ref_actor.load_residual(ck["residual"])
             self.start_reference = ref_actor
+        # networks on the device, rollout buffers on the host (filled from the simulation's NumPy arrays);
+        # a batch moves to the device for its update. On the CPU every .to() is a no-op.
+        self.device = torch.device(cfg.env.soil.device)
+        self.actor.to(self.device)
+        self.critic.to(self.device)
+        if self.start_reference is not None:
+            self.start_reference.to(self.device)
         self.ppo = PPO(self.actor, self.critic, cfg.ppo)
+        self.explored_host = None if self.ppo.explored is None else self.ppo.explored.cpu()
         self.gen = torch.Generator().manual_seed(cfg.seed)
         clips = resolve_clips(cfg.env.clips, self.teacher.name if self.teacher.registered else cfg.teacher)
         self.env = TrackingEnv(cfg.env, cfg.envs, self._teacher_mean, seed=cfg.seed, clips=clips,
@@ -105,7 +113,7 @@ class Trainer:
 
     def _teacher_mean(self, obs: np.ndarray) -> np.ndarray:
         t = time.perf_counter()
-        out = self.actor.teacher_mean(torch.from_numpy(obs)).numpy()
+        out = self.actor.teacher_mean(torch.from_numpy(obs).to(self.device)).cpu().numpy()
         self.timers["teacher"] += time.perf_counter() - t
         return out
 
@@ -116,7 +124,8 @@ class Trainer:
             reference = self._teacher_mean(obs["teacher"])
         else:
             with torch.no_grad():
-                reference = self.start_reference(torch.from_numpy(obs["teacher"]), torch.from_numpy(obs["actor"])).numpy()
+                reference = self.start_reference(torch.from_numpy(obs["teacher"]).to(self.device),
+                                                 torch.from_numpy(obs["actor"]).to(self.device)).cpu().numpy()
         check_start_preserved(self.actor, obs["teacher"], obs["actor"], reference)
 
     # ---- collection ----------------------------------------------------------------------
@@ -138,10 +147,10 @@ class Trainer:
             teacher_obs, actor_obs = torch.from_numpy(o["teacher"]), torch.from_numpy(o["actor"])
             t0 = time.perf_counter()
             with torch.no_grad():
-                mean = torch.from_numpy(o["teacher_mean"]) + self.actor.correction(actor_obs)
+                mean = torch.from_numpy(o["teacher_mean"]) + self.actor.correction(actor_obs.to(self.device)).cpu()
                 noise = cfg.action_std * torch.randn(mean.shape, generator=self.gen)
-                action = mean + (noise if self.ppo.explored is None else noise * self.ppo.explored)
-                logp = gaussian_log_prob(action, mean, cfg.action_std, self.ppo.explored)
+                action = mean + (noise if self.explored_host is None else noise * self.explored_host)
+                logp = gaussian_log_prob(action, mean, cfg.action_std, self.explored_host)
             if not torch.isfinite(action).all():
                 raise TrainingGuardError(f"non-finite action at rollout {self.rollout}, step {t}")
             t1 = time.perf_counter()
@@ -183,12 +192,13 @@ class Trainer:
         T, N = buf["rewards"].shape
         t0 = time.perf_counter()
         with torch.no_grad():
-            values = self.critic(buf["critic_obs"].reshape(T * N, -1)).reshape(T, N)
-            last = self.critic(buf["last_critic_obs"])
+            dev = self.device
+            values = self.critic(buf["critic_obs"].reshape(T * N, -1).to(dev)).reshape(T, N).cpu()
+            last = self.critic(buf["last_critic_obs"].to(dev)).cpu()
             succ = torch.zeros(T, N)
             if buf["truncated"].any():
                 idx = buf["truncated"].bool()
-                succ[idx] = self.critic(buf["terminal_critic_obs"][idx])
+                succ[idx] = self.critic(buf["terminal_critic_obs"][idx].to(dev)).cpu()
         self.timers["critic"] += time.perf_counter() - t0
         rewards = bootstrap_truncation(buf["rewards"], buf["truncated"], succ, cfg.gamma)
         next_values = torch.cat([values[1:], last[None]])
@@ -198,14 +208,14 @@ class Trainer:
     def advantages(self, buf: dict) -> dict:
         """Normaliser update, values, the truncation bootstrap and GAE; then flatten (T*N)."""
         T, N = buf["rewards"].shape
-        self.critic.norm.update(buf["critic_obs"].reshape(T * N, -1))
+        self.critic.norm.update(buf["critic_obs"].reshape(T * N, -1).to(self.device))
         values, adv, ret = self.gae(buf)
         flat = {k: buf[k].reshape(T * N, *buf[k].shape[2:]) for k in
                 ("teacher_obs", "actor_obs", "critic_obs", "actions", "mean", "log_prob")}
         flat.update(values=values.reshape(-1), advantages=adv.reshape(-1), returns=ret.reshape(-1),
                     env=torch.arange(N).repeat(T))  # flattened t * N + n: the environment of each sample
         self.value_stats = value_diagnostics(values, ret, adv)
-        return flat
+        return {k: v.to(self.device) for k, v in flat.items()}
 
     # ---- checkpoints ---------------------------------------------------------------------
     def weights(self) -> dict:
@@ -351,7 +361,9 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
             "trainable_parameters": {"base": parameter_count(trainer.actor.base), "extra": parameter_count(trainer.actor.extra),
                                      "critic": parameter_count(trainer.critic)},
             "teacher_tensor_digest": trainer.actor.teacher_digest, **trainer.teacher.info(),
-            "resumed_at_rollout": trainer.rollout if resume_state is not None else None, "init_note": trainer.init_note}
+            "resumed_at_rollout": trainer.rollout if resume_state is not None else None, "init_note": trainer.init_note,
+            "devices": {"residual_critic_teacher_mirror": str(trainer.device), "soil": cfg.env.soil.device,
+                        "host": "cpu (MuJoCo C)", "rollout_buffers": "cpu"}}
     if progress:
         p = info["trainable_parameters"]
         print(f"trainable parameters: base {p['base']:,}, extra {p['extra']:,}, critic {p['critic']:,}; "

@@ -20,6 +20,23 @@ from softtrack.soil.surrogate import SurrogateConfig
 SOIL_BACKENDS = ("rigid", "surrogate", "mpm")
 
 
+def check_device(device: str) -> None:
+    """Refuse a --device that names no device of this machine (cpu, cuda, cuda:N)."""
+    import re
+
+    if device == "cpu":
+        return
+    if not re.fullmatch(r"cuda(:\d+)?", device):
+        raise SoilConfigError(f"--device {device!r}: use cpu, cuda or cuda:N")
+    import torch
+
+    n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    k = int(device.partition(":")[2] or 0)
+    if k >= n:
+        raise SoilConfigError(f"--device {device}: this machine has {n} CUDA device{'s' if n != 1 else ''}"
+                              + ("" if torch.version.cuda else " (this PyTorch build has no CUDA)"))
+
+
 @dataclass(frozen=True)
 class SoilConfig:
     """Ground under the robots (report section 4): rigid everywhere, or open pits of sand and mud
@@ -38,9 +55,11 @@ class SoilConfig:
     """MPM only: simulate only the material within this distance (m) of the reference root path an
     environment was placed on (the path from the clip's start frame, known at placement): fewer particles,
     so a finer voxel fits. 0: the whole patch. Walls bound the corridor inside the material world."""
-    device: Annotated[str, tyro.conf.arg(name="soil-device", prefix_name=False)] = "cpu"
-    """Warp device of the soil backend. `cpu` is the only one ever run here; `cuda:N` is accepted but
-    untested (no GPU was lent), and there is no CUDA graph capture."""
+    device: Annotated[str, tyro.conf.arg(name="device", aliases=("--soil-device",), prefix_name=False)] = "cpu"
+    """Device of every part that has one (`cpu`, `cuda`, `cuda:N`): the soil backend's Warp kernels (MPM,
+    surrogate) and, in `train` and `evaluate`, the PyTorch teacher mirror, residual and critic. The
+    MuJoCo C host and ONNX Runtime (CPU provider) always run on the CPU. Only `cpu` was ever run here
+    (no GPU was lent); there is no CUDA graph capture."""
 
     def check(self) -> None:
         """Refuse a setting no backend can run, naming the option (an InputError)."""
@@ -49,6 +68,7 @@ class SoilConfig:
         if self.backend not in SOIL_BACKENDS:
             raise SoilConfigError(f"unknown soil backend {self.backend!r}; choose from {', '.join(SOIL_BACKENDS)}")
         bed_for_depth(self.depth)
+        check_device(self.device)
         if not (self.corridor_m >= 0 and math.isfinite(self.corridor_m)):
             raise SoilConfigError(f"--corridor must be >= 0 m, got {self.corridor_m}")
         if self.backend == "surrogate":

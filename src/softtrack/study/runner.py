@@ -43,6 +43,10 @@ class StudyConfig:
     holosoma-ppo); registered with the file's SHA256 and passed to every phase and evaluation."""
     parallel: bool = False
     """Run the arms' processes at the same time (independent processes; on 2 cores, slower)."""
+    device: str = "cpu"
+    """Device of every phase and evaluation (`--device` of `train` / `evaluate`: soil kernels, residual,
+    critic, teacher mirror); a `cuda` device also asks the Ray executor for one GPU per process.
+    Only `cpu` was ever run here."""
     executor: Literal["local", "ray"] = "local"
     """Where each phase and evaluation process runs: `local` (a subprocess here) or `ray` (one Ray task
     per process with its CPU/GPU resources; the study state stays in study_state.json with this driver,
@@ -92,12 +96,12 @@ class Study:
 
     def resources(self, train: bool):
         """A step's resources: a training phase the plan profile's PyTorch threads, an evaluation one CPU;
-        no GPU (the study's processes run on the CPU: no device option yet)."""
+        one GPU each when --device is a CUDA device."""
         from softtrack.rl.config import PROFILES
         from softtrack.study.executors import Resources
 
         threads = PROFILES[self.plan.get("train", {}).get("profile", "report")]["torch_threads"]
-        return Resources(cpus=float(threads) if train else 1.0, gpus=0.0)
+        return Resources(cpus=float(threads) if train else 1.0, gpus=1.0 if self.cfg.device.startswith("cuda") else 0.0)
 
     # ---- bookkeeping ---------------------------------------------------------------------
     def _save(self) -> None:
@@ -144,7 +148,7 @@ class Study:
         argv = CLI + ["evaluate", "--policy", policy, "--families", *e["families"], "--clips", *e["clips"],
                       "--seed", str(seed), "--duration", str(e["duration_s"]), "--soil", p["soil"],
                       "--depth", str(depth), "--voxel", str(p["voxel"]), "--record-soil", "--out", str(outdir),
-                      *soil_flags(p), *teacher_flags(p)]
+                      *soil_flags(p), *teacher_flags(p), "--device", self.cfg.device]
         videos = self.cfg.video and (name.startswith("start_d") or name.endswith("_final"))
         if videos:
             argv.append("--record")  # reading only: the same evaluation.json as without it
@@ -199,7 +203,7 @@ class Study:
                       "--envs", str(p["envs"]), "--seed", str(seed), "--out", str(outdir),
                       "--checkpoint-every", str(rollouts), "--voxel", str(p["voxel"]),
                       "--env.families", *p["train_families"], *soil_flags(p), *teacher_flags(p),
-                      *train_flags(p), *extra]
+                      "--device", self.cfg.device, *train_flags(p), *extra]
         if init is not None:
             argv += ["--init", init]
         return argv

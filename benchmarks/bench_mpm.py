@@ -33,14 +33,16 @@ VOXEL = 0.08
 TICKS = 20
 
 
-def _setup(n_worlds: int, tiles):
+def _setup(n_worlds: int, tiles, cfg=None, device: str = "cpu"):
+    """Host and MPM soil for sand worlds on ``tiles``, robots at the first dev clip's start (``cfg``:
+    the MPM settings, default the coarse CPU profile; ``device``: the soil's Warp device)."""
     bed = bed_for_depth(0.14)
     host = MujocoHost(n_worlds, rigid_parts=[rigid_boxes(t.origin, t.strips, t.rocks, bed) for t in tiles],
                       tile_keys=[t.index for t in tiles])
     clip = window_set("dev")[0]
     bodies = collider_bodies_from_mujoco(host.model)
     worlds = [WorldSpec(origin_xy=t.origin, strips=t.strips, rocks=t.rocks, bed=bed) for t in tiles]
-    soil = MPMSoil(worlds, bodies, cpu_profile(VOXEL), dt=host.dt)
+    soil = MPMSoil(worlds, bodies, cfg or cpu_profile(VOXEL), dt=host.dt, device=device)
     for e, t in enumerate(tiles):
         st = reference_state(clip, 0)
         st.root_pos = st.root_pos + np.r_[t.origin + np.array([1.3, 0.5]) - clip.root_pos[0, :2], 0.0]

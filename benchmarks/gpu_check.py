@@ -1,0 +1,147 @@
+"""The GPU rows, in one command of at most ten minutes (past-one-machine issue, item 6):
+
+    .venv/bin/python benchmarks/gpu_check.py --device cuda:0 --out gpu_check.json
+
+- MPM at the report's 2 cm voxel (sparse grid on CUDA, as the report ran it) for 1 / 4 / 16 sand
+  worlds in one `separate_worlds` solve: the coupled tick (host tick + link states + MPM step +
+  wrenches), median over ticks, and the particles per world;
+- CUDA graph capture vs none: not built yet (recorded as such, not measured);
+- a MuJoCo Warp host at 1,024 and 4,096 environments: not built yet (recorded as such);
+- training transitions per second at 64 environments, cpu and report profiles, with the networks
+  on --device.
+
+Every row is measured in this one run and written with the device's name to one JSON file (atomic
+write); a row that fails records its error and the others still run. `--quick` shrinks every row
+(coarse voxel, 1 / 2 worlds, 4 environments) so the script itself is checked on a CPU
+(tests/test_gpu_check.py runs it with --device cpu --quick). The README holds its GPU numbers only
+once someone has run it on a GPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def _error(e: Exception) -> str:
+    text = str(e).splitlines()[0] if str(e) else ""
+    return f"{type(e).__name__}: {text}"
+
+
+def mpm_rows(device: str, voxel: float, counts: tuple[int, ...], ticks: int) -> list[dict]:
+    from bench_mpm import _setup  # noqa: E402  (benchmarks are scripts, not a package)
+    from softtrack.soil.coupling import HostSoilCoupling
+    from softtrack.soil.mpm import MPMConfig, cpu_profile
+    from softtrack.terrain.map import build_map
+
+    rows = []
+    tiles = build_map(0).tiles_of("sand")
+    for n in counts:
+        t0 = time.perf_counter()
+        try:
+            # the report's sparse grid on CUDA; the CPU has only the fixed grid (newton 1.8)
+            cfg = MPMConfig(voxel=voxel) if device.startswith("cuda") else cpu_profile(voxel)
+            host, soil, bodies = _setup(n, tiles[:n], cfg, device)
+            coupling = HostSoilCoupling(host, soil, list(range(n)), bodies)
+            host.set_command(np.zeros((n, 29)))
+            for _ in range(3):
+                host.tick()
+                coupling(host)
+            times = []
+            for _ in range(ticks):
+                t = time.perf_counter()
+                host.tick()
+                coupling(host)
+                times.append(time.perf_counter() - t)
+            rows.append({"worlds": n, "voxel_m": voxel, "grid": cfg.grid_type,
+                         "particles_per_world": int(soil.particle_counts[0]),
+                         "coupled_tick_ms_median": float(np.median(times) * 1e3), "ticks": ticks,
+                         "wall_s": round(time.perf_counter() - t0, 1)})
+        except Exception as e:  # noqa: BLE001  (recorded; the other rows still run)
+            rows.append({"worlds": n, "voxel_m": voxel, "error": _error(e)})
+    return rows
+
+
+def training_rows(device: str, envs: int, rollouts: int) -> list[dict]:
+    import bench_train
+    from softtrack.env.tracking_env import EnvConfig
+    from softtrack.provenance import RunDir
+    from softtrack.rl.config import TrainConfig, effective
+    from softtrack.rl.train import Trainer
+
+    rows = []
+    for profile in ("cpu", "report"):
+        try:
+            with tempfile.TemporaryDirectory() as d:
+                env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"))
+                env = replace(env, soil=replace(env.soil, device=device))
+                cfg = effective(TrainConfig(envs=envs, rollouts=rollouts + bench_train.WARMUP, out=Path(d), env=env,
+                                            profile=profile))
+                tr = Trainer(cfg, RunDir(Path(d), "bench", cfg), progress=False)
+                with open(Path(d) / "train.jsonl", "a") as log:
+                    tr.cfg = replace(cfg, rollouts=bench_train.WARMUP)
+                    tr.train(log)
+                    tr.cfg = cfg
+                    t = time.perf_counter()
+                    tr.train(log)
+                    wall = time.perf_counter() - t
+            n = rollouts * cfg.ppo.steps_per_rollout * envs
+            rows.append({"profile": profile, "envs": envs, "device": device, "transitions": n,
+                         "transitions_per_s": n / wall})
+        except Exception as e:  # noqa: BLE001
+            rows.append({"profile": profile, "envs": envs, "error": _error(e)})
+    return rows
+
+
+def device_info(device: str) -> dict:
+    info = {"device": device, "python": platform.python_version(), "machine": platform.machine()}
+    try:
+        import torch
+
+        info["torch"] = torch.__version__
+        if device.startswith("cuda") and torch.cuda.is_available():
+            info["gpu"] = torch.cuda.get_device_name(torch.device(device))
+    except Exception as e:  # noqa: BLE001
+        info["torch_error"] = str(e)
+    return info
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="cuda:0", help="cuda, cuda:N or cpu (cpu: only with --quick, a check of the script)")
+    ap.add_argument("--out", type=Path, default=Path("gpu_check.json"), help="JSON file to write (atomically)")
+    ap.add_argument("--quick", action="store_true", help="tiny rows (8 cm voxel, 1 and 2 worlds, 4 environments)")
+    args = ap.parse_args(argv)
+    from softtrack.provenance import write_json
+    from softtrack.soil.config import check_device
+
+    check_device(args.device)
+    t0 = time.perf_counter()
+    quick = args.quick
+    result = {
+        "what": "benchmarks/gpu_check.py: the report-grid rows of the past-one-machine issue",
+        "date_unix": time.time(), "quick": quick, **device_info(args.device),
+        "mpm": mpm_rows(args.device, 0.08 if quick else 0.02, (1, 2) if quick else (1, 4, 16), 3 if quick else 20),
+        "graph_capture": {"status": "not built: there is no --mpm.graph yet; nothing measured"},
+        "mjwarp_host": {"status": "not built: there is no --host mjwarp yet; nothing measured",
+                        "environments": [1024, 4096]},
+        "training": training_rows(args.device, 4 if quick else 64, 1 if quick else 2),
+    }
+    result["wall_s"] = round(time.perf_counter() - t0, 1)
+    write_json(args.out, result)
+    print(json.dumps(result, indent=1))
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,28 @@
+"""The prepared GPU script runs end to end (on the CPU, with --quick) and writes every row it names."""
+
+import json
+import sys
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def test_gpu_check_quick_on_the_cpu_writes_every_row(tmp_path):
+    sys.path.insert(0, str(BENCH))
+    try:
+        import gpu_check
+    finally:
+        sys.path.remove(str(BENCH))
+    out = tmp_path / "gpu.json"
+    gpu_check.main(["--device", "cpu", "--quick", "--out", str(out)])
+    r = json.loads(out.read_text())
+    assert r["device"] == "cpu" and r["quick"] is True
+    assert [row["worlds"] for row in r["mpm"]] == [1, 2]
+    for row in r["mpm"]:
+        assert "error" not in row, row
+        assert row["coupled_tick_ms_median"] > 0 and row["particles_per_world"] > 0 and row["grid"] == "fixed"
+    assert [row["profile"] for row in r["training"]] == ["cpu", "report"]
+    for row in r["training"]:
+        assert "error" not in row, row
+        assert row["transitions_per_s"] > 0 and row["device"] == "cpu"
+    assert r["graph_capture"]["status"].startswith("not built") and r["mjwarp_host"]["status"].startswith("not built")

@@ -6,7 +6,7 @@
   worlds in one `separate_worlds` solve: the coupled tick (host tick + link states + MPM step +
   wrenches), median over ticks, and the particles per world;
 - CUDA graph capture vs none: not built yet (recorded as such, not measured);
-- a MuJoCo Warp host at 1,024 and 4,096 environments: not built yet (recorded as such);
+- the MuJoCo Warp host (`--host mjwarp`) at 1,024 and 4,096 environments: environment-steps per second;
 - training transitions per second at 64 environments, cpu and report profiles, with the networks
   on --device.
 
@@ -103,6 +103,35 @@ def training_rows(device: str, envs: int, rollouts: int) -> list[dict]:
     return rows
 
 
+def mjwarp_rows(device: str, counts: tuple[int, ...], steps: int) -> list[dict]:
+    """MuJoCo Warp host environment-steps per second (control steps of 4 ticks), every world starting
+    at the first dev clip's first frame and holding its pose (zero command)."""
+    from softtrack.env.reference import reference_state
+    from softtrack.host.mjwarp_host import MjWarpHost
+    from softtrack.host.mujoco_host import RobotState
+    from softtrack.motion.library import window_set
+
+    st = reference_state(window_set("dev")[0], 0)
+    rows = []
+    for n in counts:
+        try:
+            t0 = time.perf_counter()
+            host = MjWarpHost(n, device=device)
+            host.reset(np.arange(n), RobotState(*[np.repeat(np.atleast_2d(getattr(st, f)), n, axis=0)
+                                                  for f in RobotState.__dataclass_fields__]))
+            cmd = np.zeros((n, 29))
+            host.step(cmd)  # kernels compile here
+            t = time.perf_counter()
+            for _ in range(steps):
+                host.step(cmd)
+            wall = time.perf_counter() - t
+            rows.append({"environments": n, "control_steps": steps, "env_steps_per_s": n * steps / wall,
+                         "setup_and_compile_s": round(t - t0, 1)})
+        except Exception as e:  # noqa: BLE001
+            rows.append({"environments": n, "error": _error(e)})
+    return rows
+
+
 def device_info(device: str) -> dict:
     info = {"device": device, "python": platform.python_version(), "machine": platform.machine()}
     try:
@@ -133,8 +162,7 @@ def main(argv=None) -> dict:
         "date_unix": time.time(), "quick": quick, **device_info(args.device),
         "mpm": mpm_rows(args.device, 0.08 if quick else 0.02, (1, 2) if quick else (1, 4, 16), 3 if quick else 20),
         "graph_capture": {"status": "not built: there is no --mpm.graph yet; nothing measured"},
-        "mjwarp_host": {"status": "not built: there is no --host mjwarp yet; nothing measured",
-                        "environments": [1024, 4096]},
+        "mjwarp_host": mjwarp_rows(args.device, (4,) if quick else (1024, 4096), 2 if quick else 50),
         "training": training_rows(args.device, 4 if quick else 64, 1 if quick else 2),
     }
     result["wall_s"] = round(time.perf_counter() - t0, 1)

@@ -4,9 +4,12 @@ import json
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
 
 
+@pytest.mark.slow  # about a minute on a fresh machine (MuJoCo Warp compiles its CPU kernels)
 def test_gpu_check_quick_on_the_cpu_writes_every_row(tmp_path):
     sys.path.insert(0, str(BENCH))
     try:
@@ -25,4 +28,7 @@ def test_gpu_check_quick_on_the_cpu_writes_every_row(tmp_path):
     for row in r["training"]:
         assert "error" not in row, row
         assert row["transitions_per_s"] > 0 and row["device"] == "cpu"
-    assert r["graph_capture"]["status"].startswith("not built") and r["mjwarp_host"]["status"].startswith("not built")
+    assert r["graph_capture"]["status"].startswith("not built")
+    (mjw,) = r["mjwarp_host"]
+    assert "error" not in mjw, mjw
+    assert mjw["environments"] == 4 and mjw["env_steps_per_s"] > 0

@@ -65,6 +65,10 @@ class EvaluateConfig:
     """Seed of the tiled terrain map (families, levels, rocks)."""
     host_threads: int = 1
     """Threads stepping the MuJoCo environments (results are identical for any count)."""
+    host: Literal["mujoco", "mjwarp"] = "mujoco"
+    """The physics host: `mujoco` (MuJoCo C on the CPU, every soil) or `mjwarp` (MuJoCo Warp, batched
+    over environments on --device; flat rigid ground only, no --record/--video; float32, see
+    host/mjwarp_host.py). Needs the mujoco-warp package (`make test` installs it)."""
     placement: PlacementConfig = field(default_factory=PlacementConfig)
     action_noise_std: float = 0.0
     """Add Gaussian noise of this std to every normalized action, as training explores (0.10); a
@@ -122,6 +126,8 @@ def prepare(cfg: EvaluateConfig):
     """Everything that can fail on bad input, before anything is written."""
     families = check_families(cfg.families)
     cfg.soil.check()
+    if cfg.host == "mjwarp" and (cfg.record or cfg.video or cfg.record_soil):
+        raise EvaluationInputError("--host mjwarp does not record (--record, --video, --record-soil need the CPU host)")
     if not (cfg.duration > 0 and np.isfinite(cfg.duration)):
         raise EvaluationInputError(f"--duration must be a positive number of seconds, got {cfg.duration}")
     assets.asset_path(assets.G1_MJCF)
@@ -146,7 +152,7 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     placer = Placer(terrain, cfg.placement, seed=cfg.seed)
     try:
         host, coupling = build_world(cfg.soil, [t.family for t in tasks], placer, cfg.host_threads, record_soil,
-                                     drive=teacher.drive)
+                                     drive=teacher.drive, host=cfg.host)
         if coupling is not None:
             write_json(run.path / "soil_readback.json", coupling.soil.describe())
         recorder = None

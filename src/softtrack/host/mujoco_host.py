@@ -72,7 +72,80 @@ def _as_slice(idx: np.ndarray):
     return idx
 
 
-class MujocoHost:
+class HostBase:
+    """What both hosts (this CPU host and host.mjwarp_host) share: the control rates, body lookup, the
+    command -> PD target map, the one-tick wrench queue, and the checks that stop a run on a
+    non-finite command, wrench, reset state or simulated state. A host sets ``cfg``, ``model``,
+    ``robot``, ``targets`` (N, 29), ``_pending`` (N, nbody, 6), ``ticks`` and ``_mark_pending(env)``."""
+
+    @property
+    def dt(self) -> float:
+        return self.cfg.physics_dt
+
+    @property
+    def control_dt(self) -> float:
+        return self.cfg.physics_dt * DECIMATION
+
+    def body_id(self, name: str) -> int:
+        return self.model.body(name).id
+
+    def _command_targets(self, command: np.ndarray) -> np.ndarray:
+        """Normalized combined command (N, 29) -> joint targets, in place in ``self.targets``."""
+        command = np.asarray(command)
+        if not math.isfinite(float(command.sum())):  # a sum is finite only if every term is
+            bad = np.argwhere(~np.isfinite(command))[0]
+            raise NonFiniteStateError(f"non-finite action for env {bad[0]}, joint {JOINT_NAMES[bad[1]]}")
+        # in place (no temporaries): clip +-20, scale, add the default offsets; = robot.action_to_target
+        t = self.targets
+        np.maximum(command, -COMMAND_CLIP, out=t)
+        np.minimum(t, COMMAND_CLIP, out=t)
+        t *= self.robot.action_scale
+        t += self.robot.default_pos
+        return t
+
+    def apply_link_wrenches(self, env: int, bodies, wrenches: np.ndarray) -> None:
+        """Queue world-frame [force, torque about the body COM] per body for the next tick."""
+        wrenches = np.asarray(wrenches, dtype=float).reshape(-1, 6)
+        ids = [self.body_id(b) if isinstance(b, str) else int(b) for b in np.atleast_1d(bodies)]
+        if not np.all(np.isfinite(wrenches)):
+            raise NonFiniteStateError(f"non-finite external wrench for env {env}, bodies {ids}")
+        np.add.at(self._pending[env], ids, wrenches)
+        self._mark_pending(env)
+
+    def queue_body_wrenches(self, env: int, body_ids: np.ndarray, wrenches: np.ndarray) -> None:
+        """Fast path of apply_link_wrenches for the coupling: unique integer body ids, wrenches the
+        soil backend has already checked finite (both backends do, naming the link)."""
+        self._pending[env, body_ids] += wrenches
+        self._mark_pending(env)
+
+    @staticmethod
+    def _reset_state(state: RobotState, noise: ResetNoise | None, rng) -> RobotState:
+        """The state a reset puts environments in (noised if asked), refused if not finite."""
+        if noise is not None:
+            state = apply_reset_noise(state, noise, rng or np.random.default_rng())
+        for f in state.__dataclass_fields__:
+            if not np.all(np.isfinite(getattr(state, f))):
+                raise NonFiniteStateError(f"non-finite reset state field {f}")
+        return state
+
+    def _check_finite(self, b: dict, what: str = "MuJoCo") -> dict:
+        # a sum is finite only if every term is: one reduction instead of a mask
+        if not math.isfinite(float(b["qstate"].sum())):
+            bad = np.flatnonzero(~(np.isfinite(b["qpos"]).all(1) & np.isfinite(b["qvel"]).all(1)))
+            raise NonFiniteStateError(f"non-finite {what} state in env {bad[0]} at tick {self.ticks}")
+        return b
+
+    def _robot_state(self, qp: np.ndarray, qv: np.ndarray) -> RobotState:
+        from softtrack.rotations import quat_apply
+
+        quat = qp[:, 3:7]
+        return RobotState(
+            root_pos=qp[:, 0:3].copy(), root_quat=quat.copy(), root_lin_vel=qv[:, 0:3].copy(),
+            root_ang_vel=quat_apply(quat, qv[:, 3:6]),
+            joint_pos=qp[:, self.qpos_adr], joint_vel=qv[:, self.dof_adr])
+
+
+class MujocoHost(HostBase):
     """N G1 environments in MuJoCo on the CPU (one MjData each; per-environment models when tiles
     carry rigid parts). ``step(action)`` maps the normalized command to PD targets and runs four
     200 Hz ticks, calling ``on_tick`` (the soil coupling) after each; ``gather`` fills the batched
@@ -160,46 +233,14 @@ class MujocoHost:
         mujoco.mj_forward(m, d)
 
     # ---- control -------------------------------------------------------------------------
-    @property
-    def dt(self) -> float:
-        return self.cfg.physics_dt
-
-    @property
-    def control_dt(self) -> float:
-        return self.cfg.physics_dt * DECIMATION
-
-    def body_id(self, name: str) -> int:
-        return self.model.body(name).id
-
     def set_command(self, command: np.ndarray) -> np.ndarray:
         """Normalized combined command (N, 29) -> joint targets held for the control step."""
-        command = np.asarray(command)
-        if not math.isfinite(float(command.sum())):  # a sum is finite only if every term is
-            bad = np.argwhere(~np.isfinite(command))[0]
-            raise NonFiniteStateError(f"non-finite action for env {bad[0]}, joint {JOINT_NAMES[bad[1]]}")
-        # in place (no temporaries): clip +-20, scale, add the default offsets; = robot.action_to_target
-        t = self.targets
-        np.maximum(command, -COMMAND_CLIP, out=t)
-        np.minimum(t, COMMAND_CLIP, out=t)
-        t *= self.robot.action_scale
-        t += self.robot.default_pos
+        t = self._command_targets(command)
         for e, d in enumerate(self.datas):
             d.ctrl[self.act_id] = t[e]
         return t
 
-    def apply_link_wrenches(self, env: int, bodies, wrenches: np.ndarray) -> None:
-        """Queue world-frame [force, torque about the body COM] per body for the next tick."""
-        wrenches = np.asarray(wrenches, dtype=float).reshape(-1, 6)
-        ids = [self.body_id(b) if isinstance(b, str) else int(b) for b in np.atleast_1d(bodies)]
-        if not np.all(np.isfinite(wrenches)):
-            raise NonFiniteStateError(f"non-finite external wrench for env {env}, bodies {ids}")
-        np.add.at(self._pending[env], ids, wrenches)
-        self._has_pending[env] = True
-
-    def queue_body_wrenches(self, env: int, body_ids: np.ndarray, wrenches: np.ndarray) -> None:
-        """Fast path of apply_link_wrenches for the coupling: unique integer body ids, wrenches the
-        soil backend has already checked finite (both backends do, naming the link)."""
-        self._pending[env, body_ids] += wrenches
+    def _mark_pending(self, env: int) -> None:
         self._has_pending[env] = True
 
     def tick(self) -> None:
@@ -278,12 +319,7 @@ class MujocoHost:
                 for e, d in enumerate(self.datas):
                     self.qvel_before_last_tick[e] = d.qvel
             self.tick()
-        b = self.gather(self.buffers)
-        # a sum is finite only if every term is: one reduction instead of a mask
-        if not math.isfinite(float(b["qstate"].sum())):
-            bad = np.flatnonzero(~(np.isfinite(b["qpos"]).all(1) & np.isfinite(b["qvel"]).all(1)))
-            raise NonFiniteStateError(f"non-finite MuJoCo state in env {bad[0]} at tick {self.ticks}")
-        return b
+        return self._check_finite(self.gather(self.buffers))
 
     def applied_torque(self) -> np.ndarray:
         """Actuator forces of the last tick (N, 29), already clipped to the effort limits."""
@@ -294,11 +330,7 @@ class MujocoHost:
               rng: np.random.Generator | None = None) -> RobotState:
         """Reset a subset of environments to the given reference state (optionally noised)."""
         env_ids = np.atleast_1d(env_ids)
-        if noise is not None:
-            state = apply_reset_noise(state, noise, rng or np.random.default_rng())
-        for f in state.__dataclass_fields__:
-            if not np.all(np.isfinite(getattr(state, f))):
-                raise NonFiniteStateError(f"non-finite reset state field {f}")
+        state = self._reset_state(state, noise, rng)
         for k, e in enumerate(env_ids):
             d, m_e = self.datas[e], self.models[e]
             mujoco.mj_resetData(m_e, d)
@@ -341,14 +373,7 @@ class MujocoHost:
         self.gather(self.buffers)
 
     def state(self) -> RobotState:
-        qp = np.stack([d.qpos for d in self.datas])
-        qv = np.stack([d.qvel for d in self.datas])
-        quat = qp[:, 3:7]
-        from softtrack.rotations import quat_apply
-        return RobotState(
-            root_pos=qp[:, 0:3].copy(), root_quat=quat.copy(), root_lin_vel=qv[:, 0:3].copy(),
-            root_ang_vel=quat_apply(quat, qv[:, 3:6]),
-            joint_pos=qp[:, self.qpos_adr], joint_vel=qv[:, self.dof_adr])
+        return self._robot_state(np.stack([d.qpos for d in self.datas]), np.stack([d.qvel for d in self.datas]))
 
     def body_pose(self, body_ids) -> tuple[np.ndarray, np.ndarray]:
         """World positions (N, B, 3) and quaternions (N, B, 4) of bodies, from the last kinematics."""

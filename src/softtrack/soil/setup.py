@@ -16,16 +16,26 @@ def world_spec(tile, bed):
 
 
 def build_world(soil: SoilConfig, families: list[str], placer, host_threads: int = 1, record: bool = False,
-                drive=None):
+                drive=None, host: str = "mujoco"):
     """(host, coupling) for environments of these terrain families (one per environment).
 
     ``rigid``: flat rigid ground everywhere, no tiles and no coupling (None). A soil backend: the host
     with each environment's tile (open pits, rigid strips and rocks), the material worlds of the
     soil tiles (surrogate or Newton MPM) and their coupling; coupling is None when no environment
     stands on a soil tile. ``record`` keeps the coupling's per-tick foot trace. ``drive``: the
-    teacher's PD drive (robot.Drive; None: the report's)."""
+    teacher's PD drive (robot.Drive; None: the report's). ``host``: `mujoco` (the CPU host) or
+    `mjwarp` (MuJoCo Warp on ``soil.device``; flat rigid ground only)."""
     from softtrack.host.scene import SceneConfig
 
+    if host == "mjwarp":
+        if soil.backend != "rigid":
+            from softtrack.soil.config import SoilConfigError
+
+            raise SoilConfigError("--host mjwarp runs flat rigid ground only (--soil rigid): the soil tiles need "
+                                  "per-environment geometry, which one MuJoCo Warp model cannot hold")
+        from softtrack.host.mjwarp_host import MjWarpHost
+
+        return MjWarpHost(len(families), SceneConfig(drive=drive), device=soil.device), None
     if soil.backend == "rigid":
         return MujocoHost(len(families), SceneConfig(drive=drive), threads=host_threads), None
     from softtrack.soil.coupling import HostSoilCoupling, collider_bodies_from_mujoco

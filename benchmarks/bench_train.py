@@ -32,9 +32,10 @@ CPU_TARGET_TPS = 1000.0
 CPU_TARGET_RATIO = 3.0
 
 
-def measure(envs: int, profile: str = "report", rollouts: int = ROLLOUTS) -> dict:
+def measure(envs: int, profile: str = "report", rollouts: int = ROLLOUTS, device: str = "cpu") -> dict:
     with tempfile.TemporaryDirectory() as d:
         env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"))
+        env = replace(env, soil=replace(env.soil, device=device))
         cfg = effective(TrainConfig(envs=envs, rollouts=rollouts + WARMUP, out=Path(d), env=env, profile=profile))
         tr = Trainer(cfg, RunDir(Path(d), "bench", cfg), progress=False)
         with open(Path(d) / "train.jsonl", "a") as log:

@@ -23,9 +23,7 @@ import argparse
 import json
 import platform
 import sys
-import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -74,30 +72,13 @@ def mpm_rows(device: str, voxel: float, counts: tuple[int, ...], ticks: int) -> 
 
 def training_rows(device: str, envs: int, rollouts: int) -> list[dict]:
     import bench_train
-    from softtrack.env.tracking_env import EnvConfig
-    from softtrack.provenance import RunDir
-    from softtrack.rl.config import TrainConfig, effective
-    from softtrack.rl.train import Trainer
 
     rows = []
     for profile in ("cpu", "report"):
         try:
-            with tempfile.TemporaryDirectory() as d:
-                env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"))
-                env = replace(env, soil=replace(env.soil, device=device))
-                cfg = effective(TrainConfig(envs=envs, rollouts=rollouts + bench_train.WARMUP, out=Path(d), env=env,
-                                            profile=profile))
-                tr = Trainer(cfg, RunDir(Path(d), "bench", cfg), progress=False)
-                with open(Path(d) / "train.jsonl", "a") as log:
-                    tr.cfg = replace(cfg, rollouts=bench_train.WARMUP)
-                    tr.train(log)
-                    tr.cfg = cfg
-                    t = time.perf_counter()
-                    tr.train(log)
-                    wall = time.perf_counter() - t
-            n = rollouts * cfg.ppo.steps_per_rollout * envs
-            rows.append({"profile": profile, "envs": envs, "device": device, "transitions": n,
-                         "transitions_per_s": n / wall})
+            r = bench_train.measure(envs, profile, rollouts, device)
+            rows.append({"profile": profile, "envs": envs, "device": device, "transitions": r["transitions"],
+                         "transitions_per_s": r["transitions_per_s"]})
         except Exception as e:  # noqa: BLE001
             rows.append({"profile": profile, "envs": envs, "error": _error(e)})
     return rows

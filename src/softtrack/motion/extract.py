@@ -89,8 +89,7 @@ def clip_from_teacher(teacher=None) -> MotionClip:
             bw[t, b - 1], bv[t, b - 1] = v6[:3], v6[3:]
     names = tuple(model.body(b).name for b in range(1, model.nbody))
     clip = MotionClip(
-        name=EMBEDDED_NAME if teacher.sha256 == assets.asset_sha256(assets.TEACHER_PPO) else Path(teacher.path).stem,
-        fps=TEACHER_FPS, joint_pos=jp, joint_vel=jv, body_names=names,
+        name=EMBEDDED_NAME, fps=TEACHER_FPS, joint_pos=jp, joint_vel=jv, body_names=names,
         body_pos_w=bp, body_quat_w=bq, body_lin_vel_w=bv, body_ang_vel_w=bw,
         source={"extracted_from": str(teacher.path.name), "teacher_sha256": teacher.sha256, "frames": T,
                 "method": "ONNX time_step queries + MuJoCo forward kinematics (pelvis from torso pose)"},

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import ast
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -99,7 +99,6 @@ class Teacher:
     drive_note: str
     registered: bool = False
     windows: str | None = None
-    metadata_keys: tuple[str, ...] = field(default_factory=tuple)
 
     @property
     def path(self) -> Path:
@@ -127,9 +126,6 @@ class Teacher:
         if self.in_index is None and self.out_index is None:
             return inner
         return _Mapped(inner, self.in_index, self.out_index)
-
-    def spec_drive(self) -> RobotDrive | None:
-        return self.drive
 
     def verify_unchanged(self) -> None:
         self.session.verify_unchanged()
@@ -328,7 +324,7 @@ def _adapter(name: str, convention: str, session: OnnxTeacher, ours: np.ndarray,
     drive, note = _drive(*drive_arrays, source, ours)
     out_index = None if np.array_equal(ours, np.arange(29)) else np.argsort(ours)
     return Teacher(name, convention, session, tuple(JOINT_NAMES[i] for i in ours), _input_index(list(terms), ours),
-                   out_index, drive, note, metadata_keys=tuple(sorted(session.metadata)))
+                   out_index, drive, note)
 
 
 def holosoma_adapter(session: OnnxTeacher, name: str) -> Teacher:
@@ -341,7 +337,7 @@ def holosoma_adapter(session: OnnxTeacher, name: str) -> Teacher:
     cfg = holosoma_inference_wbt_config()
     cfg_index = _joint_maps(cfg["dof_names"], "holosoma-inference robot config")
     to_file = [list(cfg_index).index(i) for i in ours]  # config joint index of each file joint
-    head = tanh_head_bound(session.path)
+    head = None if "action_scale" in md else tanh_head_bound(session.path)
     if "action_scale" in md:
         scale, scale_from = _floats(md["action_scale"], "action_scale", where, 29), "metadata action_scale"
     elif head is not None:

@@ -173,14 +173,19 @@ def actor_observation(history_flat: np.ndarray, teacher_mean: np.ndarray, feedba
                           axis=1).astype(np.float32)
 
 
-def corrupt(sample: dict[str, np.ndarray], noise: ObservationNoise | None, rng: np.random.Generator) -> dict:
+def corrupt(sample: dict[str, np.ndarray], noise: ObservationNoise | None,
+            rng: np.random.Generator | list[np.random.Generator]) -> dict:
     """A corrupted copy of a proprioceptive sample (gravity, base_ang_vel, joint_pos, joint_vel); its
     ``anchor_ori`` entry is the noise to add to the teacher's six anchor-orientation values (zeros
-    without noise)."""
+    without noise). ``rng``: one generator for all rows, or one per row (per-environment streams)."""
     n = len(sample["gravity"])
     if noise is None:
         return {**sample, "anchor_ori": np.zeros((n, 6))}
-    d = draw_noise(noise, rng, n)
+    if isinstance(rng, list):
+        rows = [draw_noise(noise, r, 1) for r in rng]
+        d = {name: np.concatenate([row[name] for row in rows]) for name, _ in NOISE_TERMS}
+    else:
+        d = draw_noise(noise, rng, n)
     out = dict(sample)
     for name in ("gravity", "base_ang_vel", "joint_pos", "joint_vel"):
         out[name] = sample[name] + d[name]

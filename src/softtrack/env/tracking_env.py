@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -75,6 +76,11 @@ class EnvConfig:
     host_threads: int = 1
     """Threads stepping the MuJoCo environments (results are identical for any count)."""
     placement: PlacementConfig = field(default_factory=PlacementConfig)
+    streams: Literal["shared", "per-env"] = "shared"
+    """Random streams: one shared by all environments (resets, placement, observation noise; the
+    default, what every shipped result used) or one per environment with its own tiles, so an
+    environment's experience does not depend on which others run beside it: what `torchrun` training
+    (environments split over processes) needs, and gives the same run as one process with it."""
 
 
 @dataclass
@@ -117,9 +123,11 @@ class TrackingEnv:
     """
 
     def __init__(self, cfg: EnvConfig, n_envs: int, teacher_mean, seed: int = 0, clips: list[MotionClip] | None = None,
-                 drive=None):
+                 drive=None, part: tuple[int, int] | None = None):
         """``teacher_mean``: callable (N, 154) float32 -> (N, 29), the frozen teacher's mean action in our
-        joint order; ``drive``: the teacher's PD drive (robot.Drive; None: the report's)."""
+        joint order; ``drive``: the teacher's PD drive (robot.Drive; None: the report's); ``part``
+        (offset, total): these ``n_envs`` are environments offset .. offset + n_envs - 1 of ``total``
+        split over processes (families and random streams by global index; needs per-env streams)."""
         from softtrack.motion.library import resolve_clips
         from softtrack.soil.setup import build_world
         from softtrack.terrain.families import check_families
@@ -130,12 +138,18 @@ class TrackingEnv:
         n = n_envs
         self.teacher_mean = teacher_mean
         self.rng = np.random.default_rng(seed)
-        families = check_families(cfg.families)
+        offset, total = part if part is not None else (0, n)
+        if part is not None and cfg.streams != "per-env":
+            raise ValueError("environments split over processes need per-environment streams (--env.streams per-env)")
+        glob = range(offset, offset + n)  # the global indices of these environments
+        self.env_rngs = None if cfg.streams == "shared" else [np.random.default_rng([seed, e]) for e in glob]
+        all_families = env_families(check_families(cfg.families), total)
         self.clips = clips if clips is not None else resolve_clips(cfg.clips)
-        self.families = env_families(families, n)
+        self.families = all_families[offset:offset + n]
         self.terrain = build_map(cfg.terrain_seed)
-        check_tiles(self.families, self.terrain)
-        self.placer = Placer(self.terrain, cfg.placement, seed=seed)
+        check_tiles(all_families, self.terrain)
+        self.placer = Placer(self.terrain, cfg.placement, seed=seed,
+                             streams=None if self.env_rngs is None else (all_families, glob))
         self.host, self.coupling = build_world(cfg.soil, self.families, self.placer, cfg.host_threads, drive=drive)
         h = self.host
         self.robot = h.robot
@@ -176,13 +190,14 @@ class TrackingEnv:
     def _reset(self, envs: np.ndarray) -> None:
         """Each environment in ``envs`` starts a sampled clip at a sampled phase (section 6) on a free tile."""
         for e in envs:
-            c = int(self.rng.integers(len(self.clips)))
+            rng = self.rng if self.env_rngs is None else self.env_rngs[e]
+            c = int(rng.integers(len(self.clips)))
             clip = self.clips[c]
-            start = sample_start_frame(self.rng, clip.duration, clip.fps) if self.cfg.phase_sampling else 0
-            if self.cfg.zero_start_fraction > 0 and self.rng.uniform() < self.cfg.zero_start_fraction:
+            start = sample_start_frame(rng, clip.duration, clip.fps) if self.cfg.phase_sampling else 0
+            if self.cfg.zero_start_fraction > 0 and rng.uniform() < self.cfg.zero_start_fraction:
                 start = 0
             self.episode_starts.append((int(e), clip.name, int(start)))
-            self.core.place(int(e), c, start, self.reset_noise, self.rng)
+            self.core.place(int(e), c, start, self.reset_noise, rng)
         self.prev_action[envs] = 0.0
         self.prev_applied[envs] = 0.0
         self.history.reset(envs)
@@ -272,7 +287,7 @@ class TrackingEnv:
             current = (st, rows, self._reference(rows))
         st, rows, ref = current
         sample = self._sample(st)
-        noisy = O.corrupt(sample, self.noise, self.rng)
+        noisy = O.corrupt(sample, self.noise, self.rng if self.env_rngs is None else self.env_rngs)
         teacher_obs = np.empty((self.n, OBS_SIZE), np.float32)
         teacher_obs[:, S["actions"]] = self.prev_action
         proprio = np.concatenate([noisy["base_ang_vel"], noisy["joint_pos"], noisy["joint_vel"]], axis=1)
@@ -339,6 +354,7 @@ class TrackingEnv:
     # ---- exact resume --------------------------------------------------------------------
     def snapshot(self) -> dict:
         snap = {"host": self.host.snapshot(), "placer": self.placer.snapshot(), "rng": self.rng.bit_generator.state,
+                "env_rngs": None if self.env_rngs is None else [r.bit_generator.state for r in self.env_rngs],
                 "history": self.history.state(), "clean_history": self._clean_history.state(),
                 "anchor_over_s": self.core.anchor_term.over_s.copy(), "episode_starts": list(self.episode_starts),
                 "obs": {k: v.copy() for k, v in self.obs.items()}}
@@ -358,6 +374,8 @@ class TrackingEnv:
                 set_host_tile(self.host, e, tile, bed)
         self.host.restore(snap["host"])
         self.rng.bit_generator.state = snap["rng"]
+        for r, st in zip(self.env_rngs or (), snap.get("env_rngs") or ()):
+            r.bit_generator.state = st
         self.history.load_state(snap["history"])
         self._clean_history.load_state(snap["clean_history"])
         self.core.anchor_term.over_s[:] = snap["anchor_over_s"]

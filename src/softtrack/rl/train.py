@@ -13,6 +13,7 @@ with status 128 + signal number; a second Ctrl-C stops at once.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import time
@@ -43,6 +44,7 @@ from softtrack.provenance import (
     write_json,
 )
 from softtrack.rl.config import REPORT_CRITIC_HIDDEN, TrainConfig, effective
+from softtrack.rl.distributed import Ranks
 from softtrack.rl.errors import TrainingGuardError, TrainInputError
 from softtrack.rl.ppo import PPO, bootstrap_truncation, compute_gae, gaussian_log_prob
 from softtrack.teacher import TeacherIntegrityError
@@ -60,12 +62,17 @@ class Trainer:
     PPO updates with the report's guards, periodic checkpoints and resume points, logs and timers.
     """
 
-    def __init__(self, cfg: TrainConfig, run: RunDir, progress: bool = True, init: dict | None = None):
+    def __init__(self, cfg: TrainConfig, run: RunDir | None, progress: bool = True, init: dict | None = None,
+                 ranks: Ranks | None = None):
+        """``run``: the run directory (None on every torchrun process but the first, which alone
+        writes); ``ranks``: the processes splitting the environments (None: this one alone)."""
         from softtrack.motion.library import resolve_clips
         from softtrack.policy.teachers import load_teacher
 
         cfg = effective(cfg)
         self.cfg, self.run, self.progress = cfg, run, progress
+        self.ranks = ranks if ranks is not None else Ranks()
+        self.offset, n_local = self.ranks.part(cfg.envs)
         # wall time per part (benchmarks/bench_train.py prints the shares)
         self.timers = {"simulation": 0.0, "teacher": 0.0, "residual": 0.0, "critic": 0.0, "optimizer": 0.0}
         torch.set_num_threads(cfg.torch_threads)
@@ -95,21 +102,25 @@ class Trainer:
             self.start_reference = ref_actor
         # networks on the device, rollout buffers on the host (filled from the simulation's NumPy arrays);
         # a batch moves to the device for its update. On the CPU every .to() is a no-op.
-        self.device = torch.device(cfg.env.soil.device)
+        self.device = torch.device(self.ranks.device(cfg.env.soil.device))
         self.actor.to(self.device)
         self.critic.to(self.device)
         if self.start_reference is not None:
             self.start_reference.to(self.device)
-        self.ppo = PPO(self.actor, self.critic, cfg.ppo)
+        self.ppo = PPO(self.actor, self.critic, cfg.ppo, self.ranks)
         self.explored_host = None if self.ppo.explored is None else self.ppo.explored.cpu()
         self.gen = torch.Generator().manual_seed(cfg.seed)
         clips = resolve_clips(cfg.env.clips, self.teacher.name if self.teacher.registered else cfg.teacher)
-        self.env = TrackingEnv(cfg.env, cfg.envs, self._teacher_mean, seed=cfg.seed, clips=clips,
-                               drive=self.teacher.drive)
+        self.env = TrackingEnv(cfg.env, n_local, self._teacher_mean, seed=cfg.seed, clips=clips,
+                               drive=self.teacher.drive,
+                               part=None if self.ranks.world == 1 else (self.offset, cfg.envs))
         self.rollout = 0
         self.transitions = 0
         self.stop_signal: int | None = None
         self.resume_note: str | None = None
+        if self.ranks.world > 1:
+            self.resume_note = ("no resume.pt: a torchrun run's environments live in several processes; "
+                                "its checkpoints are weight warm starts (--init)")
 
     def _teacher_mean(self, obs: np.ndarray) -> np.ndarray:
         t = time.perf_counter()
@@ -148,7 +159,8 @@ class Trainer:
             t0 = time.perf_counter()
             with torch.no_grad():
                 mean = torch.from_numpy(o["teacher_mean"]) + self.actor.correction(actor_obs.to(self.device)).cpu()
-                noise = cfg.action_std * torch.randn(mean.shape, generator=self.gen)
+                # every rank draws all environments' noise and keeps its own rows: the same numbers as one process
+                noise = cfg.action_std * torch.randn((self.cfg.envs, 29), generator=self.gen)[self.offset:self.offset + N]
                 action = mean + (noise if self.explored_host is None else noise * self.explored_host)
                 logp = gaussian_log_prob(action, mean, cfg.action_std, self.explored_host)
             if not torch.isfinite(action).all():
@@ -176,13 +188,20 @@ class Trainer:
                 criteria[k] = criteria.get(k, 0) + int((v & r.failed).sum())
         buf["last_critic_obs"] = torch.from_numpy(env.obs["critic"])
         buf["terminal_critic_obs"] = terminal
-        info = {"reward_terms_per_step": {k: v / (T * N) for k, v in terms.items()},
-                "raw_reward_terms_per_step": {k: v / (T * N) for k, v in raw_terms.items()},
-                "mean_reward_per_step": float(buf["rewards"].mean()),
-                "negative_reward_fraction": float((buf["rewards"] < 0).float().mean()),
-                "ends": ends, "failure_criteria": criteria,
-                "episode_starts_at_zero": sum(1 for _, _, f in env.episode_starts[starts_before:] if f == 0),
-                "episode_starts": len(env.episode_starts) - starts_before}
+        rk = self.ranks
+        counts = rk.sum_counts({**{f"term:{k}": v for k, v in terms.items()}, **{f"raw:{k}": v for k, v in raw_terms.items()},
+                                **{f"end:{k}": v for k, v in ends.items()}, **{f"crit:{k}": v for k, v in criteria.items()},
+                                "starts_at_zero": sum(1 for _, _, f in env.episode_starts[starts_before:] if f == 0),
+                                "starts": len(env.episode_starts) - starts_before})
+        rewards = rk.gather_envs(buf["rewards"])
+        TN = rewards.numel()
+        info = {"reward_terms_per_step": {k: counts[f"term:{k}"] / TN for k in terms},
+                "raw_reward_terms_per_step": {k: counts[f"raw:{k}"] / TN for k in raw_terms},
+                "mean_reward_per_step": float(rewards.mean()),
+                "negative_reward_fraction": float((rewards < 0).float().mean()),
+                "ends": {k: counts[f"end:{k}"] for k in ends},
+                "failure_criteria": {k[5:]: v for k, v in counts.items() if k.startswith("crit:")},
+                "episode_starts_at_zero": counts["starts_at_zero"], "episode_starts": counts["starts"]}
         return buf, info
 
     def gae(self, buf: dict, lam: float | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -206,15 +225,24 @@ class Trainer:
         return values, adv, ret
 
     def advantages(self, buf: dict) -> dict:
-        """Normaliser update, values, the truncation bootstrap and GAE; then flatten (T*N)."""
+        """Normaliser update, values, the truncation bootstrap and GAE; then flatten (T*N). Over several
+        ranks the normaliser sees all ranks' critic inputs in one process's order, and the advantages'
+        mean and std (their normalisation) are those of all ranks' advantages."""
         T, N = buf["rewards"].shape
-        self.critic.norm.update(buf["critic_obs"].reshape(T * N, -1).to(self.device))
+        rk = self.ranks
+        every = rk.gather_envs(buf["critic_obs"])
+        self.critic.norm.update(every.reshape(every.shape[0] * every.shape[1], -1).to(self.device))
         values, adv, ret = self.gae(buf)
         flat = {k: buf[k].reshape(T * N, *buf[k].shape[2:]) for k in
                 ("teacher_obs", "actor_obs", "critic_obs", "actions", "mean", "log_prob")}
+        env = self.offset + torch.arange(N)  # global environment indices
         flat.update(values=values.reshape(-1), advantages=adv.reshape(-1), returns=ret.reshape(-1),
-                    env=torch.arange(N).repeat(T))  # flattened t * N + n: the environment of each sample
-        self.value_stats = value_diagnostics(values, ret, adv)
+                    env=env.repeat(T),  # flattened t * N + n: the environment of each sample
+                    sample=(torch.arange(T)[:, None] * self.cfg.envs + env[None]).reshape(-1))
+        all_values, all_adv, all_ret = rk.gather_envs(values), rk.gather_envs(adv), rk.gather_envs(ret)
+        self.value_stats = value_diagnostics(all_values, all_ret, all_adv)
+        a = all_adv.reshape(-1)
+        self.adv_stats = (a.mean().to(self.device), a.std().to(self.device))
         return {k: v.to(self.device) for k, v in flat.items()}
 
     # ---- checkpoints ---------------------------------------------------------------------
@@ -225,7 +253,10 @@ class Trainer:
                 "teacher_ankle_offset": self.cfg.teacher_ankle_offset, "actor_inputs": ACTOR_SIZE, "critic_inputs": CRITIC_SIZE,
                 "critic_hidden": list(self.critic.hidden), "profile": self.cfg.profile}
 
-    def save_checkpoint(self, name: str) -> str:
+    def save_checkpoint(self, name: str) -> str | None:
+        """Write a checkpoint (the first process only; every process holds the same weights)."""
+        if self.run is None:
+            return None
         d = self.run.path / "checkpoints"
         d.mkdir(exist_ok=True)
         sha = save_bytes(self.weights(), d / f"{name}.pt")
@@ -236,6 +267,8 @@ class Trainer:
 
     def save_resume(self) -> bool:
         """Write resume.pt; False (and a note in the receipt) where the soil cannot snapshot its state."""
+        if self.ranks.world > 1:
+            return False  # resume_note says why
         try:
             env_state = self.env.snapshot()
         except NotImplementedError as e:
@@ -261,6 +294,7 @@ class Trainer:
     # ---- the loop ------------------------------------------------------------------------
     def train(self, log_file, tb=None) -> str:
         cfg = self.cfg
+        self.ranks.same_everywhere(self.weight_digest(), "phase start")
         if self.rollout == 0:
             self.check_start()
             self.save_checkpoint("start")  # the starting policy, for evaluation against it
@@ -281,11 +315,12 @@ class Trainer:
                 flat = self.advantages(buf)
                 t2 = time.perf_counter()
                 stats = self.ppo.update(flat, self.gen, diagnose=self.rollout % GRADIENT_DIAGNOSTIC_EVERY == 0,
-                                        actor=not self.fresh_critic or self.rollout >= cfg.ppo.critic_warmup_rollouts)
+                                        actor=not self.fresh_critic or self.rollout >= cfg.ppo.critic_warmup_rollouts,
+                                        adv_stats=self.adv_stats)
                 self.timers["optimizer"] += time.perf_counter() - t2
                 self.actor.verify_teacher(f"after rollout {self.rollout}")
                 self.rollout += 1
-                self.transitions += int(buf["rewards"].numel())
+                self.transitions += int(buf["rewards"].numel()) * self.ranks.world  # all processes' transitions
                 rec = {"rollout": self.rollout, "transitions": self.transitions, **info, **self.value_stats, **stats,
                        "collect_s": round(t1 - t0, 3), "update_s": round(time.time() - t1, 3)}
                 append_jsonl(log_file, rec)
@@ -302,16 +337,28 @@ class Trainer:
                 if self.rollout % cfg.checkpoint_every == 0 and self.rollout < cfg.rollouts:
                     self.save_checkpoint(f"rollout_{self.rollout:05d}")
                     self.save_resume()
-                if self.stop_signal is not None and self.rollout < cfg.rollouts:
+                if self.ranks.any(self.stop_signal is not None) and self.rollout < cfg.rollouts:
                     self.save_checkpoint(f"interrupted_{self.rollout:05d}")
                     self.save_resume()
-                    raise Interrupted(self.stop_signal)
+                    raise Interrupted(self.stop_signal or signal.SIGTERM)
         finally:
             if bar is not None:
                 bar.stop()
         self.actor.verify_teacher("phase end")
         self.teacher.verify_unchanged()
+        self.ranks.same_everywhere(self.weight_digest(), "phase end")
         return self.save_checkpoint("final")
+
+    def weight_digest(self) -> str:
+        """SHA-256 of the residual's and critic's weights (compared across torchrun processes)."""
+        import hashlib
+        import io
+
+        if self.ranks.world == 1:
+            return ""
+        buf = io.BytesIO()
+        torch.save({"residual": self.actor.residual_state(), "critic": self.critic.state_dict()}, buf)
+        return hashlib.sha256(buf.getvalue()).hexdigest()
 
 
 def value_diagnostics(values: torch.Tensor, returns: torch.Tensor, adv: torch.Tensor) -> dict:
@@ -342,6 +389,15 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     if cfg.rollouts < 1 or cfg.envs < 1:
         raise TrainInputError("--rollouts and --envs must be positive")
     cfg = effective(cfg)  # config.json records the profile's values, not None
+    ranks = Ranks.from_environment(cfg.env.soil.device)
+    if ranks.world > 1:
+        if cfg.envs % ranks.world:
+            raise TrainInputError(f"--envs {cfg.envs} does not split evenly over the {ranks.world} torchrun processes")
+        if cfg.env.streams != "per-env":
+            raise TrainInputError("training over several processes needs --env.streams per-env (each environment its "
+                                  "own random stream and tiles; one process with it gives the same run)")
+        if resume_state is not None:
+            raise TrainInputError("--resume: a torchrun run writes no resume.pt; start a new run with --init instead")
     from softtrack.env.tracking_env import check_tiles, env_families
     from softtrack.terrain.families import check_families
     from softtrack.terrain.map import build_map
@@ -349,10 +405,11 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     cfg.env.soil.check()  # everything that can fail on bad input, before the run directory exists
     check_tiles(env_families(check_families(cfg.env.families), cfg.envs), build_map(cfg.env.terrain_seed))
     init = load_checkpoint(cfg.init, "--init") if cfg.init is not None else None
-    if resume_state is None:
+    if resume_state is None and ranks.main:
         claim_run_dir(cfg.out, cfg.force)  # before the (slow) trainer is built
-    run = RunDir(cfg.out, "train", cfg)
-    trainer = Trainer(cfg, run, progress, init)
+    run = RunDir(cfg.out, "train", cfg) if ranks.main else None  # the first process alone writes
+    progress = progress and ranks.main
+    trainer = Trainer(cfg, run, progress, init, ranks)
     if resume_state is not None:
         trainer.load_resume(resume_state)
         for log in ("train.jsonl", "checkpoints.jsonl"):
@@ -363,7 +420,8 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
             "teacher_tensor_digest": trainer.actor.teacher_digest, **trainer.teacher.info(),
             "resumed_at_rollout": trainer.rollout if resume_state is not None else None, "init_note": trainer.init_note,
             "devices": {"residual_critic_teacher_mirror": str(trainer.device), "soil": cfg.env.soil.device,
-                        "host": "cpu (MuJoCo C)", "rollout_buffers": "cpu"}}
+                        "host": "cpu (MuJoCo C)", "rollout_buffers": "cpu"},
+            "processes": ranks.info(cfg.envs)}
     if progress:
         p = info["trainable_parameters"]
         print(f"trainable parameters: base {p['base']:,}, extra {p['extra']:,}, critic {p['critic']:,}; "
@@ -379,39 +437,48 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
 
     for s in previous:
         signal.signal(s, on_signal)
+    def finish(status: str, **kw) -> None:
+        if run is not None:
+            run.finish(status, **kw)
+
     tb = None
     try:
         try:
             from tensorboardX import SummaryWriter
 
-            tb = SummaryWriter(str(run.path / "tb"), purge_step=trainer.rollout + 1 if resume_state else None)
+            if run is not None:
+                tb = SummaryWriter(str(run.path / "tb"), purge_step=trainer.rollout + 1 if resume_state else None)
         except ImportError:
             tb = None
-        with open(run.path / "train.jsonl", "a") as log_file:
+        with open(run.path / "train.jsonl" if run is not None else os.devnull, "a") as log_file:
             final_sha = trainer.train(log_file, tb)
     except Interrupted as e:
-        run.finish("interrupted", signal=e.signum, rollout=trainer.rollout, resume_note=trainer.resume_note, **info)
-        how = (f"continue with `softtrack train --resume {run.path}`" if trainer.resume_note is None
-               else trainer.resume_note)
-        print(f"interrupted by signal {e.signum} after rollout {trainer.rollout}: checkpoint in {run.path}; {how}",
-              file=sys.stderr)
+        finish("interrupted", signal=e.signum, rollout=trainer.rollout, resume_note=trainer.resume_note, **info)
+        if run is not None:
+            how = (f"continue with `softtrack train --resume {run.path}`" if trainer.resume_note is None
+                   else trainer.resume_note)
+            print(f"interrupted by signal {e.signum} after rollout {trainer.rollout}: checkpoint in {run.path}; {how}",
+                  file=sys.stderr)
         raise SystemExit(128 + e.signum)
     except (TrainingGuardError, TeacherIntegrityError) as e:
-        run.finish("aborted", error=f"{type(e).__name__}: {e}", rollout=trainer.rollout, **info)
+        finish("aborted", error=f"{type(e).__name__}: {e}", rollout=trainer.rollout, **info)
         raise
     except BaseException as e:
-        run.finish("failed", error=f"{type(e).__name__}: {e}", rollout=trainer.rollout, **info)
+        finish("failed", error=f"{type(e).__name__}: {e}", rollout=trainer.rollout, **info)
         raise
     finally:
         if tb is not None:
             tb.close()
         for s, h in previous.items():
             signal.signal(s, h)
+        ranks.close()
     from softtrack.soil.coupling import isolation_receipt
 
     info["isolation"] = isolation_receipt(trainer.env.coupling)
-    result = {"final_checkpoint": str(run.path / "checkpoints" / "final.pt"), "final_sha256": final_sha,
+    result = {"final_checkpoint": str(Path(cfg.out) / "checkpoints" / "final.pt"), "final_sha256": final_sha,
               "rollouts": trainer.rollout, "transitions": trainer.transitions, "resume_note": trainer.resume_note, **info}
+    if run is None:  # another torchrun process: the first one writes the run directory
+        return result
     write_json(run.path / "result.json", result)
     run.finish("ok", **result)
     return result

@@ -37,16 +37,21 @@ class NoFreeTileError(InputError):
 
 
 class TileAllocator:
-    """Exclusive tiles per family: an active robot's tile is never handed to another."""
+    """Exclusive tiles per family: an active robot's tile is never handed to another.
 
-    def __init__(self, terrain: TerrainMap):
+    ``own`` (per-environment streams): environment -> the tiles it alone may draw from, so that no
+    environment's draw depends on which tiles the others hold (environments split over processes)."""
+
+    def __init__(self, terrain: TerrainMap, own: dict[int, list[int]] | None = None):
         self.terrain = terrain
+        self.own = own
         self.held: dict[int, int] = {}  # env -> tile index
 
     def acquire(self, env: int, family: str, rng: np.random.Generator) -> Tile:
         self.release(env)
         busy = set(self.held.values())
-        free = [t for t in self.terrain.tiles_of(family) if t.index not in busy]
+        free = [t for t in self.terrain.tiles_of(family) if t.index not in busy
+                and (self.own is None or t.index in self.own[env])]
         if not free:
             raise NoFreeTileError(f"no free {family} tile: {len(self.terrain.tiles_of(family))} tiles, all held")
         tile = free[int(rng.integers(len(free)))]
@@ -202,29 +207,51 @@ def lookahead_path(root_xy: np.ndarray, start_frame: int, fps: float, cfg: Place
     return root_xy[start_frame:start_frame + n + 1]
 
 
+def own_tiles(terrain: TerrainMap, families: list[str], envs: range) -> dict[int, list[int]]:
+    """Per-environment tile sets: the k-th of the n_f environments of family f (over all ``families``,
+    every process's) owns tiles k, k + n_f, k + 2 n_f, ... of that family; keyed by local index
+    (``envs``: the global indices of this process's environments)."""
+    out = {}
+    for local, e in enumerate(envs):
+        f = families[e]
+        k, n_f = families[:e].count(f), families.count(f)
+        out[local] = [t.index for t in terrain.tiles_of(f)[k::n_f]]
+    return out
+
+
 class Placer:
     """Tile allocation + placement for a batch of environments, with receipts."""
 
-    def __init__(self, terrain: TerrainMap, cfg: PlacementConfig = PlacementConfig(), seed: int = 0):
+    def __init__(self, terrain: TerrainMap, cfg: PlacementConfig = PlacementConfig(), seed: int = 0,
+                 streams: tuple[list[str], range] | None = None):
         """Every reset (``__call__``) draws a free tile of the environment's family (section 8);
         ``assign`` draws one ahead of the first reset (to build host geometry and material worlds),
-        which that first reset then uses."""
+        which that first reset then uses. ``streams`` (all environments' families, this process's
+        global indices): per-environment random streams and tile sets instead of one shared stream
+        and pool (``--env.streams per-env``)."""
         self.terrain = terrain
         self.cfg = cfg
-        self.allocator = TileAllocator(terrain)
+        self.allocator = TileAllocator(terrain, None if streams is None else own_tiles(terrain, *streams))
         self.rng = np.random.default_rng(seed)
+        self.env_rngs = None if streams is None else [np.random.default_rng([seed, e, 1]) for e in streams[1]]
         self.receipts: list[dict] = []
         self.tile_of: dict[int, Tile] = {}
         self._assigned: set[int] = set()  # environments whose next reset uses the tile assign() drew
 
+    def rng_of(self, env: int) -> np.random.Generator:
+        return self.rng if self.env_rngs is None else self.env_rngs[env]
+
     def snapshot(self) -> dict:
         return {"rng": self.rng.bit_generator.state, "held": dict(self.allocator.held),
+                "env_rngs": None if self.env_rngs is None else [r.bit_generator.state for r in self.env_rngs],
                 "tile_of": {e: t.index for e, t in self.tile_of.items()}, "receipts": list(self.receipts),
                 "assigned": sorted(self._assigned)}
 
     def restore(self, snap: dict) -> None:
         by_index = {t.index: t for t in self.terrain.tiles}
         self.rng.bit_generator.state = snap["rng"]
+        for r, st in zip(self.env_rngs or (), snap.get("env_rngs") or ()):
+            r.bit_generator.state = st
         self.allocator.held = dict(snap["held"])
         self.tile_of = {int(e): by_index[i] for e, i in snap["tile_of"].items()}
         self.receipts = list(snap["receipts"])
@@ -232,7 +259,7 @@ class Placer:
 
     def assign(self, env: int, family: str) -> Tile:
         """Draw the environment's tile for its next reset (a free tile of its family)."""
-        tile = self.allocator.acquire(env, family, self.rng)
+        tile = self.allocator.acquire(env, family, self.rng_of(env))
         self.tile_of[env] = tile
         self._assigned.add(env)
         return tile
@@ -243,8 +270,8 @@ class Placer:
             self._assigned.discard(env)
             tile = self.tile_of[env]
         else:
-            tile = self.tile_of[env] = self.allocator.acquire(env, family, self.rng)
-        rec = place(tile, lookahead_path(root_xy, start_frame, fps, self.cfg), self.rng, self.cfg)
+            tile = self.tile_of[env] = self.allocator.acquire(env, family, self.rng_of(env))
+        rec = place(tile, lookahead_path(root_xy, start_frame, fps, self.cfg), self.rng_of(env), self.cfg)
         rec = {"env": int(env), "start_frame": int(start_frame), **rec}
         self.receipts.append(rec)
         return np.array(rec["translation_xy"]), tile, rec

@@ -1,0 +1,144 @@
+"""PPO across processes (`torchrun`): this process's share of the environments and the reductions.
+
+Launched as ``torchrun --nproc-per-node K $(which softtrack) train ...``: torchrun sets RANK,
+WORLD_SIZE, LOCAL_RANK and the rendezvous; ``Ranks.from_environment`` joins the process group
+(gloo on the CPU, NCCL on CUDA). Rank r steps environments r·N/K .. (r+1)·N/K − 1 of the N given by
+``--envs``; every rank holds the same networks and draws the same random numbers (action noise for
+all N environments, the same minibatch permutation), so only sample sums travel: gradients, the
+update's statistics, and the few per-rollout tensors whose exact order matters (the critic's inputs
+for its normaliser, advantages for their normalisation, values and returns for the diagnostics).
+
+Hand-written rather than torch's DistributedDataParallel because the update is not one forward and
+backward per rank: the report's guards (replay check, KL stop, separate gradient-norm limits) need
+the batch-wide values after every minibatch, and a minibatch is a slice of the global permutation.
+In one process every method is the identity, so single-process training is unchanged bit for bit.
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+
+
+class Ranks:
+    """The processes of one training run (``world`` 1: this process alone)."""
+
+    def __init__(self, rank: int = 0, world: int = 1, backend: str | None = None):
+        self.rank, self.world, self.backend = rank, world, backend
+
+    @classmethod
+    def from_environment(cls, device: str) -> Ranks:
+        """Join torchrun's process group where WORLD_SIZE > 1 (gloo for a CPU device, NCCL for CUDA)."""
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        if world <= 1:
+            return cls()
+        import torch.distributed as dist
+
+        backend = "nccl" if device.startswith("cuda") else "gloo"
+        if not dist.is_initialized():
+            dist.init_process_group(backend)
+        return cls(dist.get_rank(), dist.get_world_size(), backend)
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def device(self, device: str) -> str:
+        """Each rank its own GPU (LOCAL_RANK) when the device is plain ``cuda``."""
+        if self.world > 1 and device == "cuda":
+            return f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+        return device
+
+    def part(self, n_envs: int) -> tuple[int, int]:
+        """(offset, count) of this rank's environments; --envs must split evenly."""
+        if n_envs % self.world:
+            raise ValueError(f"--envs {n_envs} does not split evenly over {self.world} processes")
+        k = n_envs // self.world
+        return self.rank * k, k
+
+    def info(self, n_envs: int) -> dict:
+        return {"world_size": self.world, "backend": self.backend, "envs_per_process": n_envs // self.world}
+
+    # ---- reductions (identity in one process) -------------------------------------------
+    def _all_reduce(self, t: torch.Tensor, op: str = "sum") -> torch.Tensor:
+        import torch.distributed as dist
+
+        dist.all_reduce(t, op=dist.ReduceOp.SUM if op == "sum" else dist.ReduceOp.MAX)
+        return t
+
+    def mean_part(self, x: torch.Tensor, count: int) -> torch.Tensor:
+        """The mean of ``x`` over all ranks' samples, as this rank's share: one process ``x.mean()``;
+        several: ``x.sum() / count`` (the shares then sum to the mean)."""
+        return x.mean() if self.world == 1 else x.sum() / count
+
+    def total(self, value: float) -> float:
+        """Sum of a scalar over ranks."""
+        if self.world == 1:
+            return float(value)
+        return float(self._all_reduce(torch.tensor([float(value)], dtype=torch.float64))[0])
+
+    def maximum(self, value: float) -> float:
+        if self.world == 1:
+            return float(value)
+        return float(self._all_reduce(torch.tensor([float(value)], dtype=torch.float64), "max")[0])
+
+    def any(self, flag: bool) -> bool:
+        return self.maximum(1.0 if flag else 0.0) > 0
+
+    def sum_gradients(self, params: list[torch.Tensor]) -> None:
+        """All-reduce (sum) the gradients of ``params`` in one flat buffer."""
+        if self.world == 1:
+            return
+        grads = [p.grad for p in params if p.grad is not None]
+        if not grads:
+            return
+        flat = self._all_reduce(torch.cat([g.reshape(-1) for g in grads]))
+        i = 0
+        for g in grads:
+            g.copy_(flat[i:i + g.numel()].view_as(g))
+            i += g.numel()
+
+    def gather_envs(self, x: torch.Tensor) -> torch.Tensor:
+        """(T, n_local, ...) -> (T, N, ...): every rank's environments side by side, in global order."""
+        if self.world == 1:
+            return x
+        import torch.distributed as dist
+
+        parts = [torch.empty_like(x) for _ in range(self.world)]
+        dist.all_gather(parts, x.contiguous())
+        return torch.cat(parts, dim=1)
+
+    def sum_counts(self, counts: dict) -> dict:
+        """Key-wise sums of per-rank counters (a rank may lack keys the others have)."""
+        if self.world == 1:
+            return counts
+        import torch.distributed as dist
+
+        every = [None] * self.world
+        dist.all_gather_object(every, counts)
+        out: dict = {}
+        for c in every:
+            for k, v in c.items():
+                out[k] = out.get(k, 0) + v
+        return out
+
+    def same_everywhere(self, digest: str, what: str) -> None:
+        """Raise where the ranks' digests of ``what`` differ (their networks must stay one)."""
+        if self.world == 1:
+            return
+        import torch.distributed as dist
+
+        every = [None] * self.world
+        dist.all_gather_object(every, digest)
+        if len(set(every)) > 1:
+            from softtrack.rl.errors import TrainingGuardError
+
+            raise TrainingGuardError(f"{what}: the {self.world} processes hold different weights ({every})")
+
+    def close(self) -> None:
+        if self.world > 1:
+            import torch.distributed as dist
+
+            if dist.is_initialized():
+                dist.destroy_process_group()

@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
+DEVICE ?= cpu
 
 .PHONY: demo test test-slow bench assets system-deps clean-venv
 
@@ -41,7 +42,7 @@ test-slow: assets
 	$(BIN)/python -m pytest -m slow -q --junitxml=.test-results/slow.xml
 
 bench: assets
-	$(BIN)/python benchmarks/run_all.py
+	$(BIN)/python benchmarks/run_all.py --device $(DEVICE)
 
 clean-venv:
 	rm -rf $(VENV)

@@ -50,9 +50,10 @@ def _setup(n_worlds: int, tiles, cfg=None, device: str = "cpu"):
     return host, soil, bodies
 
 
-def main() -> dict:
+def main(device: str = "cpu") -> dict:
+    """``device``: the soil's Warp device (make bench DEVICE=...)."""
     tiles = build_map(0).tiles_of("sand")[:4]
-    host, soil, bodies = _setup(1, tiles[:1])
+    host, soil, bodies = _setup(1, tiles[:1], device=device)
     coupling = HostSoilCoupling(host, soil, [0], bodies)
     host.set_command(np.zeros((1, 29)))
     for _ in range(3):
@@ -83,8 +84,8 @@ def main() -> dict:
           f"the solver step: overhead {overhead * 100:.1f} % (target <= 10 %): {'PASS' if overhead <= 0.10 else 'FAIL'}; "
           f"a separately timed bare MPM step: {b * 1e3:.1f} ms ({(c / b - 1) * 100:+.1f} %, solver variation included)")
     # four worlds: one solve vs four sequential solves
-    _, batch, _ = _setup(4, tiles)
-    singles = [_setup(1, [t])[1] for t in tiles]
+    _, batch, _ = _setup(4, tiles, device=device)
+    singles = [_setup(1, [t], device=device)[1] for t in tiles]
     for s in [batch, *singles]:
         s.solver.step(s.state, s.state, None, None, s.dt)
     tb, ts = [], []
@@ -104,7 +105,7 @@ def main() -> dict:
     from softtrack.soil.setup import move_to_tile
 
     rocks = build_map(0).tiles_of("mixed_rocks")[:4]
-    host2, soil2, bodies2 = _setup(2, rocks[:2])
+    host2, soil2, bodies2 = _setup(2, rocks[:2], device=device)
     c2 = HostSoilCoupling(host2, soil2, [0, 1], bodies2)
     host2.on_tick = c2
     host2.step(np.zeros((2, 29)))
@@ -115,7 +116,7 @@ def main() -> dict:
     move_to_tile(host2, c2, 0, rocks[2], 0.14)
     move_s = time.perf_counter() - t
     sand = build_map(0).tiles_of("sand")[:3]
-    host3, soil3, bodies3 = _setup(2, sand[:2])
+    host3, soil3, bodies3 = _setup(2, sand[:2], device=device)
     c3 = HostSoilCoupling(host3, soil3, [0, 1], bodies3)
     t = time.perf_counter()
     move_to_tile(host3, c3, 0, sand[2], 0.14)

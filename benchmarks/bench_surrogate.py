@@ -38,11 +38,12 @@ from softtrack.terrain.placement import Placer
 STEPS = 100
 
 
-def _runner(tasks, soil: str, teacher, threads: int = 1, kernel: str = "warp", preset: str = SurrogateConfig().preset):
+def _runner(tasks, soil: str, teacher, threads: int = 1, kernel: str = "warp", preset: str = SurrogateConfig().preset,
+            device: str = "cpu"):
     placer = Placer(build_map(0), seed=0)
     host, coupling = (None, None)
     if soil != "rigid":
-        soil_cfg = SoilConfig(backend=soil, surrogate=SurrogateConfig(kernel=kernel, preset=preset))
+        soil_cfg = SoilConfig(backend=soil, surrogate=SurrogateConfig(kernel=kernel, preset=preset), device=device)
         host, coupling = build_world(soil_cfg, [t.family for t in tasks], placer, threads)
     return TrackingRunner(tasks, TeacherPolicy(teacher), host=host, placer=placer, coupling=coupling)
 
@@ -69,13 +70,14 @@ def _interleaved(runners: dict) -> dict:
     return {k: float(np.median(v)) for k, v in rates.items()}
 
 
-def main() -> dict:
+def main(device: str = "cpu") -> dict:
+    """``device``: the Warp kernels' device (the NumPy rows and the teacher stay on the CPU)."""
     teacher = OnnxTeacher()
     clip = window_set("dev")[0]
     runners = {"rigid": _runner([EnvTask("ground", clip)], "rigid", teacher),
-               "sur": _runner([EnvTask("sand", clip)], "surrogate", teacher),
+               "sur": _runner([EnvTask("sand", clip)], "surrogate", teacher, device=device),
                "sur_np": _runner([EnvTask("sand", clip)], "surrogate", teacher, kernel="numpy")}
-    runners["sur_hand"] = _runner([EnvTask("sand", clip)], "surrogate", teacher, preset=HANDSET_PRESET)
+    runners["sur_hand"] = _runner([EnvTask("sand", clip)], "surrogate", teacher, preset=HANDSET_PRESET, device=device)
     rates = _interleaved(runners)
     rigid, sur, sur_np = rates["rigid"], rates["sur"], rates["sur_np"]
     a = sur / rigid
@@ -95,7 +97,7 @@ def main() -> dict:
     def soil_step_cost(n, kernel="numpy"):
         worlds = [WorldSpec(origin_xy=tiles[k % len(tiles)].origin, strips=tiles[k % len(tiles)].strips,
                             rocks=tiles[k % len(tiles)].rocks, bed=bed) for k in range(n)]
-        soil = SurrogateSoil(worlds, bodies, SurrogateConfig(kernel=kernel))
+        soil = SurrogateSoil(worlds, bodies, SurrogateConfig(kernel=kernel), device=device if kernel == "warp" else "cpu")
         pos = np.tile(np.array([1.3, 0.5, 0.03]), (n, len(bodies), 1)) + soil.offset[:, None]
         links = LinkStates(pos=pos, quat=np.tile([1.0, 0, 0, 0], (n, len(bodies), 1)),
                            com_vel=np.zeros((n, len(bodies), 3)), ang_vel=np.zeros((n, len(bodies), 3)))
@@ -120,11 +122,11 @@ def main() -> dict:
     clips = window_set("dev")
     tasks = [EnvTask(f, clips[k % 3]) for k, f in enumerate(fams)]
     steps_c = 20
-    batch_onnx = _rate(_runner(tasks, "surrogate", teacher, threads=2), steps_c) * len(tasks)  # env-steps/s
-    batch_rate = _rate(_runner(tasks, "surrogate", BatchedTeacher(teacher), threads=2), steps_c) * len(tasks)
+    batch_onnx = _rate(_runner(tasks, "surrogate", teacher, threads=2, device=device), steps_c) * len(tasks)  # env-steps/s
+    batch_rate = _rate(_runner(tasks, "surrogate", BatchedTeacher(teacher), threads=2, device=device), steps_c) * len(tasks)
     singles_time = 0.0
     for task in tasks[:8]:  # 8 of the 64, timed, scaled: the single runs are identical in cost
-        r = _runner([task], "surrogate", teacher)
+        r = _runner([task], "surrogate", teacher, device=device)
         for _ in range(5):
             r.step()
         t = time.perf_counter()
@@ -138,7 +140,7 @@ def main() -> dict:
           f"{c:.2f}x (target >= 1.5x): {'PASS' if c >= 1.5 else 'FAIL'}")
     # (d) surrogate tick vs a coarse-MPM tick of one world
     world = WorldSpec(origin_xy=tiles[0].origin, strips=tiles[0].strips, rocks=tiles[0].rocks, bed=bed)
-    mpm = MPMSoil([world], bodies, cpu_profile(0.08))
+    mpm = MPMSoil([world], bodies, cpu_profile(0.08), device=device)
     mpm.step(links1)
     t = time.perf_counter()
     for _ in range(5):

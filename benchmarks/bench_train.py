@@ -53,9 +53,10 @@ def measure(envs: int, profile: str = "report", rollouts: int = ROLLOUTS, device
             "shares": shares}
 
 
-def main() -> dict:
+def main(device: str = "cpu") -> dict:
+    """``device``: soil kernels and networks (make bench DEVICE=...)."""
     # the cpu row over GRADIENT_DIAGNOSTIC_EVERY rollouts, so it pays for one gradient-agreement measurement
-    rows = [measure(n) for n in SIZES] + [measure(SIZES[-1], "cpu", GRADIENT_DIAGNOSTIC_EVERY)]
+    rows = [measure(n, device=device) for n in SIZES] + [measure(SIZES[-1], "cpu", GRADIENT_DIAGNOSTIC_EVERY, device)]
     print(f"{'profile':>8} {'envs':>5} {'transitions/s':>14} " + " ".join(f"{k:>10}" for k in rows[0]["shares"])
           + "  (share of wall time)")
     for r in rows:

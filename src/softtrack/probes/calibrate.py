@@ -74,6 +74,10 @@ class CalibrateConfig:
     mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
     """MPM settings of the reference curves; --voxel 0.04 (the default) is the finest a 2-core CPU fits in
     minutes on the probe's small bed; 0.02 on a GPU (the command runs unchanged)."""
+    device: str = "cpu"
+    """Warp device (cpu, cuda, cuda:N) of the MPM reference curves and the --validate closed loop (MPM and
+    surrogate soil, teacher and networks); the fit's one-foot surrogate replays stay on the CPU (thousands of
+    sequential one-link steps, launch-bound on a GPU). The receipt names each part's device."""
 
 
 def voxel_average(x: np.ndarray, f: np.ndarray, voxel: float) -> np.ndarray:
@@ -153,7 +157,7 @@ def _mpm_curves(cfg: CalibrateConfig, material: str, depth: float) -> dict:
 
     _, sole = left_foot_shapes()
     fd = ForceDepthConfig(materials=(material,), depths=(depth,),
-                          speeds_mps=(cfg.fit_speed_mps, cfg.heldout_speed_mps), mpm=cfg.mpm)
+                          speeds_mps=(cfg.fit_speed_mps, cfg.heldout_speed_mps), mpm=cfg.mpm, device=cfg.device)
     case = mpm_force_depth(fd, material, depth)
     out = {}
     for v in case["vertical"]:
@@ -301,7 +305,9 @@ def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: i
 
 def run_calibrate(cfg: CalibrateConfig, progress=print) -> dict:
     from softtrack.provenance import RunDir, git_revision, write_json
+    from softtrack.soil.config import check_device
 
+    check_device(cfg.device)
     run = RunDir(cfg.out, "calibrate", cfg)
     try:
         if cfg.validate is not None:
@@ -336,7 +342,7 @@ def run_calibrate(cfg: CalibrateConfig, progress=print) -> dict:
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
-    run.finish("ok")
+    run.finish("ok", devices={"mpm_reference_curves": cfg.device, "closed_loop": cfg.device, "surrogate_fit": "cpu"})
     return result
 
 
@@ -368,7 +374,7 @@ def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
         progress(f"closed loop: teacher on {', '.join(cfg.materials)} under {backend}")
         ecfg = EvaluateConfig(families=tuple(cfg.materials), clips=("dev",), duration=cfg.closed_loop_s,
                               out=cfg.out / f"closed_loop_{backend}",
-                              soil=SoilConfig(backend=backend, depth=max(cfg.depths), mpm=cfg.mpm,
+                              soil=SoilConfig(backend=backend, depth=max(cfg.depths), mpm=cfg.mpm, device=cfg.device,
                                               surrogate=SurrogateConfig(preset=str(cfg.validate))), force=True)
         res = run_evaluation(ecfg, progress=False, record_soil=True)
         coupling = res.pop("_coupling")

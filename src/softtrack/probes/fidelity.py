@@ -79,6 +79,9 @@ class FidelityConfig:
     every finished case."""
     force: bool = False
     """Rerun over a finished study folder (its cached cases in OUT/cases are kept and reused)."""
+    device: str = "cpu"
+    """Warp device of the MPM soil: cpu, cuda or cuda:N; part of each case's key (a GPU case never reuses a
+    CPU one), recorded in config.json and the receipt."""
 
 
 def case_configs(cfg: FidelityConfig) -> list[tuple[ForceDepthConfig, str, float]]:
@@ -94,7 +97,7 @@ def case_configs(cfg: FidelityConfig) -> list[tuple[ForceDepthConfig, str, float
                             mpm = replace(cpu_profile(h), max_iterations=it, particles_per_voxel=ppv,
                                           collider_margin_m=cfg.collider_margin_voxels * h)
                             base = ForceDepthConfig(materials=(m,), depths=(d,), sole=sole, bed=cfg.bed, mpm=mpm,
-                                                    settle_s=cfg.settle_s)
+                                                    settle_s=cfg.settle_s, device=cfg.device)
                             for v in cfg.speeds_mps:
                                 drag = (0.5,) if cfg.drag and v == drag_speed else ()
                                 out.append((replace(base, speeds_mps=(v,), drag_depths_fraction=drag), m, d))
@@ -115,6 +118,9 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True) -> dict:
     for d in cfg.depths:
         bed_for_depth(d)
     cfg.bed.check()
+    from softtrack.soil.config import check_device
+
+    check_device(cfg.device)
     cases = case_configs(cfg)
     run = RunDir(cfg.out, "fidelity", cfg)
     store = cfg.out / "cases"
@@ -158,7 +164,7 @@ def run_fidelity(cfg: FidelityConfig, progress: bool = True) -> dict:
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
-    run.finish("ok")
+    run.finish("ok", devices={"soil": cfg.device})
     return result
 
 

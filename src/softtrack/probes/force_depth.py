@@ -63,6 +63,8 @@ class ForceDepthConfig:
     settle_s: float = 0.0
     """Let the bed settle under gravity for this long (s) with the sole 10 cm above it before each motion
     (the particles start on a regular lattice); 0: none (the shipped curves have none)."""
+    device: str = "cpu"
+    """Warp device of the MPM soil: cpu, cuda or cuda:N (recorded in config.json and the receipt)."""
 
 
 LATER_MPM_FIELDS = {"particles_per_voxel": 2, "collider_margin_m": 0.0}
@@ -81,7 +83,7 @@ def case_settings(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
             "drag_speed_mps": cfg.drag_speed_mps, "drag_distance_m": cfg.drag_distance_m,
             "bed_m": {"x": list(cfg.bed.x), "y": list(cfg.bed.y)},
             "mpm": {k: v for k, v in asdict(cfg.mpm).items() if k != "voxel" and LATER_MPM_FIELDS.get(k, ...) != v},
-            "device": "cpu",
+            "device": cfg.device,
             **({"hold_load_n": cfg.hold_load_n, "hold_s": cfg.hold_s} if cfg.hold_load_n > 0 else {}),
             **({"settle_s": cfg.settle_s} if cfg.settle_s > 0 else {})}
 
@@ -191,7 +193,7 @@ def static_hold(cfg: ForceDepthConfig, material: str, depth: float, shapes, sole
     """A free, rotation-locked sole of weight ``cfg.hold_load_n`` released at rest on the surface on a
     vertical guide: its sinkage after ``cfg.hold_s`` (the mean over the last 0.2 s)."""
     mass = cfg.hold_load_n / GRAVITY
-    soil = guided_soil(material, depth, cfg.mpm, mass, shapes, cfg.bed)  # the same mass in MPM and the guide
+    soil = guided_soil(material, depth, cfg.mpm, mass, shapes, cfg.bed, cfg.device)  # the same mass in MPM and the guide
     settle(soil, cfg, sole)
     st = GuidedState(pos=np.array([0.0, 0.0, -sole]), vel=np.zeros(3))
     f_mat = np.zeros(3)
@@ -218,7 +220,7 @@ def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
     out = {"material": material, "depth_m": depth, "voxel_m": cfg.mpm.voxel, "sole": cfg.sole,
            "bed_m": {"x": list(cfg.bed.x), "y": list(cfg.bed.y)}, "vertical": [], "drag": []}
     for v in cfg.speeds_mps:
-        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes, cfg.bed)
+        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes, cfg.bed, cfg.device)
         settle(soil, cfg, sole)
         out["particles"] = int(sum(soil.particle_counts))
         timing = {}
@@ -230,7 +232,7 @@ def run_case(cfg: ForceDepthConfig, material: str, depth: float) -> dict:
         out["vertical"].append({"speed_mps": v, **timing, "sole_z_m": z.tolist(), "force_z_n": F[:, 2].tolist(),
                                 "loading_samples": int(n + 1), "finite": bool(np.isfinite(F).all() and soil.particles_finite())})
     for frac in cfg.drag_depths_fraction:
-        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes, cfg.bed)
+        soil = guided_soil(material, depth, mpm, DRIVEN_MASS_KG, shapes, cfg.bed, cfg.device)
         settle(soil, cfg, sole)
         timing = {}
         zd = -frac * depth

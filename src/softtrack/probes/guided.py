@@ -51,11 +51,11 @@ def left_foot_shapes():
 
 
 def guided_soil(material: str, depth: float, cfg: MPMConfig, mass: float, shapes,
-                bed: ProbeBed = ProbeBed()) -> MPMSoil:
+                bed: ProbeBed = ProbeBed(), device: str = "cpu") -> MPMSoil:
     world = WorldSpec(origin_xy=np.zeros(2), strips=(Strip(material, *bed.x),), rocks=(), bed=bed_for_depth(depth),
                       patch_x=bed.x, patch_y=bed.y)
     body = ColliderBody("guided_foot", shapes, mass, (0.0, 0.0, 0.0), (LOCKED_INERTIA,) * 3, (1.0, 0.0, 0.0, 0.0))
-    return MPMSoil([world], [body], cfg)
+    return MPMSoil([world], [body], cfg, device=device)
 
 
 @dataclass
@@ -75,7 +75,10 @@ def run_material_depth_cases(cfg, probe: str, run_case, figure, progress=None) -
     from softtrack.provenance import RunDir, write_json
 
     stem = probe.replace("-", "_")
+    from softtrack.soil.config import check_device
+
     cfg.bed.check()  # before the run directory exists
+    check_device(cfg.device)
     run = RunDir(cfg.out, f"probe {probe}", cfg)
     cases = []
     try:
@@ -90,5 +93,5 @@ def run_material_depth_cases(cfg, probe: str, run_case, figure, progress=None) -
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
-    run.finish("ok")
+    run.finish("ok", devices={"soil": cfg.device})
     return result

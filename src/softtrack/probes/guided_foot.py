@@ -65,11 +65,13 @@ class GuidedFootConfig:
     1 and 2 cm on a GPU)."""
     bed: ProbeBed = field(default_factory=ProbeBed)
     """The material bed (m, around the sole): --bed.x LO HI, --bed.y LO HI."""
+    device: str = "cpu"
+    """Warp device of the MPM soil: cpu, cuda or cuda:N (recorded in config.json and the receipt)."""
 
 
 def run_case(cfg: GuidedFootConfig, material: str, depth: float) -> dict:
     shapes, sole_offset = left_foot_shapes()
-    soil = guided_soil(material, depth, cfg.mpm, cfg.mass_kg, shapes, cfg.bed)
+    soil = guided_soil(material, depth, cfg.mpm, cfg.mass_kg, shapes, cfg.bed, cfg.device)
     st = GuidedState(pos=np.array([0.0, 0.0, 0.005 - sole_offset]), vel=np.zeros(3))
     F_mat = np.zeros(3)
     cycle_s = cfg.load_s + cfg.lift_s + cfg.hold_s

@@ -293,7 +293,7 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
-    run.finish("ok")
+    run.finish("ok", devices={"surrogate_fit": "cpu (curves read from files: no MPM runs)"})
     return preset
 
 

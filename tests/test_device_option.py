@@ -1,0 +1,57 @@
+"""`--device` on the probes, the soil convergence study, calibrate and `make bench` (issue 16, item 1):
+given explicitly as cpu it gives the same numbers as the default, is recorded in config.json and the
+receipt, and a device this machine lacks is refused before anything is written."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from softtrack.probes.calibrate import CalibrateConfig, run_calibrate
+from softtrack.probes.fidelity import FidelityConfig, case_configs
+from softtrack.probes.force_depth import ForceDepthConfig, case_settings, run_force_depth
+from softtrack.soil.config import SoilConfigError
+from softtrack.soil.mpm import cpu_profile
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_force_depth_probe_with_an_explicit_cpu_device_equals_the_default(tmp_path):
+    base = ForceDepthConfig(materials=("sand",), depths=(0.06,), mpm=cpu_profile(0.08), drag_depths_fraction=(),
+                            out=tmp_path / "default")
+    a = run_force_depth(base)
+    b = run_force_depth(replace(base, device="cpu", out=tmp_path / "explicit"))
+    strip = lambda r: [{**c, "vertical": [{k: v for k, v in x.items() if k not in ("ms_per_tick", "wall_s")}  # noqa: E731
+                                          for x in c["vertical"]]} for c in r["cases"]]
+    assert strip(a) == strip(b)
+    assert json.loads((tmp_path / "explicit" / "config.json").read_text())["device"] == "cpu"
+    assert json.loads((tmp_path / "explicit" / "receipt.json").read_text())["devices"] == {"soil": "cpu"}
+
+
+def test_a_gpu_case_never_reuses_a_cpu_case_and_cpu_keys_are_unchanged():
+    cpu = ForceDepthConfig(materials=("sand",), depths=(0.14,))
+    assert case_settings(cpu, "sand", 0.14)["device"] == "cpu"  # the key every shipped curve has
+    assert case_settings(replace(cpu, device="cuda:0"), "sand", 0.14) != case_settings(cpu, "sand", 0.14)
+    (fd, _, _), *_ = case_configs(FidelityConfig(materials=("sand",), voxels=(0.08,), device="cuda"))
+    assert fd.device == "cuda"
+
+
+def test_a_missing_cuda_device_is_refused_before_any_run_directory(tmp_path):
+    with pytest.raises(SoilConfigError, match="cuda:7"):
+        run_force_depth(ForceDepthConfig(device="cuda:7", out=tmp_path / "fd"))
+    with pytest.raises(SoilConfigError, match="cuda:7"):
+        run_calibrate(CalibrateConfig(device="cuda:7", out=tmp_path / "cal"), progress=lambda *a: None)
+    assert not (tmp_path / "fd").exists() and not (tmp_path / "cal").exists()
+    for cmd in (["probe", "guided-foot"], ["fidelity"], ["calibrate"]):
+        r = subprocess.run([sys.executable, "-m", "softtrack.cli", *cmd, "--help"], capture_output=True, text=True)
+        assert "--device" in r.stdout, cmd
+
+
+def test_make_bench_takes_a_device_and_refuses_a_missing_one():
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run_all.py"), "--device", "cuda:7"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "cuda:7" in r.stderr
+    assert "DEVICE" in (ROOT / "Makefile").read_text()

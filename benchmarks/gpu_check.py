@@ -5,7 +5,9 @@
 - MPM at the report's 2 cm voxel (sparse grid on CUDA, as the report ran it) for 1 / 4 / 16 sand
   worlds in one `separate_worlds` solve: the coupled tick (host tick + link states + MPM step +
   wrenches), median over ticks, and the particles per world;
-- CUDA graph capture vs none: not built yet (recorded as such, not measured);
+- CUDA graph capture (`--mpm.graph`) vs none: the same coupled tick with the material step replayed as
+  a CUDA graph, at 4 worlds (a rebuildable sparse grid), with the largest wrench difference after the
+  same ticks from the same start (on the CPU graph capture is off: the row says so);
 - the MuJoCo Warp host (`--host mjwarp`) at 1,024 and 4,096 environments: environment-steps per second;
 - training transitions per second at 64 environments, cpu and report profiles, with the networks
   on --device.
@@ -36,38 +38,60 @@ def _error(e: Exception) -> str:
     return f"{type(e).__name__}: {text}"
 
 
-def mpm_rows(device: str, voxel: float, counts: tuple[int, ...], ticks: int) -> list[dict]:
+def _coupled_ticks(device: str, voxel: float, n: int, ticks: int, graph: str) -> dict:
+    """``ticks`` timed coupled ticks of ``n`` sand worlds after 3 untimed ones (graph: --mpm.graph)."""
+    from dataclasses import replace
+
     from bench_mpm import _setup  # noqa: E402  (benchmarks are scripts, not a package)
     from softtrack.soil.coupling import HostSoilCoupling
     from softtrack.soil.mpm import MPMConfig, cpu_profile
     from softtrack.terrain.map import build_map
 
-    rows = []
     tiles = build_map(0).tiles_of("sand")
+    # the report's sparse grid on CUDA; the CPU has only the fixed grid (newton 1.8)
+    cfg = replace(MPMConfig(voxel=voxel) if device.startswith("cuda") else cpu_profile(voxel), graph=graph)
+    host, soil, bodies = _setup(n, tiles[:n], cfg, device)
+    coupling = HostSoilCoupling(host, soil, list(range(n)), bodies)
+    host.set_command(np.zeros((n, 29)))
+    for _ in range(3):
+        host.tick()
+        coupling(host)
+    times = []
+    for _ in range(ticks):
+        t = time.perf_counter()
+        host.tick()
+        coupling(host)
+        times.append(time.perf_counter() - t)
+    return {"worlds": n, "voxel_m": voxel, "grid": soil.cfg.grid_type, "graph_capture": soil.graph,
+            "config_notes": soil.config_notes, "particles_per_world": int(soil.particle_counts[0]),
+            "coupled_tick_ms_median": float(np.median(times) * 1e3), "ticks": ticks, "_wrench": soil.wrench.copy()}
+
+
+def mpm_rows(device: str, voxel: float, counts: tuple[int, ...], ticks: int) -> list[dict]:
+    rows = []
     for n in counts:
         t0 = time.perf_counter()
         try:
-            # the report's sparse grid on CUDA; the CPU has only the fixed grid (newton 1.8)
-            cfg = MPMConfig(voxel=voxel) if device.startswith("cuda") else cpu_profile(voxel)
-            host, soil, bodies = _setup(n, tiles[:n], cfg, device)
-            coupling = HostSoilCoupling(host, soil, list(range(n)), bodies)
-            host.set_command(np.zeros((n, 29)))
-            for _ in range(3):
-                host.tick()
-                coupling(host)
-            times = []
-            for _ in range(ticks):
-                t = time.perf_counter()
-                host.tick()
-                coupling(host)
-                times.append(time.perf_counter() - t)
-            rows.append({"worlds": n, "voxel_m": voxel, "grid": cfg.grid_type,
-                         "particles_per_world": int(soil.particle_counts[0]),
-                         "coupled_tick_ms_median": float(np.median(times) * 1e3), "ticks": ticks,
-                         "wall_s": round(time.perf_counter() - t0, 1)})
+            row = _coupled_ticks(device, voxel, n, ticks, "off")  # the report's grid, no graph
+            row.pop("_wrench")
+            rows.append({**row, "wall_s": round(time.perf_counter() - t0, 1)})
         except Exception as e:  # noqa: BLE001  (recorded; the other rows still run)
             rows.append({"worlds": n, "voxel_m": voxel, "error": _error(e)})
     return rows
+
+
+def graph_rows(device: str, voxel: float, n: int, ticks: int) -> dict:
+    """The same coupled ticks without and with CUDA graph capture (--mpm.graph off / auto)."""
+    t0 = time.perf_counter()
+    try:
+        off = _coupled_ticks(device, voxel, n, ticks, "off")
+        on = _coupled_ticks(device, voxel, n, ticks, "auto")
+        diff = float(np.abs(off.pop("_wrench") - on.pop("_wrench")).max())
+        return {"off": off, "auto": on, "graph_captured": on["graph_capture"],
+                "tick_speedup": off["coupled_tick_ms_median"] / on["coupled_tick_ms_median"],
+                "max_wrench_difference": diff, "wall_s": round(time.perf_counter() - t0, 1)}
+    except Exception as e:  # noqa: BLE001
+        return {"worlds": n, "voxel_m": voxel, "error": _error(e)}
 
 
 def training_rows(device: str, envs: int, rollouts: int) -> list[dict]:
@@ -142,7 +166,7 @@ def main(argv=None) -> dict:
         "what": "benchmarks/gpu_check.py: the report-grid rows of the past-one-machine issue",
         "date_unix": time.time(), "quick": quick, **device_info(args.device),
         "mpm": mpm_rows(args.device, 0.08 if quick else 0.02, (1, 2) if quick else (1, 4, 16), 3 if quick else 20),
-        "graph_capture": {"status": "not built: there is no --mpm.graph yet; nothing measured"},
+        "graph_capture": graph_rows(args.device, 0.08 if quick else 0.02, 1 if quick else 4, 3 if quick else 20),
         "mjwarp_host": mjwarp_rows(args.device, (4,) if quick else (1024, 4096), 2 if quick else 50),
         "training": training_rows(args.device, 4 if quick else 64, 1 if quick else 2),
     }

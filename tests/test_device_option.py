@@ -55,3 +55,41 @@ def test_make_bench_takes_a_device_and_refuses_a_missing_one():
                        capture_output=True, text=True)
     assert r.returncode == 2 and "cuda:7" in r.stderr
     assert "DEVICE" in (ROOT / "Makefile").read_text()
+
+
+def test_graph_capture_is_off_on_the_cpu_and_refused_when_asked_for():
+    from softtrack.errors import InputError
+    from softtrack.soil.config import SoilConfig
+    from softtrack.soil.mpm import MPMConfig, graph_capture
+
+    for grid in ("fixed", "sparse"):
+        assert graph_capture(MPMConfig(grid_type=grid), "cpu")[0] is False
+    assert graph_capture(MPMConfig(graph="off"), "cuda:0") == (False, "graph capture off (--mpm.graph off)")
+    with pytest.raises(InputError, match="CUDA device"):
+        graph_capture(MPMConfig(graph="on"), "cpu")
+    with pytest.raises(InputError, match="--mpm.graph on"):
+        SoilConfig(backend="mpm", mpm=MPMConfig(graph="on")).check()
+    # a new setting at its default leaves every cached case key as it was
+    base = ForceDepthConfig(materials=("sand",), depths=(0.14,))
+    assert "graph" not in case_settings(base, "sand", 0.14)["mpm"]
+    assert case_settings(replace(base, mpm=replace(base.mpm, graph="on")), "sand", 0.14)["mpm"]["graph"] == "on"
+
+
+def test_cpu_mpm_soil_steps_uncaptured_with_its_notes_as_before():
+    import numpy as np
+
+    from softtrack.soil.backend import WorldSpec
+    from softtrack.soil.mpm import MPMSoil, cpu_profile
+    from softtrack.terrain.geometry import bed_for_depth
+    from softtrack.terrain.map import build_map
+
+    tile = build_map(0).tiles_of("sand")[0]
+    from softtrack.probes.guided import left_foot_shapes
+    from softtrack.soil.backend import ColliderBody
+
+    shapes, _ = left_foot_shapes()
+    soil = MPMSoil([WorldSpec(origin_xy=tile.origin, strips=tile.strips, rocks=tile.rocks, bed=bed_for_depth(0.06))],
+                   [ColliderBody("foot", shapes, 1.0, (0, 0, 0), (1.0, 1.0, 1.0), (1, 0, 0, 0))], cpu_profile(0.08))
+    assert soil.graph is False and soil.describe()["graph_capture"] is False
+    assert not any("graph" in n for n in soil.config_notes)
+    assert soil._captured is None and np.isfinite(soil.initial_q).all()

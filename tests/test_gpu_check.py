@@ -28,7 +28,9 @@ def test_gpu_check_quick_on_the_cpu_writes_every_row(tmp_path):
     for row in r["training"]:
         assert "error" not in row, row
         assert row["transitions_per_s"] > 0 and row["device"] == "cpu"
-    assert r["graph_capture"]["status"].startswith("not built")
+    g = r["graph_capture"]
+    assert "error" not in g, g
+    assert g["graph_captured"] is False and g["max_wrench_difference"] == 0.0  # off on the CPU: the same path
     (mjw,) = r["mjwarp_host"]
     assert "error" not in mjw, mjw
     assert mjw["environments"] == 4 and mjw["env_steps_per_s"] > 0

@@ -69,6 +69,10 @@ class SoilConfig:
             raise SoilConfigError(f"unknown soil backend {self.backend!r}; choose from {', '.join(SOIL_BACKENDS)}")
         bed_for_depth(self.depth)
         check_device(self.device)
+        if self.backend == "mpm":
+            from softtrack.soil.mpm import graph_capture
+
+            graph_capture(self.mpm, self.device)  # --mpm.graph on where it cannot run is refused here
         if not (self.corridor_m >= 0 and math.isfinite(self.corridor_m)):
             raise SoilConfigError(f"--corridor must be >= 0 m, got {self.corridor_m}")
         if self.backend == "surrogate":

@@ -93,6 +93,14 @@ class MPMConfig:
     the surface at every voxel; -h/4 asks whether an offset removes it."""
     particles_per_voxel: int = 2
     """Particles per voxel along each axis: 2 (target spacing h/2, the report's) or 3 (h/3, 3.4x the particles)."""
+    graph: Literal["auto", "on", "off"] = "auto"
+    """CUDA graph capture of the material step: auto (on where Newton allows it: a CUDA device with its memory
+    pool and conditional graphs, a fixed grid or a rebuildable sparse grid; off on the CPU), on (refused where
+    it cannot run), off. Built to Newton's documented conditions; never run (no GPU has been lent)."""
+    max_active_cells: int = 0
+    """Reserved active grid cells over all worlds (Newton's max_active_cell_count): positive makes a sparse
+    grid rebuildable in place (what graph capture needs); 0: allocated per step, except that graph capture
+    on a sparse grid reserves one cell per particle (the most there can be), noted in config_notes."""
 
     def newton_config(self):
         from newton.solvers import SolverImplicitMPM
@@ -103,6 +111,7 @@ class MPMConfig:
                   "collider_velocity_mode", "critical_fraction", "air_drag", "separate_worlds"):
             setattr(c, k, getattr(self, k))
         c.voxel_size = self.voxel
+        c.max_active_cell_count = self.max_active_cells if self.max_active_cells > 0 else -1
         return c
 
 
@@ -116,6 +125,34 @@ def for_device(cfg: MPMConfig, device: str) -> tuple[MPMConfig, list[str]]:
         cfg = replace(cfg, grid_type="fixed", grid_padding=max(cfg.grid_padding, 2))
         notes.append("grid_type sparse needs CUDA in newton 1.8: using fixed (grid_padding >= 2) on the CPU")
     return cfg, notes
+
+
+def graph_capture(cfg: MPMConfig, device: str) -> tuple[bool, str]:
+    """Whether the material step is captured as a CUDA graph on ``device``, and why (Newton's conditions:
+    CUDA, an enabled memory pool, conditional graph support, a fixed or rebuildable sparse grid)."""
+    if cfg.graph == "off":
+        return False, "graph capture off (--mpm.graph off)"
+    why = None
+    if not device.startswith("cuda"):
+        why = "graph capture needs a CUDA device"
+    elif cfg.grid_type == "dense":
+        why = "graph capture needs a fixed or sparse grid, not dense"
+    elif cfg.grid_type == "sparse" and cfg.grid_padding != 0:
+        why = "graph capture on a sparse grid needs --mpm.grid-padding 0 (a rebuildable grid)"
+    else:
+        import warp as wp
+
+        if not wp.is_mempool_enabled(device):
+            why = f"graph capture needs Warp's memory pool on {device}"
+        elif not wp.is_conditional_graph_supported():
+            why = "graph capture needs conditional CUDA graphs (CUDA driver and toolkit 12.4 or later)"
+    if why is None:
+        return True, f"graph capture on ({cfg.graph})"
+    if cfg.graph == "on":
+        from softtrack.errors import InputError
+
+        raise InputError(f"--mpm.graph on: {why}")
+    return False, f"{why}: off"
 
 
 def cpu_profile(voxel: float = 0.08) -> MPMConfig:
@@ -155,6 +192,9 @@ class MPMSoil:
         self.requested_cfg = cfg
         self.device = device
         cfg, self.config_notes = for_device(cfg, device)
+        self.graph, note = graph_capture(cfg, device)
+        if device.startswith("cuda") or cfg.graph == "on":  # the CPU path, as it was: no note
+            self.config_notes.append(note)
         self.cfg, self.dt, self.worlds, self.bodies = cfg, dt, list(worlds), bodies
         self.n_envs, self.n_bodies = len(worlds), len(bodies)
         self.body_names = [b.name for b in bodies]
@@ -230,7 +270,16 @@ class MPMSoil:
             margin = self.model.shape_margin.numpy()
             margin[self.model.shape_body.numpy() >= 0] = cfg.collider_margin_m
             self.model.shape_margin.assign(margin)
-        self.solver = SolverImplicitMPM(self.model, cfg.newton_config())
+        ncfg = cfg.newton_config()
+        if self.graph and cfg.grid_type == "sparse" and cfg.max_active_cells <= 0:
+            # a rebuildable sparse grid needs a capacity: at most one active cell per particle
+            ncfg.max_active_cell_count = b.particle_count
+            note = f"sparse grid made rebuildable for graph capture: {b.particle_count} active cells reserved"
+            if note not in self.config_notes:
+                self.config_notes.append(note)
+        self.solver = SolverImplicitMPM(self.model, ncfg)
+        self._captured = None  # the CUDA graph of one material step (captured after an uncaptured warm-up step)
+        self._warm = False
         # the collider mass given to MPM is the mass the free-velocity correction uses
         self.mass = np.array([body.mass for body in bodies])
         inv_I_body = np.stack([_body_inverse_inertia(body) for body in bodies])
@@ -314,7 +363,7 @@ class MPMSoil:
         qd[idx, :3], qd[idx, 3:] = v, w
         self.state.body_q.assign(q)
         self.state.body_qd.assign(qd)
-        self.solver.step(self.state, self.state, None, None, dt)
+        self._material_step(dt)
         J, p, cid = (a.numpy() for a in self.solver.collect_collider_impulses(self.state))
         valid = (cid >= 0) & (cid < len(self.collider_body))
         body = np.full(len(cid), -1)
@@ -391,11 +440,31 @@ class MPMSoil:
         cfg = asdict(self.cfg)
         return {"backend": "mpm", "engine": "newton.solvers.SolverImplicitMPM", "config": cfg,
                 "requested_config": asdict(self.requested_cfg), "device": self.device, "config_notes": self.config_notes,
+                "graph_capture": self.graph,
                 "worlds": self.n_envs, "particles_per_world": self.particle_counts, "model_rebuilds": self.rebuilds,
                 "collider_bodies": self.body_names, "collider_mass_kg": dict(zip(self.body_names, self.mass.tolist())),
                 "materials": read_back(self.model, self.material_ranges)}
 
     # ---- helpers -----------------------------------------------------------------------------
+    def _material_step(self, dt: float) -> None:
+        """Newton's step, or the replay of its CUDA graph (captured once the first, uncaptured step has
+        built the solver's lazily made inner graphs; a model rebuild starts over). Every input the
+        graph reads (body states, collider masses) is written in place into the captured buffers."""
+        if not self.graph:
+            self.solver.step(self.state, self.state, None, None, dt)
+            return
+        wp = self._wp
+        if not self._warm:
+            self.solver.step(self.state, self.state, None, None, dt)
+            self._warm = True
+            return
+        if self._captured is None:
+            with wp.ScopedCapture(device=self.device) as capture:
+                self.solver.step(self.state, self.state, None, None, dt)
+            self._captured = capture.graph
+        wp.capture_launch(self._captured)
+        self.solver.check_sparse_grid_rebuild_status()  # a sparse grid past its reserved cells raises here
+
     def _set_collider_mass(self, mass: np.ndarray) -> None:
         """Write per-environment collider masses into the solver (Newton keeps them in its MPM model)."""
         if np.array_equal(mass, self._mass_now):

@@ -296,6 +296,8 @@ def _train(cfg: TrainConfig) -> int:
     from softtrack.rl.train import run_training
 
     r = run_training(cfg)
+    if r.get("rank", 0) != 0:  # a torchrun process other than the first: the first one reports
+        return 0
     print(f"final checkpoint {r['final_checkpoint']} sha256 {r['final_sha256']} "
           f"({r['rollouts']} rollouts, {r['transitions']} transitions)")
     return 0

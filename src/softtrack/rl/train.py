@@ -478,7 +478,7 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     result = {"final_checkpoint": str(Path(cfg.out) / "checkpoints" / "final.pt"), "final_sha256": final_sha,
               "rollouts": trainer.rollout, "transitions": trainer.transitions, "resume_note": trainer.resume_note, **info}
     if run is None:  # another torchrun process: the first one writes the run directory
-        return result
+        return {**result, "rank": ranks.rank}
     write_json(run.path / "result.json", result)
     run.finish("ok", **result)
     return result

@@ -1,6 +1,7 @@
 """Calibration helpers on constructed curves; the full MPM fit is a slow test."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -40,6 +41,12 @@ def test_calibrate_end_to_end_small(tmp_path):
     assert (tmp_path / "surrogate_preset.json").is_file() and (tmp_path / "calibration_sand.png").is_file()
     e = preset["errors"]["sand"]["errors"]["0.06"]
     assert np.isfinite(e["heldout"]["rms_relative_force_error"])
+    # --device cpu given explicitly: the same fit (from the same cached MPM curves), every part's device recorded
+    again = K.run_calibrate(replace(cfg, device="cpu", out=tmp_path / "explicit", reuse_curves=tmp_path),
+                            progress=lambda *a: None)
+    assert again["materials"] == preset["materials"]
+    devices = json.loads((tmp_path / "explicit" / "receipt.json").read_text())["devices"]
+    assert devices == {"mpm_reference_curves": "cpu", "closed_loop": "cpu", "surrogate_fit": "cpu"}
     v = K.run_calibrate(K.CalibrateConfig(materials=("sand",), depths=(0.06,), mpm=cpu_profile(0.08), out=tmp_path / "v",
                                           validate=tmp_path / "surrogate_preset.json"), progress=lambda *a: None)
     assert "sand@0.06" in v["heldout"]

@@ -75,9 +75,9 @@ class CalibrateConfig:
     """MPM settings of the reference curves; --voxel 0.04 (the default) is the finest a 2-core CPU fits in
     minutes on the probe's small bed; 0.02 on a GPU (the command runs unchanged)."""
     device: str = "cpu"
-    """Warp device (cpu, cuda, cuda:N) of the MPM reference curves and the --validate closed loop (MPM and
-    surrogate soil, teacher and networks); the fit's one-foot surrogate replays stay on the CPU (thousands of
-    sequential one-link steps, launch-bound on a GPU). The receipt names each part's device."""
+    """Warp device (cpu, cuda, cuda:N) of everything calibrate runs: the MPM reference curves, the surrogate's
+    one-foot replays of the fit (thousands of sequential one-link steps: expect a GPU to be launch-bound
+    there) and the --validate closed loop. The receipt names each part's device."""
 
 
 def voxel_average(x: np.ndarray, f: np.ndarray, voxel: float) -> np.ndarray:
@@ -97,7 +97,7 @@ def voxel_average(x: np.ndarray, f: np.ndarray, voxel: float) -> np.ndarray:
     return out
 
 
-def surrogate_soil(material: str, depth: float, params: SurrogateMaterial, dt: float):
+def surrogate_soil(material: str, depth: float, params: SurrogateMaterial, dt: float, device: str = "cpu"):
     """The surrogate under one rotation-locked G1 left foot on the probe's default bed, and a step function
     from the foot's position (3,) to the material force on it (3,)."""
     from softtrack.probes.guided import BED_X, BED_Y, left_foot_shapes
@@ -108,7 +108,7 @@ def surrogate_soil(material: str, depth: float, params: SurrogateMaterial, dt: f
     body = ColliderBody("guided_foot", shapes, 1.0, (0, 0, 0), (1.0, 1.0, 1.0), (1, 0, 0, 0))
     world = WorldSpec(origin_xy=np.zeros(2), strips=(Strip(material, *BED_X),), rocks=(), bed=bed_for_depth(depth),
                       patch_x=BED_X, patch_y=BED_Y)
-    soil = SurrogateSoil([world], [body], SurrogateConfig(preset=HANDSET_PRESET), dt=dt)  # materials set next
+    soil = SurrogateSoil([world], [body], SurrogateConfig(preset=HANDSET_PRESET), dt=dt, device=device)  # materials next
     soil.set_materials({material: params})
     quat, zero = np.array([[[1.0, 0, 0, 0]]]), np.zeros((1, 1, 3))
 
@@ -118,9 +118,10 @@ def surrogate_soil(material: str, depth: float, params: SurrogateMaterial, dt: f
     return soil, step
 
 
-def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, positions: np.ndarray, dt: float) -> np.ndarray:
+def surrogate_replay(material: str, depth: float, params: SurrogateMaterial, positions: np.ndarray, dt: float,
+                     device: str = "cpu") -> np.ndarray:
     """The surrogate's force on the same driven G1 sole along the same positions (T, 3)."""
-    _, step = surrogate_soil(material, depth, params, dt)
+    _, step = surrogate_soil(material, depth, params, dt, device)
     return np.stack([step(p) for p in positions]) if len(positions) else np.zeros((0, 3))
 
 
@@ -250,17 +251,17 @@ def errors(mpm_curve: dict, sur_F: np.ndarray, voxel: float) -> dict:
     return out
 
 
-def _replay(material, depth, params, curve, dt):
+def _replay(material, depth, params, curve, dt, device: str = "cpu"):
     if "prefix" in curve:
-        F = surrogate_replay(material, depth, params, np.concatenate([curve["prefix"], curve["pos"]]), dt)
+        F = surrogate_replay(material, depth, params, np.concatenate([curve["prefix"], curve["pos"]]), dt, device)
         return F[len(curve["prefix"]):]
-    return surrogate_replay(material, depth, params, curve["pos"], dt)
+    return surrogate_replay(material, depth, params, curve["pos"], dt, device)
 
 
 def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: int = 60,
                  bounds: dict | None = None, names: tuple[str, ...] | None = None,
                  branches: tuple[str, ...] = ("fit", "drag"),
-                 base: SurrogateMaterial | None = None) -> tuple[SurrogateMaterial, dict]:
+                 base: SurrogateMaterial | None = None, device: str = "cpu") -> tuple[SurrogateMaterial, dict]:
     """Least squares (log-parameters, within ``bounds``) of the surrogate's ``names`` on the ``branches``
     (``fit``: the loaded phase of the vertical curve past MPM's first voxel of contact; ``drag``: the drag's
     sideways force; ``drag_z``: its vertical force) of every depth in ``data``."""
@@ -290,7 +291,7 @@ def fit_material(material: str, data: dict, voxel: float, dt: float, max_nfev: i
                     continue
                 cur = c[name]
                 if name not in replays:
-                    replays[name] = _replay(material, depth, p, cur, dt)
+                    replays[name] = _replay(material, depth, p, cur, dt, device)
                 F, axis = (cur["Fz"], 2) if key == "drag_z" else (cur["F"], cur["axis"])
                 ref = voxel_average(cur["travel"], F, voxel)
                 got = replays[name][:, axis]
@@ -321,13 +322,13 @@ def run_calibrate(cfg: CalibrateConfig, progress=print) -> dict:
                     progress(f"MPM force-depth probe: {m}, {d * 100:.0f} cm, voxel {cfg.mpm.voxel} m")
                     data[d] = curves(cfg, m, d)
                 progress(f"fitting {m} ({', '.join(FIT_PARAMETERS[m])})")
-                mats[m], info = fit_material(m, data, cfg.mpm.voxel, dt, cfg.max_evaluations)
+                mats[m], info = fit_material(m, data, cfg.mpm.voxel, dt, cfg.max_evaluations, device=cfg.device)
                 per_depth = {}
                 for d, c in data.items():
                     per_depth[f"{d:.2f}"] = {
-                        "fit": errors(c["fit"], _replay(m, d, mats[m], c["fit"], dt), cfg.mpm.voxel),
-                        "drag": errors(c["drag"], _replay(m, d, mats[m], c["drag"], dt), cfg.mpm.voxel),
-                        "heldout": errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt), cfg.mpm.voxel)}
+                        "fit": errors(c["fit"], _replay(m, d, mats[m], c["fit"], dt, cfg.device), cfg.mpm.voxel),
+                        "drag": errors(c["drag"], _replay(m, d, mats[m], c["drag"], dt, cfg.device), cfg.mpm.voxel),
+                        "heldout": errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt, cfg.device), cfg.mpm.voxel)}
                 report[m] = {"optimizer": info, "errors": per_depth}
                 figure(m, data, mats[m], cfg, cfg.out / f"calibration_{m}.png")
             preset = {"materials": {k: asdict(v) for k, v in mats.items()}, "fitted_to": {
@@ -342,7 +343,7 @@ def run_calibrate(cfg: CalibrateConfig, progress=print) -> dict:
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
-    run.finish("ok", devices={"mpm_reference_curves": cfg.device, "closed_loop": cfg.device, "surrogate_fit": "cpu"})
+    run.finish("ok", devices={"mpm_reference_curves": cfg.device, "closed_loop": cfg.device, "surrogate_fit": cfg.device})
     return result
 
 
@@ -356,7 +357,7 @@ def validate(cfg: CalibrateConfig, progress=print) -> dict:
         for d in cfg.depths:
             progress(f"held-out MPM probe: {m}, {d * 100:.0f} cm")
             c = curves(cfg, m, d)
-            rows[f"{m}@{d:.2f}"] = errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt), cfg.mpm.voxel)
+            rows[f"{m}@{d:.2f}"] = errors(c["heldout"], _replay(m, d, mats[m], c["heldout"], dt, cfg.device), cfg.mpm.voxel)
     closed = closed_loop(cfg, progress) if cfg.closed_loop_s > 0 else {}
     return {"validated_preset": str(cfg.validate), "preset_info": info, "voxel_m": cfg.mpm.voxel, "heldout": rows,
             "closed_loop": closed, "bars": {"rms_relative_force_error": 0.20, "sinkage_error_m": 0.01}}
@@ -392,10 +393,11 @@ def closed_loop(cfg: CalibrateConfig, progress=print) -> dict:
 
 
 def figure(material: str, data: dict, params: SurrogateMaterial, cfg: CalibrateConfig, path: Path) -> Path:
-    return overlay_figure(material, data, params, cfg.mpm.voxel, path)
+    return overlay_figure(material, data, params, cfg.mpm.voxel, path, cfg.device)
 
 
-def overlay_figure(material: str, data: dict, params: SurrogateMaterial, voxel: float, path: Path) -> Path:
+def overlay_figure(material: str, data: dict, params: SurrogateMaterial, voxel: float, path: Path,
+                   device: str = "cpu") -> Path:
     """Per bed depth: MPM (raw and voxel-averaged) and the surrogate on the fit, held-out and drag curves
     (a branch a depth does not have stays empty)."""
     import matplotlib
@@ -412,7 +414,7 @@ def overlay_figure(material: str, data: dict, params: SurrogateMaterial, voxel: 
                 continue
             cur = c[key]
             ref = voxel_average(cur["travel"], cur["F"], voxel)
-            got = _replay(material, d, params, cur, 0.005)[:, cur["axis"]]
+            got = _replay(material, d, params, cur, 0.005, device)[:, cur["axis"]]
             xs = -cur["travel"] * 100 if key != "drag" else cur["travel"] * 100
             ax.plot(xs, cur["F"], color="0.75", lw=0.8, label="MPM (raw)")
             ax.plot(xs, ref, "k", lw=1.5, label="MPM, voxel-averaged")

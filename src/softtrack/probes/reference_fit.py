@@ -128,13 +128,13 @@ def drag_curve(doc: dict, sole: float) -> dict:
 
 
 def surrogate_hold(material: str, depth: float, params: SurrogateMaterial, load_n: float, duration_s: float,
-                   sole: float, dt: float = DT) -> dict:
+                   sole: float, dt: float = DT, device: str = "cpu") -> dict:
     """The MPM static hold, on the surrogate: a free, rotation-locked foot of weight ``load_n`` released at rest
     on the surface, stopped by the rigid bed floor; its sinkage is the mean over the last 0.2 s (as
     ``force_depth.static_hold``)."""
     from softtrack.probes.calibrate import surrogate_soil
 
-    soil, step = surrogate_soil(material, depth, params, dt)
+    soil, step = surrogate_soil(material, depth, params, dt, device)
     mass = load_n / GRAVITY
     z, vz, fz = -sole, 0.0, 0.0
     n = int(round(duration_s / dt))
@@ -172,7 +172,7 @@ def _hashes(cases: dict, depth: float) -> list[str]:
 
 
 def validate_material(material: str, params: SurrogateMaterial, data: dict, voxel: float, sole: float,
-                      fit_depths) -> dict:
+                      fit_depths, device: str = "cpu") -> dict:
     """Errors of one material's parameters on every curve of every depth, each marked held-out or fitted."""
     out = {}
     for depth, c in data.items():
@@ -180,7 +180,7 @@ def validate_material(material: str, params: SurrogateMaterial, data: dict, voxe
         row = {}
         for key in ("fit", "heldout", "drag"):
             if key in c:
-                F = _replay(material, depth, params, c[key], DT)
+                F = _replay(material, depth, params, c[key], DT, device)
                 e = errors(c[key], F, voxel)
                 e["held_out"] = held_depth or key == "heldout"
                 row[key] = e
@@ -189,7 +189,7 @@ def validate_material(material: str, params: SurrogateMaterial, data: dict, voxe
                     row["drag_z"] = {"rms_relative_force_error": ez["rms_relative_force_error"], "held_out": e["held_out"]}
         if "hold" in c:
             h = c["hold"]
-            sur = surrogate_hold(material, depth, params, h["load_n"], h["duration_s"], sole)
+            sur = surrogate_hold(material, depth, params, h["load_n"], h["duration_s"], sole, device=device)
             row["hold"] = {"load_n": h["load_n"], "static_sinkage_mpm_m": h["sinkage_m"],
                            "static_sinkage_surrogate_m": sur["sinkage_m"],
                            "sinkage_error_m": abs(h["sinkage_m"] - sur["sinkage_m"]), "held_out": True}
@@ -242,6 +242,9 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
                              f"{cfg.fit_speed_mps} m/s on the bed depths {list(cfg.depths)} (have: "
                              f"{sorted(cases) or 'none'}); run `softtrack fidelity` for them first")
         plan[m] = (cases, fit_depths)
+    from softtrack.soil.config import check_device
+
+    check_device(cfg.device)
     run = RunDir(cfg.out, "calibrate --reference", cfg)
     try:
         mats, report = {}, {}
@@ -260,7 +263,8 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
                            and (k not in FLOOR_PARAMETERS or len(fit_depths) > 1))
             starts = [fit_material(m, fit_data, voxel, DT, cfg.max_evaluations, bounds=REFERENCE_BOUNDS[m],
                                    names=normal, branches=("fit",),
-                                   base=replace(HANDSET_MATERIALS[m], n=n0, k_phi=1.0e6 * 0.04 ** (1.0 - n0)))
+                                   base=replace(HANDSET_MATERIALS[m], n=n0, k_phi=1.0e6 * 0.04 ** (1.0 - n0)),
+                                   device=cfg.device)
                       for n0 in START_EXPONENTS]
             first, info1 = min(starts, key=lambda r: r[1]["cost"])
             info1 = {**info1, "starts": [{"n0": n0, "cost": r[1]["cost"], "n": r[0].n, "k_phi": r[0].k_phi}
@@ -269,7 +273,7 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
             mats[m], info2 = fit_material(m, fit_data, voxel, DT, cfg.max_evaluations, bounds=REFERENCE_BOUNDS[m],
                                           names=horizontal,
                                           branches=("drag", "drag_z"),
-                                          base=replace(first, relax_K=0.01))
+                                          base=replace(first, relax_K=0.01), device=cfg.device)
             info = {"normal": info1, "horizontal": info2}
             report[m] = {"optimizer": info, "fit_depths_m": fit_depths, "bounds": REFERENCE_BOUNDS[m],
                          "bounds_source": BOUND_SOURCES[m],
@@ -277,8 +281,8 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
                          "at_bound": [k for k in (*normal, *horizontal)
                                       if _at_bound(getattr(mats[m], k), REFERENCE_BOUNDS[m][k])],
                          "reference_cases": {f"{d:.2f}": _hashes(cases, d) for d in depths},
-                         "errors": validate_material(m, mats[m], data, voxel, sole, fit_depths)}
-            overlay_figure(m, data, mats[m], voxel, cfg.out / f"calibration_{m}.png")
+                         "errors": validate_material(m, mats[m], data, voxel, sole, fit_depths, cfg.device)}
+            overlay_figure(m, data, mats[m], voxel, cfg.out / f"calibration_{m}.png", cfg.device)
         preset = {"materials": {k: asdict(v) for k, v in mats.items()},
                   "fitted_to": {"engine": "newton implicit MPM", "reference": str(cfg.reference), "voxel_m": voxel,
                                 "max_iterations": REFERENCE_ITERATIONS, "sole": "foot",
@@ -293,7 +297,7 @@ def run_reference_fit(cfg: CalibrateConfig, progress=print) -> dict:
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
-    run.finish("ok", devices={"surrogate_fit": "cpu (curves read from files: no MPM runs)"})
+    run.finish("ok", devices={"surrogate_fit": cfg.device, "mpm_reference_curves": "none run (read from files)"})
     return preset
 
 

@@ -4,12 +4,16 @@ sizes, the cosine between the policy gradients of two disjoint groups of environ
 batch's gradient is sampling noise, and Adam's normalised steps random-walk the residual.
 
     python scripts/gradient_snr.py runs/train/checkpoints/final.pt --envs 16 --rollouts 8 --out snr.json
+
+``--twins``: twin environments (--env.streams twins) with mirrored action noise (--ppo.antithetic); the
+groups then split pairs, never twins.
 """
 
 from __future__ import annotations
 
 import argparse
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +21,7 @@ import torch
 
 from softtrack.env.tracking_env import EnvConfig
 from softtrack.provenance import RunDir, write_json
-from softtrack.rl.config import TrainConfig
+from softtrack.rl.config import PPOConfig, TrainConfig
 from softtrack.rl.ppo import gaussian_log_prob
 from softtrack.rl.train import Trainer
 
@@ -40,11 +44,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--lambdas", type=float, nargs="+", default=[0.95, 0.8, 0.5, 0.0])
     ap.add_argument("--splits", type=int, default=20, help="random splits of the environments into two groups")
     ap.add_argument("--seed", type=int, default=23)
+    ap.add_argument("--twins", action="store_true", help="twin environments with mirrored (antithetic) action noise")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
-    env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"))
+    env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"), streams="twins" if a.twins else "shared")
     with tempfile.TemporaryDirectory() as d:
-        cfg = TrainConfig(envs=a.envs, rollouts=1, out=Path(d), env=env, profile="cpu", seed=a.seed, init=a.checkpoint)
+        cfg = TrainConfig(envs=a.envs, rollouts=1, out=Path(d), env=env, profile="cpu", seed=a.seed, init=a.checkpoint,
+                          ppo=replace(PPOConfig(), antithetic=a.twins))
         tr = Trainer(cfg, RunDir(Path(d), "snr", cfg), progress=False)
         bufs = [tr.collect()[0] for _ in range(a.rollouts)]
     T, N = bufs[0]["rewards"].shape
@@ -61,10 +67,12 @@ def main(argv=None) -> dict:
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         env_of = torch.arange(N).repeat(T * a.rollouts)
         cos = []
+        unit = 2 if a.twins else 1  # twins stay together: the groups split pairs
         for _ in range(a.splits):
-            perm = torch.randperm(N, generator=g)
-            ga = group_gradient(tr, flat, adv, torch.isin(env_of, perm[: N // 2]))
-            gb = group_gradient(tr, flat, adv, torch.isin(env_of, perm[N // 2:]))
+            perm = torch.randperm(N // unit, generator=g)
+            group = torch.cat([perm[: N // unit // 2] * unit + k for k in range(unit)])
+            ga = group_gradient(tr, flat, adv, torch.isin(env_of, group))
+            gb = group_gradient(tr, flat, adv, ~torch.isin(env_of, group))
             cos.append(float(ga @ gb / (ga.norm() * gb.norm())))
         # the split the training log uses (PPO.gradient_agreement): environments below N/2 vs the rest
         low = torch.arange(N) < N // 2
@@ -80,7 +88,7 @@ def main(argv=None) -> dict:
                      "index_halves_cosine": index_cos})
         print(f"lambda {lam}: cosine {c.mean():+.3f} +- {c.std():.3f} over {a.splits} splits of "
               f"{T * N * a.rollouts} samples; the training log's index halves: {index_cos:+.3f}")
-    out = {"checkpoint": str(a.checkpoint), "envs": N, "rollouts": a.rollouts, "rows": rows}
+    out = {"checkpoint": str(a.checkpoint), "envs": N, "rollouts": a.rollouts, "twins": a.twins, "rows": rows}
     write_json(a.out, out)
     return out
 

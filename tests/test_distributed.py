@@ -99,3 +99,30 @@ def test_torchrun_refuses_shared_streams_with_the_fix(tmp_path):
     assert r.returncode != 0
     assert "--env.streams per-env" in r.stderr
     assert not (tmp_path / "shared" / "checkpoints").exists()
+
+
+def test_twins_share_stream_family_and_tile_and_antithetic_noise_mirrors(row_teacher, tmp_path):
+    from softtrack.provenance import RunDir
+    from softtrack.rl.config import PPOConfig, TrainConfig
+    from softtrack.rl.errors import TrainInputError
+    from softtrack.rl.train import Trainer, run_training
+
+    cfg = EnvConfig(soil=SoilConfig(backend="surrogate"), families=("sand", "mud"), streams="twins")
+    env = TrackingEnv(cfg, 4, row_teacher, seed=3)
+    assert env.families == ["sand", "sand", "mud", "mud"]
+    assert env.placer.tile_of[0].index == env.placer.tile_of[1].index != env.placer.tile_of[2].index
+    for _ in range(10):  # identical actions: twins stay identical (observation noise and resets included)
+        for k in ("actor", "critic"):
+            np.testing.assert_array_equal(env.obs[k][0::2], env.obs[k][1::2])
+        env.step(env.obs["teacher_mean"])
+    tc = TrainConfig(envs=4, rollouts=1, out=tmp_path / "t", seed=3, profile="cpu",
+                     env=replace(cfg, soil=SoilConfig(backend="rigid"), families=("ground",)),
+                     ppo=replace(PPOConfig(), antithetic=True, steps_per_rollout=3))
+    tr = Trainer(tc, RunDir(tmp_path / "t", "test", tc), progress=False)
+    buf, _ = tr.collect()
+    noise = buf["actions"] - buf["mean"]
+    torch.testing.assert_close(noise[:, 0::2], -noise[:, 1::2])
+    assert float(noise.abs().max()) > 0.01
+    with pytest.raises(TrainInputError, match="--env.streams twins"):
+        run_training(replace(tc, env=replace(tc.env, streams="shared"), out=tmp_path / "refused"))
+    assert not (tmp_path / "refused").exists()

@@ -76,11 +76,13 @@ class EnvConfig:
     host_threads: int = 1
     """Threads stepping the MuJoCo environments (results are identical for any count)."""
     placement: PlacementConfig = field(default_factory=PlacementConfig)
-    streams: Literal["shared", "per-env"] = "shared"
+    streams: Literal["shared", "per-env", "twins"] = "shared"
     """Random streams: one shared by all environments (resets, placement, observation noise; the
     default, what every shipped result used) or one per environment with its own tiles, so an
     environment's experience does not depend on which others run beside it: what `torchrun` training
-    (environments split over processes) needs, and gives the same run as one process with it."""
+    (environments split over processes) needs, and gives the same run as one process with it. `twins`:
+    per-environment streams where environments 2k and 2k+1 share one stream, family and tile (each its own
+    simulation), for antithetic action noise (--ppo.antithetic)."""
 
 
 @dataclass
@@ -96,9 +98,9 @@ class StepResult:
     root_error_sq: np.ndarray  # (N,) squared 3D pelvis/reference distance after the step, before resets
 
 
-def env_families(families: tuple[str, ...], n_envs: int) -> list[str]:
-    """Environment e keeps family e mod len(families)."""
-    return [families[e % len(families)] for e in range(n_envs)]
+def env_families(families: tuple[str, ...], n_envs: int, twins: bool = False) -> list[str]:
+    """Environment e keeps family e mod len(families) (twins: the pair e // 2 does)."""
+    return [families[(e // 2 if twins else e) % len(families)] for e in range(n_envs)]
 
 
 def check_tiles(families: list[str], terrain) -> None:
@@ -139,17 +141,22 @@ class TrackingEnv:
         self.teacher_mean = teacher_mean
         self.rng = np.random.default_rng(seed)
         offset, total = part if part is not None else (0, n)
-        if part is not None and cfg.streams != "per-env":
+        if part is not None and cfg.streams == "shared":
             raise ValueError("environments split over processes need per-environment streams (--env.streams per-env)")
-        glob = range(offset, offset + n)  # the global indices of these environments
-        self.env_rngs = None if cfg.streams == "shared" else [np.random.default_rng([seed, e]) for e in glob]
-        all_families = env_families(check_families(cfg.families), total)
+        twins = cfg.streams == "twins"
+        if twins and (total % 2 or offset % 2 or n % 2):
+            raise ValueError("--env.streams twins needs an even number of environments (in every process)")
+        # each environment's stream: its own global index, or its pair's (twins)
+        streams = [e // 2 if twins else e for e in range(offset, offset + n)]
+        self.env_rngs = None if cfg.streams == "shared" else [np.random.default_rng([seed, k]) for k in streams]
+        all_families = env_families(check_families(cfg.families), total, twins)
         self.clips = clips if clips is not None else resolve_clips(cfg.clips)
         self.families = all_families[offset:offset + n]
         self.terrain = build_map(cfg.terrain_seed)
-        check_tiles(all_families, self.terrain)
+        stream_families = all_families[::2] if twins else all_families  # a twin pair holds one tile
+        check_tiles(stream_families, self.terrain)
         self.placer = Placer(self.terrain, cfg.placement, seed=seed,
-                             streams=None if self.env_rngs is None else (all_families, glob))
+                             streams=None if self.env_rngs is None else (stream_families, streams))
         self.host, self.coupling = build_world(cfg.soil, self.families, self.placer, cfg.host_threads, drive=drive)
         h = self.host
         self.robot = h.robot

@@ -49,6 +49,10 @@ class PPOConfig:
     """Which actions are sampled around the mean: `all` 29 (section 9) or `legs`, the twelve leg actions
     only (arms and waist at the teacher's mean; their corrections get no gradient and stay zero): less
     exploration cost and a policy gradient over 12 dimensions instead of 29."""
+    antithetic: bool = False
+    """Mirror the action noise of twin environments (2k draws e, 2k+1 gets -e; needs --env.streams twins, which
+    gives each pair one random stream, family and tile): the part of the advantage the twins share (the state,
+    the observation noise, the resets) cancels from the policy gradient. Off: the report's independent noise."""
     action_std: float = ACTION_STD
     """Fixed std of the diagonal Gaussian around teacher + residual, per normalized action (section 9: 0.10);
     used to sample actions and in the log-probabilities and the KL."""

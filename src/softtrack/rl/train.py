@@ -160,7 +160,12 @@ class Trainer:
             with torch.no_grad():
                 mean = torch.from_numpy(o["teacher_mean"]) + self.actor.correction(actor_obs.to(self.device)).cpu()
                 # every rank draws all environments' noise and keeps its own rows: the same numbers as one process
-                noise = cfg.action_std * torch.randn((self.cfg.envs, 29), generator=self.gen)[self.offset:self.offset + N]
+                if cfg.antithetic:  # twins 2k, 2k+1: +e and -e
+                    half = torch.randn((self.cfg.envs // 2, 1, 29), generator=self.gen)
+                    every = torch.cat([half, -half], dim=1).reshape(self.cfg.envs, 29)
+                else:
+                    every = torch.randn((self.cfg.envs, 29), generator=self.gen)
+                noise = cfg.action_std * every[self.offset:self.offset + N]
                 action = mean + (noise if self.explored_host is None else noise * self.explored_host)
                 logp = gaussian_log_prob(action, mean, cfg.action_std, self.explored_host)
             if not torch.isfinite(action).all():
@@ -388,12 +393,16 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
         cfg = replace(resume_state["config"], out=Path(cfg.resume), force=False)
     if cfg.rollouts < 1 or cfg.envs < 1:
         raise TrainInputError("--rollouts and --envs must be positive")
+    if cfg.ppo.antithetic and cfg.env.streams != "twins":
+        raise TrainInputError("--ppo.antithetic mirrors the noise of twin environments: add --env.streams twins")
+    if cfg.env.streams == "twins" and cfg.envs % 2:
+        raise TrainInputError(f"--env.streams twins pairs the environments: --envs {cfg.envs} is odd")
     cfg = effective(cfg)  # config.json records the profile's values, not None
     ranks = Ranks.from_environment(cfg.env.soil.device)
     if ranks.world > 1:
         if cfg.envs % ranks.world:
             raise TrainInputError(f"--envs {cfg.envs} does not split evenly over the {ranks.world} torchrun processes")
-        if cfg.env.streams != "per-env":
+        if cfg.env.streams == "shared":
             raise TrainInputError("training over several processes needs --env.streams per-env (each environment its "
                                   "own random stream and tiles; one process with it gives the same run)")
         if resume_state is not None:
@@ -403,7 +412,9 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     from softtrack.terrain.map import build_map
 
     cfg.env.soil.check()  # everything that can fail on bad input, before the run directory exists
-    check_tiles(env_families(check_families(cfg.env.families), cfg.envs), build_map(cfg.env.terrain_seed))
+    twins = cfg.env.streams == "twins"
+    fams = env_families(check_families(cfg.env.families), cfg.envs, twins)
+    check_tiles(fams[::2] if twins else fams, build_map(cfg.env.terrain_seed))  # a twin pair holds one tile
     init = load_checkpoint(cfg.init, "--init") if cfg.init is not None else None
     if resume_state is None and ranks.main:
         claim_run_dir(cfg.out, cfg.force)  # before the (slow) trainer is built

@@ -40,7 +40,8 @@ class TileAllocator:
     """Exclusive tiles per family: an active robot's tile is never handed to another.
 
     ``own`` (per-environment streams): environment -> the tiles it alone may draw from, so that no
-    environment's draw depends on which tiles the others hold (environments split over processes)."""
+    environment's draw depends on which tiles the others hold (environments split over processes); the
+    sets are disjoint except between twins, which share one (each twin its own simulation of the tile)."""
 
     def __init__(self, terrain: TerrainMap, own: dict[int, list[int]] | None = None):
         self.terrain = terrain
@@ -49,7 +50,7 @@ class TileAllocator:
 
     def acquire(self, env: int, family: str, rng: np.random.Generator) -> Tile:
         self.release(env)
-        busy = set(self.held.values())
+        busy = set(self.held.values()) if self.own is None else set()  # own sets: exclusive by construction
         free = [t for t in self.terrain.tiles_of(family) if t.index not in busy
                 and (self.own is None or t.index in self.own[env])]
         if not free:
@@ -207,10 +208,10 @@ def lookahead_path(root_xy: np.ndarray, start_frame: int, fps: float, cfg: Place
     return root_xy[start_frame:start_frame + n + 1]
 
 
-def own_tiles(terrain: TerrainMap, families: list[str], envs: range) -> dict[int, list[int]]:
-    """Per-environment tile sets: the k-th of the n_f environments of family f (over all ``families``,
-    every process's) owns tiles k, k + n_f, k + 2 n_f, ... of that family; keyed by local index
-    (``envs``: the global indices of this process's environments)."""
+def own_tiles(terrain: TerrainMap, families: list[str], envs) -> dict[int, list[int]]:
+    """Per-stream tile sets: the k-th of the n_f streams of family f (over all ``families``, every
+    process's) owns tiles k, k + n_f, k + 2 n_f, ... of that family; keyed by local environment index
+    (``envs``: the stream of each of this process's environments: its global index, or its twin pair's)."""
     out = {}
     for local, e in enumerate(envs):
         f = families[e]
@@ -223,12 +224,12 @@ class Placer:
     """Tile allocation + placement for a batch of environments, with receipts."""
 
     def __init__(self, terrain: TerrainMap, cfg: PlacementConfig = PlacementConfig(), seed: int = 0,
-                 streams: tuple[list[str], range] | None = None):
+                 streams: tuple[list[str], list[int]] | None = None):
         """Every reset (``__call__``) draws a free tile of the environment's family (section 8);
         ``assign`` draws one ahead of the first reset (to build host geometry and material worlds),
-        which that first reset then uses. ``streams`` (all environments' families, this process's
-        global indices): per-environment random streams and tile sets instead of one shared stream
-        and pool (``--env.streams per-env``)."""
+        which that first reset then uses. ``streams`` (every stream's family, the stream of each of
+        this process's environments): per-environment random streams and tile sets instead of one
+        shared stream and pool (``--env.streams per-env`` or ``twins``)."""
         self.terrain = terrain
         self.cfg = cfg
         self.allocator = TileAllocator(terrain, None if streams is None else own_tiles(terrain, *streams))

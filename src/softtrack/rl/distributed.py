@@ -26,6 +26,9 @@ class Ranks:
 
     def __init__(self, rank: int = 0, world: int = 1, backend: str | None = None):
         self.rank, self.world, self.backend = rank, world, backend
+        # NCCL moves CUDA tensors only: what travels goes through this rank's GPU (rollout buffers live on the host)
+        self.comm_device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}") if backend == "nccl" \
+            else torch.device("cpu")
 
     @classmethod
     def from_environment(cls, device: str) -> Ranks:
@@ -36,6 +39,8 @@ class Ranks:
         import torch.distributed as dist
 
         backend = "nccl" if device.startswith("cuda") else "gloo"
+        if backend == "nccl":
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
         if not dist.is_initialized():
             dist.init_process_group(backend)
         return cls(dist.get_rank(), dist.get_world_size(), backend)
@@ -62,9 +67,13 @@ class Ranks:
 
     # ---- reductions (identity in one process) -------------------------------------------
     def _all_reduce(self, t: torch.Tensor, op: str = "sum") -> torch.Tensor:
+        """In place (through the communication device when ``t`` lives elsewhere)."""
         import torch.distributed as dist
 
-        dist.all_reduce(t, op=dist.ReduceOp.SUM if op == "sum" else dist.ReduceOp.MAX)
+        c = t.to(self.comm_device)
+        dist.all_reduce(c, op=dist.ReduceOp.SUM if op == "sum" else dist.ReduceOp.MAX)
+        if c is not t:
+            t.copy_(c)
         return t
 
     def mean_part(self, x: torch.Tensor, count: int) -> torch.Tensor:
@@ -105,9 +114,10 @@ class Ranks:
             return x
         import torch.distributed as dist
 
-        parts = [torch.empty_like(x) for _ in range(self.world)]
-        dist.all_gather(parts, x.contiguous())
-        return torch.cat(parts, dim=1)
+        c = x.contiguous().to(self.comm_device)
+        parts = [torch.empty_like(c) for _ in range(self.world)]
+        dist.all_gather(parts, c)
+        return torch.cat(parts, dim=1).to(x.device)
 
     def sum_counts(self, counts: dict) -> dict:
         """Key-wise sums of per-rank counters (a rank may lack keys the others have)."""

@@ -160,8 +160,8 @@ class PPO:
         local_of = None  # global sample index -> this rank's row (-1: another rank's)
         if ranks.world > 1:
             n = int(ranks.total(n))
-            local_of = torch.full((n,), -1, dtype=torch.long)
-            local_of[batch["sample"]] = torch.arange(adv.shape[0])
+            local_of = torch.full((n,), -1, dtype=torch.long, device=adv.device)
+            local_of[batch["sample"]] = torch.arange(adv.shape[0], device=adv.device)
         actor_params = self.actor.residual_parameters()
         critic_params = list(self.critic.net.parameters())
         bound = self.actor.bound()

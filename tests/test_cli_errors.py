@@ -67,6 +67,10 @@ CASES = [
     ("evaluate --soil surrogate --families sand --surrogate.preset {d}/notes.json", "not a preset file"),
     ("evaluate --terminations.anchor-ori-threshold-rad -1", "negative"),
     ("evaluate --placement.random-proposals 0", "must be positive"),
+    ("evaluate --host mjwarp --soil surrogate --families sand", "--host mjwarp runs flat rigid ground only"),
+    ("evaluate --soil mpm --families sand --mpm.graph on", "--mpm.graph on: graph capture needs a CUDA device"),
+    ("train --envs 3 --env.streams twins", "--envs 3 is odd"),
+    ("train --ppo.antithetic", "add --env.streams twins"),
     ("evaluate --out {d}/finished", "already holds a finished run; use --force"),
     # train
     ("train --rollouts 0", "--rollouts must be positive"),

@@ -126,6 +126,9 @@ def prepare(cfg: EvaluateConfig):
     """Everything that can fail on bad input, before anything is written."""
     families = check_families(cfg.families)
     cfg.soil.check()
+    from softtrack.soil.setup import check_host
+
+    check_host(cfg.soil, cfg.host)
     if cfg.host == "mjwarp" and (cfg.record or cfg.video or cfg.record_soil):
         raise EvaluationInputError("--host mjwarp does not record (--record, --video, --record-soil need the CPU host)")
     if not (cfg.duration > 0 and np.isfinite(cfg.duration)):

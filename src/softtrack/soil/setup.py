@@ -15,6 +15,15 @@ def world_spec(tile, bed):
     return WorldSpec(origin_xy=tile.origin, strips=tile.strips, rocks=tile.rocks, bed=bed)
 
 
+def check_host(soil: SoilConfig, host: str) -> None:
+    """Refuse a host that cannot carry this ground (before anything is written)."""
+    if host == "mjwarp" and soil.backend != "rigid":
+        from softtrack.soil.config import SoilConfigError
+
+        raise SoilConfigError("--host mjwarp runs flat rigid ground only (--soil rigid): the soil tiles need "
+                              "per-environment geometry, which one MuJoCo Warp model cannot hold")
+
+
 def build_world(soil: SoilConfig, families: list[str], placer, host_threads: int = 1, record: bool = False,
                 drive=None, host: str = "mujoco"):
     """(host, coupling) for environments of these terrain families (one per environment).
@@ -27,12 +36,8 @@ def build_world(soil: SoilConfig, families: list[str], placer, host_threads: int
     `mjwarp` (MuJoCo Warp on ``soil.device``; flat rigid ground only)."""
     from softtrack.host.scene import SceneConfig
 
+    check_host(soil, host)
     if host == "mjwarp":
-        if soil.backend != "rigid":
-            from softtrack.soil.config import SoilConfigError
-
-            raise SoilConfigError("--host mjwarp runs flat rigid ground only (--soil rigid): the soil tiles need "
-                                  "per-environment geometry, which one MuJoCo Warp model cannot hold")
         from softtrack.host.mjwarp_host import MjWarpHost
 
         return MjWarpHost(len(families), SceneConfig(drive=drive), device=soil.device), None

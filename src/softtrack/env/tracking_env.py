@@ -103,6 +103,12 @@ def env_families(families: tuple[str, ...], n_envs: int, twins: bool = False) ->
     return [families[(e // 2 if twins else e) % len(families)] for e in range(n_envs)]
 
 
+def tile_holders(families: tuple[str, ...], n_envs: int, streams: str) -> list[str]:
+    """The family of each holder of a tile: every environment, or every twin pair (--env.streams twins)."""
+    twins = streams == "twins"
+    return env_families(families, n_envs, twins)[::2 if twins else 1]
+
+
 def check_tiles(families: list[str], terrain) -> None:
     """Active robots never share a tile (section 8): refuse more environments than tiles per family."""
     from softtrack.terrain.placement import NoFreeTileError
@@ -149,11 +155,12 @@ class TrackingEnv:
         # each environment's stream: its own global index, or its pair's (twins)
         streams = [e // 2 if twins else e for e in range(offset, offset + n)]
         self.env_rngs = None if cfg.streams == "shared" else [np.random.default_rng([seed, k]) for k in streams]
-        all_families = env_families(check_families(cfg.families), total, twins)
+        families = check_families(cfg.families)
+        all_families = env_families(families, total, twins)
         self.clips = clips if clips is not None else resolve_clips(cfg.clips)
         self.families = all_families[offset:offset + n]
         self.terrain = build_map(cfg.terrain_seed)
-        stream_families = all_families[::2] if twins else all_families  # a twin pair holds one tile
+        stream_families = tile_holders(families, total, cfg.streams)  # a twin pair holds one tile
         check_tiles(stream_families, self.terrain)
         self.placer = Placer(self.terrain, cfg.placement, seed=seed,
                              streams=None if self.env_rngs is None else (stream_families, streams))

@@ -21,13 +21,17 @@ import os
 import torch
 
 
+def _local_rank() -> int:
+    return int(os.environ.get("LOCAL_RANK", "0"))  # torchrun's index of this process on its machine
+
+
 class Ranks:
     """The processes of one training run (``world`` 1: this process alone)."""
 
     def __init__(self, rank: int = 0, world: int = 1, backend: str | None = None):
         self.rank, self.world, self.backend = rank, world, backend
         # NCCL moves CUDA tensors only: what travels goes through this rank's GPU (rollout buffers live on the host)
-        self.comm_device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}") if backend == "nccl" \
+        self.comm_device = torch.device(f"cuda:{_local_rank()}") if backend == "nccl" \
             else torch.device("cpu")
 
     @classmethod
@@ -40,7 +44,7 @@ class Ranks:
 
         backend = "nccl" if device.startswith("cuda") else "gloo"
         if backend == "nccl":
-            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(_local_rank())
         if not dist.is_initialized():
             dist.init_process_group(backend)
         return cls(dist.get_rank(), dist.get_world_size(), backend)
@@ -52,7 +56,7 @@ class Ranks:
     def device(self, device: str) -> str:
         """Each rank its own GPU (LOCAL_RANK) when the device is plain ``cuda``."""
         if self.world > 1 and device == "cuda":
-            return f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+            return f"cuda:{_local_rank()}"
         return device
 
     def part(self, n_envs: int) -> tuple[int, int]:
@@ -66,7 +70,7 @@ class Ranks:
         return {"world_size": self.world, "backend": self.backend, "envs_per_process": n_envs // self.world}
 
     # ---- reductions (identity in one process) -------------------------------------------
-    def _all_reduce(self, t: torch.Tensor, op: str = "sum") -> torch.Tensor:
+    def all_reduce(self, t: torch.Tensor, op: str = "sum") -> torch.Tensor:
         """In place (through the communication device when ``t`` lives elsewhere)."""
         import torch.distributed as dist
 
@@ -85,12 +89,12 @@ class Ranks:
         """Sum of a scalar over ranks."""
         if self.world == 1:
             return float(value)
-        return float(self._all_reduce(torch.tensor([float(value)], dtype=torch.float64))[0])
+        return float(self.all_reduce(torch.tensor([float(value)], dtype=torch.float64))[0])
 
     def maximum(self, value: float) -> float:
         if self.world == 1:
             return float(value)
-        return float(self._all_reduce(torch.tensor([float(value)], dtype=torch.float64), "max")[0])
+        return float(self.all_reduce(torch.tensor([float(value)], dtype=torch.float64), "max")[0])
 
     def any(self, flag: bool) -> bool:
         return self.maximum(1.0 if flag else 0.0) > 0
@@ -102,7 +106,7 @@ class Ranks:
         grads = [p.grad for p in params if p.grad is not None]
         if not grads:
             return
-        flat = self._all_reduce(torch.cat([g.reshape(-1) for g in grads]))
+        flat = self.all_reduce(torch.cat([g.reshape(-1) for g in grads]))
         i = 0
         for g in grads:
             g.copy_(flat[i:i + g.numel()].view_as(g))

@@ -136,7 +136,7 @@ class PPO:
             grads.append(torch.cat([(x if x is not None else torch.zeros_like(p)).reshape(-1) for x, p in zip(g, params)]))
         if self.ranks.world > 1:
             both = torch.stack(grads)
-            self.ranks._all_reduce(both)
+            self.ranks.all_reduce(both)
             grads = list(both)
         a, b = grads
         denom = float(a.norm() * b.norm())

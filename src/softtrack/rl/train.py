@@ -407,14 +407,12 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
                                   "own random stream and tiles; one process with it gives the same run)")
         if resume_state is not None:
             raise TrainInputError("--resume: a torchrun run writes no resume.pt; start a new run with --init instead")
-    from softtrack.env.tracking_env import check_tiles, env_families
+    from softtrack.env.tracking_env import check_tiles, tile_holders
     from softtrack.terrain.families import check_families
     from softtrack.terrain.map import build_map
 
     cfg.env.soil.check()  # everything that can fail on bad input, before the run directory exists
-    twins = cfg.env.streams == "twins"
-    fams = env_families(check_families(cfg.env.families), cfg.envs, twins)
-    check_tiles(fams[::2] if twins else fams, build_map(cfg.env.terrain_seed))  # a twin pair holds one tile
+    check_tiles(tile_holders(check_families(cfg.env.families), cfg.envs, cfg.env.streams), build_map(cfg.env.terrain_seed))
     init = load_checkpoint(cfg.init, "--init") if cfg.init is not None else None
     if resume_state is None and ranks.main:
         claim_run_dir(cfg.out, cfg.force)  # before the (slow) trainer is built

@@ -73,7 +73,7 @@ class CalibrateConfig:
     """With --reference: bed depths left out of the fit; all their curves are held out."""
     mpm: MPMConfig = field(default_factory=lambda: cpu_profile(0.04))
     """MPM settings of the reference curves; --voxel 0.04 (the default) is the finest a 2-core CPU fits in
-    minutes on the probe's small bed; 0.02 on a GPU (the command runs unchanged)."""
+    minutes on the probe's small bed; 0.02 would want a GPU (--device cuda: built, never run here)."""
     device: str = "cpu"
     """Warp device (cpu, cuda, cuda:N) of everything calibrate runs: the MPM reference curves, the surrogate's
     one-foot replays of the fit (thousands of sequential one-link steps: expect a GPU to be launch-bound

@@ -59,7 +59,7 @@ class SoilConfig:
     """Device of every part that has one (`cpu`, `cuda`, `cuda:N`): the soil backend's Warp kernels (MPM,
     surrogate) and, in `train` and `evaluate`, the PyTorch teacher mirror, residual and critic. The
     MuJoCo C host and ONNX Runtime (CPU provider) always run on the CPU. Only `cpu` was ever run here
-    (no GPU was lent); there is no CUDA graph capture."""
+    (no GPU was lent): CUDA devices and --mpm.graph capture are built, never run."""
 
     def check(self) -> None:
         """Refuse a setting no backend can run, naming the option (an InputError)."""

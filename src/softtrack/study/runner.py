@@ -51,7 +51,7 @@ class StudyConfig:
     """Where each phase and evaluation process runs: `local` (a subprocess here) or `ray` (one Ray task
     per process with its CPU/GPU resources; the study state stays in study_state.json with this driver,
     so a killed driver continues where it stopped). Ray workers must see the study directory (this
-    machine, or a cluster with a shared filesystem)."""
+    machine, or a cluster with a shared filesystem; only a local Ray instance has been run)."""
     address: str | None = None
     """With --executor ray: the cluster to join (e.g. `auto` or `ray://HOST:10001`); None starts a local
     Ray instance on this machine."""

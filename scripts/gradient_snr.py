@@ -45,12 +45,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--splits", type=int, default=20, help="random splits of the environments into two groups")
     ap.add_argument("--seed", type=int, default=23)
     ap.add_argument("--twins", action="store_true", help="twin environments with mirrored (antithetic) action noise")
+    ap.add_argument("--action-std", type=float, default=PPOConfig().action_std, help="the exploration noise's std")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
     env = EnvConfig(families=("ground", "sand", "mud", "mixed_rocks"), streams="twins" if a.twins else "shared")
     with tempfile.TemporaryDirectory() as d:
         cfg = TrainConfig(envs=a.envs, rollouts=1, out=Path(d), env=env, profile="cpu", seed=a.seed, init=a.checkpoint,
-                          ppo=replace(PPOConfig(), antithetic=a.twins))
+                          ppo=replace(PPOConfig(), antithetic=a.twins, action_std=a.action_std))
         tr = Trainer(cfg, RunDir(Path(d), "snr", cfg), progress=False)
         bufs = [tr.collect()[0] for _ in range(a.rollouts)]
     T, N = bufs[0]["rewards"].shape

@@ -115,6 +115,20 @@ def test_twins_share_stream_family_and_tile_and_antithetic_noise_mirrors(row_tea
         for k in ("actor", "critic"):
             np.testing.assert_array_equal(env.obs[k][0::2], env.obs[k][1::2])
         env.step(env.obs["teacher_mean"])
+    # one twin driven to fail: the pair restarts together and is identical again
+    for step in range(200):
+        a = env.obs["teacher_mean"].astype(np.float64)
+        a[0] += 3.0
+        r = env.step(a)
+        if r.failed[0]:
+            break
+    assert r.failed[0] and not r.failed[1], "twin 0 should fail alone"
+    assert r.partner_end[1] and r.truncated[1] and not r.partner_end[0] and not r.partner_end[2:].any()
+    assert np.isfinite(r.terminal_critic[1]).all() and np.abs(r.terminal_critic[1]).sum() > 0
+    for k in ("actor", "critic"):
+        np.testing.assert_array_equal(env.obs[k][0], env.obs[k][1])
+    env.step(env.obs["teacher_mean"])
+    np.testing.assert_array_equal(env.obs["actor"][0], env.obs["actor"][1])
     tc = TrainConfig(envs=4, rollouts=1, out=tmp_path / "t", seed=3, profile="cpu",
                      env=replace(cfg, soil=SoilConfig(backend="rigid"), families=("ground",)),
                      ppo=replace(PPOConfig(), antithetic=True, steps_per_rollout=3))

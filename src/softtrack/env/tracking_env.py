@@ -82,7 +82,8 @@ class EnvConfig:
     environment's experience does not depend on which others run beside it: what `torchrun` training
     (environments split over processes) needs, and gives the same run as one process with it. `twins`:
     per-environment streams where environments 2k and 2k+1 share one stream, family and tile (each its own
-    simulation), for antithetic action noise (--ppo.antithetic)."""
+    simulation), for antithetic action noise (--ppo.antithetic); a pair restarts together (when one twin's
+    episode ends the other's is cut and bootstrapped like the time limit), so it keeps sharing its stream."""
 
 
 @dataclass
@@ -96,6 +97,9 @@ class StepResult:
     terminal_critic: np.ndarray | None  # (N, CRITIC_SIZE), rows valid where truncated
     criteria: dict[str, np.ndarray]
     root_error_sq: np.ndarray  # (N,) squared 3D pelvis/reference distance after the step, before resets
+    partner_end: np.ndarray | None = None
+    """(N,) bool, twins only: this episode was cut because its twin's ended (counted in ``truncated``,
+    bootstrapped like the time limit), so the pair restarts together from one draw of its stream."""
 
 
 def env_families(families: tuple[str, ...], n_envs: int, twins: bool = False) -> list[str]:
@@ -346,8 +350,16 @@ class TrackingEnv:
         criteria, end = self.core.ends(st.root_pos, st.root_quat, ref.anchor_pos, ref.anchor_quat)  # section 8
         # st holds views of the host's gather buffers, which the resets below overwrite
         root_error_sq = squared_root_error(st.root_pos, ref.anchor_pos)
+        truncated, partner_end = end.time_limit, None
+        if self.cfg.streams == "twins":
+            # A pair restarts together: one twin resetting alone would draw its shared stream out of step
+            # with the other's, and the pair would stop sharing resets, placements and noise for good.
+            # The survivor's cut is artificial, so it is bootstrapped like the time limit.
+            pair_done = end.done.reshape(-1, 2).any(axis=1).repeat(2)
+            partner_end = pair_done & ~end.done
+            truncated = end.time_limit | partner_end
         terminal = None
-        trunc = np.flatnonzero(end.time_limit)
+        trunc = np.flatnonzero(truncated)
         if len(trunc):
             # successor value: the pre-reset state, its sample pushed onto a clone of the clean history
             clone = O.History(self.n)
@@ -355,15 +367,15 @@ class TrackingEnv:
             clone.push(self._sample(st))
             terminal = np.zeros((self.n, O.CRITIC_SIZE), np.float32)
             terminal[trunc] = self._critic(st, ref, clone.flat()[trunc], rows, trunc)
-        done = np.flatnonzero(end.done)
+        done = np.flatnonzero(end.done | truncated)
         if len(done):
             self._reset(done)
             self.obs = self._observe()  # the reset environments' new state
         else:
             self.obs = self._observe((st, rows, ref))
         return StepResult(reward=reward, terms=weighted, raw_terms=raw, failed=end.failed, reference_end=end.reference_end,
-                          truncated=end.time_limit, terminal_critic=terminal, criteria=criteria,
-                          root_error_sq=root_error_sq)
+                          truncated=truncated, terminal_critic=terminal, criteria=criteria,
+                          root_error_sq=root_error_sq, partner_end=partner_end)
 
     # ---- exact resume --------------------------------------------------------------------
     def snapshot(self) -> dict:

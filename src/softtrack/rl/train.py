@@ -151,6 +151,8 @@ class Trainer:
         terms = {k: 0.0 for k in self.cfg.env.rewards.weight_dict()}
         raw_terms = dict(terms)
         ends = {"failure": 0, "reference_end": 0, "time_limit": 0}
+        if self.cfg.env.streams == "twins":
+            ends["partner_end"] = 0  # cut because the twin's episode ended (bootstrapped, like the time limit)
         criteria: dict[str, int] = {}
         starts_before = len(env.episode_starts)
         for t in range(T):
@@ -188,7 +190,11 @@ class Trainer:
                 raw_terms[k] += float(r.raw_terms[k].sum())
             ends["failure"] += int(r.failed.sum())
             ends["reference_end"] += int(r.reference_end.sum())
-            ends["time_limit"] += int(r.truncated.sum())
+            if r.partner_end is None:
+                ends["time_limit"] += int(r.truncated.sum())
+            else:
+                ends["time_limit"] += int((r.truncated & ~r.partner_end).sum())
+                ends["partner_end"] += int(r.partner_end.sum())
             for k, v in r.criteria.items():
                 criteria[k] = criteria.get(k, 0) + int((v & r.failed).sum())
         buf["last_critic_obs"] = torch.from_numpy(env.obs["critic"])

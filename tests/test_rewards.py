@@ -109,6 +109,11 @@ def test_total_is_scaled_weighted_sum_without_clipping():
     raw["joint_limit"] = np.array([1.0])
     total, _ = R.total_reward(raw)
     assert total[0] < 0  # a negative total is kept
+    clipped, weighted_c = R.total_reward(raw, nonnegative=True)  # --env.rewards.nonnegative-total
+    assert clipped[0] == 0.0 and weighted_c["joint_limit"][0] < 0  # the total is clipped, the logged terms are not
+    raw["joint_limit"], raw["tracking_anchor_pos"] = np.array([0.01]), np.array([1.0])
+    assert R.total_reward(raw)[0][0] > 0
+    assert R.total_reward(raw, nonnegative=True)[0][0] == pytest.approx(R.total_reward(raw)[0][0])
     # section 7's twelve terms carry weight; the thirteenth (pelvis XY velocity, terrain_task only) is zero
     assert set(weighted) == set(R.WEIGHTS) and len(R.WEIGHTS) == 13
     assert [k for k, w in R.WEIGHTS.items() if w == 0] == ["tracking_pelvis_xy_vel"]
@@ -212,3 +217,25 @@ def test_training_logs_the_weighted_terms_of_its_reward_profile(tmp_path, profil
                                                                    rel=1e-9, abs=1e-15), k
         # the tracking kernels fired (not a vacuous zero == zero)
         assert ln["raw_reward_terms_per_step"]["tracking_anchor_pos"] > 0.1
+
+
+def test_nonnegative_total_clips_the_environments_step_reward(teacher):
+    """A real surrogate-soil step under a perturbed teacher: with --env.rewards.nonnegative-total the
+    step reward is max(0, sum of the weighted terms); without it, the sum itself, negative ones included."""
+    from softtrack.env.tracking_env import EnvConfig, TrackingEnv
+    from softtrack.soil.config import SoilConfig
+    from softtrack.teacher import BatchedTeacher
+
+    act = BatchedTeacher(teacher).act
+    rng = np.random.default_rng(1)
+    seen_negative = False
+    for clip in (False, True):
+        cfg = EnvConfig(soil=SoilConfig(backend="surrogate"), families=("mud",),
+                        rewards=R.RewardConfig(nonnegative_total=clip))
+        env = TrackingEnv(cfg, 4, act, seed=2)
+        for _ in range(30):
+            r = env.step(env.obs["teacher_mean"] + 2.0 * rng.standard_normal((4, 29)))
+            total = sum(r.terms.values())
+            np.testing.assert_allclose(r.reward, np.maximum(total, 0.0) if clip else total, rtol=1e-12, atol=1e-15)
+            seen_negative |= bool((total < 0).any())
+    assert seen_negative  # the check saw negative totals, so clipping was exercised

@@ -107,6 +107,10 @@ class RewardConfig:
     widths: KernelWidths = field(default_factory=KernelWidths)
     anti_shake_threshold_radps: float = 1.5
     """Angular speed above which anti_shake_ang_vel penalises (rad/s)."""
+    nonnegative_total: bool = False
+    """Clip each step's total reward at zero (legged_gym's only_positive_rewards). Off, as in the report
+    (section 7: terms are not clipped to a nonnegative total); there, with no terminal penalty, the last
+    steps of a fall carry negative reward, so a fall that ends sooner has the higher return."""
 
     def __post_init__(self):
         if self.profile == "custom":
@@ -212,14 +216,16 @@ def feet_acc(ankle_joint_acc):
     return np.sum(ankle_joint_acc ** 2, axis=-1)
 
 
-def total_reward(raw: dict[str, np.ndarray], weights: dict[str, float] | None = None) -> tuple[np.ndarray, dict]:
-    """0.02 * sum(weight * raw); also each weighted term (what the logs show)."""
+def total_reward(raw: dict[str, np.ndarray], weights: dict[str, float] | None = None,
+                 nonnegative: bool = False) -> tuple[np.ndarray, dict]:
+    """0.02 * sum(weight * raw), clipped at zero with ``nonnegative``; also each weighted term (what the
+    logs show, never clipped)."""
     weights = WEIGHTS if weights is None else weights
     weighted = {k: REWARD_SCALE * weights[k] * raw[k] for k in weights}
     total = np.zeros_like(next(iter(raw.values())), dtype=float)
     for v in weighted.values():
         total = total + v
-    return total, weighted
+    return (np.maximum(total, 0.0) if nonnegative else total), weighted
 
 
 def compute_raw_terms(s: StepState, cfg: RewardConfig | None = None) -> dict[str, np.ndarray]:

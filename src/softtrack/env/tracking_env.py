@@ -341,7 +341,7 @@ class TrackingEnv:
                       contact_selected=self.contact_selected, soft_lower=self.robot.soft_lower,
                       soft_upper=self.robot.soft_upper, torso=self.k_torso, wrists=self.k_wrists)
         raw = compute_raw_terms(s, cfg.rewards)
-        reward, weighted = total_reward(raw, self._weights)
+        reward, weighted = total_reward(raw, self._weights, cfg.rewards.nonnegative_total)
         if not math.isfinite(float(reward.sum())):
             bad = [k for k, v in raw.items() if not np.isfinite(v).all()]
             raise NonFiniteStateError(f"non-finite reward terms {bad}")

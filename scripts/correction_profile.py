@@ -43,12 +43,12 @@ def main(argv=None) -> dict:
                               ppo=replace(PPOConfig(), steps_per_rollout=a.steps))
             tr = Trainer(cfg, RunDir(Path(d), "profile", cfg), progress=False)
             buf, _ = tr.collect()
-            with torch.no_grad():
-                tm = tr.actor.teacher_mean(buf["teacher_obs"].reshape(-1, buf["teacher_obs"].shape[-1]))
-        corr = (buf["mean"].reshape(-1, 29) - tm).numpy()
+            with torch.no_grad():  # the residual's own output for the stored observations
+                corr_tn = tr.actor.correction(buf["actor_obs"]).numpy()
+        corr = corr_tn.reshape(-1, 29)
         noise = (buf["actions"] - buf["mean"]).numpy()
         same_episode = (buf["done"].numpy()[:-1] == 0)[..., None].repeat(29, -1)
-        c_next = (buf["mean"].reshape(buf["mean"].shape) - tm.reshape(buf["mean"].shape)).numpy()[1:][same_episode]
+        c_next = corr_tn[1:][same_episode]
         e_prev = noise[:-1][same_episode]
         ms = float((corr ** 2).mean(0).sum())
         mean = corr.mean(0)

@@ -224,3 +224,54 @@ def test_critic_warmup_trains_the_critic_and_leaves_the_residual(tmp_path):
     run_training(TrainConfig(rollouts=1, out=tmp_path / "p2", init=ck / "final.pt", **base), progress=False)
     r3, _ = weights(tmp_path / "p2" / "checkpoints" / "final.pt")
     assert any(not torch.equal(r2[k], r3[k]) for k in r2)
+
+
+def _script(name):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).parent.parent / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_a_critic_without_previous_actions_cannot_depend_on_them(trainer, tmp_path):
+    """--ppo.no-critic-previous-actions: the value's gradient with respect to the history's previous-action
+    inputs is exactly zero while the other inputs still count; the default critic depends on them."""
+    from softtrack.env.observations import CRITIC_SIZE, history_term_slice
+
+    sl = history_term_slice("prev_action")
+    assert (sl.start, sl.stop) == (640, 930)
+    out = tmp_path / "masked"
+    cfg = replace(trainer.cfg, out=out, ppo=replace(trainer.cfg.ppo, critic_previous_actions=False))
+    masked = Trainer(cfg, RunDir(out, "diag", cfg), progress=False)
+    obs = torch.randn(16, CRITIC_SIZE, requires_grad=True)
+    for tr, hidden in ((masked, True), (trainer, False)):
+        g = torch.autograd.grad(tr.critic(obs).sum(), obs)[0]
+        assert float(g[:, :sl.start].abs().sum()) > 0 and float(g[:, sl.stop:].abs().sum()) > 0
+        assert (float(g[:, sl].abs().max()) == 0.0) is hidden
+    # the weights are the same network: a checkpoint of either loads into the other
+    masked.critic.load_state_dict(trainer.critic.state_dict())
+
+
+def test_the_correction_and_critic_gradient_scripts_run_on_real_checkpoints(tmp_path):
+    """scripts/correction_profile.py and scripts/critic_action_gradient.py on two checkpoints of a real
+    two-rollout run: the start's correction is zero, the trained one's is not, and the numbers are finite."""
+    import math
+
+    from softtrack.rl.train import run_training
+
+    cfg = TrainConfig(rollouts=2, envs=2, out=tmp_path / "t", profile="cpu", checkpoint_every=1,
+                      ppo=PPOConfig(steps_per_rollout=8),
+                      env=EnvConfig(families=("sand", "mud"), soil=SoilConfig(backend="surrogate")))
+    run_training(cfg, progress=False)
+    ck = tmp_path / "t" / "checkpoints"
+    cks = [str(ck / "start.pt"), str(ck / "final.pt")]
+    prof = _script("correction_profile").main([*cks, "--envs", "2", "--steps", "4", "--out", str(tmp_path / "p.json")])
+    start, final = (prof["checkpoints"][c] for c in cks)
+    assert start["rms_correction"] == 0.0 and start["constant_share"] is None
+    assert final["rms_correction"] > 0 and 0.0 <= final["constant_share"] <= 1.0
+    crit = _script("critic_action_gradient").main([*cks, "--envs", "2", "--steps", "4", "--out", str(tmp_path / "c.json")])
+    assert crit["leak_weight"]["1.0"] == 0.0 and crit["leak_weight"]["0.95"] == pytest.approx(0.381, abs=1e-3)
+    row = crit["checkpoints"][cks[1]]
+    assert row["dV_dprev_action_summed_norm"] > 0 and math.isfinite(row["cosine_all_joints"])

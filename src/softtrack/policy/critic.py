@@ -43,11 +43,22 @@ class RunningNorm(nn.Module):
 
 
 class Critic(nn.Module):
-    def __init__(self, n_in: int, hidden: tuple[int, ...]):
+    """``hidden_inputs``: input entries zeroed after normalisation, so the value cannot depend on them
+    (--ppo.no-critic-previous-actions hides the history's previous actions)."""
+
+    def __init__(self, n_in: int, hidden: tuple[int, ...], hidden_inputs: slice | None = None):
         super().__init__()
         self.hidden = tuple(hidden)
         self.norm = RunningNorm(n_in)
         self.net = critic_mlp(n_in, self.hidden)
+        self.hidden_inputs = hidden_inputs
+        mask = torch.ones(n_in)
+        if hidden_inputs is not None:
+            mask[hidden_inputs] = 0.0
+        self.register_buffer("input_mask", mask, persistent=False)  # a setting of the run, not a weight
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(self.norm(obs)).squeeze(-1)
+        x = self.norm(obs)
+        if self.hidden_inputs is not None:
+            x = x * self.input_mask.to(x.dtype)
+        return self.net(x).squeeze(-1)

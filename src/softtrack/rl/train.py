@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE
+from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE, history_term_slice
 from softtrack.env.tracking_env import TrackingEnv
 from softtrack.policy.checkpoint import (
     CHECKPOINT_FORMAT,
@@ -79,7 +79,8 @@ class Trainer:
         self.teacher = load_teacher(cfg.teacher)
         self.actor = build_actor(self.teacher.torch_module(), cfg.teacher_ankle_offset, cfg.seed)
         torch.manual_seed(cfg.seed + 1)
-        self.critic = Critic(CRITIC_SIZE, cfg.ppo.critic_hidden)
+        self.critic = Critic(CRITIC_SIZE, cfg.ppo.critic_hidden,
+                             None if cfg.ppo.critic_previous_actions else history_term_slice("prev_action"))
         self.start_reference = None
         self.init_note: str | None = None
         self.fresh_critic = True  # a critic warm-up (--ppo.critic-warmup-rollouts) only for a fresh critic

@@ -43,7 +43,8 @@ FEEDBACK_VEL_CLIP = 3.0
 FEEDBACK_Z_CLIP_M = 0.6
 
 N_TRACKED = 14
-# critic layout: (name, size). Everything is noiseless simulator state.
+
+
 def history_term_slice(term: str) -> slice:
     """Where one history term (all ten lags, oldest first) sits in the flat history, which opens both the
     actor's and the critic's input."""
@@ -55,6 +56,7 @@ def history_term_slice(term: str) -> slice:
     raise KeyError(f"no history term {term!r}; one of {', '.join(n for n, _ in HISTORY_TERMS)}")
 
 
+# critic layout: (name, size). Everything is noiseless simulator state.
 CRITIC_LAYOUT = (
     ("history", HISTORY_SIZE),            # the actor history without corruption
     ("feedback", FEEDBACK_SIZE),          # the actor's eight progress values

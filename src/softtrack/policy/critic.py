@@ -51,14 +51,14 @@ class Critic(nn.Module):
         self.hidden = tuple(hidden)
         self.norm = RunningNorm(n_in)
         self.net = critic_mlp(n_in, self.hidden)
-        self.hidden_inputs = hidden_inputs
-        mask = torch.ones(n_in)
+        mask = None
         if hidden_inputs is not None:
+            mask = torch.ones(n_in)
             mask[hidden_inputs] = 0.0
         self.register_buffer("input_mask", mask, persistent=False)  # a setting of the run, not a weight
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.norm(obs)
-        if self.hidden_inputs is not None:
-            x = x * self.input_mask.to(x.dtype)
+        if self.input_mask is not None:
+            x = x * self.input_mask
         return self.net(x).squeeze(-1)

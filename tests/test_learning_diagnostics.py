@@ -275,3 +275,20 @@ def test_the_correction_and_critic_gradient_scripts_run_on_real_checkpoints(tmp_
     assert crit["leak_weight"]["1.0"] == 0.0 and crit["leak_weight"]["0.95"] == pytest.approx(0.381, abs=1e-3)
     row = crit["checkpoints"][cks[1]]
     assert row["dV_dprev_action_summed_norm"] > 0 and math.isfinite(row["cosine_all_joints"])
+
+
+def test_episode_age_restarts_at_each_reset():
+    age = _script("root_error_by_age").episode_age_s(np.array([[0, 5], [0, 5], [1, 5], [1, 6], [1, 6]]), 0.02)
+    assert np.allclose(age, np.array([[1, 1], [2, 2], [1, 3], [2, 1], [3, 2]]) * 0.02)
+
+
+def test_error_by_age_pools_back_to_the_evaluations_numbers(tmp_path):
+    """A real surrogate evaluation of the teacher in mud (2 s of one clip): the age bins cover every step, the
+    script's own check that the bins pool back to the evaluation's RMSEs passes, and the root error grows
+    with age (the reason for the split)."""
+    out = _script("root_error_by_age").main(["--families", "mud", "--clips", "dev:dev0_5s", "--duration", "2",
+                                             "--edges", "0", "0.5", "1", "4", "--out", str(tmp_path / "age.json")])
+    mud = out["families"]["mud"]
+    assert sum(mud["robot_seconds"]) == pytest.approx(2.0)
+    assert mud["robot_seconds"][0] > 0 and mud["root_rms_m"][1] > mud["root_rms_m"][0]
+    assert all(v > 0 for v in mud["planar_velocity_rms_mps"] if v is not None)

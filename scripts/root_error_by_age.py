@@ -19,6 +19,7 @@ import numpy as np
 from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
 from softtrack.provenance import write_json
 from softtrack.soil.config import SoilConfig
+from softtrack.terrain.families import FAMILIES
 
 BINS_S = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
 
@@ -36,7 +37,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--policy", default="teacher", help="as `softtrack evaluate --policy`")
     ap.add_argument("--families", nargs="+", default=["ground", "sand", "mud", "mixed_rocks"],
-                    choices=["ground", "sand", "mud", "sand_mud", "mixed_rocks"])
+                    choices=FAMILIES)
     ap.add_argument("--clips", nargs="+", default=["dev"], help="as `softtrack evaluate --clips`")
     ap.add_argument("--seeds", type=int, nargs="+", default=[23])
     ap.add_argument("--duration", type=float, default=10.0, help="robot-seconds per clip and family")

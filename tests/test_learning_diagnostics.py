@@ -292,3 +292,92 @@ def test_error_by_age_pools_back_to_the_evaluations_numbers(tmp_path):
     assert sum(mud["robot_seconds"]) == pytest.approx(2.0)
     assert mud["robot_seconds"][0] > 0 and mud["root_rms_m"][1] > mud["root_rms_m"][0]
     assert all(v > 0 for v in mud["planar_velocity_rms_mps"] if v is not None)
+
+
+def test_mud_feasibility_scores_the_teacher_as_evaluation_does(tmp_path):
+    """The direct search's score of a zero correction is the age at which `softtrack evaluate` sees the teacher's
+    first mud episode fail (same seed, one environment), and a large correction changes it: the candidate's
+    correction is what the environment runs."""
+    from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
+    from softtrack.motion.library import resolve_clips
+    from softtrack.policy.teachers import load_teacher
+    from softtrack.robot import G1Spec
+
+    mf = _script("mud_feasibility")
+    res = run_evaluation(EvaluateConfig(families=("mud",), clips=("dev:dev0_5s",), duration=3.0, seed=23,
+                                        out=tmp_path / "ev", soil=SoilConfig(backend="surrogate")), progress=False)
+    first = res["families"]["mud"]["failure_ages_s"][0]
+    teacher = load_teacher(None)
+    (clip,) = resolve_clips(("dev:dev0_5s",), teacher.name)
+    legs = np.flatnonzero(G1Spec().leg_mask)
+    params = np.zeros((2, 10, len(legs)))
+    params[1] = 0.8  # every leg joint pushed far off the teacher's action
+    ages = mf.first_episode_ages(teacher, clip, params[:1], "open", 25, legs, 23, SoilConfig(backend="surrogate"))
+    assert first < clip.duration and ages[0] == pytest.approx(first, abs=1e-9)
+    both = mf.first_episode_ages(teacher, clip, params, "open", 25, legs, 23, SoilConfig(backend="surrogate"))
+    assert both[1] != pytest.approx(both[0], abs=0.05)
+
+
+def test_an_actor_mode_correction_written_as_a_checkpoint_is_the_same_correction(tmp_path):
+    """The direct search's `actor` correction, written into a real start checkpoint's extra branch, is what the
+    residual computes from its own 967 inputs (ResidualPolicy, as `softtrack evaluate` runs it), step by step in
+    surrogate mud, to float32 precision; and it is not zero."""
+    from softtrack.env.observations import ObservationNoise
+    from softtrack.env.reference import EnvTask
+    from softtrack.eval.policies import ResidualPolicy
+    from softtrack.eval.rollout import TrackingRunner
+    from softtrack.motion.library import resolve_clips
+    from softtrack.policy.teachers import load_teacher
+    from softtrack.rl.train import run_training
+    from softtrack.robot import G1Spec
+    from softtrack.soil.setup import build_world
+    from softtrack.terrain.map import build_map
+    from softtrack.terrain.placement import PlacementConfig, Placer
+
+    mf = _script("mud_feasibility")
+    run_training(TrainConfig(rollouts=1, envs=2, out=tmp_path / "t", profile="cpu",
+                             ppo=PPOConfig(steps_per_rollout=8),
+                             env=EnvConfig(families=("sand", "mud"), soil=SoilConfig(backend="surrogate"))),
+                 progress=False)
+    legs = np.flatnonzero(G1Spec().leg_mask)
+    params = np.random.default_rng(3).normal(0, 0.3, (len(legs), 5))
+    ck = mf.write_checkpoint(tmp_path / "t" / "checkpoints" / "start.pt", params, tmp_path / "a.pt", legs)
+    teacher = load_teacher(None)
+    residual = ResidualPolicy(ck, teacher)
+    search = mf.Corrected(teacher, params[None].repeat(2, 0), "actor", 25, legs)
+    diffs, sizes = [], []
+
+    class Both:
+        def start(self, n):
+            residual.start(n)
+            search.start(n)
+
+        def reset(self, e):
+            residual.reset(e)
+            search.reset(e)
+
+        def __call__(self, inp):
+            a, b = residual(inp), search(inp)
+            diffs.append(float(np.abs(a - b).max()))
+            sizes.append(float(np.abs(residual.parts[-1][1]).max()))
+            return a
+
+    (clip,) = resolve_clips(("dev:dev0_5s",), teacher.name)
+    soil = SoilConfig(backend="surrogate")
+    placer = Placer(build_map(0), PlacementConfig(), seed=23)
+    host, coupling = build_world(soil, ["mud", "mud"], placer, 1, False, drive=teacher.drive)
+    TrackingRunner([EnvTask("mud", clip)] * 2, Both(), seed=23, host=host, placer=placer, coupling=coupling,
+                   obs_noise=ObservationNoise(), depth=soil.depth).run(1.0)
+    assert len(diffs) == 50 and max(diffs) < 1e-4 and min(sizes) > 0.01
+
+
+def test_the_mirrored_right_leg_flips_roll_yaw_and_the_lateral_values():
+    mf = _script("mud_feasibility")
+    left = np.arange(30, dtype=float).reshape(6, 5) + 1
+    full = mf.mirror_expand(left)
+    assert np.array_equal(full[:6], left)
+    # hip pitch (row 0) keeps its sign except on gravity y and angular velocity x; hip roll (row 1) the opposite
+    assert np.array_equal(full[6], left[0] * [1, 1, -1, -1, 1])
+    assert np.array_equal(full[7], left[1] * [-1, -1, 1, 1, -1])
+    # mirroring twice is the identity
+    assert np.array_equal(mf.mirror_expand(full[6:])[6:], left)

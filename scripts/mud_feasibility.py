@@ -86,6 +86,8 @@ class Corrected:
     def __call__(self, inp) -> np.ndarray:
         a = self.teacher.act(inp.teacher)
         n = len(a)
+        if len(self.params) != n:  # one candidate for every environment (evaluation)
+            self.params = np.broadcast_to(self.params[:1], (n, *self.params.shape[1:]))
         if self.mode == "open":
             k = np.minimum(self.steps // self.segment_steps, self.params.shape[1] - 1)
             corr = self.params[np.arange(n), k]
@@ -182,6 +184,24 @@ def write_checkpoint(start: Path, params: np.ndarray, out: Path, legs: np.ndarra
     return out
 
 
+def evaluate_correction(teacher, params: np.ndarray, mode: str, segment_steps: int, legs, seed: int, out: Path) -> dict:
+    """`softtrack evaluate`'s protocol run (dev clips, ground / sand / mud / mixed + rocks, 10 s each, the
+    surrogate) with one correction in every environment: evaluation.json in ``out``, as for any policy."""
+    from softtrack.eval import evaluate as ev
+
+    def make_policy(name, teacher_spec=None, device="cpu"):
+        return Corrected(teacher, params[None], mode, segment_steps, legs), {"policy": f"direct search ({mode})",
+                                                                             **teacher.info()}, teacher
+
+    real, ev.make_policy = ev.make_policy, make_policy
+    try:
+        cfg = ev.EvaluateConfig(families=("ground", "sand", "mud", "mixed_rocks"), clips=("dev",), seed=seed,
+                                duration=10.0, out=out, soil=SoilConfig(backend="surrogate"), force=True)
+        return ev.run_evaluation(cfg, progress=False)
+    finally:
+        ev.make_policy = real
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--clips", nargs="+", default=["dev:dev0_5s"],
@@ -207,6 +227,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--checkpoint-from", type=Path, default=None,
                     help="actor mode: a start checkpoint of `softtrack train` to write the final mean into")
     ap.add_argument("--checkpoint-out", type=Path, default=None, help="actor mode: the checkpoint to write")
+    ap.add_argument("--evaluate-seeds", type=int, nargs="*", default=[],
+                    help="then evaluate the final mean as `softtrack evaluate` does (dev clips, four families, 10 s) "
+                         "at these seeds, into OUT's folder eval_<name>/s<seed>")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
     if not 0 < a.elite < a.population:
@@ -267,6 +290,14 @@ def main(argv=None) -> dict:
         out["checkpoint"] = str(a.checkpoint_out)
         write_json(a.out, out)
         print(f"wrote {a.checkpoint_out}: the final mean as a residual checkpoint")
+    for sd in a.evaluate_seeds:
+        res = evaluate_correction(teacher, expand(mean), a.mode, segment_steps, legs, sd,
+                                  a.out.parent / f"eval_{a.out.stem}" / f"s{sd}")
+        fam = res["families"]
+        out.setdefault("evaluations", {})[str(sd)] = {f: {k: fam[f][k] for k in (
+            "task_failures", "root_rmse_m", "planar_velocity_rmse_mps", "full_references_with_contact")} for f in fam}
+        print(f"evaluated at seed {sd}: failures " + ", ".join(f"{f} {fam[f]['task_failures']}" for f in fam))
+        write_json(a.out, out)
     return out
 
 

@@ -34,6 +34,7 @@ the end does not prove that none exists; one that finds it shows that the residu
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -227,6 +228,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--checkpoint-from", type=Path, default=None,
                     help="actor mode: a start checkpoint of `softtrack train` to write the final mean into")
     ap.add_argument("--checkpoint-out", type=Path, default=None, help="actor mode: the checkpoint to write")
+    ap.add_argument("--params-from", type=Path, default=None,
+                    help="an earlier search's JSON: start from its final mean (with --generations 0: only the re-runs "
+                         "and evaluations below, on that mean)")
+    ap.add_argument("--rerun-seeds", type=int, nargs="*", default=[],
+                    help="then re-run the final mean and the teacher in --batch slots at each of these seeds (fresh "
+                         "noise and placement) and count the first episodes that reach the horizon")
     ap.add_argument("--evaluate-seeds", type=int, nargs="*", default=[],
                     help="then evaluate the final mean as `softtrack evaluate` does (dev clips, four families, 10 s) "
                          "at these seeds, into OUT's folder eval_<name>/s<seed>")
@@ -252,8 +259,22 @@ def main(argv=None) -> dict:
     conditions = [(f, c, sd) for f in a.families for c in clips for sd in a.seeds]
     rng = np.random.default_rng([a.seeds[0], 0xCE])
     mean, std = np.zeros(shape), np.full(shape, a.std)
+    if a.params_from:  # start from (or, with --generations 0, only re-run) an earlier search's final mean
+        mean = np.asarray(json.loads(a.params_from.read_text())["mean"])[:shape[0]]
+        if mean.shape != shape:
+            raise SystemExit(f"--params-from {a.params_from}: its mean has shape {mean.shape}, this search needs {shape}")
     history = []
     best = {"score": -1.0}
+
+    def summary() -> dict:
+        return {"clips": {c.name: c.duration for c in clips}, "horizon_s": horizon, "mode": a.mode,
+                "segment_s": a.segment, "population": a.population, "elite": a.elite, "std0": a.std,
+                "seeds": a.seeds, "families": a.families, "symmetric": a.symmetric,
+                "params_from": str(a.params_from) if a.params_from else None, "soil": "surrogate (default)",
+                "leg_bound": LEG_BOUND, "history": history, "best": best, "mean": expand(mean).tolist(),
+                "std": std.tolist()}
+
+    out = summary()
     for g in range(a.generations):
         t0 = time.time()
         params = mean + std * rng.standard_normal((a.population, *shape))
@@ -279,11 +300,21 @@ def main(argv=None) -> dict:
               f"({' '.join(f'{v:.2f}' for v in h['first_ages_s'].values())} s), best {h['best_score']:.3f}, "
               f"elite mean {h['elite_mean_score']:.3f}, median {np.median(frac):.3f}, reached the horizon "
               f"{sum(full.values())} [{h['wall_s']} s]", flush=True)
-        out = {"clips": {c.name: c.duration for c in clips}, "horizon_s": horizon, "mode": a.mode, "segment_s": a.segment,
-               "population": a.population, "elite": a.elite, "std0": a.std, "seeds": a.seeds, "families": a.families,
-               "symmetric": a.symmetric,
-               "soil": "surrogate (default)", "leg_bound": LEG_BOUND, "history": history, "best": best,
-               "mean": expand(mean).tolist(), "std": std.tolist()}
+        out = summary()
+        write_json(a.out, out)
+    if a.rerun_seeds:  # the final mean and the teacher, each in --batch slots per seed: fresh noise and placement
+        rerun = {}
+        for f, c in [(f, c) for f in a.families for c in clips]:
+            for label, p in (("teacher", np.zeros_like(mean)), ("mean", mean)):
+                ages = np.concatenate([first_episode_ages(teacher, c, np.repeat(expand(p)[None], a.batch, 0), a.mode,
+                                                          segment_steps, legs, sd, soil, a.batch, horizon[c.name], f)
+                                       for sd in a.rerun_seeds])
+                rerun[f"{f}/{c.name}/{label}"] = {"ages_s": ages.round(3).tolist(),
+                                                  "reached_horizon": int((ages >= horizon[c.name]).sum()),
+                                                  "runs": len(ages)}
+                print(f"re-run {f} {c.name} {label}: reached the horizon in {rerun[f'{f}/{c.name}/{label}']['reached_horizon']}"
+                      f" of {len(ages)}, median {np.median(ages):.2f} s", flush=True)
+        out["rerun"] = {"seeds": a.rerun_seeds, "slots_per_seed": a.batch, "results": rerun}
         write_json(a.out, out)
     if a.checkpoint_out:
         write_checkpoint(a.checkpoint_from, expand(mean), a.checkpoint_out, legs)

@@ -381,3 +381,19 @@ def test_the_mirrored_right_leg_flips_roll_yaw_and_the_lateral_values():
     assert np.array_equal(full[7], left[1] * [-1, -1, 1, 1, -1])
     # mirroring twice is the identity
     assert np.array_equal(mf.mirror_expand(full[6:])[6:], left)
+
+
+def test_a_rerun_of_a_zero_mean_is_the_teacher_in_every_slot(tmp_path):
+    """--params-from with --generations 0 re-runs an earlier search's mean beside the teacher; a zero mean is
+    the teacher, so both see the same first episodes, slot by slot."""
+    import json
+
+    mf = _script("mud_feasibility")
+    earlier = tmp_path / "earlier.json"
+    earlier.write_text(json.dumps({"mean": np.zeros((12, 5)).tolist()}))
+    out = mf.main(["--clips", "dev:dev2_6s", "--cap", "1.2", "--mode", "actor", "--params-from", str(earlier),
+                   "--generations", "0", "--rerun-seeds", "23", "--batch", "3", "--out", str(tmp_path / "r.json")])
+    res = out["rerun"]["results"]
+    teacher, mean = res["mud/dev2_6s/teacher"], res["mud/dev2_6s/mean"]
+    assert teacher["runs"] == 3 and teacher["ages_s"] == mean["ages_s"]
+    assert min(teacher["ages_s"]) < 1.2  # the teacher falls in mud on this clip within the horizon

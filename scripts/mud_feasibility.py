@@ -158,19 +158,18 @@ def write_checkpoint(start: Path, params: np.ndarray, out: Path, legs: np.ndarra
     import torch
 
     from softtrack.env.observations import HISTORY_LENGTH, HISTORY_TERMS
+    from softtrack.policy.checkpoint import load_checkpoint
 
-    ck = torch.load(start, weights_only=False)
+    ck = load_checkpoint(start, "--checkpoint-from")  # tensors only, its format and parts checked
     ex = ck["residual"]["extra"]
     if any(float(v.abs().max()) for k, v in ex.items() if k.startswith("4.")) or any(
             float(v.abs().max()) for v in ck["residual"]["base"].values() if v.dim() and v.shape[0] == 29):
         raise SystemExit(f"{start}: not a start checkpoint (its output layers are not zero)")
-    width, offset = dict(HISTORY_TERMS), 0
-    cols = {}
-    for name, d in HISTORY_TERMS:  # the history is term-major, oldest sample first
+    cols, offset = {}, 0
+    for name, d in HISTORY_TERMS:  # the history is term-major, oldest sample first: the newest sample's columns
         cols[name] = offset + (HISTORY_LENGTH - 1) * d
         offset += HISTORY_LENGTH * d
     feat = [cols["gravity"], cols["gravity"] + 1, cols["base_ang_vel"], cols["base_ang_vel"] + 1]
-    assert width["gravity"] == 3 and width["base_ang_vel"] == 3
     for k in ("0.weight", "0.bias", "2.weight", "2.bias", "4.weight", "4.bias"):
         ex[k].zero_()
     for j, c in enumerate(feat):

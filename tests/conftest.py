@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -37,3 +41,67 @@ def holosoma_clip_path():
 def save_npz(path, **arrays):
     np.savez(path, **arrays)
     return path
+
+
+# The smallest study plan that still runs every step (smoke test, admission, both arms, evaluations,
+# gates) on surrogate soil: shared by the study tests and the demo test.
+MINI = """
+name = "mini"
+soil = "surrogate"
+voxel = 0.08
+original_depth = 0.14
+envs = 2
+rollouts_per_phase = 1
+phase_seeds = [23]
+train_families = ["ground", "sand"]
+[arms.scheduled]
+depths = ["admitted"]
+[arms.direct]
+depths = [0.14]
+[smoke]
+phases = 2
+rollouts_per_phase = 1
+[evaluation]
+seed = 23
+paired_seed = 41
+families = ["ground", "sand"]
+clips = ["dev"]
+duration_s = 1.0
+[admission]
+candidates = [0.02]
+if_none_admitted = "use_last_candidate"
+soil_failure_reduction = 0.50
+ground_failures_max = 0
+exposure_fraction = 0.25
+full_references_with_contact_min = 1
+[gates]
+soil_failure_reduction = 0.20
+ground_failures_max = 0
+rmse_regression_tolerance = 0.0
+exposure_fraction = 0.25
+full_references_with_contact_min = 1
+curriculum_failure_reduction = 0.20
+[options]
+full_reference_mixture = 0.0
+competence_progression = false
+"""
+
+
+def study_process(plan: Path, out: Path, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "softtrack.cli", "study", "--plan", str(plan), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+
+
+@pytest.fixture(scope="session")
+def mini_study(tmp_path_factory):
+    """The mini plan run to its end once by the local executor: (plan file, study directory, its output).
+    The directory is ROOT/demo/study, where `softtrack demo --out ROOT/demo --study-plan PLAN` finds the
+    finished study and reuses it; the study tests only read it."""
+    root = tmp_path_factory.mktemp("mini")
+    plan = root / "mini.toml"
+    plan.write_text(MINI)
+    out = root / "demo" / "study"
+    proc = study_process(plan, out)
+    text, _ = proc.communicate(timeout=900)
+    assert proc.returncode == 0, text[-3000:]
+    return plan, out, text

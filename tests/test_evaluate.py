@@ -122,9 +122,14 @@ def test_missing_asset_one_line_error(tmp_path):
     assert not (out / "evaluation.json").exists()
 
 
-def test_demo_writes_table_figure_and_page(tmp_path):
-    out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--duration", "3"]) == 0
+def test_demo_writes_table_figure_and_page(mini_study):
+    """The whole demo at 3 s per clip; its depth study is the session's finished mini study, which the
+    demo finds in OUT/study and reuses (the tiny plan itself is what `make demo` runs)."""
+    plan, study, _ = mini_study
+    out = study.parent
+    state = (study / "study_state.json").read_bytes()
+    assert main(["demo", "--out", str(out), "--duration", "3", "--study-plan", str(plan)]) == 0
+    assert (study / "study_state.json").read_bytes() == state  # reused, not rerun
     for f in ("evaluation.json", "config.json", "receipt.json", "figures/pelvis_ground.png", "report.html",
               "report_ground.html", "surrogate/report.html", "surrogate/figures/pelvis_mud.png"):
         assert (out / f).is_file(), f

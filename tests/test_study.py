@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import MINI
+from conftest import study_process as _study
 from softtrack.errors import InputError
 from softtrack.study import gates as G
 from softtrack.study.plan import PLANS_DIR, PlanError, check_unchanged, load_plan, preregister
@@ -89,67 +91,11 @@ def test_a_changed_plan_is_refused_after_preregistration(tmp_path):
         preregister(out, str(plan))
 
 
-MINI = """
-name = "mini"
-soil = "surrogate"
-voxel = 0.08
-original_depth = 0.14
-envs = 2
-rollouts_per_phase = 1
-phase_seeds = [23]
-train_families = ["ground", "sand"]
-[arms.scheduled]
-depths = ["admitted"]
-[arms.direct]
-depths = [0.14]
-[smoke]
-phases = 2
-rollouts_per_phase = 1
-[evaluation]
-seed = 23
-paired_seed = 41
-families = ["ground", "sand"]
-clips = ["dev"]
-duration_s = 1.0
-[admission]
-candidates = [0.02]
-if_none_admitted = "use_last_candidate"
-soil_failure_reduction = 0.50
-ground_failures_max = 0
-exposure_fraction = 0.25
-full_references_with_contact_min = 1
-[gates]
-soil_failure_reduction = 0.20
-ground_failures_max = 0
-rmse_regression_tolerance = 0.0
-exposure_fraction = 0.25
-full_references_with_contact_min = 1
-curriculum_failure_reduction = 0.20
-[options]
-full_reference_mixture = 0.0
-competence_progression = false
-"""
 
 
-def _study(plan: Path, out: Path, **kw):
-    return subprocess.Popen([sys.executable, "-m", "softtrack.cli", "study", "--plan", str(plan), "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
 
-
-@pytest.fixture(scope="module")
-def mini_local(tmp_path_factory):
-    """The mini plan run to its end by the local executor (shared by the resume and Ray tests)."""
-    root = tmp_path_factory.mktemp("mini")
-    plan = root / "mini.toml"
-    plan.write_text(MINI)
-    a = _study(plan, root / "a")
-    out_a, _ = a.communicate(timeout=900)
-    assert a.returncode == 0, out_a[-3000:]
-    return plan, root / "a"
-
-
-def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrupted_one(tmp_path, mini_local):
-    plan, study_a = mini_local
+def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrupted_one(tmp_path, mini_study):
+    plan, study_a, _ = mini_study
     b = _study(plan, tmp_path / "b", start_new_session=True)
     phase = tmp_path / "b" / "arms" / "direct" / "phase0"
     t0 = time.time()
@@ -180,12 +126,12 @@ def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrup
         assert f"<h2>{s}</h2>" in report
 
 
-def test_the_ray_executor_runs_every_step_as_a_ray_task_with_the_same_comparison(tmp_path, mini_local):
+def test_the_ray_executor_runs_every_step_as_a_ray_task_with_the_same_comparison(tmp_path, mini_study):
     """A local Ray instance started here; the study joins it with --executor ray --address and runs
     each phase and evaluation as a Ray task; its comparison equals the local executor's, checkpoint
     bytes included."""
     ray = pytest.importorskip("ray")
-    plan, study_a = mini_local
+    plan, study_a, _ = mini_study
     ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
     try:
         address = ray.get_runtime_context().gcs_address
@@ -240,18 +186,14 @@ def test_a_candidate_passing_every_gate_triggers_the_paired_seed_41_evaluation(t
     assert (tmp_path / "s" / "eval" / "start_seed41" / "evaluation.json").exists()
 
 
-def test_the_smoke_test_runs_first_and_a_failing_one_stops_the_study_before_any_arm(tmp_path):
-    plan = tmp_path / "mini.toml"
-    plan.write_text(MINI)
-    a = _study(plan, tmp_path / "a")
-    out_a, _ = a.communicate(timeout=900)
-    assert a.returncode == 0, out_a[-3000:]
+def test_the_smoke_test_runs_first_and_a_failing_one_stops_the_study_before_any_arm(tmp_path, mini_study):
+    _, study_a, out_a = mini_study
     assert out_a.index("[study] smoke:0") < out_a.index("[study] train:")
-    c = json.loads((tmp_path / "a" / "comparison.json").read_text())
+    c = json.loads((study_a / "comparison.json").read_text())
     sm = c["smoke_test"]
     assert sm["passed"] and sm["completed"] == sm["planned"] == {"rollouts": 2, "transitions": 96, "optimizer_steps": 8}
     assert sm["phases"][1]["init"].endswith("smoke/phase0/checkpoints/final.pt")  # the chain loads strictly
-    assert "<h2>Integration smoke test</h2>" in (tmp_path / "a" / "report.html").read_text()
+    assert "<h2>Integration smoke test</h2>" in (study_a / "report.html").read_text()
     # a smoke phase that cannot run (more environments than the map has ground tiles) stops the study
     bad = tmp_path / "bad.toml"
     bad.write_text(MINI.replace("envs = 2", "envs = 200"))

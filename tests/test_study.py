@@ -91,9 +91,6 @@ def test_a_changed_plan_is_refused_after_preregistration(tmp_path):
         preregister(out, str(plan))
 
 
-
-
-
 def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrupted_one(tmp_path, mini_study):
     plan, study_a, _ = mini_study
     b = _study(plan, tmp_path / "b", start_new_session=True)

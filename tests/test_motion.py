@@ -145,3 +145,39 @@ def test_future_frames():
     assert list(idx[0]) == [5 * k for k in range(1, 11)]
     assert idx[1].max() == 120 and list(idx[1][:4]) == [105, 110, 115, 120]
     assert tuple(JOINT_NAMES)  # joint order import sanity
+
+
+def test_retimed_plays_the_motion_faster(embedded_clip):
+    """`train@RATE`: frame k of the retimed clip is the original at k * rate frames, velocities
+    scale with the rate, quaternions stay unit, the duration divides by the rate."""
+    clip = embedded_clip.window(66.5, 8.0, name="w")
+    assert clip.retimed(1.0) is clip
+    fast = clip.retimed(2.0)
+    assert fast.num_frames == (clip.num_frames - 1) // 2 + 1
+    assert fast.duration == pytest.approx(clip.duration / 2)
+    np.testing.assert_allclose(fast.joint_pos, clip.joint_pos[::2], atol=1e-12)
+    np.testing.assert_allclose(fast.joint_vel, 2 * clip.joint_vel[::2], atol=1e-12)
+    np.testing.assert_allclose(fast.body_lin_vel_w, 2 * clip.body_lin_vel_w[::2], atol=1e-12)
+    mid = clip.retimed(1.5)  # frame 1 lies halfway between original frames 1 and 2
+    np.testing.assert_allclose(mid.body_pos_w[1], (clip.body_pos_w[1] + clip.body_pos_w[2]) / 2, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(mid.body_quat_w, axis=-1), 1.0, atol=1e-12)
+    # the root's velocity is still the derivative of its position at the new timing
+    root = mid.body_index("pelvis")
+    fd = np.gradient(mid.body_pos_w[:, root], 1 / mid.fps, axis=0)
+    assert np.abs(fd - mid.body_lin_vel_w[:, root]).mean() < 0.05 * np.abs(mid.body_lin_vel_w[:, root]).mean()
+    assert L.mean_planar_speed(mid, 0.0, 5.0) == pytest.approx(1.5 * L.mean_planar_speed(clip, 0.0, 7.5), rel=0.02)
+    assert mid.name == "w@1.5" and mid.source["retimed"] == {"parent": "w", "rate": 1.5}
+    for bad in (0.1, 5.0, float("nan")):
+        with pytest.raises(ClipError, match="playback rate"):
+            clip.retimed(bad)
+
+
+def test_clip_spec_playback_rate():
+    clips = L.resolve_clips(("dev:dev1_8s", "dev:dev1_8s@1.25"))
+    assert [c.name for c in clips] == ["dev1_8s", "dev1_8s@1.25"]
+    assert clips[1].duration == pytest.approx(clips[0].duration / 1.25, abs=0.02)
+    assert [c.name for c in L.resolve_clips(("reserved@2",))] == ["reserved0_5s@2", "reserved1_8s@2", "reserved2_6s@2"]
+    with pytest.raises(ClipError, match="must be a number"):
+        L.resolve_clips(("train@fast",))
+    with pytest.raises(ClipError, match="unique"):
+        L.resolve_clips(("dev@1.5", "dev@1.5"))

@@ -55,7 +55,8 @@ class EnvConfig:
     """Terrain families; environment e keeps family e mod len(families) (section 4.1: the training
     families, 25 % of the slots each; the mixed evaluation family adds rocks)."""
     clips: tuple[str, ...] = ("train",)
-    """Window set (dev, train, reserved) or npz paths; each reset samples one uniformly."""
+    """Window set (dev, train, reserved), SET:WINDOW or npz paths, each optionally @RATE to play it
+    RATE times as fast (e.g. train train@1.5); each reset samples one clip uniformly."""
     soil: SoilConfig = field(default_factory=lambda: SoilConfig(backend="surrogate", mpm=MPMConfig(voxel=0.08)))
     """The ground: --soil rigid|surrogate|mpm (surrogate by default), --depth, --voxel (0.08 for a CPU),
     --mpm.*, --surrogate.* (soil/config.py)."""

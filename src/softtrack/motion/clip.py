@@ -19,6 +19,7 @@ from softtrack.robot import ANCHOR_BODY, JOINT_NAMES, TEACHER_REF_BODY, TRACKED_
 
 REQUIRED_KEYS = ("fps", "joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w",
                  "body_ang_vel_w", "joint_names", "body_names")
+MIN_RATE, MAX_RATE = 0.25, 4.0  # playback rates `retimed` accepts
 REQUIRED_BODIES = tuple(dict.fromkeys((ANCHOR_BODY, TEACHER_REF_BODY) + TRACKED_BODIES))
 
 
@@ -80,6 +81,34 @@ class MotionClip:
                        joint_pos=self.joint_pos[sl], joint_vel=self.joint_vel[sl],
                        body_pos_w=self.body_pos_w[sl], body_quat_w=self.body_quat_w[sl],
                        body_lin_vel_w=self.body_lin_vel_w[sl], body_ang_vel_w=self.body_ang_vel_w[sl], source=src)
+
+    def retimed(self, rate: float) -> "MotionClip":
+        """The same motion played ``rate`` times as fast, resampled at the same fps: frame k is the
+        original at time k * rate / fps (linear in positions and angles, normalised linear in
+        quaternions, which at 50 fps differs from slerp by < 1e-4 rad), velocities times rate, the
+        duration divided by rate. A training-side augmentation (the evaluation keeps the original
+        timing); rate 1 returns the clip unchanged."""
+        if not (np.isfinite(rate) and MIN_RATE <= rate <= MAX_RATE):
+            raise ClipError(f"clip {self.name}: playback rate must be in [{MIN_RATE}, {MAX_RATE}], got {rate}")
+        if rate == 1.0:
+            return self
+        src_t = np.arange(0.0, self.num_frames - 1 + 1e-9, rate)  # source frame times
+        i0 = np.minimum(np.floor(src_t).astype(int), self.num_frames - 2)
+        w = (src_t - i0)
+
+        def lerp(a):
+            ww = w.reshape((-1,) + (1,) * (a.ndim - 1))
+            return (1 - ww) * a[i0] + ww * a[i0 + 1]
+
+        q0, q1 = self.body_quat_w[i0], self.body_quat_w[i0 + 1]
+        q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)  # same hemisphere
+        q = (1 - w)[:, None, None] * q0 + w[:, None, None] * q1
+        q /= np.linalg.norm(q, axis=-1, keepdims=True)
+        src = dict(self.source, retimed={"parent": self.name, "rate": rate})
+        return replace(self, name=f"{self.name}@{rate:g}", joint_pos=lerp(self.joint_pos),
+                       joint_vel=rate * lerp(self.joint_vel), body_pos_w=lerp(self.body_pos_w), body_quat_w=q,
+                       body_lin_vel_w=rate * lerp(self.body_lin_vel_w),
+                       body_ang_vel_w=rate * lerp(self.body_ang_vel_w), source=src)
 
     def translated(self, dxy: np.ndarray) -> "MotionClip":
         """The same motion moved by dxy in the plane (direction, Z, timing, velocity kept)."""

@@ -128,13 +128,28 @@ def window_set(name: str, clip: MotionClip | None = None, teacher: str = DEFAULT
     return [clip.window(w["start_s"], w["duration_s"], name=w["name"]) for w in doc[name]]
 
 
+def _playback_rate(item: str) -> tuple[str, float]:
+    """``SPEC@RATE`` -> (SPEC, RATE); without a suffix the rate is 1 (the original timing)."""
+    base, at, tail = item.rpartition("@")
+    if not at:
+        return item, 1.0
+    try:
+        rate = float(tail)
+    except ValueError:
+        raise ClipError(f"--clips {item!r}: the playback rate after @ must be a number, e.g. train@1.5") from None
+    return base, rate
+
+
 def resolve_clips(spec: tuple[str, ...], teacher: str = DEFAULT_TEACHER) -> list[MotionClip]:
     """Clips from window-set names (dev, train, reserved) of the teacher's clip sets, single windows
-    as SET:NAME (e.g. dev:dev1_8s) and npz paths, in order; names must be unique."""
+    as SET:NAME (e.g. dev:dev1_8s) and npz paths, in order; names must be unique. A suffix @RATE
+    (e.g. train@1.5) plays those clips RATE times as fast (`MotionClip.retimed`), for training."""
     if not spec:
         raise ClipError("no clips given; use --clips dev|train|reserved, SET:WINDOW or npz paths")
     clips: list[MotionClip] = []
-    for s in spec:
+    for item in spec:
+        s, rate = _playback_rate(item)
+        first = len(clips)
         if s in WINDOW_SETS:
             clips.extend(window_set(s, teacher=teacher))
         elif s.partition(":")[1] and s.partition(":")[0] in WINDOW_SETS:
@@ -150,6 +165,7 @@ def resolve_clips(spec: tuple[str, ...], teacher: str = DEFAULT_TEACHER) -> list
         else:
             raise ClipError(f"--clips {s!r} is neither a window set ({', '.join(WINDOW_SETS)}), a SET:WINDOW "
                             "nor an npz file")
+        clips[first:] = [c.retimed(rate) for c in clips[first:]]
     names = [c.name for c in clips]
     if len(set(names)) != len(names):
         raise ClipError(f"clip names must be unique, got {names}")

@@ -63,6 +63,20 @@ def test_reference_end_is_not_truncation_and_resets_only_that_environment(teache
     assert np.all(env.frame == 0)  # both restarted
 
 
+def test_clips_at_a_playback_rate_end_sooner(teacher_mean):
+    """--env.clips dev:dev0_5s@4: the environment plays the 5 s window in 1.25 s of robot time (the
+    teacher falls at 4x, so the failure criteria are set out of reach)."""
+    never = TerminationConfig(anchor_height_threshold_m=1e3, anchor_height_immediate_m=1e3,
+                              anchor_ori_threshold_rad=3.1)
+    cfg = EnvConfig(soil=SoilConfig(backend="rigid"), clips=("dev:dev0_5s@4",), phase_sampling=False, obs_noise=False,
+                    reset_noise=False, terminations=never)
+    env = TrackingEnv(cfg, 1, teacher_mean, seed=0)
+    (clip,) = env.clips
+    assert clip.name == "dev0_5s@4" and clip.num_frames == 63
+    ends = [bool(env.step(env.obs["teacher_mean"]).reference_end[0]) for _ in range(clip.num_frames - 1)]
+    assert ends[-1] and not any(ends[:-1])
+
+
 def test_time_limit_truncates_with_a_pre_reset_successor_observation(teacher_mean):
     cfg = EnvConfig(soil=SoilConfig(backend="rigid"), phase_sampling=False, obs_noise=False, reset_noise=False,
                     terminations=TerminationConfig(episode_time_limit_s=0.1))

@@ -46,7 +46,8 @@ class EvaluateConfig:
     families: tuple[Family, ...] = ("ground",)
     """Terrain families: ground, sand, mud, sand_mud, mixed_rocks."""
     clips: tuple[str, ...] = ("dev",)
-    """A named window set (dev, train, reserved), one window as SET:WINDOW (e.g. dev:dev1_8s) or paths to npz clip files."""
+    """A named window set (dev, train, reserved), one window as SET:WINDOW (e.g. dev:dev1_8s) or paths to npz clip files;
+    @RATE after any of them plays it RATE times as fast (a diagnostic: the protocol's evaluation keeps the original timing)."""
     seed: int = 23
     """Evaluation seed (reset noise, if enabled, is drawn from it)."""
     duration: float = 10.0

@@ -158,6 +158,8 @@ def test_retimed_plays_the_motion_faster(embedded_clip):
     np.testing.assert_allclose(fast.joint_pos, clip.joint_pos[::2], atol=1e-12)
     np.testing.assert_allclose(fast.joint_vel, 2 * clip.joint_vel[::2], atol=1e-12)
     np.testing.assert_allclose(fast.body_lin_vel_w, 2 * clip.body_lin_vel_w[::2], atol=1e-12)
+    same = np.abs(np.sum(fast.body_quat_w * clip.body_quat_w[::2], axis=-1))  # q and -q are one orientation
+    np.testing.assert_allclose(same, 1.0, atol=1e-9)
     mid = clip.retimed(1.5)  # frame 1 lies halfway between original frames 1 and 2
     np.testing.assert_allclose(mid.body_pos_w[1], (clip.body_pos_w[1] + clip.body_pos_w[2]) / 2, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(mid.body_quat_w, axis=-1), 1.0, atol=1e-12)
@@ -172,7 +174,10 @@ def test_retimed_plays_the_motion_faster(embedded_clip):
             clip.retimed(bad)
 
 
-def test_clip_spec_playback_rate():
+def test_clip_spec_playback_rate(tmp_path, embedded_clip):
+    odd = tmp_path / "take@2.npz"  # a file whose name holds an @ stays a file
+    embedded_clip.window(0.0, 1.0).save(odd)
+    assert L.resolve_clips((str(odd),))[0].num_frames == 51
     clips = L.resolve_clips(("dev:dev1_8s", "dev:dev1_8s@1.25"))
     assert [c.name for c in clips] == ["dev1_8s", "dev1_8s@1.25"]
     assert clips[1].duration == pytest.approx(clips[0].duration / 1.25, abs=0.02)

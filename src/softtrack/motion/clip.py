@@ -84,15 +84,16 @@ class MotionClip:
 
     def retimed(self, rate: float) -> "MotionClip":
         """The same motion played ``rate`` times as fast, resampled at the same fps: frame k is the
-        original at time k * rate / fps (linear in positions and angles, normalised linear in
-        quaternions, which at 50 fps differs from slerp by < 1e-4 rad), velocities times rate, the
-        duration divided by rate. A training-side augmentation (the evaluation keeps the original
-        timing); rate 1 returns the clip unchanged."""
+        original at time k * rate / fps (linear in positions and angles, scipy's Slerp in body
+        orientations), velocities times rate, the duration divided by rate. A training-side
+        augmentation (the evaluation keeps the original timing); rate 1 returns the clip unchanged."""
+        from scipy.spatial.transform import Rotation, Slerp
+
         if not (np.isfinite(rate) and MIN_RATE <= rate <= MAX_RATE):
             raise ClipError(f"clip {self.name}: playback rate must be in [{MIN_RATE}, {MAX_RATE}], got {rate}")
         if rate == 1.0:
             return self
-        src_t = np.arange(0.0, self.num_frames - 1 + 1e-9, rate)  # source frame times
+        src_t = np.minimum(np.arange(0.0, self.num_frames - 1 + 1e-9, rate), self.num_frames - 1)  # source frame times
         i0 = np.minimum(np.floor(src_t).astype(int), self.num_frames - 2)
         w = (src_t - i0)
 
@@ -100,10 +101,9 @@ class MotionClip:
             ww = w.reshape((-1,) + (1,) * (a.ndim - 1))
             return (1 - ww) * a[i0] + ww * a[i0 + 1]
 
-        q0, q1 = self.body_quat_w[i0], self.body_quat_w[i0 + 1]
-        q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)  # same hemisphere
-        q = (1 - w)[:, None, None] * q0 + w[:, None, None] * q1
-        q /= np.linalg.norm(q, axis=-1, keepdims=True)
+        frames = np.arange(self.num_frames)
+        q = np.stack([Slerp(frames, Rotation.from_quat(self.body_quat_w[:, b], scalar_first=True))(src_t)
+                      .as_quat(scalar_first=True) for b in range(len(self.body_names))], axis=1)
         src = dict(self.source, retimed={"parent": self.name, "rate": rate})
         return replace(self, name=f"{self.name}@{rate:g}", joint_pos=lerp(self.joint_pos),
                        joint_vel=rate * lerp(self.joint_vel), body_pos_w=lerp(self.body_pos_w), body_quat_w=q,

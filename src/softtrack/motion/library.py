@@ -131,7 +131,7 @@ def window_set(name: str, clip: MotionClip | None = None, teacher: str = DEFAULT
 def _playback_rate(item: str) -> tuple[str, float]:
     """``SPEC@RATE`` -> (SPEC, RATE); without a suffix the rate is 1 (the original timing)."""
     base, at, tail = item.rpartition("@")
-    if not at:
+    if not at or Path(item).exists():  # a file whose name holds an @ is a file
         return item, 1.0
     try:
         rate = float(tail)

@@ -158,11 +158,16 @@ def test_retimed_plays_the_motion_faster(embedded_clip):
     np.testing.assert_allclose(fast.joint_pos, clip.joint_pos[::2], atol=1e-12)
     np.testing.assert_allclose(fast.joint_vel, 2 * clip.joint_vel[::2], atol=1e-12)
     np.testing.assert_allclose(fast.body_lin_vel_w, 2 * clip.body_lin_vel_w[::2], atol=1e-12)
+    np.testing.assert_allclose(fast.body_ang_vel_w, 2 * clip.body_ang_vel_w[::2], atol=1e-12)
     same = np.abs(np.sum(fast.body_quat_w * clip.body_quat_w[::2], axis=-1))  # q and -q are one orientation
     np.testing.assert_allclose(same, 1.0, atol=1e-9)
     mid = clip.retimed(1.5)  # frame 1 lies halfway between original frames 1 and 2
     np.testing.assert_allclose(mid.body_pos_w[1], (clip.body_pos_w[1] + clip.body_pos_w[2]) / 2, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(mid.body_quat_w, axis=-1), 1.0, atol=1e-12)
+    q1, q2 = clip.body_quat_w[1], clip.body_quat_w[2]  # halfway, slerp is the normalised sum
+    half = q1 + np.sign(np.sum(q1 * q2, axis=-1, keepdims=True)) * q2
+    half /= np.linalg.norm(half, axis=-1, keepdims=True)
+    np.testing.assert_allclose(np.abs(np.sum(mid.body_quat_w[1] * half, axis=-1)), 1.0, atol=1e-9)
     # the root's velocity is still the derivative of its position at the new timing
     root = mid.body_index("pelvis")
     fd = np.gradient(mid.body_pos_w[:, root], 1 / mid.fps, axis=0)
@@ -172,6 +177,8 @@ def test_retimed_plays_the_motion_faster(embedded_clip):
     for bad in (0.1, 5.0, float("nan")):
         with pytest.raises(ClipError, match="playback rate"):
             clip.retimed(bad)
+    with pytest.raises(ClipError, match="too few"):
+        clip.window(0.0, 0.04).retimed(3.0)
 
 
 def test_clip_spec_playback_rate(tmp_path, embedded_clip):
@@ -182,7 +189,8 @@ def test_clip_spec_playback_rate(tmp_path, embedded_clip):
     assert [c.name for c in clips] == ["dev1_8s", "dev1_8s@1.25"]
     assert clips[1].duration == pytest.approx(clips[0].duration / 1.25, abs=0.02)
     assert [c.name for c in L.resolve_clips(("reserved@2",))] == ["reserved0_5s@2", "reserved1_8s@2", "reserved2_6s@2"]
-    with pytest.raises(ClipError, match="must be a number"):
-        L.resolve_clips(("train@fast",))
+    for bad in ("train@fast", str(tmp_path / "missing@2x.npz")):
+        with pytest.raises(ClipError, match="is no file"):
+            L.resolve_clips((bad,))
     with pytest.raises(ClipError, match="unique"):
         L.resolve_clips(("dev@1.5", "dev@1.5"))

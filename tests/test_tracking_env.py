@@ -64,7 +64,7 @@ def test_reference_end_is_not_truncation_and_resets_only_that_environment(teache
 
 
 def test_clips_at_a_playback_rate_end_sooner(teacher_mean):
-    """--env.clips dev:dev0_5s@4: the environment plays the 5 s window in 1.25 s of robot time (the
+    """--env.clips dev:dev0_5s@4: the environment plays the 5 s window in 1.24 s of robot time (the
     teacher falls at 4x, so the failure criteria are set out of reach)."""
     never = TerminationConfig(anchor_height_threshold_m=1e3, anchor_height_immediate_m=1e3,
                               anchor_ori_threshold_rad=3.1)

@@ -85,8 +85,9 @@ class MotionClip:
     def retimed(self, rate: float) -> "MotionClip":
         """The same motion played ``rate`` times as fast, resampled at the same fps: frame k is the
         original at time k * rate / fps (linear in positions and angles, scipy's Slerp in body
-        orientations), velocities times rate, the duration divided by rate. A training-side
-        augmentation (the evaluation keeps the original timing); rate 1 returns the clip unchanged."""
+        orientations), velocities times rate; the clip ends at its last whole step, so it lasts
+        duration / rate less at most one frame. A training-side augmentation (the evaluation keeps
+        the original timing); rate 1 returns the clip unchanged."""
         from scipy.spatial.transform import Rotation, Slerp
 
         if not (np.isfinite(rate) and MIN_RATE <= rate <= MAX_RATE):
@@ -94,6 +95,8 @@ class MotionClip:
         if rate == 1.0:
             return self
         src_t = np.minimum(np.arange(0.0, self.num_frames - 1 + 1e-9, rate), self.num_frames - 1)  # source frame times
+        if len(src_t) < 2:
+            raise ClipError(f"clip {self.name}: {self.num_frames} frames are too few to play {rate} times as fast")
         i0 = np.minimum(np.floor(src_t).astype(int), self.num_frames - 2)
         w = (src_t - i0)
 

@@ -136,7 +136,8 @@ def _playback_rate(item: str) -> tuple[str, float]:
     try:
         rate = float(tail)
     except ValueError:
-        raise ClipError(f"--clips {item!r}: the playback rate after @ must be a number, e.g. train@1.5") from None
+        raise ClipError(f"--clips {item!r} is no file, and after @ comes a playback rate, a number (e.g. "
+                        "train@1.5)") from None
     return base, rate
 
 

@@ -88,6 +88,7 @@ class MotionClip:
         orientations), velocities times rate; the clip ends at its last whole step, so it lasts
         duration / rate less at most one frame. A training-side augmentation (the evaluation keeps
         the original timing); rate 1 returns the clip unchanged."""
+        from scipy.interpolate import make_interp_spline
         from scipy.spatial.transform import Rotation, Slerp
 
         if not (np.isfinite(rate) and MIN_RATE <= rate <= MAX_RATE):
@@ -97,14 +98,11 @@ class MotionClip:
         src_t = np.minimum(np.arange(0.0, self.num_frames - 1 + 1e-9, rate), self.num_frames - 1)  # source frame times
         if len(src_t) < 2:
             raise ClipError(f"clip {self.name}: {self.num_frames} frames are too few to play {rate} times as fast")
-        i0 = np.minimum(np.floor(src_t).astype(int), self.num_frames - 2)
-        w = (src_t - i0)
+        frames = np.arange(self.num_frames)
 
         def lerp(a):
-            ww = w.reshape((-1,) + (1,) * (a.ndim - 1))
-            return (1 - ww) * a[i0] + ww * a[i0 + 1]
+            return make_interp_spline(frames, a, k=1, axis=0)(src_t)
 
-        frames = np.arange(self.num_frames)
         q = np.stack([Slerp(frames, Rotation.from_quat(self.body_quat_w[:, b], scalar_first=True))(src_t)
                       .as_quat(scalar_first=True) for b in range(len(self.body_names))], axis=1)
         src = dict(self.source, retimed={"parent": self.name, "rate": rate})

@@ -44,31 +44,28 @@ def nearest_rms(query: np.ndarray, pool: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(d2.min(1), 0.0) / query.shape[1])
 
 
-def pooled(clips, key: str) -> np.ndarray:
-    return np.concatenate([features(c)[key] for c in clips])
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rates", type=float, nargs="+", default=[1.0, 1.25, 1.5], help="playback rates of the pools")
     ap.add_argument("--out", default=None, help="JSON file to write (atomically)")
     a = ap.parse_args()
     dev = resolve_clips(("dev",))
+    windows = resolve_clips(("train", "reserved"))
     pools = {"other_dev_clips": None}
     pools.update({f"{p}@{r:g}": resolve_clips((f"{p}@{r:g}",)) for p in ("train", "reserved") for r in a.rates})
+    feats = {c.name: features(c) for c in dev + windows + [c for clips in pools.values() if clips for c in clips]}
     rates = " ".join(f"{r:g}" for r in a.rates)
     result = {"about": " ".join(__doc__.split("\n\n")[1].split()),
               "command": f"python scripts/motion_overlap.py --rates {rates}", "dev": {}}
+    keys = ("joint_angles_rad", "root_motion")
     for d in dev:
-        row = {}
-        for key in ("joint_angles_rad", "root_motion"):
-            q = features(d)[key]
-            row[key] = {}
-            for name, clips in pools.items():
-                pool = clips if clips is not None else [c for c in dev if c.name != d.name]
-                row[key][name] = round(float(np.median(nearest_rms(q, pooled(pool, key)))), 4)
-        row["per_window"] = {key: {w.name: round(float(np.median(nearest_rms(features(d)[key], features(w)[key]))), 4)
-                                   for w in resolve_clips(("train", "reserved"))} for key in ("joint_angles_rad", "root_motion")}
+        def median_nearest(clips, key):
+            pool = np.concatenate([feats[c.name][key] for c in clips])
+            return round(float(np.median(nearest_rms(feats[d.name][key], pool))), 4)
+
+        row = {key: {name: median_nearest(clips if clips is not None else [c for c in dev if c.name != d.name], key)
+                     for name, clips in pools.items()} for key in keys}
+        row["per_window"] = {key: {w.name: median_nearest([w], key) for w in windows} for key in keys}
         result["dev"][d.name] = row
         print(d.name, row)
     if a.out:

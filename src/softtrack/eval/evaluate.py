@@ -23,6 +23,7 @@ from softtrack.eval.policies import TeacherPolicy
 from softtrack.eval.rollout import TrackingRunner
 from softtrack.host.mujoco_host import ResetNoise
 from softtrack.motion.library import resolve_clips
+from softtrack.planner.config import PlannerConfig
 from softtrack.provenance import RunDir, append_jsonl, save_npz, write_json
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import isolation_receipt
@@ -37,8 +38,10 @@ from softtrack.terrain.placement import PlacementConfig, Placer
 class EvaluateConfig:
     """Evaluate a policy on reference clips (report sections 10.3 and 11)."""
     policy: str = "teacher"
-    """`teacher` (the frozen --teacher itself), the name of a policy shipped in the package (data/policies, e.g.
-    soil-residual-v1) or a checkpoint file from `softtrack train` (teacher + residual, mean actions)."""
+    """`teacher` (the frozen --teacher itself), `planner` (teacher-guided sampling on the simulator, --planner.*;
+    PRIVILEGED: it plans on the simulator's own state, an upper bound, not a deployable policy), the name of a
+    policy shipped in the package (data/policies, e.g. soil-residual-v1) or a checkpoint file from `softtrack
+    train` (teacher + residual, mean actions)."""
     teacher: str = DEFAULT_TEACHER
     """The frozen tracking teacher: a registered name (holosoma-ppo, holosoma-fastsac; `softtrack clips`
     lists their clip sets) or the path of an ONNX export in the holosoma or mjlab convention
@@ -86,6 +89,9 @@ class EvaluateConfig:
     """With --video: the first episode of each family and clip, every failed episode, or all."""
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    """With --policy planner: its samples, horizon, knots, replanning interval, mode, temperature, noise scale
+    and score weights (planner/config.py, docs/planner.md). PRIVILEGED: it uses the simulator as its model."""
 
 
 
@@ -99,13 +105,20 @@ def make_tasks(families, clips) -> list[EnvTask]:
     return [EnvTask(f, c) for f in families for c in clips]
 
 
-def make_policy(name: str, teacher_spec: str | None = None, device: str = "cpu"):
-    """(policy, its info for evaluation.json, the teacher) for a --policy over a --teacher."""
+def make_policy(name: str, teacher_spec: str | None = None, device: str = "cpu",
+                planner: PlannerConfig | None = None, seed: int = 0):
+    """(policy, its info for evaluation.json, the teacher) for a --policy over a --teacher; ``planner`` and
+    ``seed``: the options and seed of --policy planner."""
     from softtrack.policy.teachers import load_teacher
 
     teacher = load_teacher(teacher_spec)
     if name == "teacher":
         return TeacherPolicy(teacher, record=True), {"policy": "teacher", **teacher.info()}, teacher
+    if name == "planner":
+        from softtrack.planner.sampling import PlannerPolicy
+
+        policy = PlannerPolicy(teacher, planner or PlannerConfig(), seed)
+        return policy, policy.info(), teacher
     from softtrack.policy.checkpoint import shipped_policies, shipped_policy_path
 
     shipped = shipped_policies()
@@ -135,7 +148,16 @@ def prepare(cfg: EvaluateConfig):
     if not (cfg.duration > 0 and np.isfinite(cfg.duration)):
         raise EvaluationInputError(f"--duration must be a positive number of seconds, got {cfg.duration}")
     assets.asset_path(assets.G1_MJCF)
-    policy, policy_info, teacher = make_policy(cfg.policy, cfg.teacher, cfg.soil.device)
+    if cfg.policy == "planner":
+        cfg.planner.check()
+        if cfg.host != "mujoco":
+            raise EvaluationInputError("--policy planner runs its trials on the CPU MuJoCo host: use --host mujoco")
+        if cfg.soil.backend == "mpm":
+            raise EvaluationInputError("--policy planner cannot clone the MPM soil (it has no exact snapshot): "
+                                       "use --soil surrogate or rigid")
+        if cfg.action_noise_std > 0:
+            raise EvaluationInputError("--policy planner takes no --action-noise-std")
+    policy, policy_info, teacher = make_policy(cfg.policy, cfg.teacher, cfg.soil.device, cfg.planner, cfg.seed)
     clips = resolve_clips(cfg.clips, teacher.name if teacher.registered else cfg.teacher)
     if not (cfg.action_noise_std >= 0 and np.isfinite(cfg.action_noise_std)):
         raise EvaluationInputError(f"--action-noise-std must be >= 0, got {cfg.action_noise_std}")
@@ -190,6 +212,9 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
             for rec in placer.receipts:
                 append_jsonl(f, rec)
         result = summarize(tasks, runner, families, cfg, policy_info)
+        if getattr(policy, "privileged", False):  # the planner: its numbers use the simulator as the model
+            result["privileged"] = True
+            result["planner"] = policy.summary()
         if getattr(policy, "parts", None):
             from softtrack.eval.accounting import action_accounting
 

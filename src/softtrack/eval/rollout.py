@@ -126,6 +126,8 @@ class TrackingRunner:
         self._proprio_offset = np.concatenate([np.zeros(3), self.robot.default_pos, np.zeros(29)])
         self.prev_action = self._obs[:, S["actions"]]  # previous raw action, kept in place in the observation
         self.gravity_noise = np.zeros((n, 3))  # this step's gravity corruption, for a residual's history
+        if hasattr(policy, "bind"):  # a privileged policy (planner.sampling) that plans on this loop's simulator
+            policy.bind(self)
         if hasattr(policy, "start"):  # a policy with its own per-environment state (the residual's history)
             policy.start(n)
         for e in range(n):

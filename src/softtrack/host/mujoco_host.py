@@ -372,6 +372,46 @@ class MujocoHost(HostBase):
         self.contact_peak[:] = snap["contact_peak"]
         self.gather(self.buffers)
 
+    def replica(self, envs) -> "MujocoHost":
+        """A new host whose environment j is a copy of this host's environment ``envs[j]``: the same
+        compiled model (tiles shared, never recompiled), its own MjData, no tick hook. Load states into
+        it with ``load_from`` (the planner's trial environments, planner/trials.py)."""
+        envs = [int(e) for e in envs]
+        h = MujocoHost(len(envs), self.cfg, threads=self.threads)
+        h.model = self.model
+        h._spec, h._tile_models = self._spec, self._tile_models
+        h.models = [self.models[e] for e in envs]
+        h.datas = [mujoco.MjData(m_e) for m_e in h.models]
+        h.tile_keys = [self.tile_keys[e] for e in envs]
+        for m_e, d in zip(h.models, h.datas):
+            mujoco.mj_forward(m_e, d)
+        return h
+
+    def load_from(self, src: "MujocoHost", envs) -> None:
+        """Environment j takes the exact state of ``src``'s environment ``envs[j]`` (MuJoCo integration
+        state through mj_getState/mj_setState, PD targets, the queued soil wrenches), switching to its
+        model when a reset moved it to another tile. The next tick of both is then bit-identical."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        bufs: dict[int, np.ndarray] = {}
+        for j, e in enumerate(envs):
+            e = int(e)
+            m_e = src.models[e]
+            if self.models[j] is not m_e:
+                self.models[j], self.datas[j] = m_e, mujoco.MjData(m_e)
+                self.tile_keys[j] = src.tile_keys[e]
+            buf = bufs.get(e)
+            if buf is None:
+                buf = bufs[e] = np.empty(mujoco.mj_stateSize(m_e, spec))
+                mujoco.mj_getState(m_e, src.datas[e], buf, spec)
+            d = self.datas[j]
+            mujoco.mj_setState(m_e, d, buf, spec)
+            mujoco.mj_step1(m_e, d)  # the derived quantities every tick's mj_step2 expects
+        idx = np.asarray(envs, dtype=np.int64)
+        self.targets[:] = src.targets[idx]
+        self._pending[:] = src._pending[idx]
+        self._has_pending[:] = [src._has_pending[int(e)] for e in idx]
+        self.gather(self.buffers)
+
     def state(self) -> RobotState:
         return self._robot_state(np.stack([d.qpos for d in self.datas]), np.stack([d.qvel for d in self.datas]))
 

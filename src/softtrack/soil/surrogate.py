@@ -449,6 +449,42 @@ class SurrogateSoil:
         if self._warp is not None:
             self._warp.update_worlds()
 
+    def replica(self, copies: int) -> "SurrogateSoil":
+        """A new soil holding ``copies`` copies of every world of this one (world ``c * n + i`` is a copy
+        of world ``i``), with the same settings and materials; fill it with ``load_from`` (the
+        planner's trial environments)."""
+        out = SurrogateSoil(self.worlds * copies, self.bodies, self.cfg, self.dt,
+                            device=getattr(self._warp, "device", "cpu") if self._warp is not None else "cpu")
+        out.set_materials(self.materials)
+        return out
+
+    def load_from(self, src: "SurrogateSoil") -> None:
+        """Every copy of world i takes the exact state of ``src``'s world i (heightfield, shear and
+        elastic state, previous sample points, fresh flags, last wrenches), and its tile when ``src``
+        moved one: the next step of each copy is bit-identical to ``src``'s."""
+        n, c = src.n_envs, self.n_envs // max(src.n_envs, 1)
+        if c * n != self.n_envs:
+            raise ValueError(f"{self.n_envs} worlds are not copies of {n}")
+        moved = not (np.array_equal(self.offset[:n], src.offset) and np.array_equal(self.bed[:n], src.bed)
+                     and all(a is b for a, b in zip(self.worlds[:n], src.worlds)))
+        if moved:
+            self.worlds = list(src.worlds) * c
+            self.offset[...] = np.tile(src.offset, (c, 1))
+            self.bed[...] = np.tile(src.bed, c)
+            self.mat.reshape(c, n, *self.mat.shape[1:])[...] = src.mat
+            if self._warp is not None:
+                self._warp.update_worlds()
+        for k in ("height", "shear_j", "elastic", "fresh", "wrench", "force_norm"):
+            dst = getattr(self, k)
+            dst.reshape(c, n, *dst.shape[1:])[...] = getattr(src, k)
+        if src.prev_points is None:
+            self.prev_points = None
+        elif self.prev_points is None or self.prev_points.shape[1:] != src.prev_points.shape[1:]:
+            self.prev_points = np.tile(src.prev_points, (c, 1, 1))
+        else:
+            self.prev_points.reshape(c, n, *self.prev_points.shape[1:])[...] = src.prev_points
+        self.tick = src.tick
+
     def world_digest(self, env: int) -> str:
         # no copy: rows of C arrays; the elastic state enters only where it is in use (relax_K > 0)
         parts = [np.ascontiguousarray(self.height[env]).data, np.ascontiguousarray(self.shear_j[env]).data]

@@ -1,0 +1,70 @@
+"""The planner's options (``softtrack evaluate --policy planner --planner.*``), recorded in config.json."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from softtrack.errors import InputError
+
+
+class PlannerInputError(InputError):
+    pass
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Teacher-guided sampling on the simulator (planner/sampling.py, docs/planner.md). PRIVILEGED: the
+    planner uses the simulator itself (robot, soil state, reference) as its model, so its numbers are an
+    upper bound on what bounded corrections can do, not a deployable policy."""
+    samples: int = 16
+    """K: candidate corrections per planning step (the zero correction always among them; 1: the
+    teacher alone, through the whole planning machinery)."""
+    horizon: int = 25
+    """H: control steps (50 Hz) each candidate is rolled forward."""
+    knots: int = 1
+    """Knots of the piecewise-linear correction over the horizon (1: a constant leg offset)."""
+    interval: int = 2
+    """Replan every this many control steps (the plan is shifted for a warm start in between)."""
+    mode: Literal["argmax", "mppi"] = "argmax"
+    """`argmax`: apply the best candidate (predictive sampling); `mppi`: the exp(score / temperature)
+    weighted mean of the candidates."""
+    temperature: float = 1.0
+    """MPPI temperature, in score units (a score is a sum over the horizon of per-step terms)."""
+    noise_scale: float = 0.3
+    """Std of the candidates' perturbation of the pre-tanh leg correction (normalized action units)."""
+    xy_weight: float = 2.0
+    """Weight of the pelvis XY path kernel exp(-|dxy|^2 / 0.30^2) (section 7's anchor XY factor)."""
+    velocity_weight: float = 1.0
+    """Weight of the pelvis planar velocity kernel exp(-|dv_xy|^2 / 0.75^2) (section 7's terrain_task term)."""
+    height_weight: float = 2.0
+    """Weight of the pelvis height kernel exp(-dz^2 / 0.45^2) (section 7's anchor Z factor)."""
+    orientation_weight: float = 0.0
+    """Weight of the pelvis orientation kernel exp(-theta^2 / 0.40^2) (section 7's anchor orientation)."""
+    failure_penalty: float = 10.0
+    """Score per step of a trial at or after a section 8 failure (anchor height, orientation, tile
+    boundary), in place of its tracking terms: a sooner failure costs more."""
+    model_preset: str | None = None
+    """Surrogate preset of the planner's model soil (None: the real soil's own); another one plans on one
+    soil and acts on another (the model-error test)."""
+
+    def check(self) -> None:
+        for name in ("samples", "horizon", "knots", "interval"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise PlannerInputError(f"--planner.{name.replace('_', '-')} must be a positive integer, got {v!r}")
+        if self.knots > self.horizon:
+            raise PlannerInputError(f"--planner.knots ({self.knots}) cannot exceed --planner.horizon ({self.horizon})")
+        if self.interval > self.horizon:
+            raise PlannerInputError(f"--planner.interval ({self.interval}) cannot exceed --planner.horizon "
+                                    f"({self.horizon}): the plan must cover the steps until the next one")
+        for name in ("temperature", "noise_scale", "xy_weight", "velocity_weight", "height_weight",
+                     "orientation_weight", "failure_penalty"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise PlannerInputError(f"--planner.{name.replace('_', '-')} must be a finite number >= 0, got {v}")
+        if self.mode == "mppi" and not self.temperature > 0:
+            raise PlannerInputError("--planner.mode mppi needs --planner.temperature > 0")
+        if self.mode not in ("argmax", "mppi"):
+            raise PlannerInputError(f"--planner.mode must be argmax or mppi, got {self.mode!r}")

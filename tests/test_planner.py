@@ -1,0 +1,136 @@
+"""The planner (planner/): exact clones of the real environments, and K = 1 is the teacher.
+
+Real cases, small: one or two environments, rigid ground and the surrogate, under a second of robot
+time per check (the K = 1 evaluation: 1 s).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from softtrack.env.reference import EnvTask
+from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
+from softtrack.eval.policies import TeacherPolicy
+from softtrack.eval.rollout import TrackingRunner
+from softtrack.motion.library import window_set
+from softtrack.planner.config import PlannerConfig, PlannerInputError
+from softtrack.planner.sampling import PlannerPolicy, knot_weights
+from softtrack.planner.trials import TrialWorld
+from softtrack.policy.teachers import load_teacher
+from softtrack.soil.config import SoilConfig
+from softtrack.soil.setup import build_world
+from softtrack.terrain.map import build_map
+from softtrack.terrain.placement import PlacementConfig, Placer
+
+
+@pytest.fixture(scope="module")
+def teacher():
+    return load_teacher(None)
+
+
+def _runner(teacher, backend: str, family: str):
+    """A real evaluation loop with observation noise off (so trials and the real steps see the same inputs)."""
+    clip = window_set("dev")[0]
+    tasks = [EnvTask(family, clip)]
+    placer = Placer(build_map(0), PlacementConfig(), seed=23)
+    host, coupling = build_world(SoilConfig(backend=backend), [family], placer, drive=teacher.drive)
+    runner = TrackingRunner(tasks, TeacherPolicy(teacher), seed=23, host=host, placer=placer, coupling=coupling,
+                            obs_noise=None)
+    return runner
+
+
+@pytest.mark.parametrize("backend,family", [("rigid", "ground"), ("surrogate", "mud")])
+def test_clone_and_replay_is_bit_exact(teacher, backend, family):
+    """Clone the real state into the trial host (3 copies), replay the zero correction for a few steps
+    with the teacher on each trial's own observations: every copy's state equals the real environment's
+    next states bit for bit, observations and soil included."""
+    r = _runner(teacher, backend, family)
+    for _ in range(5):  # away from the reset state: moving, soil loaded
+        r.step()
+    if backend == "surrogate":
+        assert r.coupling is not None and r.coupling.soil.height.min() < 0  # footprints exist: a real soil state
+    w = TrialWorld(r, 3)
+    w.load()
+    for t in range(6):
+        inp = r.policy_input()
+        if t == 0:
+            np.testing.assert_array_equal(w.observation()[:1], inp.teacher)
+        action = teacher.act(inp.teacher)
+        trial_obs = w.observation()
+        for k in range(3):
+            assert np.array_equal(trial_obs[k], inp.teacher[0]), f"observation of copy {k} differs at step {t}"
+        w.step(teacher.act(trial_obs))
+        r.policy = lambda _inp, a=action: a
+        r.step()
+        real = r.host.buffers["qstate"][0]
+        for k in range(3):
+            assert np.array_equal(w.host.buffers["qstate"][k], real), f"copy {k} left the real state at step {t}"
+        if backend == "surrogate":
+            soil, ts = r.coupling.soil, w.coupling.soil
+            for k in range(3):
+                assert np.array_equal(ts.height[k], soil.height[0])
+                assert np.array_equal(ts.wrench[k], soil.wrench[0])
+    assert not w.failed.any()
+
+
+def test_clone_detects_a_changed_state(teacher):
+    """The bit-exact check can fail: a trial whose state is nudged by 1e-12 leaves the real path."""
+    r = _runner(teacher, "rigid", "ground")
+    for _ in range(3):
+        r.step()
+    w = TrialWorld(r, 1)
+    w.load()
+    w.host.datas[0].qvel[0] += 1e-12
+    a = teacher.act(r.policy_input().teacher)
+    w.step(a)
+    r.policy = lambda _inp: a
+    r.step()
+    assert not np.array_equal(w.host.buffers["qstate"][0], r.host.buffers["qstate"][0])
+
+
+def test_k1_planner_reproduces_the_teacher_evaluation(tmp_path):
+    """--policy planner with K = 1 (the zero correction alone, planned through the whole machinery) gives
+    the teacher's evaluation.json numbers exactly, observation noise on, on rigid ground and the surrogate."""
+    common = dict(families=("ground", "mud"), clips=("dev:dev0_5s",), duration=1.0, seed=23,
+                  soil=SoilConfig(backend="surrogate"))
+    a = run_evaluation(EvaluateConfig(policy="teacher", out=tmp_path / "t", **common), progress=False)
+    b = run_evaluation(EvaluateConfig(policy="planner", planner=PlannerConfig(samples=1, horizon=4, interval=2),
+                                      out=tmp_path / "p", **common), progress=False)
+    assert b["privileged"] is True and b["policy"]["privileged"] is True
+    assert b["planner"]["planning_steps"] == 25
+    for f in common["families"]:
+        fa, fb = dict(a["families"][f]), dict(b["families"][f])
+        assert fa == fb, f
+    qa = a["_runner"].log.view()["qstate"]
+    qb = b["_runner"].log.view()["qstate"]
+    assert np.array_equal(qa, qb)
+
+
+def test_planner_changes_actions_and_stays_in_the_bound(teacher):
+    """K = 4 on mud: corrections only on the twelve leg joints, inside the residual's bound of 1.0;
+    the zero candidate is candidate 0 and a planning step's draws are seeded by (seed, step)."""
+    r = _runner(teacher, "surrogate", "mud")
+    p = PlannerPolicy(teacher, PlannerConfig(samples=4, horizon=3, interval=1, noise_scale=1.0), seed=5)
+    p.bind(r)
+    p.start(1)
+    r.policy = p
+    for _ in range(4):
+        r.step()
+    corr = np.stack([c for _, c in p.parts])
+    legs = np.zeros(29, bool)
+    legs[p.legs] = True
+    assert np.all(corr[..., ~legs] == 0) and np.all(np.abs(corr) <= 1.0)
+    assert p.plans == 4 and p.trial_env_steps == 4 * 4 * 3
+    c1, c2 = p.candidates(), p.candidates()
+    assert np.all(c1[0] == 0) and np.array_equal(c1, c2)
+
+
+def test_knots_and_options():
+    w = knot_weights(np.arange(5), 5, 3)
+    np.testing.assert_allclose(w.sum(1), 1.0)
+    np.testing.assert_allclose(w[[0, 2, 4]], np.eye(3))
+    with pytest.raises(PlannerInputError, match="--planner.samples"):
+        PlannerConfig(samples=0).check()
+    with pytest.raises(PlannerInputError, match="--planner.knots"):
+        PlannerConfig(horizon=3, knots=4).check()

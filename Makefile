@@ -34,7 +34,7 @@ demo: assets
 
 # the suite's outcome as JUnit XML, for `softtrack study --tests-result .test-results/default.xml`
 test: assets
-	$(BIN)/ruff check src tests benchmarks scripts
+	$(BIN)/ruff check src tests benchmarks scripts experiments
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -m "not slow" -q --junitxml=.test-results/default.xml
 

@@ -186,7 +186,7 @@ def test_gradient_snr_script_runs_on_a_real_checkpoint(tmp_path):
     cfg = TrainConfig(rollouts=1, envs=2, out=tmp_path / "t", profile="cpu",
                       env=EnvConfig(families=("sand", "mud"), soil=SoilConfig(backend="surrogate")))
     res = run_training(cfg, progress=False)
-    spec = importlib.util.spec_from_file_location("snr", Path(__file__).parent.parent / "scripts" / "gradient_snr.py")
+    spec = importlib.util.spec_from_file_location("snr", Path(__file__).parent.parent / "experiments" / "gradient_snr.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     out = mod.main([res["final_checkpoint"], "--envs", "4", "--rollouts", "1", "--lambdas", "0.95", "0.0",
@@ -229,7 +229,7 @@ def test_critic_warmup_trains_the_critic_and_leaves_the_residual(tmp_path):
 def _script(name):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).parent.parent / "scripts" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).parent.parent / "experiments" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -255,7 +255,7 @@ def test_a_critic_without_previous_actions_cannot_depend_on_them(trainer, tmp_pa
 
 
 def test_the_correction_and_critic_gradient_scripts_run_on_real_checkpoints(tmp_path):
-    """scripts/correction_profile.py and scripts/critic_action_gradient.py on two checkpoints of a real
+    """experiments/correction_profile.py and experiments/critic_action_gradient.py on two checkpoints of a real
     two-rollout run: the start's correction is zero, the trained one's is not, and the numbers are finite."""
     import math
 

@@ -2,10 +2,15 @@
 offset on both legs (the extra branch's output bias; its output weights stay zero), to evaluate beside
 the teacher with `softtrack evaluate --policy OUT.pt`.
 
-    python scripts/posture_offset.py runs/train/checkpoints/start.pt --offset hip_pitch=-0.2 knee=0.4 \\
+    python experiments/posture_offset.py runs/train/checkpoints/start.pt --offset hip_pitch=-0.2 knee=0.4 \\
         ankle_pitch=-0.2 --out crouch.pt
 
 FROM must be a start checkpoint of `softtrack train` (zero correction), so the offset is all there is.
+
+Journal entries:
+    docs/journal/2026-12-18-twins-restart-together-and-reward-of-a-fall.md
+    docs/journal/2026-12-19-lambda-1-gain-does-not-repeat.md
+(an experiment script, kept with the entries that use it: run it from the repository root)
 """
 
 from __future__ import annotations

@@ -3,7 +3,11 @@ action noise) on surrogate soil, per-step reward and weighted terms k steps befo
 against the mean step. With no terminal penalty (report section 7) a negative reward there means that a
 fall which ends sooner has the higher return: the incentive --env.rewards.nonnegative-total removes.
 
-    python scripts/reward_before_failure.py --envs 32 --steps 250 --out prefail.json
+    python experiments/reward_before_failure.py --envs 32 --steps 250 --out prefail.json
+
+Journal entry:
+    docs/journal/2026-12-18-twins-restart-together-and-reward-of-a-fall.md
+(an experiment script, kept with the entries that use it: run it from the repository root)
 """
 
 from __future__ import annotations

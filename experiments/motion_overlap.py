@@ -6,7 +6,11 @@ and RMS over the pelvis's heading-frame planar velocity (m/s) and yaw rate / 3 (
 the original timing or played faster (`--rates`). Medians over each dev clip's snippets.
 Independent of any policy: a measure of how much of the judged motion the training windows hold.
 
-    python scripts/motion_overlap.py --out docs/data/motion_overlap_2026-12-20.json
+    python experiments/motion_overlap.py --out docs/data/motion_overlap_2026-12-20.json
+
+Journal entry:
+    docs/journal/2026-12-20-training-motions-and-root-reward.md
+(an experiment script, kept with the entries that use it: run it from the repository root)
 """
 
 from __future__ import annotations
@@ -56,7 +60,7 @@ def main() -> None:
     feats = {c.name: features(c) for c in dev + windows + [c for clips in pools.values() if clips for c in clips]}
     rates = " ".join(f"{r:g}" for r in a.rates)
     result = {"about": " ".join(__doc__.split("\n\n")[1].split()),
-              "command": f"python scripts/motion_overlap.py --rates {rates}", "dev": {}}
+              "command": f"python experiments/motion_overlap.py --rates {rates}", "dev": {}}
     keys = ("joint_angles_rad", "root_motion")
     for d in dev:
         def median_nearest(clips, key):

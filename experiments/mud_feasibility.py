@@ -26,9 +26,14 @@ same seed, so slot e of every batch meets the same placement and observation noi
 score is that episode's age (s), the clip's length if it reached the reference end. A search that finds no candidate reaching
 the end does not prove that none exists; one that finds it shows that the residual's class can.
 
-    python scripts/mud_feasibility.py --clips dev:dev0_5s --mode open --generations 30 --out mud_open.json
-    python scripts/mud_feasibility.py --clips train --cap 6 --mode actor --checkpoint-from runs/train/checkpoints/start.pt \\
+    python experiments/mud_feasibility.py --clips dev:dev0_5s --mode open --generations 30 --out mud_open.json
+    python experiments/mud_feasibility.py --clips train --cap 6 --mode actor --checkpoint-from runs/train/checkpoints/start.pt \\
         --checkpoint-out mud_actor.pt --out mud_actor.json
+
+Journal entries:
+    docs/journal/2026-12-19-full-mud-reference-search.md
+    docs/journal/2026-12-20-learner-or-training-windows.md
+(an experiment script, kept with the entries that use it: run it from the repository root)
 """
 
 from __future__ import annotations

@@ -7,7 +7,11 @@ collects one rollout with a checkpoint's policy and critic, and compares the cri
 respect to its previous-action inputs (mean over the batch, summed over the ten lags) with the
 checkpoint's mean correction, joint by joint.
 
-    python scripts/critic_action_gradient.py runs/train/checkpoints/rollout_00020.pt runs/train/checkpoints/final.pt --out F
+    python experiments/critic_action_gradient.py runs/train/checkpoints/rollout_00020.pt runs/train/checkpoints/final.pt --out F
+
+Journal entry:
+    docs/journal/2026-12-18-twins-restart-together-and-reward-of-a-fall.md
+(an experiment script, kept with the entries that use it: run it from the repository root)
 """
 
 from __future__ import annotations

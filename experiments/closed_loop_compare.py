@@ -3,7 +3,9 @@ families on different soils (e.g. MPM and the surrogate), compared per family an
 root and planar-velocity RMSE, material force on each foot and its sole's sinkage below the surface
 (both over the ticks the foot is in the material), and a figure of both over time.
 
-    python scripts/closed_loop_compare.py mpm=runs/cl-mpm surrogate=runs/cl-sur --out runs/cl-compare
+    python experiments/closed_loop_compare.py mpm=runs/cl-mpm surrogate=runs/cl-sur --out runs/cl-compare
+
+Journal entry: docs/journal/2026-12-16-mpm-closed-loop.md (an experiment script: run from the repository root).
 """
 
 from __future__ import annotations

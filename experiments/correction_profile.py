@@ -4,7 +4,11 @@ correction is one constant offset (the share of its mean square that the per-joi
 joints with the largest constant parts, and whether the correction follows the previous step's
 exploration noise (regression slope).
 
-    python scripts/correction_profile.py runs/train/checkpoints/final.pt --out profile.json
+    python experiments/correction_profile.py runs/train/checkpoints/final.pt --out profile.json
+
+Journal entry:
+    docs/journal/2026-12-18-twins-restart-together-and-reward-of-a-fall.md
+(an experiment script, kept with the entries that use it: run it from the repository root)
 """
 
 from __future__ import annotations

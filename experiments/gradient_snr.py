@@ -3,10 +3,16 @@ and critic (real MuJoCo host, surrogate soil, teacher), then, for several GAE la
 sizes, the cosine between the policy gradients of two disjoint groups of environments. Near 0: the
 batch's gradient is sampling noise, and Adam's normalised steps random-walk the residual.
 
-    python scripts/gradient_snr.py runs/train/checkpoints/final.pt --envs 16 --rollouts 8 --out snr.json
+    python experiments/gradient_snr.py runs/train/checkpoints/final.pt --envs 16 --rollouts 8 --out snr.json
 
 ``--twins``: twin environments (--env.streams twins) with mirrored action noise (--ppo.antithetic); the
 groups then split pairs, never twins.
+
+Journal entries:
+    docs/journal/2026-12-15-why-training-does-not-learn.md
+    docs/journal/2026-12-18-antithetic-twins.md
+    docs/journal/2026-12-18-twins-restart-together-and-reward-of-a-fall.md
+(an experiment script, kept with the entries that use it: run it from the repository root)
 """
 
 from __future__ import annotations

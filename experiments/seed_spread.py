@@ -2,10 +2,16 @@
 the root and planar-velocity RMSE pooled through squared errors, and per seed the paired difference
 from a baseline policy (how often a candidate beats it in failures and in each RMSE).
 
-    python scripts/seed_spread.py DIR --baseline teacher --out spread.json
+    python experiments/seed_spread.py DIR --baseline teacher --out spread.json
 
 DIR holds one folder per policy, each with one `softtrack evaluate` run directory per seed
 (DIR/POLICY/sSEED/evaluation.json).
+
+Journal entries:
+    docs/journal/2026-12-16-learning-over-ten-seeds.md
+    docs/journal/2026-12-18-twins-restart-together-and-reward-of-a-fall.md
+    docs/journal/2026-12-19-lambda-1-gain-does-not-repeat.md
+(an experiment script, kept with the entries that use it: run it from the repository root)
 """
 
 from __future__ import annotations

@@ -3,8 +3,14 @@ Root RMSE pools every step, and every reset restarts the clip with the reference
 robot, so errors that grow with age favour a policy whose episodes end early. Pooled over the age
 bins the numbers are the evaluation's own RMSEs (checked for every seed).
 
-    python scripts/root_error_by_age.py --policy teacher --families ground sand mud mixed_rocks --out age.json
-    python scripts/root_error_by_age.py --policy CKPT --families mud --edges 0 0.5 1 2 4 --out age.json
+    python experiments/root_error_by_age.py --policy teacher --families ground sand mud mixed_rocks --out age.json
+    python experiments/root_error_by_age.py --policy CKPT --families mud --edges 0 0.5 1 2 4 --out age.json
+
+Journal entries:
+    docs/journal/2026-12-16-learning-over-ten-seeds.md
+    docs/journal/2026-12-19-lambda-1-gain-does-not-repeat.md
+    docs/journal/2026-12-20-learner-or-training-windows.md
+(an experiment script, kept with the entries that use it: run it from the repository root)
 """
 
 from __future__ import annotations

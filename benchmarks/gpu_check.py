@@ -10,7 +10,9 @@
   same ticks from the same start (on the CPU graph capture is off: the row says so);
 - the MuJoCo Warp host (`--host mjwarp`) at 1,024 and 4,096 environments: environment-steps per second;
 - training transitions per second at 64 environments, cpu and report profiles, with the networks
-  on --device.
+  on --device;
+- the planner (issue 33) at its defaults: trials on the CPU MuJoCo host (there is no Warp host path for
+  soil tiles), the trial surrogate soil on --device, and its ratio to the plain loop.
 
 Every row is measured in this one run and written with the device's name to one JSON file (atomic
 write); a row that fails records its error and the others still run. `--quick` shrinks every row
@@ -137,6 +139,22 @@ def mjwarp_rows(device: str, counts: tuple[int, ...], steps: int) -> list[dict]:
     return rows
 
 
+def planner_rows(device: str, quick: bool) -> dict:
+    """The planner (issue 33) at its defaults on the three dev clips on mud: its trials run on the MuJoCo C
+    host on the CPU (the MuJoCo Warp host carries flat rigid ground only, no soil tiles), the trial surrogate
+    soil on --device; the ratio to the plain loop as in `make bench`."""
+    import bench_planner
+
+    t0 = time.perf_counter()
+    try:
+        r = (bench_planner.measure(samples=2, horizon=2, interval=1, warm=2, plain_steps=2, planned_steps=2,
+                                   device=device) if quick else bench_planner.measure(device=device))
+        return {**r, "wall_s": round(time.perf_counter() - t0, 1),
+                "note": "trials on the CPU MuJoCo host only (no Warp host path for soil tiles); privileged planner"}
+    except Exception as e:  # noqa: BLE001
+        return {"error": _error(e)}
+
+
 def device_info(device: str) -> dict:
     info = {"device": device, "python": platform.python_version(), "machine": platform.machine()}
     try:
@@ -169,6 +187,7 @@ def main(argv=None) -> dict:
         "graph_capture": graph_rows(args.device, 0.08 if quick else 0.02, 1 if quick else 4, 3 if quick else 20),
         "mjwarp_host": mjwarp_rows(args.device, (4,) if quick else (1024, 4096), 2 if quick else 50),
         "training": training_rows(args.device, 4 if quick else 64, 1 if quick else 2),
+        "planner": planner_rows(args.device, quick),
     }
     result["wall_s"] = round(time.perf_counter() - t0, 1)
     write_json(args.out, result)

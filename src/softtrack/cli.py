@@ -16,6 +16,7 @@ import tyro
 from softtrack.demo import DemoConfig
 from softtrack.errors import InputError, RunError
 from softtrack.eval.evaluate import EvaluateConfig
+from softtrack.export.onnx_policy import ExportConfig
 from softtrack.probes.calibrate import CalibrateConfig
 from softtrack.probes.effective_mass import EffectiveMassConfig
 from softtrack.probes.fidelity import FidelityConfig
@@ -233,6 +234,7 @@ Commands = Union[
     Annotated[ProbeConfig, tyro.conf.subcommand("probe")],
     Annotated[CalibrateConfig, tyro.conf.subcommand("calibrate")],
     Annotated[TrainConfig, tyro.conf.subcommand("train")],
+    Annotated[ExportConfig, tyro.conf.subcommand("export")],
     Annotated[StudyConfig, tyro.conf.subcommand("study")],
     Annotated[ReportConfig, tyro.conf.subcommand("report")],
     Annotated[FidelityConfig, tyro.conf.subcommand("fidelity")],
@@ -300,6 +302,16 @@ def _train(cfg: TrainConfig) -> int:
         return 0
     print(f"final checkpoint {r['final_checkpoint']} sha256 {r['final_sha256']} "
           f"({r['rollouts']} rollouts, {r['transitions']} transitions)")
+    return 0
+
+
+def _export(cfg: ExportConfig) -> int:
+    from softtrack.export.onnx_policy import run_export
+
+    r = run_export(cfg)
+    print(f"wrote {cfg.out} (teacher + residual + history, one graph; onnx sha256 {r['onnx_sha256'][:12]}) and "
+          f"{cfg.out}.json (provenance); onnxruntime vs PyTorch on {r['export_check']['random_inputs']} random inputs: "
+          f"max |diff| {r['export_check']['max_abs_diff_vs_torch']:.2g}")
     return 0
 
 
@@ -373,6 +385,7 @@ def _fidelity(cfg: FidelityConfig) -> int:
 
 HANDLERS = {DemoConfig: _demo, EvaluateConfig: _evaluate, AssetsConfig: _assets, ClipsConfig: _clips,
             ProbeConfig: lambda cfg: _probe(cfg.probe), CalibrateConfig: _calibrate, TrainConfig: _train,
+            ExportConfig: _export,
             StudyConfig: _study, ReportConfig: _report, TerrainConfig: _terrain,
             FidelityConfig: _fidelity, RenderConfig: _render, ViewConfig: _view}
 

@@ -1,0 +1,119 @@
+"""`softtrack export`: the shipped residual as one ONNX graph matches what `softtrack evaluate` computes.
+
+The evaluation is the evaluate command's own loop (eval.rollout.TrackingRunner over the shipped
+ResidualPolicy, rigid ground, dev clips, observation noise on, seed 23) with a reader that records
+each step's robot-side inputs and the action the policy returned; the exported file, under
+onnxruntime and fed only those inputs plus its own history state, must give the same actions.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+
+from softtrack.env import observations as O
+from softtrack.robot import JOINT_NAMES
+
+POLICY = "soil-residual-v1"
+STEPS = 334  # x 3 dev clips = 1,002 recorded environment-steps
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    out = tmp_path_factory.mktemp("export") / "policy.onnx"
+    r = subprocess.run([sys.executable, "-m", "softtrack.cli", "export", POLICY, "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+class Recorder:
+    """Wraps an evaluation policy: records its robot-side inputs and its actions (changes nothing)."""
+
+    def __init__(self, policy):
+        self.policy, self.rows = policy, []
+
+    def start(self, n):
+        self.policy.start(n)
+        self.fresh = np.ones(n, bool)
+
+    def reset(self, e):
+        self.policy.reset(e)
+        self.fresh[e] = True
+
+    def __call__(self, inp):
+        q = inp.qpos
+        feeds = {"obs": inp.teacher.copy(), "projected_gravity": O.gravity_in_body(q[:, 3:7]) + inp.gravity_noise,
+                 "base_quat_w": q[:, 3:7].copy(), "base_lin_vel_w": inp.qvel[:, 0:3].copy(),
+                 "anchor_pos_error_w": inp.ref_anchor_pos - q[:, 0:3], "ref_anchor_lin_vel_w": inp.ref_anchor_vel.copy(),
+                 "reset": self.fresh[:, None].astype(np.float32)}
+        a = self.policy(inp)
+        self.rows.append(({k: np.asarray(v, np.float32) for k, v in feeds.items()}, np.array(a)))
+        self.fresh[:] = False
+        return a
+
+
+def evaluate_recorded(steps: int):
+    from softtrack.env.terminations import TerminationConfig
+    from softtrack.eval.evaluate import make_policy, make_tasks
+    from softtrack.eval.rollout import TrackingRunner
+    from softtrack.motion.library import resolve_clips
+    from softtrack.soil.config import SoilConfig
+    from softtrack.soil.setup import build_world
+    from softtrack.terrain.map import build_map
+    from softtrack.terrain.placement import PlacementConfig, Placer
+
+    policy, _, teacher = make_policy(POLICY)
+    rec = Recorder(policy)
+    tasks = make_tasks(("ground",), resolve_clips(("dev",)))
+    placer = Placer(build_map(0), PlacementConfig(), seed=23)
+    host, coupling = build_world(SoilConfig(), [t.family for t in tasks], placer, 1, drive=teacher.drive)
+    runner = TrackingRunner(tasks, rec, TerminationConfig(), None, 23, host=host, placer=placer, coupling=coupling,
+                            obs_noise=O.ObservationNoise(), depth=0.14)
+    for _ in range(steps):
+        runner.step()
+    return rec.rows, runner
+
+
+def test_export_matches_evaluate(exported):
+    sess = ort.InferenceSession(str(exported), providers=["CPUExecutionProvider"])
+    md = sess.get_modelmeta().custom_metadata_map
+    assert json.loads(md["dof_names"]) == list(JOINT_NAMES)
+    for key in ("kp", "kd", "action_scale", "default_dof_angles"):
+        assert len(json.loads(md[key])) == 29, key
+    assert json.loads(md["obs_layout"])["motion_ref_ori_b"] == [148, 154]
+    side = json.loads(Path(str(exported) + ".json").read_text())
+    assert len(side["checkpoint_sha256"]) == 64 and len(side["teacher_sha256"]) == 64
+    assert side["export_check"]["max_abs_diff_vs_torch"] < 1e-5
+
+    rows, runner = evaluate_recorded(STEPS)
+    n = runner.n
+    assert n * len(rows) >= 1000
+    history = np.zeros((n, O.HISTORY_SIZE), np.float32)
+    worst, resets = 0.0, 0
+    for feeds, want in rows:
+        resets += int(feeds["reset"].sum())
+        actions, target, history = sess.run(None, {**feeds, "history": history})
+        worst = max(worst, float(np.abs(actions - want).max()))
+    assert worst < 1e-5, f"exported actions differ from evaluate's by {worst:.3g}"
+    # the targets follow the metadata's drive
+    scale, default = np.array(json.loads(md["action_scale"])), np.array(json.loads(md["default_dof_angles"]))
+    np.testing.assert_allclose(target, default + scale * np.clip(actions, -20, 20), atol=1e-5)
+    assert resets >= n  # every environment's first step, at least
+    # the history matters: without the state threaded through, the actions are not evaluate's
+    blank = np.zeros((n, O.HISTORY_SIZE), np.float32)
+    stateless = max(float(np.abs(sess.run(["actions"], {**f, "history": blank, "reset": np.ones_like(f["reset"])})[0]
+                                 - want).max()) for f, want in rows[50:60])
+    assert stateless > 1e-3
+
+
+def test_export_refuses_unknown_policy(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "softtrack.cli", "export", "no-such-policy", "--out",
+                        str(tmp_path / "x.onnx")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "no-such-policy" in r.stderr and r.stderr.count("\n") == 1

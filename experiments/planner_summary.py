@@ -93,11 +93,19 @@ def main(argv=None) -> None:
             w = walls.get(name, {}).get("wall_s")
             doc["kxh_mud"].append({"run": name, "samples": e["policy"]["planner"]["samples"],
                                    "horizon": e["policy"]["planner"]["horizon"],
-                                   "interval": e["policy"]["planner"]["interval"], "failures": fam["task_failures"],
+                                   "interval": e["policy"]["planner"]["interval"], "mode": e["policy"]["planner"]["mode"],
+                                   "failures": fam["task_failures"],
                                    "root_rmse_m": fam["root_rmse_m"],
                                    "planar_velocity_rmse_mps": fam["planar_velocity_rmse_mps"],
                                    "wall_s": w, "wall_s_per_control_step": (w / steps) if w else None,
                                    "planning_s_per_planning_step": pl.get("planning_s_per_step")})
+    if "mud_teacher" in ev:  # the teacher on the same mud-only panel: the table's reference row
+        fam = ev["mud_teacher"]["families"]["mud"]
+        doc["kxh_mud_teacher"] = {"run": "mud_teacher", "failures": fam["task_failures"],
+                                  "root_rmse_m": fam["root_rmse_m"],
+                                  "planar_velocity_rmse_mps": fam["planar_velocity_rmse_mps"],
+                                  "wall_s": walls.get("mud_teacher", {}).get("wall_s")}
+    doc["kxh_mud"].sort(key=lambda r: (r["samples"] * r["horizon"], r["samples"]))
     from softtrack.provenance import write_json
 
     write_json(out, doc)

@@ -134,3 +134,24 @@ def test_knots_and_options():
         PlannerConfig(samples=0).check()
     with pytest.raises(PlannerInputError, match="--planner.knots"):
         PlannerConfig(horizon=3, knots=4).check()
+
+
+def test_cli_planner_mppi_records_its_options_and_says_privileged(tmp_path, capsys):
+    """`softtrack evaluate --policy planner --planner.*` records its options in config.json, marks the
+    evaluation privileged and prints so; MPM, which has no exact snapshot, is refused in one line."""
+    import json
+
+    from softtrack.cli import main
+
+    out = tmp_path / "m"
+    rc = main(["evaluate", "--policy", "planner", "--planner.samples", "3", "--planner.horizon", "2",
+               "--planner.mode", "mppi", "--planner.temperature", "0.5", "--families", "ground",
+               "--clips", "dev:dev0_5s", "--duration", "0.2", "--out", str(out)])
+    assert rc == 0
+    assert "privileged: true" in capsys.readouterr().out
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["planner"]["samples"] == 3 and cfg["planner"]["mode"] == "mppi"
+    ev = json.loads((out / "evaluation.json").read_text())
+    assert ev["privileged"] is True and ev["planner"]["planning_steps"] == 5
+    rc = main(["evaluate", "--policy", "planner", "--soil", "mpm", "--families", "sand", "--out", str(tmp_path / "x")])
+    assert rc == 2 and "cannot clone the MPM soil" in capsys.readouterr().err

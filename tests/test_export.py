@@ -85,6 +85,9 @@ def test_export_matches_evaluate(exported):
     sess = ort.InferenceSession(str(exported), providers=["CPUExecutionProvider"])
     md = sess.get_modelmeta().custom_metadata_map
     assert json.loads(md["dof_names"]) == list(JOINT_NAMES)
+    for key, value in md.items():  # holosoma-inference's loaders json.loads every value
+        json.loads(value)
+    assert "robot_urdf" in md  # its WBT loader builds its kinematics from it
     for key in ("kp", "kd", "action_scale", "default_dof_angles"):
         assert len(json.loads(md[key])) == 29, key
     assert json.loads(md["obs_layout"])["motion_ref_ori_b"] == [148, 154]
@@ -113,7 +116,29 @@ def test_export_matches_evaluate(exported):
     assert stateless > 1e-3
 
 
-def test_export_refuses_unknown_policy(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "softtrack.cli", "export", "no-such-policy", "--out",
-                        str(tmp_path / "x.onnx")], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "no-such-policy" in r.stderr and r.stderr.count("\n") == 1
+def test_plain_loop_tracks_a_dev_clip(exported, tmp_path):
+    """examples/deploy_onnx_mujoco.py: MuJoCo + onnxruntime + the file's metadata, no softtrack code in the
+    loop (softtrack here only finds the MJCF and writes the dev clip as npz), on rigid ground."""
+    from softtrack import assets
+    from softtrack.motion.library import resolve_clips
+
+    clip = resolve_clips(("dev:dev1_8s",))[0]
+    clip.save(tmp_path / "dev1.npz")
+    script = Path(__file__).resolve().parents[1] / "examples" / "deploy_onnx_mujoco.py"
+    r = subprocess.run([sys.executable, str(script), "--onnx", str(exported), "--mjcf",
+                        str(assets.asset_path(assets.G1_MJCF)), "--clip", str(tmp_path / "dev1.npz"), "--seconds", "4"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["steps"] == 200
+    assert res["max_pelvis_height_error_m"] < 0.30  # evaluation's failure threshold, never reached
+    assert res["max_pelvis_distance_from_reference_m"] < 0.5
+    assert res["mean_joint_error_rad"] < 0.2
+
+
+def test_export_refuses_unknown_policy(tmp_path, capsys):
+    from softtrack import cli
+
+    assert cli.main(["export", "no-such-policy", "--out", str(tmp_path / "x.onnx")]) == 2
+    err = capsys.readouterr().err
+    assert "no-such-policy" in err and err.count("\n") == 1 and not (tmp_path / "x.onnx").exists()

@@ -175,8 +175,8 @@ def resolve_policy(spec: str) -> tuple[Path, str | None]:
 
 
 def metadata(teacher, drive) -> dict[str, str]:
-    """The file's metadata: the teacher file's own (holosoma convention), then ours on top, each value as
-    JSON text where it is not already text."""
+    """The file's metadata: the teacher file's own (holosoma convention, its values kept as they are), then
+    ours on top, each value JSON text."""
     md = {k: v if isinstance(v, str) else json.dumps(v) for k, v in
           teacher.session.session.get_modelmeta().custom_metadata_map.items()}
     ours = {
@@ -185,6 +185,7 @@ def metadata(teacher, drive) -> dict[str, str]:
         "kp": [float(v) for v in drive["kp"]], "kd": [float(v) for v in drive["kd"]],
         "action_scale": [float(v) for v in drive["action_scale"]],
         "default_dof_angles": [float(v) for v in drive["default_pos"]],
+        "effort_limit": [float(v) for v in drive["effort_limit"]],
         "command_clip": COMMAND_CLIP, "obs_clip": OBS_CLIP,
         "obs_layout": {k: [s.start, s.stop] for k, s in OBS_SLICES.items()},
         "history_layout": {"terms": [[n, d] for n, d in O.HISTORY_TERMS], "length": O.HISTORY_LENGTH,
@@ -192,7 +193,7 @@ def metadata(teacher, drive) -> dict[str, str]:
         "inputs": INPUT_DOC, "outputs": OUTPUT_DOC, "state": STATE,
         "control_dt": 0.02,
     }
-    md.update({k: json.dumps(v) if not isinstance(v, str) else v for k, v in ours.items()})
+    md.update({k: json.dumps(v) for k, v in ours.items()})  # every value JSON (holosoma-inference json.loads each)
     return md
 
 
@@ -220,7 +221,8 @@ def export_policy(spec: str, out: Path, teacher_spec: str | None = None, check_b
     actor.load_residual(ck["residual"])
     actor.eval()
     spec_g1 = G1Spec(drive=teacher.drive) if teacher.drive is not None else G1Spec()
-    drive = {"kp": spec_g1.kp, "kd": spec_g1.kd, "action_scale": spec_g1.action_scale, "default_pos": spec_g1.default_pos}
+    drive = {"kp": spec_g1.kp, "kd": spec_g1.kd, "action_scale": spec_g1.action_scale, "default_pos": spec_g1.default_pos,
+             "effort_limit": spec_g1.effort_limit}
     # the handicap lives inside actor.teacher (HandicappedTeacher): no second offset in the graph
     module = DeployGraph.module(actor, np.zeros(29, np.float32), spec_g1.default_pos, spec_g1.action_scale)
     torch.set_num_threads(1)

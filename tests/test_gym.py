@@ -1,0 +1,100 @@
+"""softtrack.gym: the training environment as a Gymnasium vector env, on the real simulation and teacher.
+
+One 4-environment vector env (sand, surrogate soil) is shared by the tests of this module: the
+step-for-step comparison with `softtrack train`'s own environment runs first (from reset(seed=5)),
+then 100 random corrections.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import softtrack.gym  # noqa: F401  (registers the ids)
+from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE
+
+ID = "softtrack/G1Track-sand-surrogate-v0"
+
+
+@pytest.fixture(scope="module")
+def vec():
+    env = gymnasium.make_vec(ID, num_envs=4)
+    yield env
+    env.close()
+
+
+def test_registered_ids_and_spaces(vec):
+    ids = [i for i in gymnasium.registry if i.startswith("softtrack/")]
+    assert {"softtrack/G1Track-sand-surrogate-v0", "softtrack/G1Track-mud-mpm-v0",
+            "softtrack/G1Track-ground-rigid-v0", "softtrack/G1Track-train-surrogate-v0"} <= set(ids)
+    assert vec.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+    assert vec.observation_space["policy"].shape == (4, ACTOR_SIZE)
+    assert vec.observation_space["critic"].shape == (4, CRITIC_SIZE)
+    hi = vec.single_action_space.high
+    assert hi.shape == (29,) and np.isclose(hi.max(), 1.0) and np.isclose(hi.min(), 0.25)  # the residual's bound
+    assert vec.unwrapped.cfg.families == ("sand",) and vec.unwrapped.cfg.soil.backend == "surrogate"
+
+
+def test_same_transitions_as_the_train_env(vec):
+    """`softtrack train`'s Trainer builds its TrackingEnv; the gym env with the same EnvConfig and seed, fed
+    the same corrections, gives the same observations, rewards, terms and episode ends, step for step."""
+    from softtrack.rl.config import TrainConfig
+    from softtrack.rl.train import Trainer
+
+    seed = 5
+    trainer = Trainer(TrainConfig(envs=4, seed=seed, env=vec.unwrapped.cfg, profile="cpu"), None, progress=False)
+    ref = trainer.env
+    obs, _ = vec.reset(seed=seed)
+    np.testing.assert_array_equal(obs["policy"], ref.obs["actor"])
+    np.testing.assert_array_equal(obs["critic"], ref.obs["critic"])
+    rng = np.random.default_rng(0)
+    ends = 0
+    for t in range(20):
+        corr = rng.uniform(-1, 1, (4, 29)).astype(np.float32) * vec.single_action_space.high
+        full = ref.obs["teacher_mean"].astype(np.float64) + corr
+        r = ref.step(full)
+        obs, rew, term, trunc, info = vec.step(corr)
+        np.testing.assert_array_equal(rew, r.reward, err_msg=f"step {t}")
+        np.testing.assert_array_equal(obs["policy"], ref.obs["actor"], err_msg=f"step {t}")
+        np.testing.assert_array_equal(obs["critic"], ref.obs["critic"], err_msg=f"step {t}")
+        np.testing.assert_array_equal(term, r.failed | r.reference_end)
+        np.testing.assert_array_equal(trunc, r.truncated)
+        for k, v in r.terms.items():
+            np.testing.assert_array_equal(info["reward_terms"][k], v)
+        ends += int(term.sum() + trunc.sum())
+    # the comparison is not vacuous: another seed gives another start
+    obs6, _ = vec.reset(seed=6)
+    assert not np.array_equal(obs6["policy"], obs["policy"])
+
+
+def test_make_vec_steps_100_random_corrections(vec):
+    obs, info = vec.reset(seed=1)
+    assert vec.observation_space.contains(obs)
+    ends, terms = 0, set()
+    for _ in range(100):
+        obs, rew, term, trunc, info = vec.step(vec.action_space.sample())
+        assert rew.shape == (4,) and np.isfinite(rew).all()
+        assert not (term & trunc).any()  # a truncation is never a failure
+        ends += int(term.sum() + trunc.sum())
+        terms |= set(info["reward_terms"])
+        assert {"anchor_pos", "anchor_ori_full"} <= set(info["termination_criteria"])
+        assert (info["failed"] <= term).all()
+    assert {"action_rate_l2", "joint_limit"} <= terms and len(terms) >= 8
+    assert vec.observation_space.contains(obs)
+
+
+def test_single_view_passes_check_env():
+    env = gymnasium.make(ID).unwrapped  # the plain gymnasium.Env (no passive checker wrapper)
+    check_env(env, skip_render_check=True)
+    env.close()
+
+
+def test_full_action_mode_applies_the_command_as_given():
+    env = softtrack.gym.vector.TrackingVectorEnv(2, "ground", "rigid", action_mode="full", seed=0)
+    env.reset(seed=0)
+    assert np.isclose(env.single_action_space.high, 20.0).all()
+    mean = env.env.obs["teacher_mean"].copy()
+    np.testing.assert_array_equal(env.full_action(mean), mean)  # the teacher's own action, nothing added
+    env.step(mean)

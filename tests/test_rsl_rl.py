@@ -34,3 +34,14 @@ def test_rsl_rl_trains_two_iterations(tmp_path):
     assert steps == [0, 1]  # one value per iteration
     assert np.isfinite([e.value for e in events.Scalars("Reward/total")]).all()
     assert "model_1.pt" in {p.name for p in tmp_path.glob("model_*.pt")}  # the model after the last iteration
+
+
+def test_train_learner_rsl_rl_refuses_a_softtrack_checkpoint(tmp_path):
+    import pytest
+
+    from softtrack.rl.config import TrainConfig
+    from softtrack.rl.errors import TrainInputError
+    from softtrack.rl.train import run_training
+
+    with pytest.raises(TrainInputError, match="--learner rsl_rl"):
+        run_training(TrainConfig(learner="rsl_rl", init=tmp_path / "final.pt", out=tmp_path / "run"))

@@ -125,6 +125,11 @@ class TrainConfig:
     """Intra-op threads for PyTorch (results are reproducible for a fixed count); None: the profile's."""
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
+    learner: Literal["softtrack", "rsl_rl"] = "softtrack"
+    """Who learns: softtrack's PPO with the report's guards (the bounded residual, checkpoints, resume), or
+    rsl_rl's OnPolicyRunner (rsl-rl-lib 5.5.1: its PPO and MLP actor learn the correction on the same
+    environment; --rollouts iterations of --ppo.steps-per-rollout steps; its logs and model_*.pt in --out;
+    docs/ecosystem.md)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
 

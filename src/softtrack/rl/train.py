@@ -391,6 +391,21 @@ def _trim_jsonl(path: Path, rollout: int) -> None:
     atomic_write_text(path, "".join(ln + "\n" for ln in keep))
 
 
+def _train_rsl_rl(cfg: TrainConfig) -> dict:
+    """--learner rsl_rl: rsl_rl's OnPolicyRunner on the same environment (softtrack.gym.rsl_rl_adapter)."""
+    from softtrack.gym.rsl_rl_adapter import train_rsl_rl
+    from softtrack.hashing import sha256_file
+
+    if cfg.resume is not None or cfg.init is not None:
+        raise TrainInputError("--learner rsl_rl starts its own actor: it takes no --init or --resume")
+    if finished_run(Path(cfg.out)) or (Path(cfg.out).is_dir() and any(Path(cfg.out).glob("model_*.pt"))):
+        if not cfg.force:
+            raise TrainInputError(f"--out {cfg.out} holds a finished run; give another --out or --force")
+    r = train_rsl_rl(cfg.env, cfg.envs, cfg.rollouts, cfg.out, cfg.seed, cfg.teacher, cfg.ppo.steps_per_rollout)
+    return {"final_checkpoint": r["model"], "final_sha256": sha256_file(Path(r["model"])), "rollouts": cfg.rollouts,
+            "transitions": r["transitions"]}
+
+
 def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     resume_state = None
     if cfg.resume is not None:
@@ -404,6 +419,8 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
         raise TrainInputError("--ppo.antithetic mirrors the noise of twin environments: add --env.streams twins")
     if cfg.env.streams == "twins" and cfg.envs % 2:
         raise TrainInputError(f"--env.streams twins pairs the environments: --envs {cfg.envs} is odd")
+    if cfg.learner == "rsl_rl":
+        return _train_rsl_rl(cfg)
     cfg = effective(cfg)  # config.json records the profile's values, not None
     ranks = Ranks.from_environment(cfg.env.soil.device)
     if ranks.world > 1:

@@ -136,6 +136,19 @@ def test_plain_loop_tracks_a_dev_clip(exported, tmp_path):
     assert res["mean_joint_error_rad"] < 0.2
 
 
+def test_holosoma_inference_loader_accepts_the_file(exported):
+    """holosoma-inference's generic policy loader (BasePolicy.setup_policy: onnxruntime session, every metadata
+    value json.loads-ed, kp/kd read) takes the file. Its WBT policy class does not run it: that loop feeds only
+    `obs` and `time_step` and reads the teacher's embedded motion outputs (docs/ecosystem.md)."""
+    base = pytest.importorskip(
+        "holosoma_inference.policies.base",
+        reason="holosoma-inference 0.1.3 is not installed in this environment: it is not in .[test] because it pulls "
+               "the robot side's pin, wandb, evdev, netifaces and zmq (docs/ecosystem.md runs its loader in its own venv)")
+    policy = object.__new__(base.BasePolicy)  # the loader alone, without a robot connection
+    base.BasePolicy.setup_policy(policy, str(exported))
+    assert policy.onnx_kp.shape == (29,) and "history" in policy.onnx_input_names
+
+
 def test_export_refuses_unknown_policy(tmp_path, capsys):
     from softtrack import cli
 

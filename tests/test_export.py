@@ -21,15 +21,16 @@ from softtrack.env import observations as O
 from softtrack.robot import JOINT_NAMES
 
 POLICY = "soil-residual-v1"
+pytestmark = pytest.mark.xdist_group("export")  # one worker builds the module's shared fixture
 STEPS = 334  # x 3 dev clips = 1,002 recorded environment-steps
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
+    from softtrack import cli
+
     out = tmp_path_factory.mktemp("export") / "policy.onnx"
-    r = subprocess.run([sys.executable, "-m", "softtrack.cli", "export", POLICY, "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    assert cli.main(["export", POLICY, "--out", str(out)]) == 0  # the command, in this process
     return out
 
 

@@ -16,6 +16,7 @@ import softtrack.gym  # noqa: F401  (registers the ids)
 from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE
 
 ID = "softtrack/G1Track-sand-surrogate-v0"
+pytestmark = pytest.mark.xdist_group("gym_vec")  # one worker builds the module's shared fixture
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +41,13 @@ def test_registered_ids_and_spaces(vec):
 def test_same_transitions_as_the_train_env(vec):
     """`softtrack train`'s Trainer builds its TrackingEnv; the gym env with the same EnvConfig and seed, fed
     the same corrections, gives the same observations, rewards, terms and episode ends, step for step."""
+    import torch
+
     from softtrack.rl.config import TrainConfig
     from softtrack.rl.train import Trainer
 
     seed = 5
+    threads = torch.get_num_threads()  # the Trainer sets its profile's count for the process: restored below
     trainer = Trainer(TrainConfig(envs=4, seed=seed, env=vec.unwrapped.cfg, profile="cpu"), None, progress=False)
     ref = trainer.env
     obs, _ = vec.reset(seed=seed)
@@ -67,6 +71,7 @@ def test_same_transitions_as_the_train_env(vec):
     # the comparison is not vacuous: another seed gives another start
     obs6, _ = vec.reset(seed=6)
     assert not np.array_equal(obs6["policy"], obs["policy"])
+    torch.set_num_threads(threads)
 
 
 def test_make_vec_steps_100_random_corrections(vec):

@@ -129,7 +129,7 @@ class TrainConfig:
     """Who learns: softtrack's PPO with the report's guards (the bounded residual, checkpoints, resume), or
     rsl_rl's OnPolicyRunner (rsl-rl-lib 5.5.1: its PPO and MLP actor learn the correction on the same
     environment; --rollouts iterations of --ppo.steps-per-rollout steps; its logs and model_*.pt in --out;
-    docs/ecosystem.md)."""
+    of the other options only --envs, --seed, --teacher, --env.* and --force apply; docs/ecosystem.md)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
 

@@ -398,6 +398,8 @@ def _train_rsl_rl(cfg: TrainConfig) -> dict:
 
     if cfg.resume is not None or cfg.init is not None:
         raise TrainInputError("--learner rsl_rl starts its own actor: it takes no --init or --resume")
+    if cfg.teacher_ankle_offset:
+        raise TrainInputError("--learner rsl_rl takes no --teacher-ankle-offset (softtrack's learning check)")
     if finished_run(Path(cfg.out)) or (Path(cfg.out).is_dir() and any(Path(cfg.out).glob("model_*.pt"))):
         if not cfg.force:
             raise TrainInputError(f"--out {cfg.out} holds a finished run; give another --out or --force")

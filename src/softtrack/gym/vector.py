@@ -8,9 +8,10 @@ transitions through this door as through `softtrack train` (tests/test_gym.py co
 Spaces (per environment; the vector env's are these batched over ``num_envs``):
 
 - observation: a Dict of float32 Boxes, the env's observation groups: ``policy`` (967: the
-  residual's input, env/observations.py: history, teacher mean, feedback), ``critic`` (the
-  privileged noiseless group, observations.CRITIC_LAYOUT), ``teacher`` (154: the teacher's own
-  input, teacher.OBS_SLICES) and ``teacher_mean`` (29: the frozen teacher's action this step).
+  residual's input, env/observations.py: history, teacher mean, feedback; within +-10), ``critic``
+  (the privileged noiseless group, observations.CRITIC_LAYOUT; unbounded), ``teacher`` (154: the
+  teacher's own input, teacher.OBS_SLICES; within +-100) and ``teacher_mean`` (29: the frozen
+  teacher's action this step; unbounded).
 - action (``action_mode``): ``correction`` (default): the residual's correction, added to the
   teacher's mean inside (the teacher is applied by the environment), bounded like the residual's
   (1.0 on the twelve leg joints, 0.25 elsewhere, normalized units); ``full``: the whole normalized
@@ -45,15 +46,18 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE
+from softtrack.env.observations import ACTOR_SIZE, CRITIC_SIZE, PROPRIO_CLIP
 from softtrack.env.tracking_env import EnvConfig, TrackingEnv
 from softtrack.robot import COMMAND_CLIP, G1Spec
-from softtrack.teacher import DEFAULT_TEACHER, OBS_SIZE
+from softtrack.teacher import DEFAULT_TEACHER, OBS_CLIP, OBS_SIZE
 
 ActionMode = Literal["correction", "full"]
 GROUPS = (("policy", "actor", ACTOR_SIZE), ("critic", "critic", CRITIC_SIZE), ("teacher", "teacher", OBS_SIZE),
           ("teacher_mean", "teacher_mean", 29))
 """(gym key, TrackingEnv.obs key, size) of each observation group."""
+BOUNDS = {"policy": PROPRIO_CLIP, "teacher": OBS_CLIP}
+"""Groups whose values are clipped by construction: the policy group (history and teacher mean at +-10, the
+feedback values within +-1) and the teacher's input (+-100); the others are unbounded."""
 
 
 def id_config(family: str, backend: str, base: EnvConfig | None = None) -> EnvConfig:
@@ -100,7 +104,8 @@ def correction_bound() -> np.ndarray:
 
 
 def single_spaces(action_mode: ActionMode) -> tuple[spaces.Dict, spaces.Box]:
-    obs = spaces.Dict({k: spaces.Box(-np.inf, np.inf, (d,), np.float32) for k, _, d in GROUPS})
+    obs = spaces.Dict({k: spaces.Box(-BOUNDS.get(k, np.inf), BOUNDS.get(k, np.inf), (d,), np.float32)
+                       for k, _, d in GROUPS})
     if action_mode == "correction":
         b = correction_bound()
         act = spaces.Box(-b, b, dtype=np.float32)

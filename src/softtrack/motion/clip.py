@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from softtrack.errors import InputError
+from softtrack.provenance import save_npz
 from softtrack.robot import ANCHOR_BODY, JOINT_NAMES, TEACHER_REF_BODY, TRACKED_BODIES
 
 REQUIRED_KEYS = ("fps", "joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w",
@@ -117,7 +118,9 @@ class MotionClip:
         return replace(self, body_pos_w=self.body_pos_w + off)
 
     def save(self, path: Path) -> None:
-        np.savez_compressed(path, fps=np.array([self.fps]), joint_pos=self.joint_pos, joint_vel=self.joint_vel,
+        """The clip as npz in the BeyondMimic / holosoma layout, written atomically under a unique temporary
+        name (processes that extract the same clip at once each leave a whole file)."""
+        save_npz(path, fps=np.array([self.fps]), joint_pos=self.joint_pos, joint_vel=self.joint_vel,
                             body_pos_w=self.body_pos_w, body_quat_w=self.body_quat_w,
                             body_lin_vel_w=self.body_lin_vel_w, body_ang_vel_w=self.body_ang_vel_w,
                             joint_names=np.array(JOINT_NAMES), body_names=np.array(self.body_names))

@@ -116,10 +116,7 @@ def load_embedded_clip(rebuild: bool = False, teacher: str = DEFAULT_TEACHER) ->
     path = embedded_clip_path(teacher=teacher)
     if rebuild or not path.is_file():
         clip = clip_from_teacher(OnnxTeacher(teacher_asset(teacher)))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.stem + ".part.npz")
-        clip.save(tmp)
-        tmp.replace(path)
+        clip.save(path)  # atomic: concurrent first uses (test workers, subprocesses) each write a whole file
     clip = load_clip(path)
     return MotionClip(**{**clip.__dict__, "name": embedded_name(teacher),
                          "source": {"file": str(path), "teacher": teacher,

@@ -32,14 +32,20 @@ system-deps:
 demo: assets
 	$(BIN)/softtrack demo --force
 
-# the suite's outcome as JUnit XML, for `softtrack study --tests-result .test-results/default.xml`
+# Two pytest-xdist workers (tests that share an expensive fixture stay on one worker: tests/conftest.py),
+# line coverage of src/ (subprocesses included), the ten slowest tests, and the suite's outcome as JUnit XML
+# for `softtrack study --tests-result .test-results/default.xml`.
+PYTEST_WORKERS ?= 2
 test: assets
 	$(BIN)/ruff check src tests benchmarks scripts experiments
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -m "not slow" -q --junitxml=.test-results/default.xml
+	$(BIN)/python -m pytest -m "not slow" -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=10 \
+	  --cov --cov-report= --junitxml=.test-results/default.xml
+	@$(BIN)/python -m coverage json -q -o .test-results/coverage.json && \
+	  echo "line coverage of src/softtrack: $$($(BIN)/python -m coverage report --format=total)% (.test-results/coverage.json)"
 
 test-slow: assets
-	$(BIN)/python -m pytest -m slow -q --junitxml=.test-results/slow.xml
+	$(BIN)/python -m pytest -m slow -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=10 --junitxml=.test-results/slow.xml
 
 bench: assets
 	$(BIN)/python benchmarks/run_all.py --device $(DEVICE)

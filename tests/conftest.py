@@ -87,9 +87,22 @@ competence_progression = false
 """
 
 
-def study_process(plan: Path, out: Path, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "softtrack.cli", "study", "--plan", str(plan), "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+def study_process(plan: Path, out: Path, args: tuple[str, ...] = (), **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "softtrack.cli", "study", "--plan", str(plan), "--out", str(out),
+                             *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+
+
+# Expensive shared fixtures: under pytest-xdist (`make test` runs two workers with --dist loadgroup) every
+# test that uses one of them runs on the same worker, so the fixture is built once, not once per worker.
+SHARED_FIXTURES = ("mini_study", "small_study", "recorded", "two_boxes", "trainer", "small_run")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        for name in SHARED_FIXTURES:
+            if name in getattr(item, "fixturenames", ()):
+                item.add_marker(pytest.mark.xdist_group(name))
+                break
 
 
 @pytest.fixture(scope="session")

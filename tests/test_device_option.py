@@ -20,7 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_force_depth_probe_with_an_explicit_cpu_device_equals_the_default(tmp_path):
-    base = ForceDepthConfig(materials=("sand",), depths=(0.06,), mpm=cpu_profile(0.08), drag_depths_fraction=(),
+    base = ForceDepthConfig(materials=("sand",), depths=(0.06,), speeds_mps=(0.2,), mpm=cpu_profile(0.08),
+                           drag_depths_fraction=(),
                             out=tmp_path / "default")
     a = run_force_depth(base)
     b = run_force_depth(replace(base, device="cpu", out=tmp_path / "explicit"))

@@ -16,14 +16,22 @@ def _mine(result, **match):
     return [c for c in result["cases"] if all(c[k] == v for k, v in match.items())]
 
 
-def test_small_study_caches_its_cases_and_reports_the_change_between_voxels(tmp_path):
+@pytest.fixture(scope="module")
+def small_study(tmp_path_factory):
+    """Two coarse voxels of one 6 cm sand plate case at the reference speed, run once for the tests of this
+    module (the convergence series are made of reference-speed cases)."""
     cfg = FidelityConfig(materials=("sand",), depths=(0.06,), soles=("plate",), voxels=(0.08, 0.06), drag=False,
-                         out=tmp_path / "fid")
-    first = run_fidelity(cfg, progress=False)
+                         out=tmp_path_factory.mktemp("fidelity") / "fid")
+    return cfg, run_fidelity(cfg, progress=False)
+
+
+def test_small_study_caches_its_cases_and_reports_the_change_between_voxels(small_study):
+    cfg, first = small_study
+    tmp = cfg.out.parent
     mine = _mine(first, in_this_run=True)
     assert [c["source"] for c in mine] == ["computed", "computed"]
-    assert len(list((tmp_path / "fid" / "cases").glob("*.json"))) == 2
-    assert (tmp_path / "fid" / "force_depth.png").is_file() and (tmp_path / "fid" / "convergence.png").is_file()
+    assert len(list((tmp / "fid" / "cases").glob("*.json"))) == 2
+    assert (tmp / "fid" / "force_depth.png").is_file() and (tmp / "fid" / "convergence.png").is_file()
     assert {c["source"] for c in first["cases"] if not c["in_this_run"]} == {"shipped"}  # the table covers them too
     coarse, fine = mine
     (series,) = [s for s in first["series"] if s["bed_depth_m"] == 0.06 and s["sole"] == "plate"]  # not the shipped 6 cm foot
@@ -40,15 +48,13 @@ def test_small_study_caches_its_cases_and_reports_the_change_between_voxels(tmp_
     assert [c["force_n_at"] for c in _mine(again, in_this_run=True)] == [c["force_n_at"] for c in mine]
 
 
-def test_the_page_shows_the_tables_numbers_and_the_band_of_the_finest_curves(tmp_path):
+def test_the_page_shows_the_tables_numbers_and_the_band_of_the_finest_curves(small_study, tmp_path):
     import re
 
-    cfg = FidelityConfig(materials=("sand",), depths=(0.06,), soles=("plate",), voxels=(0.08,), drag=False,
-                         out=tmp_path / "p")
-    res = run_fidelity(cfg, progress=False)
-    page = (tmp_path / "p" / "fidelity.html").read_text()
+    cfg, res = small_study
+    page = (cfg.out / "fidelity.html").read_text()
     assert page.startswith("<!doctype html>") and page.count("<img") == 3  # force-depth, convergence, band
-    (mine,) = _mine(res, in_this_run=True)
+    (mine,) = _mine(res, in_this_run=True, voxel_m=0.08)
     assert f"<td>{mine['force_n_at']['2cm']:.0f}</td>" in page
     # the band check covers the finest 14 cm curves (the shipped 1 cm ones), each depth with a verdict
     band = res["band"]["curves"]
@@ -58,7 +64,7 @@ def test_the_page_shows_the_tables_numbers_and_the_band_of_the_finest_curves(tmp
     from test_view import CHROMIUM, check_page
 
     if CHROMIUM is not None:  # the page in a real browser: no console error, every figure decoded
-        got = check_page(tmp_path / "p" / "fidelity.html", tmp_path / "p" / "screenshots")
+        got = check_page(cfg.out / "fidelity.html", tmp_path / "screenshots")
         assert "Verdict." in got["text"]
 
 
@@ -117,8 +123,8 @@ def test_static_hold_sinks_deeper_under_a_heavier_load_and_fills_the_table(tmp_p
     from softtrack.soil.mpm import cpu_profile
 
     shapes, sole = sole_shapes("plate")
-    light, heavy = (static_hold(ForceDepthConfig(mpm=cpu_profile(0.08), hold_load_n=w), "sand", 0.06, shapes, sole)
-                    for w in (100.0, 400.0))
+    light, heavy = (static_hold(ForceDepthConfig(mpm=cpu_profile(0.08), hold_load_n=w, hold_s=0.5), "sand", 0.06,
+                                shapes, sole) for w in (100.0, 400.0))
     assert light["finite"] and heavy["finite"]
     assert 0 < light["sinkage_m"] < heavy["sinkage_m"] < 0.06, (light["sinkage_m"], heavy["sinkage_m"])
     cfg = FidelityConfig(materials=("sand",), depths=(0.06,), soles=("plate",), voxels=(0.08,), drag=False,

@@ -36,8 +36,14 @@ def check_every_file(root):
     return checked
 
 
-def kill_at(argv, delay, cwd):
+def kill_at(argv, delay, cwd, after=None):
+    """Start the process and SIGKILL it ``delay`` seconds later; with ``after`` (a path), the delay counts
+    from the moment that file first exists (a loaded machine starts Python slower than a delay can say)."""
     proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    while after is not None and not after.exists():
+        assert proc.poll() is None and time.monotonic() - t0 < 120, f"{after} never appeared"
+        time.sleep(0.01)
     time.sleep(delay)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
@@ -70,5 +76,5 @@ def test_a_page_rewritten_while_killed_is_old_or_new(tmp_path):
             "    atomic_write_text(sys.argv[1], '<html>' + ('x%d ' % i) * 400000 + '</html>')\n")
     rng = np.random.default_rng(11)
     for _ in range(5):
-        kill_at([sys.executable, "-c", code, str(target)], rng.uniform(0.8, 2.0), tmp_path)
+        kill_at([sys.executable, "-c", code, str(target)], rng.uniform(0.0, 1.2), tmp_path, after=target)
         assert check_every_file(tmp_path) == 1

@@ -11,7 +11,8 @@ from softtrack.soil.mpm import cpu_profile
 
 
 def _case(bed: ProbeBed) -> dict:
-    cfg = ForceDepthConfig(materials=("sand",), depths=(0.06,), mpm=cpu_profile(0.08), drag_depths_fraction=(),
+    cfg = ForceDepthConfig(materials=("sand",), depths=(0.06,), speeds_mps=(0.2,), mpm=cpu_profile(0.08),
+                           drag_depths_fraction=(),
                            bed=bed)
     return run_case(cfg, "sand", 0.06)
 

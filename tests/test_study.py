@@ -4,8 +4,6 @@ study whose training phase is killed and then resumed (real processes, surrogate
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -91,7 +89,14 @@ def test_a_changed_plan_is_refused_after_preregistration(tmp_path):
         preregister(out, str(plan))
 
 
-def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrupted_one(tmp_path, mini_study):
+def test_a_killed_phase_is_discarded_and_the_study_resumed_under_ray_matches_an_uninterrupted_one(tmp_path,
+                                                                                                   mini_study):
+    """The mini study is killed (study and phase, no checkpoint) once its direct arm's training has started,
+    then resumed with --executor ray --address on a local Ray instance started here: the killed attempt
+    is set aside, finished steps are not rerun, every step after the kill runs as a Ray task, and the
+    comparison equals the uninterrupted local run's (checkpoint bytes included). One study run checks
+    both resume and the Ray executor (they were two full runs)."""
+    ray = pytest.importorskip("ray")
     plan, study_a, _ = mini_study
     b = _study(plan, tmp_path / "b", start_new_session=True)
     phase = tmp_path / "b" / "arms" / "direct" / "phase0"
@@ -102,18 +107,29 @@ def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrup
     os.killpg(b.pid, signal.SIGKILL)  # study and phase die without a checkpoint
     b.wait(timeout=60)
     assert not (tmp_path / "b" / "comparison.json").exists()
-    c = _study(plan, tmp_path / "b")
-    out_c, _ = c.communicate(timeout=900)
+    before = json.loads((tmp_path / "b" / "study_state.json").read_text())
+    done_before = {n for n, st in before["steps"].items() if st["status"] == "done"}
+    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
+    try:
+        address = ray.get_runtime_context().gcs_address
+        c = _study(plan, tmp_path / "b", args=("--executor", "ray", "--address", address))
+        out_c, _ = c.communicate(timeout=900)
+    finally:
+        ray.shutdown()
     assert c.returncode == 0, out_c[-3000:]
     state = json.loads((tmp_path / "b" / "study_state.json").read_text())
     assert len(state["steps"]["train:direct:0"]["discarded"]) == 1
-    assert "[study] eval:start_d14cm" not in out_c  # finished steps are not rerun
+    assert done_before and "[study] eval:start_d14cm" not in out_c  # finished steps are not rerun
+    resumed = [a for n, st in state["steps"].items() if n not in done_before for a in st["attempts"]]
+    assert resumed and all(a["executor"] == "ray" for a in resumed)
+    assert {a["resources"]["cpus"] for a in resumed} == {1.0}  # report profile: one thread per phase
+    assert [e["executor"] for e in state["executors"]] == ["local", "ray"]
+    assert state["executors"][-1]["address"] == address
     ca = json.loads((study_a / "comparison.json").read_text())
     cb = json.loads((tmp_path / "b" / "comparison.json").read_text())
     for arm in ("scheduled", "direct"):
-        pa = Path(ca["arms"][arm]["final_checkpoint"]).read_bytes()
-        pb = Path(cb["arms"][arm]["final_checkpoint"]).read_bytes()
-        assert pa == pb
+        assert Path(ca["arms"][arm]["final_checkpoint"]).read_bytes() == \
+            Path(cb["arms"][arm]["final_checkpoint"]).read_bytes()
         assert ca["arms"][arm]["gates"] == cb["arms"][arm]["gates"]
     assert cb["arms"]["direct"]["computation"]["discarded_attempts"] == 1
     report = (tmp_path / "b" / "report.html").read_text()
@@ -121,36 +137,6 @@ def test_a_killed_phase_is_discarded_and_the_resumed_study_matches_an_uninterrup
 
     for s in SECTIONS:
         assert f"<h2>{s}</h2>" in report
-
-
-def test_the_ray_executor_runs_every_step_as_a_ray_task_with_the_same_comparison(tmp_path, mini_study):
-    """A local Ray instance started here; the study joins it with --executor ray --address and runs
-    each phase and evaluation as a Ray task; its comparison equals the local executor's, checkpoint
-    bytes included."""
-    ray = pytest.importorskip("ray")
-    plan, study_a, _ = mini_study
-    ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
-    try:
-        address = ray.get_runtime_context().gcs_address
-        proc = subprocess.run([sys.executable, "-m", "softtrack.cli", "study", "--plan", str(plan), "--out",
-                               str(tmp_path / "r"), "--executor", "ray", "--address", address],
-                              capture_output=True, text=True, timeout=900)
-    finally:
-        ray.shutdown()
-    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
-    state = json.loads((tmp_path / "r" / "study_state.json").read_text())
-    attempts = [a for st in state["steps"].values() for a in st["attempts"]]
-    assert attempts and all(a["executor"] == "ray" for a in attempts)
-    assert {a["resources"]["cpus"] for a in attempts} == {1.0}  # report profile: one thread per phase
-    assert state["executors"][0]["executor"] == "ray" and state["executors"][0]["address"] == address
-    ca = json.loads((study_a / "comparison.json").read_text())
-    cr = json.loads((tmp_path / "r" / "comparison.json").read_text())
-    for arm in ("scheduled", "direct"):
-        assert Path(ca["arms"][arm]["final_checkpoint"]).read_bytes() == \
-            Path(cr["arms"][arm]["final_checkpoint"]).read_bytes()
-    sa = json.dumps(ca, sort_keys=True).replace(str(study_a), "STUDY")
-    sr = json.dumps(cr, sort_keys=True).replace(str(tmp_path / "r"), "STUDY")
-    assert sa == sr
 
 
 def test_a_candidate_passing_every_gate_triggers_the_paired_seed_41_evaluation(tmp_path):
@@ -325,3 +311,17 @@ def test_registered_otherwise_tells_a_study_that_preregister_would_refuse(tmp_pa
     assert registered_otherwise(tmp_path, "tiny")
     with pytest.raises(PlanError, match="changed after pre-registration"):
         preregister(tmp_path, "tiny")
+
+
+def test_the_study_page_says_in_words_when_no_depth_was_admitted_and_no_tests_were_recorded():
+    from softtrack.study.report import admission_sentence, tests_text
+
+    none = admission_sentence({"admitted_depth_m": None, "practice_depth_m": 0.02,
+                               "if_none_admitted": "use_last_candidate"})
+    assert "None" not in none and "no candidate depth was admitted" in none and "0.02 m" in none
+    assert "use_last_candidate" in none
+    some = admission_sentence({"admitted_depth_m": 0.04, "practice_depth_m": 0.04, "if_none_admitted": "skip"})
+    assert some.startswith("admitted depth: 0.04 m")
+    text = tests_text({"outcome": "not run", "note": "no test outcome recorded"})
+    assert "()" not in text and "no test outcome was recorded" in text
+    assert tests_text({"outcome": "passed", "passed": 3, "failed": 0}) == "passed (3 passed, 0 failed)"

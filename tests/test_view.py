@@ -167,6 +167,7 @@ def open_in_chromium(url: str, screenshot: Path, wait_ms: int = 1500, viewport=(
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.on("requestfailed", lambda r: failed.append(r.url))
+            page.set_default_timeout(180_000)  # software WebGL on a loaded 2-core machine is slow, not broken
             page.goto(url, wait_until="load")
             page.wait_for_timeout(wait_ms)
             broken_images = page.eval_on_selector_all("img", "els => els.filter(e => !e.complete || "

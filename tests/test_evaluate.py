@@ -1,8 +1,10 @@
 """`softtrack evaluate` and `softtrack demo` end to end with the real teacher, MuJoCo and assets."""
 
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -122,13 +124,16 @@ def test_missing_asset_one_line_error(tmp_path):
     assert not (out / "evaluation.json").exists()
 
 
-def test_demo_writes_table_figure_and_page(mini_study):
-    """The whole demo at 3 s per clip; its depth study is the session's finished mini study, which the
-    demo finds in OUT/study and reuses (the tiny plan itself is what `make demo` runs)."""
+def test_demo_writes_table_figure_and_page(mini_study, tmp_path):
+    """The whole demo at its smallest: 3 s per clip, one soil family (mud) with its two videos (teacher and
+    residual), 0.1 s of coarse MPM; its depth study is the session's finished mini study, which the demo
+    finds in OUT/study and reuses (the tiny plan itself is what `make demo` runs). Then every demo page the
+    README names opens in Chromium with no console error, no missing figure or video and no dead link."""
     plan, study, _ = mini_study
     out = study.parent
     state = (study / "study_state.json").read_bytes()
-    assert main(["demo", "--out", str(out), "--duration", "3", "--study-plan", str(plan)]) == 0
+    assert main(["demo", "--out", str(out), "--duration", "3", "--study-plan", str(plan), "--soil-families", "mud",
+                 "--video-families", "mud", "--soil-segment-s", "0.1"]) == 0
     assert (study / "study_state.json").read_bytes() == state  # reused, not rerun
     for f in ("evaluation.json", "config.json", "receipt.json", "figures/pelvis_ground.png", "report.html",
               "report_ground.html", "surrogate/report.html", "surrogate/figures/pelvis_mud.png"):
@@ -136,18 +141,34 @@ def test_demo_writes_table_figure_and_page(mini_study):
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "study/report.html" in html
     assert "dev1_8s" in (out / "report_ground.html").read_text()
-    # one video per family and policy: the first episode of each family's first clip
-    for run, fams in (("", {"ground"}), ("surrogate/", {"sand", "mud", "mixed_rocks"}),
-                      ("surrogate_policy/", {"sand", "mud", "mixed_rocks"})):
+    # --video-families mud: the first episode of mud's first clip, teacher and residual; none on ground
+    assert not (out / "videos" / "videos.json").exists()
+    for run in ("surrogate/", "surrogate_policy/"):
         vids = json.loads((out / run / "videos" / "videos.json").read_text())["videos"]
-        assert {v["family"] for v in vids} == fams and len(vids) == len(fams)
-        for v in vids:
-            assert (out / run / "videos" / v["file"]).stat().st_size > 5_000
-            assert f"{run}videos/{v['file']}" in html
+        assert [v["family"] for v in vids] == ["mud"]
+        assert (out / run / "videos" / vids[0]["file"]).stat().st_size > 5_000
+        assert f"{run}videos/{vids[0]['file']}" in html
     # the shipped residual beside the teacher, with its gate verdict
     shipped = json.loads((out / "surrogate_policy" / "evaluation.json").read_text())
     assert shipped["policy"]["shipped_policy"] == "soil-residual-v1"
     assert "soil-residual-v1" in html and "gates" in html
+    # the status rows link their pages and the docs that explain them (the journal among them)
+    assert "<h2>Status</h2>" in html and "journal/README.md" in html and "surrogate_policy/report.html" in html
+    from test_view import CHROMIUM, check_page
+
+    if CHROMIUM is None:
+        pytest.skip("Debian's chromium is not installed (make test installs it)")
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("## What `make demo` shows"):]
+    section = section[:section.index("\n## ", 3)]
+    named = dict.fromkeys(m.removeprefix("runs/demo/") for m in re.findall(r"[\w/]+\.html", section))
+    assert {"report.html", "report_ground.html", "surrogate/report.html", "study/report.html"} <= set(named)
+    shots = tmp_path / "shots"
+    for name in named:
+        got = check_page(out / name, shots)
+        assert "Verdict." in got["text"] or name == "study/report.html", name
+    front = check_page(out / "report.html", shots)
+    assert any(link.endswith("docs/journal/README.md") for link in front["links"])
 
 
 def test_help_for_every_command():

@@ -73,6 +73,9 @@ class DemoConfig:
     video: bool = True
     """Record and render one video per family and policy (the first episode of each family's first
     clip); needs OpenGL (EGL or OSMesa). --no-video skips them."""
+    video_families: tuple[Family, ...] = ()
+    """Only these families get videos (e.g. `--video-families mud`: the teacher's and the residual's mud
+    videos); default: every family."""
     force: bool = False
     """Replace a finished demo in --out (`make demo` passes it); the study folder is still reused unless it
     was registered with another plan or soil preset."""
@@ -84,10 +87,11 @@ def _evaluate(cfg: DemoConfig, ecfg: EvaluateConfig, progress: bool = True) -> d
     runner = res.pop("_runner")
     res.pop("_coupling", None)
     evaluation_figures(ecfg.out, runner)
-    if cfg.video:
+    fams = tuple(f for f in ecfg.families if not cfg.video_families or f in cfg.video_families)
+    if cfg.video and fams:
         from softtrack.view.render import RenderConfig, render_run
 
-        render_run(RenderConfig(run_dir=ecfg.out, first_clip_only=True), progress=progress)
+        render_run(RenderConfig(run_dir=ecfg.out, first_clip_only=True, families=fams), progress=progress)
     write_evaluation_page(ecfg.out)
     return res
 
@@ -254,6 +258,53 @@ def demo_verdict(ground: dict, soil: dict, policy: str) -> str:
     return "; ".join(parts) + "."
 
 
+DOCS = Path(__file__).resolve().parents[2] / "docs"  # the source tree's docs/ (absent from a wheel install)
+
+
+def doc_link(rel: str, label: str) -> Raw | str:
+    """A link to a page of the source tree's docs/ (README's links), or its name where docs/ is not here."""
+    target = DOCS / rel
+    if target.is_file():
+        return Raw(f"<a href='{target.as_uri()}'>{label}</a>")
+    return f"docs/{rel} (in the source repository)"
+
+
+def status_section(cfg: DemoConfig, ground: dict, soil: dict, study_ran: bool) -> str:
+    """The README's status rows that this demo measured: each with its number here, its page and the page
+    that explains it (docs/ and the journal)."""
+    g = ground["families"]
+    rows = [["frozen teacher, rigid ground",
+             f"{sum(r['task_failures'] for r in g.values())} failures; root RMSE "
+             + ", ".join(f"{fmt(r['root_rmse_m'])} m" for r in g.values()),
+             Raw("<a href='report_ground.html'>rigid-ground evaluation</a>"), doc_link("protocol.md", "protocol")]]
+    t, p = soil.get("teacher"), soil.get(cfg.policy)
+    if t:
+        rows.append(["frozen teacher, surrogate soil",
+                     " / ".join(f"{f} {r['task_failures']}" for f, r in t["families"].items()) + " failures",
+                     Raw("<a href='surrogate/report.html'>surrogate evaluation</a>"),
+                     doc_link("terrain-and-soil.md", "terrain and soil")])
+    if p:
+        pooled_t = sum(r["task_failures"] for r in t["families"].values())
+        pooled_p = sum(r["task_failures"] for r in p["families"].values())
+        rows.append([f"shipped residual {cfg.policy}",
+                     f"{pooled_p} failures pooled over these families against the teacher's {pooled_t}; "
+                     "not an improvement (it fails usefulness gates)",
+                     Raw(f"<a href='surrogate_policy/report.html'>{cfg.policy} evaluation</a>"),
+                     doc_link("journal/2026-12-15-cpu-plan-and-shipped-residual.md", "how it was trained")])
+    if cfg.soil_segment_s > 0:
+        rows.append(["Newton MPM soil (coarse)", f"{cfg.soil_segment_s:g} s of sand at a "
+                     f"{cfg.segment_soil.mpm.voxel * 100:g} cm voxel", "its section below",
+                     doc_link("fidelity.md", "how true the soil is")])
+    if study_ran:
+        rows.append([f"depth study `{cfg.study_plan}`", "toy budgets: the pipeline works, not a result",
+                     Raw("<a href='study/report.html'>study page</a>"), doc_link("study.md", "the study")])
+    rows.append(["the research record", "every dated experiment, its question and answer", "",
+                 doc_link("journal/README.md", "journal")])
+    return ("<p>What this demo measured, each row with its own page and the page that explains it (the README's "
+            "status table has the full list).</p>" + table(["capability", "measured here", "page", "explained in"],
+                                                           rows))
+
+
 def run_demo(cfg: DemoConfig) -> Path:
     console = make_console()
     if cfg.video:
@@ -298,6 +349,7 @@ def run_demo(cfg: DemoConfig) -> Path:
            "mean.")
     html = page("softtrack demo: the frozen teacher and the shipped residual on rigid ground, surrogate soil "
                 "and coarse MPM", [
+                    ("Status", status_section(cfg, result, soil_results, bool(cfg.study_plan))),
                     ("Rigid ground (report section 11)", family_table({"teacher": result}, list(result["families"]))
                      + "<p>Page: <a href='report_ground.html'>rigid-ground evaluation</a>.</p>"),
                     *surrogate_section,

@@ -53,11 +53,23 @@ def git_text(git) -> str:
 
 
 def tests_text(tests: dict) -> str:
-    if not tests or tests.get("outcome") is None:
-        return ("not recorded for this study (give `--tests-result FILE`, e.g. .test-results/default.xml from "
-                "`make test`, or `--run-tests`)")
+    if not tests or tests.get("outcome") in (None, "not run"):
+        return ("no test outcome was recorded for this study (give `--tests-result FILE`, e.g. "
+                ".test-results/default.xml from `make test`, or `--run-tests`)")
     counts = ", ".join(f"{tests[k]} {k}" for k in ("passed", "failed", "errors", "skipped") if k in tests)
     return f"{tests['outcome']} ({counts})"
+
+
+def admission_sentence(adm: dict) -> str:
+    """The admission's outcome in words: which depth was admitted, or that none was and what the plan's
+    rule then did."""
+    rule = html.escape(str(adm["if_none_admitted"]))
+    used = adm["practice_depth_m"]
+    used_text = "no practice depth" if used is None else f"{used} m"
+    if adm["admitted_depth_m"] is not None:
+        return f"admitted depth: {adm['admitted_depth_m']} m; practice depth used: {used_text}."
+    return (f"no candidate depth was admitted (every one was rejected: see <em>why</em> above); by the plan's rule "
+            f"<code>{rule}</code> the practice depth used is {used_text}.")
 
 
 def plan_section(prereg: dict) -> str:
@@ -300,8 +312,7 @@ def write_report(out: Path, previous: Path | None = None) -> Path:
     sec["Practice admission"] = table(["depth (m)", "role", "soil failures", "ground failures",
                                        "full refs with ≥ 1 s contact", *[f"{f} root RMSE (m)" for f in afams],
                                        "result", "why"], arows) + \
-        f"<p>admitted depth: {adm['admitted_depth_m']}; practice depth used: {adm['practice_depth_m']} " \
-        f"(rule if none admitted: <code>{adm['if_none_admitted']}</code>)</p>"
+        f"<p>{admission_sentence(adm)}</p>"
     sec["Training curves"] = image_tag(_curves(out, comp, fig_dir), "training curves") if comp["arms"] else "<p>no arms ran</p>"
     metrics = (("root_rmse_m", "root RMSE (m)", 3), ("planar_velocity_rmse_mps", "planar velocity RMSE (m/s)", 3),
                ("soil_contact_s", "material contact (s)", 2), ("robot_seconds", "robot-s", 1))

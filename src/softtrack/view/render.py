@@ -56,6 +56,8 @@ class RenderConfig:
     """Only this episode index (with or without --env); overrides --episodes."""
     first_clip_only: bool = False
     """Only each family's first clip (the demo's one video per family and policy)."""
+    families: tuple[str, ...] = ()
+    """Only environments of these terrain families (e.g. `--families mud`); default: every family."""
     width: int = 640
     """Frame width in pixels."""
     height: int = 360
@@ -108,9 +110,17 @@ def _recording(run_dir: Path) -> tuple[dict, dict, dict]:
 
 
 def select_episodes(meta: dict, which: str = "first", env: int | None = None, episode: int | None = None,
-                    first_clip_only: bool = False) -> list:
-    """(env, episode record) pairs to render; refuses an environment or episode that does not exist."""
+                    first_clip_only: bool = False, families: tuple[str, ...] = ()) -> list:
+    """(env, episode record) pairs to render; refuses an environment or episode that does not exist, and
+    a family the recording does not hold."""
     envs = meta["envs"]
+    if families:
+        held = sorted({info["family"] for info in envs})
+        unknown = [f for f in families if f not in held]
+        if unknown:
+            raise RenderInputError(f"--families {' '.join(unknown)}: the recording holds {' '.join(held)}")
+        return [(e, ep) for e, ep in select_episodes(meta, which, env, episode, first_clip_only)
+                if envs[e]["family"] in families]
     if first_clip_only and env is None:
         firsts = {}
         for i, info in enumerate(envs):
@@ -397,7 +407,7 @@ def render_run(cfg: RenderConfig, progress: bool = True) -> dict:
     if cfg.width < 16 or cfg.height < 16 or cfg.width % 2 or cfg.height % 2 or cfg.fps < 1:
         raise RenderInputError("--width and --height must be even and >= 16, --fps >= 1")
     meta, arrays, run_cfg = _recording(cfg.run_dir)
-    chosen = select_episodes(meta, cfg.episodes, cfg.env, cfg.episode, cfg.first_clip_only)
+    chosen = select_episodes(meta, cfg.episodes, cfg.env, cfg.episode, cfg.first_clip_only, cfg.families)
     check_gl()
     out = Path(cfg.out) if cfg.out else Path(cfg.run_dir) / VIDEOS_DIR
     index_path = out / VIDEOS_INDEX

@@ -292,11 +292,11 @@ def status_section(cfg: DemoConfig, ground: dict, soil: dict, study_ran: bool) -
                      Raw(f"<a href='surrogate_policy/report.html'>{cfg.policy} evaluation</a>"),
                      doc_link("journal/2026-12-15-cpu-plan-and-shipped-residual.md", "how it was trained")])
     if cfg.soil_segment_s > 0:
-        rows.append(["Newton MPM soil (coarse)", f"{cfg.soil_segment_s:g} s of sand at a "
-                     f"{cfg.segment_soil.mpm.voxel * 100:g} cm voxel", "its section below",
+        rows.append(["Newton MPM soil (coarse)", f"{cfg.soil_segment_s:g} s of sand at "
+                     f"{cfg.segment_soil.mpm.voxel * 100:g} cm voxels", "its section below",
                      doc_link("fidelity.md", "how true the soil is")])
     if study_ran:
-        rows.append([f"depth study `{cfg.study_plan}`", "toy budgets: the pipeline works, not a result",
+        rows.append([f"depth study {cfg.study_plan}", "toy budgets: the pipeline works, not a result",
                      Raw("<a href='study/report.html'>study page</a>"), doc_link("study.md", "the study")])
     rows.append(["the research record", "every dated experiment, its question and answer", "",
                  doc_link("journal/README.md", "journal")])

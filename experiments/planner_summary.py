@@ -94,6 +94,7 @@ def main(argv=None) -> None:
             doc["kxh_mud"].append({"run": name, "samples": e["policy"]["planner"]["samples"],
                                    "horizon": e["policy"]["planner"]["horizon"],
                                    "interval": e["policy"]["planner"]["interval"], "mode": e["policy"]["planner"]["mode"],
+                                   "model_preset": e["policy"]["planner"].get("model_preset"),
                                    "failures": fam["task_failures"],
                                    "root_rmse_m": fam["root_rmse_m"],
                                    "planar_velocity_rmse_mps": fam["planar_velocity_rmse_mps"],
@@ -105,6 +106,9 @@ def main(argv=None) -> None:
                                   "root_rmse_m": fam["root_rmse_m"],
                                   "planar_velocity_rmse_mps": fam["planar_velocity_rmse_mps"],
                                   "wall_s": walls.get("mud_teacher", {}).get("wall_s")}
+    if (runs / "bench_planner.json").exists():  # benchmarks/bench_planner.py's result, run after the evaluations
+        doc["bench_planner"] = {"command": "OMP_NUM_THREADS=1 python benchmarks/bench_planner.py",
+                                **json.loads((runs / "bench_planner.json").read_text())}
     doc["kxh_mud"].sort(key=lambda r: (r["samples"] * r["horizon"], r["samples"]))
     from softtrack.provenance import write_json
 

@@ -153,7 +153,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def open_in_chromium(url: str, screenshot: Path, wait_ms: int = 1500, viewport=(1200, 900)) -> dict:
+def open_in_chromium(url: str, screenshot: Path, wait_ms: int = 1500, viewport=(1200, 900), full_page=True) -> dict:
     """Load a page in headless Chromium: console errors, failed requests, broken media, and a screenshot."""
     from playwright.sync_api import sync_playwright
 
@@ -177,7 +177,7 @@ def open_in_chromium(url: str, screenshot: Path, wait_ms: int = 1500, viewport=(
             links = page.eval_on_selector_all("a[href]", "els => els.map(e => e.href)")
             text = page.inner_text("body")
             screenshot.parent.mkdir(parents=True, exist_ok=True)
-            page.screenshot(path=str(screenshot), full_page=True)
+            page.screenshot(path=str(screenshot), full_page=full_page)
         finally:
             b.close()
     return {"errors": errors, "failed": failed, "broken_images": broken_images, "videos": videos, "links": links,
@@ -227,7 +227,8 @@ def test_the_viewer_serves_a_replay_that_chromium_draws(recorded):
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 break
         time.sleep(0.3)
+    # a small viewport: the screenshot of a WebGL canvas costs software rendering (Mesa) per pixel
     got = open_in_chromium(f"http://127.0.0.1:{port}", root / "recorded" / "screenshots" / "viewer.png",
-                           wait_ms=6000)
+                           wait_ms=6000, viewport=(640, 480), full_page=False)
     assert not got["errors"], got["errors"]
     assert "step" in got["text"] and "sand" in got["text"] and "reward terms" in got["text"]

@@ -57,7 +57,7 @@ class PPOConfig:
     """The critic sees the history's previous-action term (the last ten actions, as the actor does). Off: those
     290 inputs are zeroed after normalisation, so an action's exploration noise cannot reach its advantage
     through the critic's inputs of the next ten states (with GAE lambda < 1 it does, with weight 0.38 at lambda
-    0.95; scripts/critic_action_gradient.py measures what the critic makes of them). Which inputs the report's
+    0.95; experiments/critic_action_gradient.py measures what the critic makes of them). Which inputs the report's
     critic had is not published."""
     action_std: float = ACTION_STD
     """Fixed std of the diagonal Gaussian around teacher + residual, per normalized action (section 9: 0.10);

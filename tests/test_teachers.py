@@ -16,6 +16,7 @@ from softtrack.policy.teachers import (
     TeacherInputError,
     holosoma_inference_wbt_config,
     load_teacher,
+    tanh_head_bound,
 )
 from softtrack.robot import JOINT_NAMES, G1Spec
 from softtrack.teacher import OBS_SIZE
@@ -126,6 +127,30 @@ def test_fastsac_action_scale_is_read_back_from_its_tanh_bounds():
                  if j.get("name") == "left_hip_pitch_joint")
     lo, hi, d = float(limit.get("lower")), float(limit.get("upper")), ref.default_pos[0]
     assert bound[0] == pytest.approx(max(abs(lo - d), abs(hi - d)), rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ["holosoma-ppo", "holosoma-fastsac"])
+def test_the_tanh_bound_read_from_the_cache_equals_the_graph(name, tmp_path, monkeypatch):
+    """The head bound is read from the ONNX graph once per file and then from the cache, keyed by the
+    file's SHA256; a damaged or foreign entry is recomputed, not believed."""
+    from softtrack import assets
+
+    t = load_teacher(name)
+    path, sha = t.session.path, t.session.sha256
+    assert (assets.cache_root() / "teacher_heads" / f"{sha}.json").is_file() or "action_scale" in t.session.metadata
+    monkeypatch.setattr(assets, "cache_root", lambda: tmp_path)
+    direct = tanh_head_bound(path)  # no SHA256: always from the graph, nothing written
+    entry = tmp_path / "teacher_heads" / f"{sha}.json"
+    assert not entry.exists()
+    first = tanh_head_bound(path, sha)  # from the graph, written to the cache
+    assert entry.is_file()
+    assert (direct is None) == (first is None) and (direct is None or np.array_equal(direct, first))
+    cached = tanh_head_bound(path, sha)
+    assert (direct is None) == (cached is None) and (direct is None or np.array_equal(direct, cached))
+    entry.write_text('{"sha256": "someone else", "bound": [9.0]}')
+    again = tanh_head_bound(path, sha)
+    assert (direct is None) == (again is None) and (direct is None or np.array_equal(direct, again))
+    assert "someone else" not in entry.read_text()
 
 
 @pytest.mark.parametrize("name", ["holosoma-ppo", "holosoma-fastsac"])

@@ -89,13 +89,12 @@ class MotionClip:
         orientations), velocities times rate; the clip ends at its last whole step, so it lasts
         duration / rate less at most one frame. A training-side augmentation (the evaluation keeps
         the original timing); rate 1 returns the clip unchanged."""
-        from scipy.interpolate import make_interp_spline
-        from scipy.spatial.transform import Rotation, Slerp
-
         if not (np.isfinite(rate) and MIN_RATE <= rate <= MAX_RATE):
             raise ClipError(f"clip {self.name}: playback rate must be in [{MIN_RATE}, {MAX_RATE}], got {rate}")
         if rate == 1.0:
             return self
+        from scipy.interpolate import make_interp_spline  # here: scipy.interpolate takes 1.4 s to import
+        from scipy.spatial.transform import Rotation, Slerp
         src_t = np.minimum(np.arange(0.0, self.num_frames - 1 + 1e-9, rate), self.num_frames - 1)  # source frame times
         if len(src_t) < 2:
             raise ClipError(f"clip {self.name}: {self.num_frames} frames are too few to play {rate} times as fast")

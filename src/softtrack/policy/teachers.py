@@ -268,22 +268,41 @@ def holosoma_inference_wbt_config() -> dict:
 
 
 # ---- the adapters ----------------------------------------------------------------------------
-def tanh_head_bound(path: Path) -> np.ndarray | None:
-    """The per-action bound b of a tanh-bounded head (actions = tanh(.) * b + bias), else None."""
+def tanh_head_bound(path: Path, sha256: str | None = None) -> np.ndarray | None:
+    """The per-action bound b of a tanh-bounded head (actions = tanh(.) * b + bias), else None.
+
+    Reading the graph needs the ``onnx`` package, whose import costs about 2 s here (its ml_dtypes); with
+    the file's ``sha256`` the answer is kept in the cache (``teacher_heads/SHA256.json``), so every later
+    process reads it there. A cache entry names the file's SHA256, so it cannot describe another file."""
+    cache = assets.cache_root() / "teacher_heads" / f"{sha256}.json" if sha256 else None
+    if cache is not None and cache.is_file():
+        try:
+            entry = json.loads(cache.read_text())
+            if entry.get("sha256") == sha256:
+                return None if entry["bound"] is None else np.asarray(entry["bound"], float)
+        except (OSError, ValueError, KeyError):
+            pass  # an unreadable entry is recomputed and replaced
     import onnx
     from onnx import numpy_helper
 
     g = onnx.load(str(path)).graph
     init = {t.name: numpy_helper.to_array(t) for t in g.initializer}
+    bound = None
     for n in g.node:
-        if n.op_type != "Tanh":
+        if n.op_type != "Tanh" or bound is not None:
             continue
         for m in g.node:
             if m.op_type == "Mul" and n.output[0] in m.input:
                 other = [i for i in m.input if i != n.output[0]]
                 if other and other[0] in init:
-                    return np.asarray(init[other[0]], float).reshape(-1)
-    return None
+                    bound = np.asarray(init[other[0]], float).reshape(-1)
+                    break
+    if cache is not None:
+        from softtrack.provenance import atomic_write_text
+
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(cache, json.dumps({"sha256": sha256, "bound": None if bound is None else bound.tolist()}))
+    return bound
 
 
 def fastsac_action_scale(md: dict, bound: np.ndarray, ours: np.ndarray, default_file: np.ndarray, where: str
@@ -337,7 +356,7 @@ def holosoma_adapter(session: OnnxTeacher, name: str) -> Teacher:
     cfg = holosoma_inference_wbt_config()
     cfg_index = _joint_maps(cfg["dof_names"], "holosoma-inference robot config")
     to_file = [list(cfg_index).index(i) for i in ours]  # config joint index of each file joint
-    head = None if "action_scale" in md else tanh_head_bound(session.path)
+    head = None if "action_scale" in md else tanh_head_bound(session.path, session.sha256)
     if "action_scale" in md:
         scale, scale_from = _floats(md["action_scale"], "action_scale", where, 29), "metadata action_scale"
     elif head is not None:

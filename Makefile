@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DEVICE ?= cpu
 
-.PHONY: demo test test-slow bench assets system-deps clean-venv
+.PHONY: demo test coverage test-slow bench assets system-deps clean-venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,14 +33,18 @@ demo: assets
 	$(BIN)/softtrack demo --force
 
 # Two pytest-xdist workers (tests that share an expensive fixture stay on one worker: tests/conftest.py),
-# line coverage of src/ (subprocesses included), the ten slowest tests, and the suite's outcome as JUnit XML
-# for `softtrack study --tests-result .test-results/default.xml`.
+# the ten slowest tests, and the suite's outcome as JUnit XML for `softtrack study --tests-result
+# .test-results/default.xml`. Line coverage is `make coverage` (the same suite under pytest-cov, which
+# slows it by about 40 % here, so the everyday check runs without it).
 PYTEST_WORKERS ?= 2
+PYTEST_DEFAULT = $(BIN)/python -m pytest -m "not slow" -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=10
 test: assets
 	$(BIN)/ruff check src tests benchmarks scripts experiments
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest -m "not slow" -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=10 \
-	  --cov --cov-report= --junitxml=.test-results/default.xml
+	$(PYTEST_DEFAULT) --junitxml=.test-results/default.xml
+
+coverage: assets
+	$(PYTEST_DEFAULT) --cov --cov-report= --junitxml=.test-results/coverage-run.xml
 	@$(BIN)/python -m coverage json -q -o .test-results/coverage.json && \
 	  echo "line coverage of src/softtrack: $$($(BIN)/python -m coverage report --format=total)% (.test-results/coverage.json)"
 

@@ -101,13 +101,17 @@ def bad_clips(tmp_path, holosoma_clip_path):
     (["--clips", "nothing"], "neither a window set"),
     (["--policy", "ckpt.pt"], "unknown policy"),
 ])
-def test_bad_input_one_line_error_no_result(bad_clips, args, needle):
+def test_bad_input_one_line_error_no_result(bad_clips, args, needle, capsys):
+    """In this process (the CLI's own main): the one line on stderr and the exit status 2."""
     out = bad_clips / "out"
     args = [a.format(d=bad_clips) for a in args]
-    res = _run(["evaluate", *args, "--duration", "1", "--out", str(out)])
-    assert res.returncode != 0
-    err = res.stderr.strip().splitlines()
-    assert len(err) == 1 and needle in err[0], res.stderr
+    try:
+        code = main(["evaluate", *args, "--duration", "1", "--out", str(out)])
+    except SystemExit as e:  # tyro's parse errors leave through SystemExit(2), as on the command line
+        code = e.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
     assert not (out / "evaluation.json").exists()
 
 
@@ -172,9 +176,17 @@ def test_demo_writes_table_figure_and_page(mini_study, tmp_path):
 
 
 def test_help_for_every_command():
-    for cmd in ("demo", "evaluate", "assets", "clips"):
-        res = _run([cmd, "--help"])
-        assert res.returncode == 0 and "usage" in res.stdout.lower()
+    """As a process for one command (the installed entry point), in this process for the rest."""
+    res = _run(["demo", "--help"])
+    assert res.returncode == 0 and "usage" in res.stdout.lower()
+    import contextlib
+    import io
+
+    for cmd in ("evaluate", "assets", "clips", "distill"):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf), pytest.raises(SystemExit) as e:
+            main([cmd, "--help"])
+        assert e.value.code == 0 and "usage" in buf.getvalue().lower(), cmd
 
 
 def test_whole_reference_without_failure(teacher, embedded_clip):

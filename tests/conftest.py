@@ -118,3 +118,17 @@ def mini_study(tmp_path_factory):
     text, _ = proc.communicate(timeout=900)
     assert proc.returncode == 0, text[-3000:]
     return plan, out, text
+
+
+def run_main(capsys, *args: str) -> tuple[int, str, str]:
+    """`softtrack ARGS` through the command line's own main in this process (the imports of the test
+    process are reused): (exit status, stdout, stderr). Parse errors leave through SystemExit, as on the
+    command line."""
+    from softtrack.cli import main
+
+    try:
+        code = main(list(args))
+    except SystemExit as e:
+        code = e.code
+    got = capsys.readouterr()
+    return code, got.out, got.err

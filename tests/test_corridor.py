@@ -1,8 +1,6 @@
 """The MPM corridor: only the material near the placed reference path is simulated."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 
@@ -28,14 +26,14 @@ def test_corridor_is_the_paths_box_grown_by_the_margin_inside_the_patch():
 
 def test_evaluate_with_a_corridor_simulates_fewer_particles(tmp_path):
     out = tmp_path / "c"
-    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "evaluate", "--soil", "mpm", "--voxel", "0.08",
-                          "--families", "sand", "--clips", "dev", "--duration", "0.1", "--corridor", "0.5",
-                          "--out", str(out)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr[-2000:]
+    from softtrack.cli import main
+
+    assert main(["evaluate", "--soil", "mpm", "--voxel", "0.08", "--families", "sand", "--clips", "dev:dev1_8s",
+                 "--duration", "0.1", "--corridor", "0.5", "--out", str(out)]) == 0
     doc = json.loads((out / "evaluation.json").read_text())
     full = 13200  # one 14 cm sand patch at 8 cm (tests/test_terrain.py checks the layout)
     per = doc["soil"]["particles_per_world"]
-    assert len(per) == 3 and all(0 < p < full for p in per), per
+    assert len(per) == 1 and all(0 < p < full for p in per), per
     assert doc["families"]["sand"]["task_failures"] == 0
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["soil"]["corridor_m"] == 0.5

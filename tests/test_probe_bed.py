@@ -1,10 +1,9 @@
 """Probe beds sized to the probe (the bed option), with particle counts and time per tick recorded."""
 
-import subprocess
-import sys
 
 import numpy as np
 
+from conftest import run_main
 from softtrack.probes.force_depth import ForceDepthConfig, run_case
 from softtrack.probes.guided import ProbeBed
 from softtrack.soil.mpm import cpu_profile
@@ -29,8 +28,7 @@ def test_a_wider_bed_has_more_particles_and_both_record_their_cost():
         assert v["finite"] and np.isfinite(v["force_z_n"]).all()
 
 
-def test_a_bed_that_does_not_surround_the_sole_is_refused(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "force-depth", "--bed.x", "0.1", "0.3",
-                          "--out", str(tmp_path / "x")], capture_output=True, text=True)
-    assert res.returncode == 2 and "--bed.x" in res.stderr, res.stderr[-500:]
+def test_a_bed_that_does_not_surround_the_sole_is_refused(tmp_path, capsys):
+    code, _, err = run_main(capsys, "probe", "force-depth", "--bed.x", "0.1", "0.3", "--out", str(tmp_path / "x"))
+    assert code == 2 and "--bed.x" in err, err[-500:]
     assert not (tmp_path / "x").exists()

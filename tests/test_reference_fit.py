@@ -2,12 +2,11 @@
 surrogate's own static hold, and the preset it writes loading as a preset."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from conftest import run_main
 from softtrack.probes import reference_fit as R
 from softtrack.soil.surrogate import HANDSET_MATERIALS, load_materials
 
@@ -44,12 +43,11 @@ def test_verdict_counts_only_held_out_checks_against_the_bars():
     assert R.verdict(good)["calibrated"]
 
 
-def test_reference_fit_on_the_shipped_mud_curve_stays_in_its_bounds(tmp_path):
+def test_reference_fit_on_the_shipped_mud_curve_stays_in_its_bounds(tmp_path, capsys):
     out = tmp_path / "cal"
-    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "calibrate", "--reference", "shipped", "--voxel", "0.01",
-                          "--materials", "mud", "--depths", "0.14", "--max-evaluations", "4", "--out", str(out)],
-                         capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr[-2000:]
+    code, _, err = run_main(capsys, "calibrate", "--reference", "shipped", "--voxel", "0.01", "--materials", "mud",
+                            "--depths", "0.14", "--max-evaluations", "4", "--out", str(out))
+    assert code == 0, err[-2000:]
     doc = json.loads((out / "surrogate_preset.json").read_text())
     mud = doc["materials"]["mud"]
     fitted = doc["errors"]["mud"]["fitted"]
@@ -76,9 +74,9 @@ def test_reference_fit_on_the_shipped_mud_curve_stays_in_its_bounds(tmp_path):
     data = {0.14: R._data(R.reference_cases("shipped", "mud", 0.01), 0.14, 0.05, 0.10, sole)}
     hand = R.validate_material("mud", HANDSET_MATERIALS["mud"], data, 0.01, sole, [0.14])["0.14"]["fit"]
     assert e["rms_relative_force_error"] < hand["rms_relative_force_error"]
-    bad = subprocess.run([sys.executable, "-m", "softtrack.cli", "calibrate", "--reference", "shipped", "--voxel", "0.02",
-                          "--materials", "mud", "--out", str(tmp_path / "x")], capture_output=True, text=True)
-    assert bad.returncode == 2 and "no mud foot case at voxel 0.02" in bad.stderr
+    code, _, err = run_main(capsys, "calibrate", "--reference", "shipped", "--voxel", "0.02", "--materials", "mud",
+                            "--out", str(tmp_path / "x"))
+    assert code == 2 and "no mud foot case at voxel 0.02" in err
     assert not (tmp_path / "x").exists()
 
 

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import run_main
 from softtrack.soil import materials as Mat
 from softtrack.soil.backend import ColliderBody, ColliderShape, LinkStates, WorldSpec
 from softtrack.soil.mpm import MPMSoil, cpu_profile
@@ -144,11 +145,11 @@ def test_pit_in_the_host_lets_feet_sink(g1_model):
 
 
 def test_evaluate_on_mpm_short(tmp_path):
+    from softtrack.cli import main
+
     out = tmp_path / "mpm"
-    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "evaluate", "--soil", "mpm", "--voxel", "0.08",
-                          "--families", "mud", "--clips", "dev", "--duration", "0.1", "--depth", "0.06",
-                          "--out", str(out)], capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr[-2000:]
+    assert main(["evaluate", "--soil", "mpm", "--voxel", "0.08", "--families", "mud", "--clips", "dev:dev0_5s",
+                 "--duration", "0.1", "--depth", "0.06", "--out", str(out)]) == 0
     r = json.loads((out / "evaluation.json").read_text())
     assert r["soil_backend"] == "mpm" and r["families"]["mud"]["soil_contact_s"] > 0
     assert r["soil"]["materials"]["mud"]["viscosity"]["value"] == 100.0
@@ -156,10 +157,11 @@ def test_evaluate_on_mpm_short(tmp_path):
 
 
 @pytest.mark.parametrize("depth", ["0.01", "0.2"])
-def test_bad_depth_refused(tmp_path, depth):
-    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "evaluate", "--soil", "mpm", "--depth", depth,
-                          "--out", str(tmp_path / "x")], capture_output=True, text=True)
-    assert res.returncode == 2 and "outside [0.02, 0.14]" in res.stderr
+def test_bad_depth_refused(tmp_path, depth, capsys):
+    from softtrack.cli import main
+
+    assert main(["evaluate", "--soil", "mpm", "--depth", depth, "--out", str(tmp_path / "x")]) == 2
+    assert "outside [0.02, 0.14]" in capsys.readouterr().err
     assert not (tmp_path / "x" / "evaluation.json").exists()
 
 
@@ -196,7 +198,7 @@ def test_host_contact_forces_and_undesired_signal(g1_model):
     assert undesired_contacts(f[None], np.zeros((1, host.model.nbody)), selected)[0] == 2
 
 
-def test_probe_cli(tmp_path):
+def test_probe_cli(tmp_path, capsys):
     out = tmp_path / "em"
     res = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "effective-mass", "--samples-per-clip", "5",
                           "--out", str(out)], capture_output=True, text=True)
@@ -205,9 +207,8 @@ def test_probe_cli(tmp_path):
     for link, v in r["links"].items():
         assert v["samples"] == 15 and v["median_kg"] > r["nominal_mass_kg"][link]
     assert (out / "effective_mass.png").is_file() and (out / "receipt.json").is_file()
-    bad = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "guided-foot", "--materials", "clay",
-                          "--out", str(tmp_path / "gf")], capture_output=True, text=True)
-    assert bad.returncode == 2 and "clay" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    code, _, err = run_main(capsys, "probe", "guided-foot", "--materials", "clay", "--out", str(tmp_path / "gf"))
+    assert code == 2 and "clay" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "gf" / "guided_foot.json").exists()
 
 

@@ -46,9 +46,16 @@ def test_a_missing_cuda_device_is_refused_before_any_run_directory(tmp_path):
     with pytest.raises(SoilConfigError, match="cuda:7"):
         run_calibrate(CalibrateConfig(device="cuda:7", out=tmp_path / "cal"), progress=lambda *a: None)
     assert not (tmp_path / "fd").exists() and not (tmp_path / "cal").exists()
+    import contextlib
+    import io
+
+    from softtrack.cli import main
+
     for cmd in (["probe", "guided-foot"], ["fidelity"], ["calibrate"]):
-        r = subprocess.run([sys.executable, "-m", "softtrack.cli", *cmd, "--help"], capture_output=True, text=True)
-        assert "--device" in r.stdout, cmd
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf), pytest.raises(SystemExit):
+            main([*cmd, "--help"])
+        assert "--device" in buf.getvalue(), cmd
 
 
 def test_make_bench_takes_a_device_and_refuses_a_missing_one():

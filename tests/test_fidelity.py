@@ -3,12 +3,11 @@ settings hash, reused on a rerun; shipped reference curves count as cached; the 
 change in the table is computed from the cases' own forces."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from conftest import run_main
 from softtrack.probes.fidelity import FidelityConfig, run_fidelity
 
 
@@ -111,10 +110,9 @@ def test_the_shipped_one_centimetre_curve_is_a_cached_case(tmp_path):
     assert case["settings_sha256"] in [c["settings_sha256"] for c in doc["cases"]]
 
 
-def test_an_unknown_sole_is_refused(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "fidelity", "--soles", "lava", "--out",
-                          str(tmp_path / "x")], capture_output=True, text=True)
-    assert res.returncode == 2 and "--soles" in res.stderr
+def test_an_unknown_sole_is_refused(tmp_path, capsys):
+    code, _, err = run_main(capsys, "fidelity", "--soles", "lava", "--out", str(tmp_path / "x"))
+    assert code == 2 and "--soles" in err
     assert not (tmp_path / "x").exists()
 
 

@@ -1,12 +1,11 @@
 """The fast soil surrogate: load/unload, footprint memory, rate dependence, determinism, batching."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from conftest import run_main
 from softtrack.soil.backend import ColliderBody, ColliderShape, LinkStates, WorldSpec
 from softtrack.soil.surrogate import SurrogateConfig, SurrogateSoil
 from softtrack.terrain.geometry import Strip, bed_for_depth
@@ -150,12 +149,11 @@ def test_reset_restores_one_env_only():
     assert soil.height[0].max() == 0 and soil.height[0].min() == 0 and soil.world_digest(1) == other
 
 
-def test_evaluate_with_surrogate(tmp_path):
+def test_evaluate_with_surrogate(tmp_path, capsys):
     out = tmp_path / "s"
-    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "evaluate", "--soil", "surrogate", "--families",
-                          "sand", "mud", "--clips", "dev", "--duration", "1", "--out", str(out)],
-                         capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr[-1500:]
+    code, _, err = run_main(capsys, "evaluate", "--soil", "surrogate", "--families", "sand", "mud", "--clips", "dev",
+                            "--duration", "1", "--out", str(out))
+    assert code == 0, err[-1500:]
     r = json.loads((out / "evaluation.json").read_text())
     assert r["soil_backend"] == "surrogate"
     for fam in ("sand", "mud"):

@@ -2,12 +2,11 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from conftest import run_main
 from softtrack.terrain import families as F
 from softtrack.terrain import geometry as G
 from softtrack.terrain.map import TILES_PER_LEVEL, build_map, rock_top_max
@@ -226,15 +225,11 @@ def test_tile_boundary_ends_an_episode(teacher, embedded_clip):
     assert s["task_failures"] >= 1 and s["failures_by_criterion"]["tile_boundary"] >= 1
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "softtrack.cli", *args], capture_output=True, text=True)
-
-
 @pytest.mark.parametrize("family", ["sand", "sand_mud", "mud", "mixed_rocks", "ground"])
-def test_terrain_json(family):
-    res = _cli("terrain", "--family", family, "--depth", "0.14", "--voxel", "0.02", "--json")
-    assert res.returncode == 0, res.stderr
-    d = json.loads(res.stdout)
+def test_terrain_json(family, capsys):
+    code, out, err = run_main(capsys, "terrain", "--family", family, "--depth", "0.14", "--voxel", "0.02", "--json")
+    assert code == 0, err
+    d = json.loads(out)
     for k in ("particles_per_axis", "particle_count", "particle_radius_m", "particle_spacing_m", "strips", "rocks",
               "patch_bounds_local_m", "walkable_bounds_local_m"):
         assert k in d
@@ -246,10 +241,10 @@ def test_terrain_json(family):
         assert len(d["rocks"]) == 5 and d["particle_count"] < 792_000
 
 
-def test_terrain_pictures_and_bad_depth(tmp_path):
-    res = _cli("terrain", "--out", str(tmp_path))
-    assert res.returncode == 0, res.stderr
+def test_terrain_pictures_and_bad_depth(tmp_path, capsys):
+    code, _, err = run_main(capsys, "terrain", "--out", str(tmp_path))
+    assert code == 0, err
     names = sorted(p.name for p in tmp_path.glob("*.png"))
     assert "terrain_map.png" in names and all(f"tile_{f}.png" in names for f in F.FAMILIES)
-    bad = _cli("terrain", "--depth", "0.2")
-    assert bad.returncode == 2 and "outside [0.02, 0.14]" in bad.stderr
+    code, _, err = run_main(capsys, "terrain", "--depth", "0.2")
+    assert code == 2 and "outside [0.02, 0.14]" in err

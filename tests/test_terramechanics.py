@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import run_main
 from softtrack.probes import terramechanics as T
 
 PLATE_B, PLATE_L = 0.0725, 0.206  # the left-foot plate footprint (m)
@@ -65,15 +66,12 @@ def test_undrained_band_of_our_mud_by_hand():
     assert band["low"][0] == pytest.approx(21.8, abs=0.1) and band["high"][1] == pytest.approx(43.5, abs=0.1)
 
 
-def test_probe_band_command_on_the_shipped_curves(tmp_path):
+def test_probe_band_command_on_the_shipped_curves(tmp_path, capsys):
     import json
-    import subprocess
-    import sys
 
     out = tmp_path / "band"
-    res = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "band", "--out", str(out)],
-                         capture_output=True, text=True)
-    assert res.returncode == 0, res.stderr[-1500:]
+    code, _, err = run_main(capsys, "probe", "band", "--out", str(out))
+    assert code == 0, err[-1500:]
     doc = json.loads((out / "band.json").read_text())
     assert doc["curves"] and (out / "band.png").is_file()
     assert {r["material"] for r in doc["curves"].values()} == {"sand", "mud"}
@@ -91,7 +89,6 @@ def test_probe_band_command_on_the_shipped_curves(tmp_path):
         np.testing.assert_allclose(row["band_high_n"], band["high"] * scale)
         mpm, lo, hi = (np.array(row[k]) for k in ("mpm_force_n", "band_low_n", "band_high_n"))
         assert row["inside"] == ((mpm >= lo) & (mpm <= hi)).tolist()
-    bad = subprocess.run([sys.executable, "-m", "softtrack.cli", "probe", "band", "--curves", "lava",
-                          "--out", str(tmp_path / "x")], capture_output=True, text=True)
-    assert bad.returncode == 2 and "no shipped curve 'lava'" in bad.stderr
+    code, _, err = run_main(capsys, "probe", "band", "--curves", "lava", "--out", str(tmp_path / "x"))
+    assert code == 2 and "no shipped curve 'lava'" in err
     assert not (tmp_path / "x").exists()

@@ -44,6 +44,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--paired-candidate-eval", type=Path, help="the candidate at the paired seed (41), if run")
     ap.add_argument("--reserved-start-eval", type=Path, help="the start on the reserved windows (--clips reserved)")
     ap.add_argument("--reserved-candidate-eval", type=Path, help="the candidate on the reserved windows")
+    ap.add_argument("--distill", type=Path, help="the `softtrack distill` run directory it came from: its plan (the "
+                    "registered options, the planner's settings, the labelled clips), label chunks and multi-seed "
+                    "readout (comparison.json) go into the record")
     ap.add_argument("--command", default="", help="the command(s) that trained it")
     ap.add_argument("--note", default="", help="what was tried and what the curves showed")
     a = ap.parse_args(argv)
@@ -87,6 +90,22 @@ def main(argv=None) -> dict:
         "gates": gates, "passes_all_gates": all(g["pass"] for g in gates),
         "gates_failed": [g["gate"] for g in gates if not g["pass"]], "paired": paired, "reserved": reserved,
     }
+    if a.distill:
+        plan = json.loads((a.distill / "plan.json").read_text())
+        state = json.loads((a.distill / "distill.json").read_text())
+        comp = json.loads((a.distill / "comparison.json").read_text())
+        if state["final_checkpoint_sha256"] != source_sha:
+            raise SystemExit(f"{a.checkpoint} is not the final checkpoint of {a.distill}")
+        record["train_config"] = plan["options"]
+        record["distill"] = {
+            "plan_sha256": plan["options_sha256"], "labelled_clips": plan["clips"],
+            "planner": plan["options"]["planner"], "privileged_labels": True,
+            "rounds": [{"round": r["round"], "labels_total": r.get("labels_total"),
+                        "heldout": (r.get("fit") or {}).get("heldout"),
+                        "chunks": [{k: c[k] for k in ("family", "acting", "labels", "labels_sha256", "failures",
+                                                      "robot_seconds", "wall_s")} for c in r["chunks"]]}
+                       for r in state["rounds"]],
+            "readout": comp["readout"]}
     write_json(SHIPPED_DIR / f"{a.name}.json", record)
     print(f"shipped {a.name}: {sha[:12]}, gates failed: {record['gates_failed'] or 'none'}")
     return record

@@ -155,3 +155,24 @@ def test_cli_planner_mppi_records_its_options_and_says_privileged(tmp_path, caps
     assert ev["privileged"] is True and ev["planner"]["planning_steps"] == 5
     rc = main(["evaluate", "--policy", "planner", "--soil", "mpm", "--families", "sand", "--out", str(tmp_path / "x")])
     assert rc == 2 and "cannot clone the MPM soil" in capsys.readouterr().err
+
+
+def test_common_random_numbers_repeat_the_perturbations_at_every_planning_step(teacher):
+    """--planner.noise common: the sampled candidates differ from the warm start by the same draws at every
+    planning step; per-step draws differ between steps (and repeat for the same seed and step)."""
+    def perturbations(noise: str, seed: int = 5) -> list[np.ndarray]:
+        p = PlannerPolicy(teacher, PlannerConfig(samples=5, noise=noise), seed=seed)
+        p.start(2)
+        out = []
+        for step in range(3):
+            p.plans = step
+            c = p.candidates()
+            out.append(c[2:] - c[1])
+        return out
+
+    common, per_step = perturbations("common"), perturbations("per-step")
+    assert np.array_equal(common[0], common[2]) and np.abs(common[0]).max() > 0
+    assert not np.array_equal(per_step[0], per_step[1])
+    assert np.array_equal(per_step[1], perturbations("per-step")[1])
+    with pytest.raises(PlannerInputError, match="per-step or common"):
+        PlannerConfig(noise="sometimes").check()

@@ -14,6 +14,7 @@ from typing import Annotated, Union
 import tyro
 
 from softtrack.demo import DemoConfig
+from softtrack.distill.config import DistillConfig
 from softtrack.errors import InputError, RunError
 from softtrack.eval.evaluate import EvaluateConfig
 from softtrack.export.onnx_policy import ExportConfig
@@ -242,6 +243,7 @@ Commands = Union[
     Annotated[TrainConfig, tyro.conf.subcommand("train")],
     Annotated[ExportConfig, tyro.conf.subcommand("export")],
     Annotated[StudyConfig, tyro.conf.subcommand("study")],
+    Annotated[DistillConfig, tyro.conf.subcommand("distill")],
     Annotated[ReportConfig, tyro.conf.subcommand("report")],
     Annotated[FidelityConfig, tyro.conf.subcommand("fidelity")],
     Annotated[RenderConfig, tyro.conf.subcommand("render")],
@@ -336,6 +338,28 @@ def _study(cfg: StudyConfig) -> int:
     return 0
 
 
+def _distill(cfg: DistillConfig) -> int:
+    from softtrack.distill.run import run_distill
+
+    state = run_distill(cfg)
+    print(f"final student: {cfg.out / state['final_checkpoint']} (sha256 {state['final_checkpoint_sha256'][:12]})")
+    c = state.get("protocol")
+    if c:
+        fails = [g["gate"] for g in c["gates"] if not g["pass"]]
+        t, s = c["pooled_soil_failures"]["teacher"], c["pooled_soil_failures"]["student"]
+        print(f"gates at seed {c['gate_seed']}: {c['gates_passed']} of 5 pass ({', '.join(fails) or 'all pass'}); "
+              f"pooled soil failures teacher {t} -> student {s}")
+        ro = c["readout"]
+        if ro["seeds"]:
+            lo, hi = ro["ci95"]
+            print(f"readout over seeds {ro['seeds'][0]}-{ro['seeds'][-1]}: teacher {sum(ro['teacher_pooled_soil_failures'])}"
+                  f" -> student {sum(ro['student_pooled_soil_failures'])} pooled soil failures, reduction "
+                  f"{ro['reduction']}, 95 % interval [{lo}, {hi}]")
+        print(f"wrote {cfg.out / 'comparison.json'}")
+    print(f"wrote {state['page']}")
+    return 0
+
+
 def _report(cfg: ReportConfig) -> int:
     from softtrack.study.report import write_report
 
@@ -396,7 +420,7 @@ def _fidelity(cfg: FidelityConfig) -> int:
 HANDLERS = {DemoConfig: _demo, EvaluateConfig: _evaluate, AssetsConfig: _assets, ClipsConfig: _clips,
             ProbeConfig: lambda cfg: _probe(cfg.probe), CalibrateConfig: _calibrate, TrainConfig: _train,
             ExportConfig: _export,
-            StudyConfig: _study, ReportConfig: _report, TerrainConfig: _terrain,
+            StudyConfig: _study, DistillConfig: _distill, ReportConfig: _report, TerrainConfig: _terrain,
             FidelityConfig: _fidelity, RenderConfig: _render, ViewConfig: _view}
 
 

@@ -136,8 +136,9 @@ def make_policy(name: str, teacher_spec: str | None = None, device: str = "cpu",
                                f"({', '.join(shipped) or 'none shipped'}) or the path of a checkpoint (.pt) from softtrack train")
 
 
-def prepare(cfg: EvaluateConfig):
-    """Everything that can fail on bad input, before anything is written."""
+def prepare(cfg: EvaluateConfig, given=None):
+    """Everything that can fail on bad input, before anything is written; ``given``: (policy, info,
+    teacher) built by the caller (distillation's labelling policy) in place of --policy."""
     families = check_families(cfg.families)
     cfg.soil.check()
     from softtrack.soil.setup import check_host
@@ -157,7 +158,7 @@ def prepare(cfg: EvaluateConfig):
                                        "use --soil surrogate or rigid")
         if cfg.action_noise_std > 0:
             raise EvaluationInputError("--policy planner takes no --action-noise-std")
-    policy, policy_info, teacher = make_policy(cfg.policy, cfg.teacher, cfg.soil.device, cfg.planner, cfg.seed)
+    policy, policy_info, teacher = given or make_policy(cfg.policy, cfg.teacher, cfg.soil.device, cfg.planner, cfg.seed)
     clips = resolve_clips(cfg.clips, teacher.name if teacher.registered else cfg.teacher)
     if not (cfg.action_noise_std >= 0 and np.isfinite(cfg.action_noise_std)):
         raise EvaluationInputError(f"--action-noise-std must be >= 0, got {cfg.action_noise_std}")
@@ -169,9 +170,10 @@ def prepare(cfg: EvaluateConfig):
     return families, clips, policy, policy_info, teacher
 
 
-def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool = False) -> dict:
+def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool = False, given=None) -> dict:
+    """``given``: (policy, info, teacher) in place of --policy (see ``prepare``)."""
     record_soil = record_soil or cfg.record_soil
-    families, clips, policy, policy_info, teacher = prepare(cfg)
+    families, clips, policy, policy_info, teacher = prepare(cfg, given)
     run = RunDir(cfg.out, "evaluate", cfg)
     tasks = make_tasks(families, clips)
     terrain = build_map(cfg.terrain_seed)

@@ -73,20 +73,37 @@ class ResidualPolicy:
     def __init__(self, checkpoint: Path, teacher, device: str = "cpu"):
         """``teacher``: a policy.teachers.Teacher (the adapter over the frozen file); ``device``: where the
         residual runs (the teacher's mean always comes from its ONNX session on the CPU)."""
-        import torch
-
         from softtrack.hashing import sha256_file
-        from softtrack.policy.checkpoint import ankle_pitch_offset, build_actor, load_checkpoint
+        from softtrack.policy.checkpoint import build_actor, load_checkpoint
         from softtrack.teacher import TeacherIntegrityError
 
         ck = load_checkpoint(checkpoint)
         if ck["teacher_sha256"] != teacher.sha256:
             raise TeacherIntegrityError(f"{checkpoint} was trained over teacher {ck['teacher_sha256'][:12]}, "
                                         f"not --teacher {teacher.name} ({teacher.sha256[:12]})")
-        self.teacher = teacher
-        self.offset = float(ck.get("teacher_ankle_offset", 0.0))
-        self.actor = build_actor(teacher.torch_module(), self.offset)
-        self.actor.load_residual(ck["residual"])
+        offset = float(ck.get("teacher_ankle_offset", 0.0))
+        actor = build_actor(teacher.torch_module(), offset)
+        actor.load_residual(ck["residual"])
+        self._setup(actor, teacher, offset, device)
+        self.info = {"policy": "residual", "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
+                     "rollout": ck["rollout"], **teacher.info(), "teacher_ankle_offset": self.offset,
+                     "torch_threads": 1, "residual_device": str(self.device)}
+
+    @classmethod
+    def with_actor(cls, actor, teacher, info: dict, device: str = "cpu") -> "ResidualPolicy":
+        """A residual held in memory (distillation's student between its fits), not read from a file."""
+        self = cls.__new__(cls)
+        self._setup(actor, teacher, 0.0, device)
+        self.info = {"policy": "residual", **teacher.info(), **info, "torch_threads": 1,
+                     "residual_device": str(self.device)}
+        return self
+
+    def _setup(self, actor, teacher, offset: float, device: str) -> None:
+        import torch
+
+        from softtrack.policy.checkpoint import ankle_pitch_offset
+
+        self.teacher, self.offset, self.actor = teacher, offset, actor
         self.actor.eval()
         self.device = torch.device(device)
         self.actor.to(self.device)
@@ -95,9 +112,6 @@ class ResidualPolicy:
         torch.set_num_threads(1)
         self._torch = torch
         self._offset_vec = ankle_pitch_offset(self.offset)
-        self.info = {"policy": "residual", "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
-                     "rollout": ck["rollout"], **teacher.info(), "teacher_ankle_offset": self.offset,
-                     "torch_threads": 1, "residual_device": str(self.device)}
         self.history = None
         self.parts: list[tuple[np.ndarray, np.ndarray]] = []  # (teacher mean, correction) per step
 
@@ -107,7 +121,8 @@ class ResidualPolicy:
     def reset(self, env: int) -> None:
         self.history.reset([env])
 
-    def __call__(self, inp: PolicyInput) -> np.ndarray:
+    def inputs(self, inp: PolicyInput) -> tuple[np.ndarray, np.ndarray]:
+        """(the actor's 967 values, the teacher's mean) for this step; pushes this step into the history."""
         obs, qpos, qvel = inp.teacher, inp.qpos, inp.qvel
         self.history.push({"gravity": O.gravity_in_body(qpos[:, 3:7]) + inp.gravity_noise,
                            "base_ang_vel": obs[:, S["base_ang_vel"]], "joint_pos": obs[:, S["dof_pos"]],
@@ -115,9 +130,15 @@ class ResidualPolicy:
                            "prev_action": np.clip(obs[:, S["actions"]], -O.PROPRIO_CLIP, O.PROPRIO_CLIP)})
         mean = self.teacher.act(obs) + self._offset_vec
         feedback = O.feedback_features(qpos[:, 0:3], qpos[:, 3:7], qvel[:, 0:3], inp.ref_anchor_pos, inp.ref_anchor_vel)
-        feats = O.actor_observation(self.history.flat(), mean, feedback)
+        return O.actor_observation(self.history.flat(), mean, feedback), mean
+
+    def correction(self, feats: np.ndarray) -> np.ndarray:
         with self._torch.no_grad():
-            corr = self.actor.correction(self._torch.from_numpy(feats).to(self.device)).cpu().numpy()
+            return self.actor.correction(self._torch.from_numpy(feats).to(self.device)).cpu().numpy()
+
+    def __call__(self, inp: PolicyInput) -> np.ndarray:
+        feats, mean = self.inputs(inp)
+        corr = self.correction(feats)
         self.parts.append((mean.copy(), corr))
         return mean + corr
 

@@ -34,6 +34,10 @@ class PlannerConfig:
     """MPPI temperature, in score units (a score is a sum over the horizon of per-step terms)."""
     noise_scale: float = 0.3
     """Std of the candidates' perturbation of the pre-tanh leg correction (normalized action units)."""
+    noise: Literal["per-step", "common"] = "per-step"
+    """`per-step`: fresh perturbations at every planning step (drawn from (seed, planning step)); `common`: the
+    same K - 2 perturbations at every planning step (common random numbers), so the kept correction depends
+    on the state and the warm start, not on which draws a step happened to get (labels for distillation)."""
     xy_weight: float = 2.0
     """Weight of the pelvis XY path kernel exp(-|dxy|^2 / 0.30^2) (section 7's anchor XY factor)."""
     velocity_weight: float = 1.0
@@ -66,5 +70,7 @@ class PlannerConfig:
                 raise PlannerInputError(f"--planner.{name.replace('_', '-')} must be a finite number >= 0, got {v}")
         if self.mode == "mppi" and not self.temperature > 0:
             raise PlannerInputError("--planner.mode mppi needs --planner.temperature > 0")
+        if self.noise not in ("per-step", "common"):
+            raise PlannerInputError(f"--planner.noise must be per-step or common, got {self.noise!r}")
         if self.mode not in ("argmax", "mppi"):
             raise PlannerInputError(f"--planner.mode must be argmax or mppi, got {self.mode!r}")

@@ -13,8 +13,9 @@ mean + bound * tanh(u) on the twelve leg joints (bound 0.25 + 0.75 = 1.0 there),
 u is piecewise linear over ``knots`` knots of the horizon (one knot: a constant offset). Candidate
 0 is always the zero correction, candidate 1 the warm-started plan, the rest that plan plus
 Gaussian noise of ``noise_scale``, drawn from a stream seeded by (seed, planning step): the same
-numbers whatever ran before. The first trial step applies the teacher's action on the real
-(possibly corrupted) observation, which the real environment receives; the later ones see no noise.
+numbers whatever ran before (``noise common``: the same draws at every planning step). The first
+trial step applies the teacher's action on the real (possibly corrupted) observation, which the
+real environment receives; the later ones see no noise.
 
 The policy is privileged: it reads the evaluation loop's simulator state (``bind``), not only its
 PolicyInput. Its numbers bound what a deployable residual could reach; they are not one.
@@ -119,7 +120,7 @@ class PlannerPolicy:
         if K >= 2:
             cand[1] = nominal
         if K >= 3:
-            rng = np.random.default_rng([self.seed, PLAN_STREAM, self.plans])
+            rng = np.random.default_rng([self.seed, PLAN_STREAM, self.plans if cfg.noise == "per-step" else 0])
             cand[2:] = nominal + cfg.noise_scale * rng.standard_normal((K - 2, *nominal.shape))
         return cand
 

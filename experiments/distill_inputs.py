@@ -1,0 +1,110 @@
+"""Are the student's inputs the limit? Refit a distillation run's labels with other inputs
+(docs/journal/2026-12-21-distillation.md).
+
+    .venv/bin/python experiments/distill_inputs.py runs/distill-v2 docs/data/distill_inputs_2026-12-21.json
+    .venv/bin/python experiments/distill_inputs.py runs/distill-v2 OUT.json --family mud --round 0
+
+From the label files of a `softtrack distill` run (every round), the same bounded two-branch network
+and fit as `softtrack distill` (distill/fit.py: AdamW, the held-out windows apart) is fitted with
+(a) the student's 967 inputs, (b) those plus the terrain family as a one-hot (privileged: the student
+does not know the soil it stands on), (c) the 967 with the previous-action history zeroed (in round 0 the
+planner acts, so its last correction sits in the previous action: a leak of the label), (d) only the
+labels of rounds >= 1 (the student's own states). Each fit keeps its best held-out epoch (early stopping).
+Printed and written: held-out loss, the teacher's held-out loss (zero correction) and held-out R^2 of the
+leg corrections per variant.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from softtrack.distill.fit import fit
+from softtrack.env.observations import ACTOR_SIZE, history_term_slice
+from softtrack.policy.residual import BASE_BOUND, EXTRA_BOUND, branch
+from softtrack.robot import G1Spec
+
+
+class Student(nn.Module):
+    """The residual's two bounded branches over n_in inputs (no teacher inside: corrections only)."""
+
+    def __init__(self, n_in: int, seed: int):
+        super().__init__()
+        torch.manual_seed(seed)
+        self.base, self.extra = branch(n_in), branch(n_in)
+        for b in (self.base, self.extra):
+            nn.init.zeros_(b[-1].weight)
+            nn.init.zeros_(b[-1].bias)
+        self.register_buffer("leg_mask", torch.tensor(G1Spec().leg_mask, dtype=torch.float32))
+
+    def residual_parameters(self):
+        return list(self.parameters())
+
+    def correction(self, x):
+        return BASE_BOUND * torch.tanh(self.base(x)) + self.leg_mask * EXTRA_BOUND * torch.tanh(self.extra(x))
+
+
+def load(run: Path):
+    state = json.loads((run / "distill.json").read_text())
+    plan = json.loads((run / "plan.json").read_text())
+    rows = []
+    for r in state["rounds"]:
+        for c in r["chunks"]:
+            with np.load(run / c["dir"] / "labels.npz") as z:
+                rows.append({"inputs": z["inputs"], "label": z["label"], "clip": z["clip"],
+                             "family": np.full(len(z["label"]), c["family"]), "round": np.full(len(z["label"]), r["round"])})
+    data = {k: np.concatenate([x[k] for x in rows]) for k in rows[0]}
+    return data, plan["options"]
+
+
+def main(argv=None) -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path, help="a softtrack distill run directory")
+    ap.add_argument("out", type=Path, help="JSON file to write")
+    ap.add_argument("--family", help="only this family's labels (e.g. mud)")
+    ap.add_argument("--round", type=int, help="only this round's labels")
+    a = ap.parse_args(argv)
+    run, out = a.run, a.out
+    data, opt = load(run)
+    keep = np.ones(len(data["label"]), bool)
+    if a.family:
+        keep &= data["family"] == a.family
+    if a.round is not None:
+        keep &= data["round"] == a.round
+    data = {k: v[keep] for k, v in data.items()}
+    held = np.isin(np.array([n.split("@")[0] for n in data["clip"]]), opt["holdout"])
+    fams = sorted(set(data["family"]))
+    onehot = (data["family"][:, None] == np.array(fams)[None, :]).astype(np.float32)
+    no_prev = data["inputs"].copy()
+    no_prev[:, history_term_slice("prev_action")] = 0.0
+    variants = {"student inputs (967)": (data["inputs"], np.ones(len(held), bool)),
+                "+ terrain family one-hot (privileged)": (np.concatenate([data["inputs"], onehot], 1), np.ones(len(held), bool)),
+                "previous actions zeroed": (no_prev, np.ones(len(held), bool)),
+                "rounds >= 1 only (the student's states)": (data["inputs"], data["round"] >= 1)}
+    res = {"run": str(run), "only_family": a.family, "only_round": a.round,
+           "labels": int(len(held)), "held_out_labels": int(held.sum()), "families": fams,
+           "fit": {k: opt[k] for k in ("epochs", "batch", "lr", "weight_decay", "seed")}, "variants": {}}
+    for name, (x, use) in variants.items():
+        if not (use & held).any() or not (use & ~held).any():
+            continue
+        m = Student(x.shape[1], opt["seed"])
+        f = fit(m, x[use], data["label"][use], ~held[use], held[use], opt["epochs"], opt["batch"], opt["lr"],
+                opt["weight_decay"], opt["seed"], select="best-heldout")
+        res["variants"][name] = {"inputs": int(x.shape[1]), "held_in": f["held_in_labels"], "held_out": f["held_out_labels"],
+                                 **{f"heldout_{k}": v for k, v in f["heldout"].items() if k != "labels"},
+                                 "train_loss": f["train"]["loss"], "fit_s": f["fit_s"], "kept_epoch": f["kept_epoch"]}
+        v = res["variants"][name]
+        print(f"{name:42s} inputs {x.shape[1]:4d}  held-out loss {v['heldout_loss']:.5f} (teacher "
+              f"{v['heldout_zero_loss']:.5f})  R^2 legs {v['heldout_r2_legs']:.3f}  train loss {v['train_loss']:.5f}")
+    assert ACTOR_SIZE == data["inputs"].shape[1]
+    out.write_text(json.dumps(res, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Distillation: the privileged planner's corrections taught to the bounded residual (DAgger)."""

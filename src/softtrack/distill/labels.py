@@ -1,0 +1,76 @@
+"""Labels for distillation: the planner's correction at the states a policy visits (DAgger).
+
+``LabelingPolicy`` is an evaluation policy (eval.rollout.TrackingRunner steps it like any other):
+at every control step it builds the student's 967 inputs exactly as `--policy CHECKPOINT` does
+(eval.policies.ResidualPolicy.inputs: history, teacher mean, kinematic feedback), asks the planner
+for its correction from the same state (PRIVILEGED: the planner clones the loop's simulator), records
+(inputs, planner correction, student correction) and applies either the planner's action (round 0:
+the expert's own states) or the student's (later rounds: the student's states, the planner's labels).
+
+A chunk is one `softtrack evaluate`-style run (one family, all clips as environments) whose
+evaluation.json counts the acting policy's failures on the training windows; its labels are one
+compressed npz beside it, written atomically after the run finished, so an interrupted chunk is
+simply run again.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from softtrack.eval.policies import ResidualPolicy
+from softtrack.planner.sampling import PlannerPolicy
+
+LABEL_FILE = "labels.npz"
+
+
+class LabelingPolicy:
+    """The student acts (or the planner, with ``expert_acts``); the planner labels every step."""
+
+    privileged = True  # the labels use the simulator as the planner's model
+
+    def __init__(self, student: ResidualPolicy, planner: PlannerPolicy, expert_acts: bool):
+        self.student, self.planner, self.expert_acts = student, planner, bool(expert_acts)
+        self.inputs: list[np.ndarray] = []
+        self.labels: list[np.ndarray] = []
+        self.student_corr: list[np.ndarray] = []
+        self.parts: list[tuple[np.ndarray, np.ndarray]] = []  # (teacher mean, applied correction)
+
+    def info(self) -> dict:
+        return {"policy": "distill-labeling", "privileged": True, "acting": "planner" if self.expert_acts else "student",
+                "planner": self.planner.info()["planner"], "student": self.student.info}
+
+    def bind(self, runner) -> None:
+        self.planner.bind(runner)
+
+    def start(self, n: int) -> None:
+        self.student.start(n)
+        self.planner.start(n)
+
+    def reset(self, env: int) -> None:
+        self.student.reset(env)
+        self.planner.reset(env)
+
+    def summary(self) -> dict:
+        return self.planner.summary()
+
+    def __call__(self, inp) -> np.ndarray:
+        feats, mean = self.student.inputs(inp)
+        self.planner(inp)  # plans (or follows its plan) from this state; records (mean, correction)
+        label = self.planner.parts[-1][1]
+        corr = self.student.correction(feats)
+        self.inputs.append(feats)
+        self.labels.append(label)
+        self.student_corr.append(corr)
+        applied = label if self.expert_acts else corr
+        self.parts.append((mean.copy(), applied))
+        return mean + applied
+
+    def arrays(self, clip_names: list[str]) -> dict[str, np.ndarray]:
+        """Labels as (steps * envs) rows: inputs (967), label (29), the student's correction (29), the
+        environment's clip name, the control step."""
+        steps, n = len(self.labels), len(clip_names)
+        return {"inputs": np.concatenate(self.inputs).astype(np.float32),
+                "label": np.concatenate(self.labels).astype(np.float32),
+                "student": np.concatenate(self.student_corr).astype(np.float32),
+                "clip": np.tile(np.array(clip_names), steps),
+                "step": np.repeat(np.arange(steps), n)}

@@ -1,0 +1,150 @@
+"""Distillation (softtrack distill): the planner's labels, the student's fit, refusals and resume, on the
+real teacher, the real planner and the surrogate soil at the smallest sizes that run each path."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from softtrack.distill.config import DistillConfig, DistillInputError
+from softtrack.distill.fit import evaluate_loss, fit, loss_fn
+from softtrack.distill.protocol import bootstrap_reduction
+from softtrack.planner.config import PlannerConfig
+from softtrack.policy.checkpoint import build_actor, load_checkpoint
+from softtrack.policy.teachers import load_teacher
+
+TINY = ["--families", "mud", "--clips", "train:train00@1.5", "train:train08@1.5", "--seconds", "0.3",
+        "--rounds", "2", "--planner.samples", "4", "--planner.horizon", "5", "--epochs", "3", "--readout-seeds", "24",
+        "--eval-duration", "0.3", "--eval-families", "ground", "mud"]
+
+
+def _distill(out, *args):
+    """`softtrack distill` as a process (its exit status and one-line error)."""
+    return subprocess.run([sys.executable, "-m", "softtrack.cli", "distill", "--out", str(out), *args],
+                          capture_output=True, text=True, timeout=600)
+
+
+def _main(capsys, out, *args):
+    """`softtrack distill` through the command line's own main, in this process: (status, stdout, stderr)."""
+    from softtrack.cli import main
+
+    code = main(["distill", "--out", str(out), *args])
+    got = capsys.readouterr()
+    return code, got.out, got.err
+
+
+def test_a_run_that_would_label_dev_or_reserved_clips_is_refused(tmp_path):
+    for clips in [("dev",), ("reserved:reserved0_5s",), ("train", "dev:dev0_5s@1.5"), ("x.npz",)]:
+        with pytest.raises(DistillInputError, match="training windows only"):
+            DistillConfig(clips=clips, out=tmp_path / "d").check()
+    r = _distill(tmp_path / "d", "--clips", "train", "reserved@1.5")
+    assert r.returncode == 2 and "training windows only" in r.stderr and not (tmp_path / "d").exists()
+
+
+def test_other_bad_options_are_refused_before_anything_is_written(tmp_path):
+    for cfg, words in [(DistillConfig(seed=23), "evaluation seed"),
+                       (DistillConfig(planner=PlannerConfig(samples=1)), "at least 2"),
+                       (DistillConfig(rounds=0), "--rounds")]:
+        with pytest.raises(DistillInputError, match=words):
+            cfg.check()
+
+
+def test_a_fit_step_lowers_the_loss_on_a_fixed_batch():
+    """The regression in the bounded action space: the residual's correction towards fixed labels."""
+    teacher = load_teacher()
+    actor = build_actor(teacher.torch_module(), seed=3)
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((256, 967)).astype(np.float32)
+    y = np.zeros((256, 29), np.float32)
+    y[:, np.flatnonzero(actor.leg_mask.numpy() > 0)] = np.tanh(x[:, :12]) * 0.5  # a function of the inputs
+    with torch.no_grad():
+        before = float(loss_fn(actor, torch.from_numpy(x), torch.from_numpy(y)))
+    assert before == pytest.approx(float((y ** 2).mean()))  # the start is the teacher: zero correction
+    keep = np.ones(256, bool)
+    res = fit(actor, x, y, keep, ~keep, epochs=5, batch=64, lr=1e-3, weight_decay=0.0, seed=0)
+    after = evaluate_loss(actor, x, y)["loss"]
+    assert after < 0.8 * before, (before, after)
+    assert [c["epoch"] for c in res["curve"]] == [1, 2, 3, 4, 5] and res["curve"][-1]["train_loss"] < before
+    # the same fit again from the same start gives the same weights (seeded batches)
+    again = build_actor(teacher.torch_module(), seed=3)
+    fit(again, x, y, keep, ~keep, epochs=5, batch=64, lr=1e-3, weight_decay=0.0, seed=0)
+    for a, b in zip(actor.residual_parameters(), again.residual_parameters()):
+        assert torch.equal(a, b)
+    # early stopping: the kept weights are those of the epoch with the lowest held-out loss
+    held = np.arange(256) >= 192
+    x[held] = rng.standard_normal((64, 967)).astype(np.float32) * 3  # held-out rows unlike the fitted ones
+    third = build_actor(teacher.torch_module(), seed=3)
+    res = fit(third, x, y, ~held, held, epochs=6, batch=64, lr=3e-3, weight_decay=0.0, seed=0, select="best-heldout")
+    losses = [c["heldout_loss"] for c in res["curve"]]
+    assert res["kept_epoch"] == 1 + int(np.argmin(losses))
+    assert res["heldout"]["loss"] == pytest.approx(min(losses), rel=1e-6)
+
+
+def test_bootstrap_interval_of_a_paired_reduction():
+    b = bootstrap_reduction(np.array([10, 12, 9, 11]), np.array([5, 6, 4, 6]))
+    assert b["reduction"] == pytest.approx(1 - 21 / 42)
+    assert 0 < b["ci95"][0] <= b["reduction"] <= b["ci95"][1] < 1 and b["above_zero"]
+    worse = bootstrap_reduction(np.array([10, 12, 9, 11]), np.array([12, 11, 13, 9]))
+    assert worse["ci95"][0] < 0 and not worse["above_zero"]
+
+
+def test_distill_labels_fits_checkpoints_and_runs_the_protocol_then_resumes(tmp_path, capsys):
+    out = tmp_path / "d"
+    code, _, err = _main(capsys, out, *TINY)
+    assert code == 0, err[-3000:]
+    state = json.loads((out / "distill.json").read_text())
+    assert [len(x["chunks"]) for x in state["rounds"]] == [1, 1]
+    assert [x["chunks"][0]["acting"] for x in state["rounds"]] == ["planner", "student"]
+    with np.load(out / state["rounds"][0]["chunks"][0]["dir"] / "labels.npz") as z:
+        clips = set(z["clip"].tolist())
+        assert clips == {"train00@1.5", "train08@1.5"}
+        assert z["inputs"].shape[1] == 967 and z["label"].shape[1] == 29 and len(z["label"]) == 2 * 15
+        legs = build_actor(load_teacher().torch_module()).leg_mask.numpy() > 0
+        assert np.abs(z["label"][:, ~legs]).max() == 0 and np.abs(z["label"][:, legs]).max() <= 1.0
+        assert np.abs(z["label"]).max() > 0  # the planner corrected something
+    # round 1's student acted: its recorded corrections are those of round 0's checkpoint
+    with np.load(out / state["rounds"][1]["chunks"][0]["dir"] / "labels.npz") as z:
+        assert np.abs(z["student"]).max() > 0
+    fit1 = state["rounds"][1]["fit"]
+    assert fit1["held_out_labels"] == 30 and fit1["held_in_labels"] == 30  # train08 held out, both rounds
+    ck = load_checkpoint(out / state["final_checkpoint"])
+    assert ck["distill"]["clips"] == ["train:train00@1.5", "train:train08@1.5"] and ck["critic"] == {}
+    comp = json.loads((out / "comparison.json").read_text())
+    assert len(comp["gates"]) == 5 and comp["readout"]["seeds"] == [24]
+    html = (out / "distill.html").read_text()
+    assert "Multi-seed readout" in html and "The five gates at seed 23" in html and "None" not in html
+    ev = json.loads((out / "protocol" / "student-round1_s23" / "evaluation.json").read_text())
+    assert ev["policy"]["policy"] == "residual" and set(ev["families"]) == {"ground", "mud"}
+    # a second invocation refuses to overwrite; --resume keeps everything (nothing relabelled)
+    code, _, err = _main(capsys, out, *TINY)
+    assert code == 2 and "--resume" in err
+    mtime = (out / state["rounds"][0]["chunks"][0]["dir"] / "labels.npz").stat().st_mtime_ns
+    code, stdout, err = _main(capsys, out, *TINY, "--resume")
+    assert code == 0, err[-2000:]
+    assert "round 0: kept" in stdout and "round 1: kept" in stdout
+    assert (out / state["rounds"][0]["chunks"][0]["dir"] / "labels.npz").stat().st_mtime_ns == mtime
+    code, _, err = _main(capsys, out, *TINY[:-2], "--eval-families", "ground", "sand", "--resume")
+    assert code == 2 and "eval_families" in err
+    # more rounds extend the registered run: round 2 labels with round 1's student, the protocol judges round 2
+    code, _, err = _main(capsys, out, *[("3" if a == "2" and TINY[i - 1] == "--rounds" else a)
+                                         for i, a in enumerate(TINY)], "--resume")
+    assert code == 0, err[-2000:]
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["extensions"][0]["rounds"] == [2, 3] and plan["options"]["rounds"] == 3
+    state = json.loads((out / "distill.json").read_text())
+    assert len(state["rounds"]) == 3 and state["final_checkpoint"] == "checkpoints/round2.pt"
+    assert (out / "protocol" / "student-round2_s23" / "evaluation.json").is_file()
+    assert (out / "protocol" / "comparison-round1.json").is_file()
+    # another run starts from these labels: it fits (early stopping) and labels nothing of its own
+    code, _, err = _main(capsys, tmp_path / "e", *TINY, "--labels-from", str(out), "--no-protocol")
+    assert code == 0, err[-2000:]
+    e = json.loads((tmp_path / "e" / "distill.json").read_text())
+    assert [c["imported_from"] for r in e["rounds"] for c in r["chunks"]] == [str(out.resolve())] * 2
+    assert not (tmp_path / "e" / "labels").exists() and e["rounds"][1]["fit"]["select"] == "best-heldout"
+    reg = json.loads((tmp_path / "e" / "plan.json").read_text())["options"]
+    assert len(reg["labels_from_chunks"]) == 3  # the source run's three chunks, by SHA256

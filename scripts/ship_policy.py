@@ -48,6 +48,7 @@ def main(argv=None) -> dict:
                     "registered options, the planner's settings, the labelled clips), label chunks and multi-seed "
                     "readout (comparison.json) go into the record")
     ap.add_argument("--command", default="", help="the command(s) that trained it")
+    ap.add_argument("--journal", default="", help="the docs/ page that tells how it was made (e.g. journal/...md)")
     ap.add_argument("--note", default="", help="what was tried and what the curves showed")
     a = ap.parse_args(argv)
     ck = load_checkpoint(a.checkpoint)
@@ -83,8 +84,10 @@ def main(argv=None) -> dict:
         "source_checkpoint": str(a.checkpoint), "source_checkpoint_sha256": source_sha,
         "rollout": ck["rollout"], "teacher_sha256": ck["teacher_sha256"], "profile": ck.get("profile"),
         "code_revision": rev, "shipped_unix": time.time(), "shipped_date": time.strftime("%Y-%m-%d"),
-        "train_config": cfg, "command": a.command, "note": a.note,
-        "evaluation": {"seed": cand["seed"], "soil_backend": cand["soil_backend"], "clips": sorted(cand["clips"]),
+        "train_config": cfg, "command": a.command, "note": a.note, "journal": a.journal or None,
+        "evaluation": {"seed": cand["seed"], "soil_backend": cand["soil_backend"],
+                       "surrogate_preset": ((cand.get("soil") or {}).get("preset") or {}).get("preset"),
+                       "clips": sorted(cand["clips"]),
                        "duration_per_clip_s": cand["duration_per_clip_s"],
                        "start": family_table(start), "candidate": family_table(cand)},
         "gates": gates, "passes_all_gates": all(g["pass"] for g in gates),

@@ -154,8 +154,8 @@ def test_demo_writes_table_figure_and_page(mini_study, tmp_path):
         assert f"{run}videos/{vids[0]['file']}" in html
     # the shipped residual beside the teacher, with its gate verdict
     shipped = json.loads((out / "surrogate_policy" / "evaluation.json").read_text())
-    assert shipped["policy"]["shipped_policy"] == "soil-residual-v1"
-    assert "soil-residual-v1" in html and "gates" in html
+    assert shipped["policy"]["shipped_policy"] == "soil-residual-v2"
+    assert "soil-residual-v2" in html and "gates" in html and "distilled from the privileged planner" in html
     # the status rows link their pages and the docs that explain them (the journal among them)
     assert "<h2>Status</h2>" in html and "journal/README.md" in html and "surrogate_policy/report.html" in html
     from test_view import CHROMIUM, check_page

@@ -11,7 +11,7 @@ from softtrack.cli import main
 from softtrack.policy import checkpoint as C
 from softtrack.study.gates import usefulness_gates
 
-NAME = "soil-residual-v1"
+NAMES = ("soil-residual-v1", "soil-residual-v2")
 GATES = {"soil_failure_reduction": 0.20, "ground_failures_max": 0, "rmse_regression_tolerance": 0.0,
          "exposure_fraction": 0.25, "full_references_with_contact_min": 1}
 COUNTS = ("task_failures", "full_references", "full_references_with_contact", "robot_seconds")
@@ -24,15 +24,17 @@ FLOATS = ("root_rmse_m", "planar_velocity_rmse_mps", "soil_contact_s")
 RIGID_REL, SOIL_REL, CONTACT_REL = 1e-6, 0.25, 0.02
 
 
-@pytest.fixture(scope="module")
-def record():
-    rec = C.shipped_policies().get(NAME)
+@pytest.fixture(scope="module", params=NAMES)
+def shipped(request):
+    """(name, provenance record) of each shipped policy."""
+    rec = C.shipped_policies().get(request.param)
     if rec is None:
-        pytest.fail(f"{NAME} is not shipped in this package")
-    return rec
+        pytest.fail(f"{request.param} is not shipped in this package")
+    return request.param, rec
 
 
-def test_shipped_policy_is_small_named_and_traceable(record):
+def test_shipped_policy_is_small_named_and_traceable(shipped):
+    NAME, record = shipped
     path = C.shipped_policy_path(NAME)
     assert path.stat().st_size < 3_000_000
     ck = C.load_checkpoint(path)
@@ -43,7 +45,8 @@ def test_shipped_policy_is_small_named_and_traceable(record):
     assert record["gates_failed"] == [g["gate"] for g in record["gates"] if not g["pass"]]
 
 
-def test_a_changed_shipped_file_is_refused(record, tmp_path, monkeypatch):
+def test_a_changed_shipped_file_is_refused(shipped, tmp_path, monkeypatch):
+    NAME, record = shipped
     d = tmp_path / "policies"
     shutil.copytree(C.SHIPPED_DIR, d)
     p = d / record["file"]
@@ -55,7 +58,8 @@ def test_a_changed_shipped_file_is_refused(record, tmp_path, monkeypatch):
         C.shipped_policy_path(NAME)
 
 
-def test_a_fresh_evaluation_reproduces_the_recorded_result_and_verdicts(record, tmp_path):
+def test_a_fresh_evaluation_reproduces_the_recorded_result_and_verdicts(shipped, tmp_path):
+    NAME, record = shipped
     ev = record["evaluation"]
     fams = list(ev["candidate"])
     out = {}
@@ -77,3 +81,22 @@ def test_a_fresh_evaluation_reproduces_the_recorded_result_and_verdicts(record, 
                 assert got[k] == pytest.approx(want[k], rel=rel, abs=1e-9), (who, f, k)
     gates = usefulness_gates(out["start"]["families"], out["candidate"]["families"], GATES)
     assert [g["pass"] for g in gates] == [g["pass"] for g in record["gates"]]
+
+
+def test_the_distilled_policy_names_its_training_clips_and_its_readout():
+    """soil-residual-v2 was distilled from labels on training windows only; its record says which, with the
+    planner's settings (privileged labels) and the multi-seed readout beside its gates."""
+    from softtrack.motion.library import window_set
+
+    rec = C.shipped_policies()["soil-residual-v2"]
+    d = rec["distill"]
+    judged = {c.name for c in window_set("dev") + window_set("reserved")}
+    train = {c.name for c in window_set("train")}
+    labelled = {n.split("@")[0] for n in d["labelled_clips"]}
+    assert labelled and labelled <= train and not labelled & judged
+    assert d["privileged_labels"] and d["planner"]["samples"] >= 2
+    ro = d["readout"]
+    assert ro["seeds"] == list(range(24, 32)) and len(ro["ci95"]) == 2
+    assert ro["reduction"] == pytest.approx(1 - sum(ro["student_pooled_soil_failures"]) /
+                                            sum(ro["teacher_pooled_soil_failures"]))
+    assert rec["journal"].startswith("journal/") and rec["passes_all_gates"] is False

@@ -63,7 +63,7 @@ class DemoConfig:
     teacher: str = DEFAULT_TEACHER
     """The frozen tracking teacher of every run (a registered name or an ONNX export's path; policy/teachers.py).
     The shipped residual was trained over holosoma-ppo: with another teacher it is skipped."""
-    policy: str = "soil-residual-v1"
+    policy: str = "soil-residual-v2"
     """A policy shipped in the package, evaluated beside the teacher on the surrogate soil families
     (the same clips, seed and duration); empty to skip."""
     study_plan: str = "tiny"
@@ -172,12 +172,21 @@ def shipped_policy(cfg: DemoConfig, console, teacher_res: dict) -> tuple[dict | 
     if judged_on != res["soil"]["preset"].get("preset"):
         verdict += f" (this demo's soil is the preset {res['soil']['preset'].get('preset')}: the numbers above are new)"
     console.print(f"{cfg.policy}: {verdict}; trained by: {record.get('command') or 'see its record'}")
-    return res, (f"<p>The residual shipped as <code>{cfg.policy}</code> ({record['checkpoint_sha256'][:12]}, rollout "
-                 f"{record['rollout']}) ran on the same clips, seed and duration: it {verdict}. Its provenance is "
+    made = ("distilled from the privileged planner's labels" if record.get("distill") else
+            f"rollout {record['rollout']}")
+    return res, (f"<p>The residual shipped as <code>{cfg.policy}</code> ({record['checkpoint_sha256'][:12]}, "
+                 f"{made}) ran on the same clips, seed and duration: it {verdict}. Its provenance is "
                  f"<code>src/softtrack/data/policies/{cfg.policy}.json</code>.</p>")
 
 
 SIDE = ("task_failures", "full_references", "root_rmse_m", "planar_velocity_rmse_mps")
+
+
+def shipped_journal(name: str) -> str:
+    """The docs/ page a shipped policy's record names for how it was made (v1's record predates the field)."""
+    from softtrack.policy.checkpoint import shipped_policies
+
+    return (shipped_policies().get(name) or {}).get("journal") or "journal/2026-12-15-cpu-plan-and-shipped-residual.md"
 
 
 def soil_segment(cfg: DemoConfig, console) -> str:
@@ -290,7 +299,7 @@ def status_section(cfg: DemoConfig, ground: dict, soil: dict, study_ran: bool) -
                      f"{pooled_p} failures pooled over these families against the teacher's {pooled_t}; "
                      "not an improvement (it fails usefulness gates)",
                      Raw(f"<a href='surrogate_policy/report.html'>{cfg.policy} evaluation</a>"),
-                     doc_link("journal/2026-12-15-cpu-plan-and-shipped-residual.md", "how it was trained")])
+                     doc_link(shipped_journal(cfg.policy), "how it was trained")])
     if cfg.soil_segment_s > 0:
         rows.append(["Newton MPM soil (coarse)", f"{cfg.soil_segment_s:g} s of sand at "
                      f"{cfg.segment_soil.mpm.voxel * 100:g} cm voxels", "its section below",

@@ -129,14 +129,14 @@ def test_missing_asset_one_line_error(tmp_path):
 
 
 def test_demo_writes_table_figure_and_page(mini_study, tmp_path):
-    """The whole demo at its smallest: 3 s per clip, one soil family (mud) with its two videos (teacher and
+    """The whole demo at its smallest: 2 s per clip, one soil family (mud) with its two videos (teacher and
     residual), 0.1 s of coarse MPM; its depth study is the session's finished mini study, which the demo
     finds in OUT/study and reuses (the tiny plan itself is what `make demo` runs). Then every demo page the
     README names opens in Chromium with no console error, no missing figure or video and no dead link."""
     plan, study, _ = mini_study
     out = study.parent
     state = (study / "study_state.json").read_bytes()
-    assert main(["demo", "--out", str(out), "--duration", "3", "--study-plan", str(plan), "--soil-families", "mud",
+    assert main(["demo", "--out", str(out), "--duration", "2", "--study-plan", str(plan), "--soil-families", "mud",
                  "--video-families", "mud", "--soil-segment-s", "0.1"]) == 0
     assert (study / "study_state.json").read_bytes() == state  # reused, not rerun
     for f in ("evaluation.json", "config.json", "receipt.json", "figures/pelvis_ground.png", "report.html",

@@ -86,7 +86,7 @@ def test_bad_arguments_fail_before_anything_is_written(tmp_path):
     assert not any((tmp_path / d).exists() for d in ("x", "y", "z", "w"))
 
 
-def _train_cmd(out: Path, rollouts: int = 4) -> list[str]:
+def _train_cmd(out: Path, rollouts: int = 3) -> list[str]:
     return SOFTTRACK + ["train", "--soil", "surrogate", "--rollouts", str(rollouts), "--envs", "2",
                         "--checkpoint-every", "16", "--out", str(out)]
 
@@ -106,7 +106,7 @@ def test_sigterm_checkpoint_and_resume_end_bit_identical(tmp_path):
     assert p.returncode == 128 + signal.SIGTERM, err[-2000:]
     assert "--resume" in err
     receipt = json.loads((tmp_path / "b" / "receipt.json").read_text())
-    assert receipt["exit_status"] == "interrupted" and receipt["rollout"] < 4
+    assert receipt["exit_status"] == "interrupted" and receipt["rollout"] < 3
     c = subprocess.run(SOFTTRACK + ["train", "--resume", str(tmp_path / "b")], capture_output=True, text=True,
                        env=env, timeout=600)
     assert c.returncode == 0, c.stderr[-2000:]
@@ -114,7 +114,7 @@ def test_sigterm_checkpoint_and_resume_end_bit_identical(tmp_path):
     rb = json.loads((tmp_path / "b" / "result.json").read_text())
     assert rb["resumed_at_rollout"] == receipt["rollout"]
     assert ra["final_sha256"] == rb["final_sha256"]
-    assert [json.loads(x)["rollout"] for x in log.read_text().splitlines()] == [1, 2, 3, 4]
+    assert [json.loads(x)["rollout"] for x in log.read_text().splitlines()] == [1, 2, 3]
 
 
 def test_leg_only_exploration_leaves_arms_and_waist_at_the_teacher(tmp_path):

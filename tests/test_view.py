@@ -153,7 +153,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def open_in_chromium(url: str, screenshot: Path, wait_ms: int = 1500, viewport=(1200, 900), full_page=True) -> dict:
+def open_in_chromium(url: str, screenshot: Path | None, wait_ms: int = 1500, viewport=(1200, 900), full_page=True) -> dict:
     """Load a page in headless Chromium: console errors, failed requests, broken media, and a screenshot."""
     from playwright.sync_api import sync_playwright
 
@@ -176,8 +176,9 @@ def open_in_chromium(url: str, screenshot: Path, wait_ms: int = 1500, viewport=(
                                                         "ready: e.readyState, error: e.error && e.error.code}))")
             links = page.eval_on_selector_all("a[href]", "els => els.map(e => e.href)")
             text = page.inner_text("body")
-            screenshot.parent.mkdir(parents=True, exist_ok=True)
-            page.screenshot(path=str(screenshot), full_page=full_page)
+            if screenshot is not None:
+                screenshot.parent.mkdir(parents=True, exist_ok=True)
+                page.screenshot(path=str(screenshot), full_page=full_page)
         finally:
             b.close()
     return {"errors": errors, "failed": failed, "broken_images": broken_images, "videos": videos, "links": links,
@@ -186,7 +187,8 @@ def open_in_chromium(url: str, screenshot: Path, wait_ms: int = 1500, viewport=(
 
 def check_page(html_path: Path, shots: Path) -> dict:
     """Open a page and fail on console errors, missing images or videos, and links to missing files."""
-    got = open_in_chromium(html_path.resolve().as_uri(), shots / f"{html_path.parent.name}_{html_path.stem}.png")
+    got = open_in_chromium(html_path.resolve().as_uri(), shots / f"{html_path.parent.name}_{html_path.stem}.png",
+                           full_page=False)  # the first screen: a full-page shot of a long page costs seconds
     assert not got["errors"], got["errors"]
     assert not got["failed"], got["failed"]
     assert not got["broken_images"], got["broken_images"]
@@ -227,8 +229,8 @@ def test_the_viewer_serves_a_replay_that_chromium_draws(recorded):
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 break
         time.sleep(0.3)
-    # a small viewport: the screenshot of a WebGL canvas costs software rendering (Mesa) per pixel
-    got = open_in_chromium(f"http://127.0.0.1:{port}", root / "recorded" / "screenshots" / "viewer.png",
-                           wait_ms=6000, viewport=(640, 480), full_page=False)
+    # no screenshot: with software WebGL the page's main thread is busy drawing, and a screenshot of it
+    # waited 15 s here for what no assertion reads; the text and the console say whether it drew
+    got = open_in_chromium(f"http://127.0.0.1:{port}", None, wait_ms=4000, viewport=(640, 480), full_page=False)
     assert not got["errors"], got["errors"]
     assert "step" in got["text"] and "sand" in got["text"] and "reward terms" in got["text"]

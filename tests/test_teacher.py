@@ -88,6 +88,35 @@ def test_torch_mirror_matches_onnxruntime(teacher, embedded_clip):
     assert got.shape == (len(obs), 29)
 
 
+def test_the_mirror_built_from_the_cached_graph_is_the_mirror_built_from_the_file(teacher, tmp_path, monkeypatch):
+    """The obs -> actions path is read from the ONNX graph once per file and cached by its SHA256; the mirror
+    built from the cache has the same tensors and outputs bit for bit; a foreign entry is not believed."""
+    from softtrack import assets
+
+    monkeypatch.setattr(assets, "cache_root", lambda: tmp_path)
+    direct = torch_teacher_from_onnx(teacher.path)  # no SHA256: from the graph, nothing cached
+    entry = tmp_path / "teacher_graphs" / f"{teacher.sha256}.npz"
+    assert not entry.exists()
+    first = torch_teacher_from_onnx(teacher.path, teacher.sha256)  # from the graph, cached
+    assert entry.is_file()
+    cached = torch_teacher_from_onnx(teacher.path, teacher.sha256)  # from the cache
+    x = torch.from_numpy(np.random.default_rng(1).standard_normal((16, 154)).astype(np.float32))
+    with torch.no_grad():
+        assert torch.equal(direct(x), first(x)) and torch.equal(direct(x), cached(x))
+    assert tensor_digest(direct) == tensor_digest(cached)
+    import io
+    import json
+
+    buf = io.BytesIO()
+    np.savez(buf, meta=np.array(json.dumps({"sha256": "someone else", "consts": [], "steps": []})))
+    entry.write_bytes(buf.getvalue())
+    again = torch_teacher_from_onnx(teacher.path, teacher.sha256)  # recomputed, the entry replaced
+    with torch.no_grad():
+        assert torch.equal(direct(x), again(x))
+    with np.load(entry) as z:
+        assert json.loads(str(z["meta"]))["sha256"] == teacher.sha256
+
+
 def test_integrity_error_on_changed_file(teacher, tmp_path, monkeypatch):
     import shutil
 

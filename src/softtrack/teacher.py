@@ -164,7 +164,7 @@ class BatchedTeacher:
 
         self.onnx = onnx_teacher
         self.path, self.sha256 = onnx_teacher.path, onnx_teacher.sha256
-        self.module = torch_teacher_from_onnx(onnx_teacher.path)
+        self.module = torch_teacher_from_onnx(onnx_teacher.path, onnx_teacher.sha256)
         self._torch = torch
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -214,12 +214,24 @@ def _ops():
     }
 
 
-def torch_teacher_from_onnx(path: Path):
-    """A torch.nn.Module computing the file's ``actions`` from ``obs`` for any batch size: the
-    graph's nodes on that path, interpreted with torch operators, its tensors as frozen buffers.
-    Refused (TeacherIntegrityError) when the path uses an operator not listed above or another input."""
+def teacher_graph(path: Path, sha256: str | None = None) -> tuple[list[dict], dict]:
+    """The file's ``obs -> actions`` path as plain data: (steps, constants). A step is {op, inputs, output,
+    attrs} in graph order; constants are the tensors the steps read. Refused (TeacherIntegrityError) when
+    the path uses an operator not listed above or another input.
+
+    Reading the graph needs the ``onnx`` package (about 2 s to import here); with the file's ``sha256`` the
+    result is kept in the cache (``teacher_graphs/SHA256.npz``, written atomically) and read from there by
+    every later process. The entry names its SHA256, so it cannot describe another file."""
+    cache = assets.cache_root() / "teacher_graphs" / f"{sha256}.npz" if sha256 else None
+    if cache is not None and cache.is_file():
+        try:
+            with np.load(cache, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                if meta["sha256"] == sha256:
+                    return meta["steps"], {name: z[f"c{k}"] for k, name in enumerate(meta["consts"])}
+        except (OSError, ValueError, KeyError):
+            pass  # an unreadable entry is recomputed and replaced
     import onnx
-    import torch
     from onnx import numpy_helper
 
     model = onnx.load(str(path))
@@ -242,11 +254,46 @@ def torch_teacher_from_onnx(path: Path):
         needed.append(node)
         stack.extend(node.input)
     order = [n for n in g.node if n in needed and n.op_type != "Constant"]
-    ops = _ops()
-    unknown = sorted({n.op_type for n in order} - set(ops))
+    unknown = sorted({n.op_type for n in order} - set(_ops()))
     if unknown:
         raise TeacherIntegrityError(f"{Path(path).name}: operators {unknown} on the obs -> actions path are not "
                                     "supported by the PyTorch mirror")
+    steps = [{"op": n.op_type, "inputs": list(n.input), "output": n.output[0],
+              "attrs": {a.name: _plain(onnx.helper.get_attribute_value(a)) for a in n.attribute}} for n in order]
+    used = sorted({i for st in steps for i in st["inputs"] if i in consts})
+    used_consts = {name: np.array(consts[name]) for name in used}
+    if cache is not None:
+        import io
+
+        from softtrack.provenance import atomic_write_bytes
+
+        try:
+            meta = json.dumps({"sha256": sha256, "consts": used, "steps": steps})
+        except TypeError:
+            return steps, used_consts  # an attribute JSON cannot hold: not cached
+        buf = io.BytesIO()
+        np.savez(buf, meta=np.array(meta), **{f"c{k}": used_consts[name] for k, name in enumerate(used)})
+        atomic_write_bytes(cache, buf.getvalue())
+    return steps, used_consts
+
+
+def _plain(v):
+    """An ONNX attribute value as plain JSON data where it is one (bytes as text, numbers, lists)."""
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def torch_teacher_from_onnx(path: Path, sha256: str | None = None):
+    """A torch.nn.Module computing the file's ``actions`` from ``obs`` for any batch size: the
+    graph's nodes on that path (``teacher_graph``), interpreted with torch operators, its tensors as
+    frozen buffers."""
+    import torch
+
+    steps, consts = teacher_graph(path, sha256)
+    ops = _ops()
     # operator inputs that configure rather than compute (kept as Python values)
     static_inputs = {"Slice": (1, 2, 3, 4), "ReduceMean": (1,)}
 
@@ -254,26 +301,24 @@ def torch_teacher_from_onnx(path: Path):
         def __init__(self):
             super().__init__()
             self._names = {}
-            used = {i for n in order for i in n.input if i in consts}
-            for k, name in enumerate(sorted(used)):
+            for k, name in enumerate(sorted(consts)):
                 buf = f"c{k}"
                 self.register_buffer(buf, torch.tensor(np.array(consts[name])))
                 self._names[name] = buf
             self._steps = []
-            for n in order:
-                attrs = {a.name: onnx.helper.get_attribute_value(a) for a in n.attribute}
-                static = static_inputs.get(n.op_type, ())
-                args, kwargs = [], dict(attrs)
-                for i, inp in enumerate(n.input):
+            for st in steps:
+                static = static_inputs.get(st["op"], ())
+                args, kwargs = [], dict(st["attrs"])
+                for i, inp in enumerate(st["inputs"]):
                     if i in static:
                         val = consts[inp] if inp else None
-                        if n.op_type == "ReduceMean":
+                        if st["op"] == "ReduceMean":
                             kwargs["axes"] = val
                         else:
                             args.append(None if val is None else torch.tensor(val))
                     else:
                         args.append(inp)
-                self._steps.append((n.op_type, ops[n.op_type], args, kwargs, n.output[0]))
+                self._steps.append((st["op"], ops[st["op"]], args, kwargs, st["output"]))
 
         def forward(self, obs):
             env = {"obs": obs}

@@ -122,7 +122,7 @@ class Teacher:
 
     def torch_module(self):
         """The same map as ``act`` in PyTorch, batched (the residual's frozen teacher)."""
-        inner = torch_teacher_from_onnx(self.path)
+        inner = torch_teacher_from_onnx(self.path, self.sha256)
         if self.in_index is None and self.out_index is None:
             return inner
         return _Mapped(inner, self.in_index, self.out_index)

@@ -44,7 +44,8 @@ def save_npz(path, **arrays):
 
 
 # The smallest study plan that still runs every step (smoke test, admission, both arms, evaluations,
-# gates) on surrogate soil: shared by the study tests and the demo test.
+# gates) on surrogate soil: shared by the study tests and the demo test. The cpu profile: its critic's
+# checkpoints are 4 MB where the report profile's are 46 MB, written and hashed three times per phase.
 MINI = """
 name = "mini"
 soil = "surrogate"
@@ -54,6 +55,8 @@ envs = 2
 rollouts_per_phase = 1
 phase_seeds = [23]
 train_families = ["ground", "sand"]
+[train]
+profile = "cpu"
 [arms.scheduled]
 depths = ["admitted"]
 [arms.direct]

@@ -122,7 +122,10 @@ def test_a_killed_phase_is_discarded_and_the_study_resumed_under_ray_matches_an_
     assert done_before and "[study] eval:start_d14cm" not in out_c  # finished steps are not rerun
     resumed = [a for n, st in state["steps"].items() if n not in done_before for a in st["attempts"]]
     assert resumed and all(a["executor"] == "ray" for a in resumed)
-    assert {a["resources"]["cpus"] for a in resumed} == {1.0}  # report profile: one thread per phase
+    # the cpu profile's phase takes its two PyTorch threads, an evaluation one CPU
+    cpus = {(n.split(":")[0], a["resources"]["cpus"]) for n, st in state["steps"].items() if n not in done_before
+            for a in st["attempts"]}
+    assert cpus == {("train", 2.0), ("eval", 1.0)}, cpus
     assert [e["executor"] for e in state["executors"]] == ["local", "ray"]
     assert state["executors"][-1]["address"] == address
     ca = json.loads((study_a / "comparison.json").read_text())

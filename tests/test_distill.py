@@ -148,3 +148,13 @@ def test_distill_labels_fits_checkpoints_and_runs_the_protocol_then_resumes(tmp_
     assert not (tmp_path / "e" / "labels").exists() and e["rounds"][1]["fit"]["select"] == "best-heldout"
     reg = json.loads((tmp_path / "e" / "plan.json").read_text())["options"]
     assert len(reg["labels_from_chunks"]) == 3  # the source run's three chunks, by SHA256
+
+
+def test_a_setting_added_after_registration_counts_as_unchanged_only_at_its_default():
+    from softtrack.distill.run import _MISSING, _same
+
+    old = {"planner": {"samples": 16}, "rounds": 2}
+    assert _same(old["planner"], {"samples": 16, "noise": "per-step"}, {"samples": 16, "noise": "per-step"})
+    assert not _same(old["planner"], {"samples": 16, "noise": "common"}, {"samples": 16, "noise": "per-step"})
+    assert not _same(old["planner"], {"samples": 8, "noise": "per-step"}, {"samples": 16, "noise": "per-step"})
+    assert _same(_MISSING, None, None) and not _same(_MISSING, ["abc"], None)

@@ -15,15 +15,18 @@ def loss_figure(state: dict, path: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fits = [(r["round"], r["fit"]["curve"]) for r in state["rounds"] if r.get("fit")]
+    fits = [(r["round"], r["fit"]["curve"], r["fit"].get("kept_epoch")) for r in state["rounds"] if r.get("fit")]
     if not fits:
         return None
     fig, ax = plt.subplots(figsize=(7, 3.6))
-    for r, curve in fits:
+    for r, curve, kept in fits:
         ep = [c["epoch"] for c in curve]
         ax.plot(ep, [c["train_loss"] for c in curve], color=f"C{r}", label=f"round {r}: held-in")
         if curve[0]["heldout_loss"] is not None:
             ax.plot(ep, [c["heldout_loss"] for c in curve], color=f"C{r}", ls="--", label=f"round {r}: held-out")
+            if kept:
+                ax.plot(kept, curve[kept - 1]["heldout_loss"], "o", color=f"C{r}", ms=7, mfc="none",
+                        label=f"round {r}: the kept epoch ({kept})")
         zero = next(x for x in state["rounds"] if x["round"] == r)["fit"]["heldout"]["zero_loss"]
         if zero is not None:
             ax.axhline(zero, color=f"C{r}", lw=0.7, ls=":")
@@ -50,7 +53,7 @@ def write_page(out: Path) -> Path:
                          f"{c['robot_seconds']:.0f}", c["root_rmse_m"], fmt(h.get("loss"), 5), fmt(h.get("zero_loss"), 5),
                          fmt(h.get("r2_legs"))])
     sections = [("Rounds", table(["round", "family", "acting", "labels", "labels/s", "acting policy's failures",
-                                  "robot-s", "root RMSE (m)", "held-out loss", "teacher's held-out loss",
+                                  "robot-s", "root RMSE (m)", "round's fit: held-out loss", "teacher's held-out loss",
                                   "held-out R² (legs)"], rows)
                  + definitions({"acting": "round 0: the planner acts (its own states); later rounds: the student "
                                           "fitted in the round before (DAgger)",

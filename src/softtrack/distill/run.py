@@ -59,8 +59,12 @@ def register(cfg: DistillConfig, clips) -> dict:
                                     "or give another --out")
         old = json.loads(plan_file.read_text())
         if old["options_sha256"] != plan["options_sha256"]:
-            changed = sorted(k for k in plan["options"] if plan["options"][k] != old["options"].get(k))
-            if changed == ["rounds"] and plan["options"]["rounds"] > old["options"]["rounds"]:
+            defaults = json.loads(json.dumps(asdict(DistillConfig()), default=str))
+            changed = sorted(k for k in plan["options"]
+                             if not _same(old["options"].get(k, _MISSING), plan["options"][k], defaults.get(k)))
+            if not changed:
+                pass  # only settings added since, at their defaults
+            elif changed == ["rounds"] and plan["options"]["rounds"] > old["options"]["rounds"]:
                 # DAgger goes on: more rounds extend a registered run (recorded); nothing else may change
                 old.setdefault("extensions", []).append({"rounds": [old["options"]["rounds"], plan["options"]["rounds"]],
                                                          "unix": time.time(), "git": git_revision()})
@@ -80,6 +84,20 @@ def register(cfg: DistillConfig, clips) -> dict:
     write_json(plan_file, plan)
     write_json(out / "config.json", cfg)
     return {"rounds": []}
+
+
+_MISSING = object()
+
+
+def _same(old, new, default) -> bool:
+    """A registered option equals the new one; a setting added to the code after the registration (absent
+    from it) counts as equal when the new value is its default, so a new option cannot lock a run out."""
+    if old is _MISSING:
+        return new == default
+    if isinstance(old, dict) and isinstance(new, dict):
+        d = default if isinstance(default, dict) else {}
+        return all(_same(old.get(k, _MISSING), v, d.get(k)) for k, v in new.items()) and set(old) <= set(new)
+    return old == new
 
 
 def save_state(cfg: DistillConfig, state: dict) -> None:

@@ -55,7 +55,7 @@ class LabelingPolicy:
 
     def __call__(self, inp) -> np.ndarray:
         feats, mean = self.student.inputs(inp)
-        self.planner(inp)  # plans (or follows its plan) from this state; records (mean, correction)
+        self.planner(inp, mean)  # plans (or follows its plan) from this state; records (mean, correction)
         label = self.planner.parts[-1][1]
         corr = self.student.correction(feats)
         self.inputs.append(feats)

@@ -100,8 +100,9 @@ class PlannerPolicy:
         out[..., self.legs] = self.bound * np.tanh(u)
         return out
 
-    def __call__(self, inp) -> np.ndarray:
-        mean = self.teacher.act(inp.teacher)
+    def __call__(self, inp, mean: np.ndarray | None = None) -> np.ndarray:
+        """``mean``: the teacher's mean for ``inp.teacher`` when the caller already has it (distillation)."""
+        mean = self.teacher.act(inp.teacher) if mean is None else mean
         if self.since >= self.cfg.interval:
             if self.world is None:
                 raise RuntimeError("PlannerPolicy needs bind(runner) before it is called")

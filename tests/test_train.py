@@ -87,10 +87,12 @@ def test_bad_arguments_fail_before_anything_is_written(tmp_path):
 
 
 def _train_cmd(out: Path, rollouts: int = 3) -> list[str]:
+    # the cpu profile's small critic (the report's writes 46 MB per checkpoint): resume is the same code
     return SOFTTRACK + ["train", "--soil", "surrogate", "--rollouts", str(rollouts), "--envs", "2",
-                        "--checkpoint-every", "16", "--out", str(out)]
+                        "--checkpoint-every", "16", "--profile", "cpu", "--torch-threads", "1", "--out", str(out)]
 
 
+@pytest.mark.long
 def test_sigterm_checkpoint_and_resume_end_bit_identical(tmp_path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     a = subprocess.run(_train_cmd(tmp_path / "a"), capture_output=True, text=True, env=env, timeout=600)

@@ -24,10 +24,25 @@ class CheckpointError(InputError):
     """A checkpoint or resume file that is missing, truncated, foreign or changed."""
 
 
+def _own_strings(obj):
+    """``obj`` with every string in its dicts, lists and tuples a new object of its own. Pickle writes an
+    object it has seen before as a reference to it, so whether two equal strings are one object (a
+    string literal is, the same string read back from a resume file is not) changed a checkpoint's
+    bytes: a resumed run wrote other bytes than the run it continued, with equal contents."""
+    if isinstance(obj, str):
+        return obj.encode().decode() if len(obj) > 1 else obj  # one-character strings are shared by Python
+    if isinstance(obj, dict):
+        return {_own_strings(k): _own_strings(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)) and type(obj) in (list, tuple):
+        return type(obj)(_own_strings(v) for v in obj)
+    return obj
+
+
 def save_bytes(obj, path: Path) -> str:
-    """torch.save to memory, then an atomic write; returns the file's SHA256."""
+    """torch.save to memory, then an atomic write; returns the file's SHA256. The same contents give
+    the same bytes however their strings were made (``_own_strings``)."""
     buf = io.BytesIO()
-    torch.save(obj, buf)
+    torch.save(_own_strings(obj), buf)
     data = buf.getvalue()
     atomic_write_bytes(path, data)
     return sha256_bytes(data)

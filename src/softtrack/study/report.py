@@ -14,15 +14,10 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
+from softtrack.pages import fmt, image_tag, intro, page, table, video_grid
 from softtrack.provenance import atomic_write_text, save_figure
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from softtrack.pages import fmt, image_tag, intro, page, table, video_grid  # noqa: E402
 
 SECTIONS = ("Verification summary", "Headline", "Videos", "Practice admission", "Integration smoke test", "Training curves",
             "RMSE and contact per family",
@@ -98,7 +93,20 @@ def _flatten(d, prefix=""):
     return out
 
 
+def _subplots(*args, **kwargs):
+    """`matplotlib.pyplot.subplots` (Agg), imported on first use: the command line imports this module
+    for its options, and pyplot would cost every softtrack process about half a second."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(*args, **kwargs)
+
+
 def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     save_figure(fig, path, dpi=100)
     plt.close(fig)
@@ -112,7 +120,7 @@ def _phases(out: Path, arm: str) -> list[Path]:
 
 
 def _curves(out: Path, comp: dict, fig_dir: Path) -> Path:
-    fig, axes = plt.subplots(1, 4, figsize=(18, 3.8))
+    fig, axes = _subplots(1, 4, figsize=(18, 3.8))
     for arm, a in comp["arms"].items():
         phases = _phases(out, arm)
         recs, bounds, k = [], [], 0
@@ -148,7 +156,7 @@ def _curves(out: Path, comp: dict, fig_dir: Path) -> Path:
 def _tilts(comp: dict, fig_dir: Path) -> Path:
     pols = comp["policies"]
     fams = list(next(iter(pols.values()))["families"])
-    fig, axes = plt.subplots(1, len(fams), figsize=(4.2 * len(fams), 3.4), squeeze=False)
+    fig, axes = _subplots(1, len(fams), figsize=(4.2 * len(fams), 3.4), squeeze=False)
     bins = np.linspace(0, np.pi / 2, 19)
     for ax, f in zip(axes[0], fams):
         for name, p in pols.items():
@@ -168,7 +176,7 @@ def _tilts(comp: dict, fig_dir: Path) -> Path:
 def _rmse_bars(comp: dict, fig_dir: Path) -> Path:
     pols = comp["policies"]
     fams = list(next(iter(pols.values()))["families"])
-    fig, axes = plt.subplots(1, 3, figsize=(15, 3.6))
+    fig, axes = _subplots(1, 3, figsize=(15, 3.6))
     w = 0.8 / len(pols)
     for i, (name, p) in enumerate(pols.items()):
         xs = np.arange(len(fams)) + i * w
@@ -196,7 +204,7 @@ def _traces(out: Path, comp: dict, fig_dir: Path) -> Path | None:
     if not files:
         return None
     fams = sorted({str(f) for _, p in files for f in np.load(p)["family"]})
-    fig, axes = plt.subplots(2, len(fams), figsize=(4.5 * len(fams), 6), squeeze=False)
+    fig, axes = _subplots(2, len(fams), figsize=(4.5 * len(fams), 6), squeeze=False)
     for name, p in files:
         z = np.load(p)
         t = z["t"]

@@ -3,6 +3,8 @@ study whose training phase is killed and then resumed (real processes, surrogate
 
 import json
 import os
+import re
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -89,15 +91,28 @@ def test_a_changed_plan_is_refused_after_preregistration(tmp_path):
         preregister(out, str(plan))
 
 
+@pytest.mark.long
 def test_a_killed_phase_is_discarded_and_the_study_resumed_under_ray_matches_an_uninterrupted_one(tmp_path,
-                                                                                                   mini_study):
-    """The mini study is killed (study and phase, no checkpoint) once its direct arm's training has started,
-    then resumed with --executor ray --address on a local Ray instance started here: the killed attempt
-    is set aside, finished steps are not rerun, every step after the kill runs as a Ray task, and the
-    comparison equals the uninterrupted local run's (checkpoint bytes included). One study run checks
-    both resume and the Ray executor (they were two full runs)."""
+                                                                                                   mini_study,
+                                                                                                   monkeypatch):
+    """A copy of the finished mini study without its direct arm and final evaluations (what is left when
+    a study is stopped there) is run again: it reruns nothing that is done, and is killed (study and
+    phase, no checkpoint) once its direct arm's training has started; then it is resumed with --executor
+    ray --address on a local Ray instance started here: the killed attempt is set aside, finished steps
+    are not rerun, every step after the kill runs as a Ray task, and the comparison equals the
+    uninterrupted local run's (checkpoint bytes included). Starting from the copy spares rerunning the
+    admission, smoke test and scheduled arm that the session's mini study has run already."""
     ray = pytest.importorskip("ray")
     plan, study_a, _ = mini_study
+    shutil.copytree(study_a, tmp_path / "b")
+    for rel in ("arms/direct", "eval/scheduled_final", "eval/direct_final", "figures"):
+        shutil.rmtree(tmp_path / "b" / rel)
+    for rel in ("comparison.json", "provenance.json", "report.html"):
+        (tmp_path / "b" / rel).unlink()
+    state = json.loads((tmp_path / "b" / "study_state.json").read_text())
+    for name in ("train:direct:0", "eval:scheduled_final", "eval:direct_final"):
+        del state["steps"][name]
+    (tmp_path / "b" / "study_state.json").write_text(json.dumps(state))
     b = _study(plan, tmp_path / "b", start_new_session=True)
     phase = tmp_path / "b" / "arms" / "direct" / "phase0"
     t0 = time.time()
@@ -106,9 +121,14 @@ def test_a_killed_phase_is_discarded_and_the_study_resumed_under_ray_matches_an_
         time.sleep(0.05)
     os.killpg(b.pid, signal.SIGKILL)  # study and phase die without a checkpoint
     b.wait(timeout=60)
+    started = re.findall(r"^\[study\] ((?:smoke|eval|train|render):\S+): ", b.stdout.read(), re.M)
+    assert started == ["train:direct:0"], started  # nothing done was rerun
     assert not (tmp_path / "b" / "comparison.json").exists()
     before = json.loads((tmp_path / "b" / "study_state.json").read_text())
     done_before = {n for n, st in before["steps"].items() if st["status"] == "done"}
+    # Ray runs its tasks at niceness 15: beside the other worker's tests they got a tenth of a core
+    # (the whole test took 409 s instead of 50 s); this instance's tasks run at the usual priority
+    monkeypatch.setenv("RAY_worker_niceness", "0")
     ray.init(num_cpus=2, include_dashboard=False, configure_logging=False)
     try:
         address = ray.get_runtime_context().gcs_address
@@ -126,6 +146,7 @@ def test_a_killed_phase_is_discarded_and_the_study_resumed_under_ray_matches_an_
     cpus = {(n.split(":")[0], a["resources"]["cpus"]) for n, st in state["steps"].items() if n not in done_before
             for a in st["attempts"]}
     assert cpus == {("train", 2.0), ("eval", 1.0)}, cpus
+    # the finished study's executor (copied) and the resumed run's (the killed run finished no step)
     assert [e["executor"] for e in state["executors"]] == ["local", "ray"]
     assert state["executors"][-1]["address"] == address
     ca = json.loads((study_a / "comparison.json").read_text())
@@ -142,6 +163,7 @@ def test_a_killed_phase_is_discarded_and_the_study_resumed_under_ray_matches_an_
         assert f"<h2>{s}</h2>" in report
 
 
+@pytest.mark.long
 def test_a_candidate_passing_every_gate_triggers_the_paired_seed_41_evaluation(tmp_path):
     """Constructed final numbers where both arms pass every gate; the paired evaluations at seed 41
     then really run (`softtrack evaluate` processes; the arms' checkpoints stand in as the teacher)."""
@@ -172,6 +194,7 @@ def test_a_candidate_passing_every_gate_triggers_the_paired_seed_41_evaluation(t
     assert (tmp_path / "s" / "eval" / "start_seed41" / "evaluation.json").exists()
 
 
+@pytest.mark.long
 def test_the_smoke_test_runs_first_and_a_failing_one_stops_the_study_before_any_arm(tmp_path, mini_study):
     _, study_a, out_a = mini_study
     assert out_a.index("[study] smoke:0") < out_a.index("[study] train:")

@@ -101,11 +101,18 @@ SHARED_FIXTURES = ("mini_study", "small_study", "recorded", "two_boxes", "traine
 
 
 def pytest_collection_modifyitems(config, items):
+    unit = {}  # the unit xdist hands a worker: a shared fixture's group, or the test alone
     for item in items:
+        unit[item.nodeid] = item.nodeid
         for name in SHARED_FIXTURES:
             if name in getattr(item, "fixturenames", ()):
                 item.add_marker(pytest.mark.xdist_group(name))
+                unit[item.nodeid] = name
                 break
+    # units holding a test marked long start first (a stable sort): the short ones fill in behind them,
+    # so both workers run out of work at about the same time instead of one finishing a long test alone
+    long = {unit[i.nodeid] for i in items if i.get_closest_marker("long")}
+    items.sort(key=lambda i: unit[i.nodeid] not in long)
 
 
 @pytest.fixture(scope="session")

@@ -19,6 +19,7 @@ from softtrack.soil.mpm import cpu_profile
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.long
 def test_force_depth_probe_with_an_explicit_cpu_device_equals_the_default(tmp_path):
     base = ForceDepthConfig(materials=("sand",), depths=(0.06,), speeds_mps=(0.2,), mpm=cpu_profile(0.08),
                            drag_depths_fraction=(),

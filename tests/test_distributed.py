@@ -49,6 +49,7 @@ def test_an_environment_part_steps_exactly_like_those_environments_in_the_whole(
 def _train(tmp_path, name, ranks: int, *extra: str) -> subprocess.CompletedProcess:
     args = ["train", "--soil", "rigid", "--env.families", "ground", "--envs", "8", "--rollouts", "2",
             "--ppo.steps-per-rollout", "16", "--seed", "5", "--checkpoint-every", "2",
+            "--profile", "cpu", "--torch-threads", "1",  # the all-reduce is the same for any critic width
             "--out", str(tmp_path / name), *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     if ranks == 1:
@@ -67,6 +68,7 @@ def _weights(path) -> dict[str, torch.Tensor]:
     return out
 
 
+@pytest.mark.long
 def test_two_torchrun_cpu_ranks_train_the_weights_of_one_process(tmp_path):
     two = _train(tmp_path, "two", 2, "--env.streams", "per-env")
     assert two.returncode == 0, two.stderr[-3000:]

@@ -128,6 +128,7 @@ def test_missing_asset_one_line_error(tmp_path):
     assert not (out / "evaluation.json").exists()
 
 
+@pytest.mark.long
 def test_demo_writes_table_figure_and_page(mini_study, tmp_path):
     """The whole demo at its smallest: 2 s per clip, one soil family (mud) with its two videos (teacher and
     residual), 0.1 s of coarse MPM; its depth study is the session's finished mini study, which the demo

@@ -24,6 +24,7 @@ def small_study(tmp_path_factory):
     return cfg, run_fidelity(cfg, progress=False)
 
 
+@pytest.mark.long
 def test_small_study_caches_its_cases_and_reports_the_change_between_voxels(small_study):
     cfg, first = small_study
     tmp = cfg.out.parent
@@ -116,6 +117,7 @@ def test_an_unknown_sole_is_refused(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.long
 def test_static_hold_sinks_deeper_under_a_heavier_load_and_fills_the_table(tmp_path):
     from softtrack.probes.force_depth import ForceDepthConfig, sole_shapes, static_hold
     from softtrack.soil.mpm import cpu_profile

@@ -59,6 +59,7 @@ def test_training_killed_at_random_points_leaves_whole_files(tmp_path, k):
     assert n >= 1 or not out.exists()
 
 
+@pytest.mark.long
 def test_evaluation_killed_at_random_points_leaves_whole_files(tmp_path):
     rng = np.random.default_rng(7)
     for i in range(3):

@@ -1,7 +1,7 @@
 """Probe beds sized to the probe (the bed option), with particle counts and time per tick recorded."""
 
-
 import numpy as np
+import pytest
 
 from conftest import run_main
 from softtrack.probes.force_depth import ForceDepthConfig, run_case
@@ -16,6 +16,7 @@ def _case(bed: ProbeBed) -> dict:
     return run_case(cfg, "sand", 0.06)
 
 
+@pytest.mark.long
 def test_a_wider_bed_has_more_particles_and_both_record_their_cost():
     small, wide = _case(ProbeBed()), _case(ProbeBed(x=(-0.41, 0.49), y=(-0.40, 0.40)))
     assert small["bed_m"] == {"x": [-0.21, 0.29], "y": [-0.2, 0.2]}

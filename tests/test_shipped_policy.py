@@ -58,6 +58,7 @@ def test_a_changed_shipped_file_is_refused(shipped, tmp_path, monkeypatch):
         C.shipped_policy_path(NAME)
 
 
+@pytest.mark.long
 def test_a_fresh_evaluation_reproduces_the_recorded_result_and_verdicts(shipped, tmp_path):
     NAME, record = shipped
     ev = record["evaluation"]

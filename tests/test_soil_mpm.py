@@ -54,6 +54,7 @@ def two_boxes():
     return soil, zs, Fs
 
 
+@pytest.mark.long
 def test_resting_box_force_equals_weight(two_boxes):
     soil, zs, Fs = two_boxes
     settled = Fs[-40:, :, 2].mean(axis=0)
@@ -89,6 +90,7 @@ def test_mud_preset_reads_back():
         Mat.material("clay")
 
 
+@pytest.mark.long
 def test_one_world_alone_equals_the_same_world_in_a_batch():
     origins = np.array([[k * 10.5, 0.0] for k in range(4)])
     alone = MPMSoil([small_world()], [box_body(20.0)], cpu_profile(0.08))
@@ -165,6 +167,7 @@ def test_bad_depth_refused(tmp_path, depth, capsys):
     assert not (tmp_path / "x" / "evaluation.json").exists()
 
 
+@pytest.mark.long
 def test_guided_foot_sand_and_mud_extraction_work_differ():
     from softtrack.probes.guided_foot import GuidedFootConfig, run_case
 

@@ -215,6 +215,7 @@ def test_the_evaluation_page_loads_in_chromium_with_its_videos(recorded, tmp_pat
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (make test installs it)")
+@pytest.mark.long
 def test_the_viewer_serves_a_replay_that_chromium_draws(recorded):
     from softtrack.view.viewer import ViewConfig, serve
 

@@ -138,7 +138,7 @@ def test_knots_and_options():
 
 def test_cli_planner_mppi_records_its_options_and_says_privileged(tmp_path, capsys):
     """`softtrack evaluate --policy planner --planner.*` records its options in config.json, marks the
-    evaluation privileged and prints so; MPM, which has no exact snapshot, is refused in one line."""
+    evaluation privileged and prints so."""
     import json
 
     from softtrack.cli import main
@@ -153,8 +153,26 @@ def test_cli_planner_mppi_records_its_options_and_says_privileged(tmp_path, caps
     assert cfg["planner"]["samples"] == 3 and cfg["planner"]["mode"] == "mppi"
     ev = json.loads((out / "evaluation.json").read_text())
     assert ev["privileged"] is True and ev["planner"]["planning_steps"] == 5
-    rc = main(["evaluate", "--policy", "planner", "--soil", "mpm", "--families", "sand", "--out", str(tmp_path / "x")])
-    assert rc == 2 and "cannot clone the MPM soil" in capsys.readouterr().err
+
+
+def test_the_planner_acts_in_mpm_with_a_surrogate_model_soil_that_follows_it(tmp_path):
+    """MPM has no exact snapshot, so the planner's trials run on a surrogate stepped beside it with the
+    real robot's link states: it ticks with the real soil, the real feet press it, and the evaluation
+    says which model it planned on."""
+    import json
+
+    from softtrack.cli import main
+
+    out = tmp_path / "mpm"
+    assert main(["evaluate", "--policy", "planner", "--planner.samples", "2", "--planner.horizon", "2",
+                 "--soil", "mpm", "--voxel", "0.08", "--depth", "0.06", "--families", "sand", "--clips", "dev:dev0_5s",
+                 "--duration", "0.1", "--out", str(out)]) == 0
+    ev = json.loads((out / "evaluation.json").read_text())
+    pl = ev["planner"]
+    assert ev["soil_backend"] == "mpm" and ev["privileged"] is True and pl["planning_steps"] == 3
+    assert pl["model_soil"].startswith("surrogate preset mpm_voxel0.01_v2")
+    assert pl["model_soil_ticks"] == 20  # every real tick of the 0.1 s (4 ticks per control step)
+    assert 0.0 < pl["model_soil_max_sinkage_m"] < 0.06  # the real feet pressed the model, not through its bed
 
 
 def test_common_random_numbers_repeat_the_perturbations_at_every_planning_step(teacher):

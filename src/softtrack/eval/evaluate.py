@@ -153,9 +153,6 @@ def prepare(cfg: EvaluateConfig, given=None):
         cfg.planner.check()
         if cfg.host != "mujoco":
             raise EvaluationInputError("--policy planner runs its trials on the CPU MuJoCo host: use --host mujoco")
-        if cfg.soil.backend == "mpm":
-            raise EvaluationInputError("--policy planner cannot clone the MPM soil (it has no exact snapshot): "
-                                       "use --soil surrogate or rigid")
         if cfg.action_noise_std > 0:
             raise EvaluationInputError("--policy planner takes no --action-noise-std")
     policy, policy_info, teacher = given or make_policy(cfg.policy, cfg.teacher, cfg.soil.device, cfg.planner, cfg.seed)

@@ -50,8 +50,9 @@ class PlannerConfig:
     """Score per step of a trial at or after a section 8 failure (anchor height, orientation, tile
     boundary), in place of its tracking terms: a sooner failure costs more."""
     model_preset: str | None = None
-    """Surrogate preset of the planner's model soil (None: the real soil's own); another one plans on one
-    soil and acts on another (the model-error test)."""
+    """Surrogate preset of the planner's model soil (None: the real soil's own; with --soil mpm, which
+    cannot be cloned, the calibrated default surrogate stepped beside it); another one plans on one soil
+    and acts on another (the model-error test)."""
 
     def check(self) -> None:
         for name in ("samples", "horizon", "knots", "interval"):

@@ -163,4 +163,5 @@ class PlannerPolicy:
                                           "sampled": int(self.kept[2:].sum())},
                 "trials_zero_candidate_failed": self.nominal_failures,
                 "trials_kept_candidate_failed": self.predicted_failures,
-                "note": "privileged: the planner uses the simulator (robot, soil state, reference) as its model"}
+                "note": "privileged: the planner uses the simulator (robot, soil state, reference) as its model",
+                **(self.world.model.summary() if self.world is not None and self.world.model is not None else {})}

@@ -8,6 +8,13 @@ elastic layer, previous sample points), the reference frame and placement offset
 and the sustained-height counter of the anchor termination. The teacher is stateless apart from
 its previous action, which sits in the observation and is cloned with it.
 
+On a soil that cannot be cloned (Newton MPM: no exact snapshot of its particles) the trials run on a
+**model soil**: a surrogate (``model_preset``, else the calibrated default) over the same tiles that the
+coupling steps after every real tick with the real robot's link states, moves and resets with the real
+worlds, and whose wrenches are thrown away (``ModelSoil``). Its heightfield is then what the surrogate
+would have made of the robot's actual footsteps; the trials start from it, not from the MPM state. This
+is the model-error test of a planner acting in MPM: the trials no longer match the real next state.
+
 Trials are noise-free (section 6's observation corruption stays in the real environment), hold the
 reference's last frame past a clip's end, and never reset: a failed trial keeps stepping and is
 scored as failed. ``step`` returns each trial's score for that step (section 7's pelvis tracking
@@ -27,6 +34,45 @@ from softtrack.teacher import OBS_CLIP, OBS_SIZE
 from softtrack.teacher import OBS_SLICES as S
 
 
+class ModelSoil:
+    """A surrogate stepped beside a soil the planner cannot clone (a follower of HostSoilCoupling): the
+    same worlds (each over the whole patch, so an MPM corridor's cut becomes the strips' x range), the
+    same link states every tick, the same moves and resets; its wrenches are not applied."""
+
+    def __init__(self, real_soil, bodies, preset: str | None, dt: float):
+        from dataclasses import replace
+
+        from softtrack.soil.surrogate import REFERENCE_PRESET, SurrogateConfig, SurrogateSoil
+
+        self.preset = preset or REFERENCE_PRESET
+        self._replace = replace
+        self.soil = SurrogateSoil([self._whole(w) for w in real_soil.worlds], bodies,
+                                  SurrogateConfig(preset=self.preset), dt=dt)
+        self.steps = 0
+
+    def _whole(self, spec):
+        from softtrack.terrain.geometry import PATCH_X, PATCH_Y
+
+        return self._replace(spec, patch_x=PATCH_X, patch_y=PATCH_Y)
+
+    def step(self, links, collider_mass=None) -> None:
+        self.soil.step(links, collider_mass=collider_mass)
+        self.steps += 1
+
+    def retile(self, i: int, spec) -> None:
+        self.soil.retile(i, self._whole(spec))
+
+    def reset(self, env_ids) -> None:
+        self.soil.reset(env_ids)
+
+    def summary(self) -> dict:
+        """What the model soil was and how far the real feet pressed it (its deepest cell, m)."""
+        s = self.soil
+        return {"model_soil": f"surrogate preset {self.preset}, stepped beside the real soil along the real motion",
+                "model_soil_ticks": self.steps,
+                "model_soil_max_sinkage_m": float((s.surface0 - s.height).max()) if s.n_envs else 0.0}
+
+
 class TrialWorld:
     """K copies of the N real environments of an evaluation loop (eval.rollout.TrackingRunner or
     anything with its ``host``, ``coupling``, ``core``, ``refs`` and observation indices)."""
@@ -40,15 +86,17 @@ class TrialWorld:
         self.src = np.tile(np.arange(n), k)
         self.host = host.replica(self.src)
         self.coupling = None
+        self.model: ModelSoil | None = None
         if coupling is not None:
             soil = coupling.soil
-            if not hasattr(soil, "replica"):
-                raise PlannerInputError(f"soil backend {soil.name!r} cannot be cloned for the planner's trials "
-                                        "(no exact copy of its state): plan with --soil surrogate or rigid")
+            if not hasattr(soil, "replica"):  # MPM: plan on a surrogate that follows it (module docstring)
+                self.model = ModelSoil(soil, coupling.bodies, cfg.model_preset, host.dt)
+                coupling.followers.append(self.model)
+                soil = self.model.soil
             from softtrack.soil.coupling import HostSoilCoupling
 
             trial_soil = soil.replica(k)
-            if cfg.model_preset is not None:
+            if cfg.model_preset is not None and self.model is None:
                 from softtrack.soil.surrogate import load_materials
 
                 trial_soil.set_materials(load_materials(cfg.model_preset)[0])
@@ -76,7 +124,7 @@ class TrialWorld:
         r, src = self.runner, self.src
         self.host.load_from(r.host, src)
         if self.coupling is not None:
-            self.coupling.soil.load_from(r.coupling.soil)
+            self.coupling.soil.load_from(self.model.soil if self.model is not None else r.coupling.soil)
         core = self.core
         self.clip = core.clip_of[src]
         self.last = core.last[src]

@@ -95,6 +95,9 @@ class HostSoilCoupling:
         self._digests: dict[int, str] = {}  # world digests valid until the next material step
         self.record = record
         self.trace: dict[str, list] = {"t": [], "foot_force_n": [], "sole_z_m": []}
+        # soils stepped with the same link states after the material (their wrenches are not applied),
+        # moved and reset with it: the planner's model soil beside a soil it cannot clone (planner/trials.py)
+        self.followers: list = []
         import mujoco
 
         m = host.model
@@ -139,6 +142,8 @@ class HostSoilCoupling:
         rows = self._soil_rows
         for i, e in enumerate(self.soil_envs):
             host.queue_body_wrenches(e, self.body_ids, W[i])  # W was checked finite by the soil backend
+        for f in self.followers:
+            f.step(links, collider_mass=mass)
         self.material_force[rows, self._cols] = F
         self.material_peak[rows, self._cols] = np.maximum(self.material_peak[rows, self._cols], F)
         self.contact_ticks[self.soil_envs] += (F[:, self.foot] > SOIL_CONTACT_THRESHOLD_N).any(axis=1)
@@ -174,6 +179,10 @@ class HostSoilCoupling:
             if spec is not None:
                 self.soil.retile(i, spec)
             self.soil.reset([i])
+            for f in self.followers:
+                if spec is not None:
+                    f.retile(i, spec)
+                f.reset([i])
             cache.pop(i, None)
             if others:
                 after = self.soil.world_digests(others)

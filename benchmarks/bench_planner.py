@@ -3,7 +3,7 @@ the plain evaluation loop on the same environments, measured in one run.
 
 Both loops run the three dev clips on mud (the default surrogate, observation noise on, one thread),
 from the same warmed-up state. Plain: the teacher alone, one control step of the three environments
-per call. Planned: ``--policy planner`` at its defaults (K 16, H 25, replanning every 2 steps), whose
+per call. Planned: ``--policy planner`` at its defaults (K 16, H 40, replanning every 2 steps), whose
 trials run as the K x 3 environments of one batched trial host. The bar: a planned control step costs
 at most 1.5 x K*H/interval plain batched control steps (the planning work is K*H/interval trial steps
 of every environment per control step, batched; the rest is cloning and bookkeeping).
@@ -40,10 +40,16 @@ def _runner(family: str, device: str = "cpu"):
     return runner, teacher
 
 
-def measure(samples: int = 16, horizon: int = 25, interval: int = 2, family: str = "mud", warm: int = 20,
-            plain_steps: int = 100, planned_steps: int = 8, device: str = "cpu") -> dict:
+def measure(samples: int | None = None, horizon: int | None = None, interval: int | None = None,
+            family: str = "mud", warm: int = 20, plain_steps: int = 100, planned_steps: int = 8,
+            device: str = "cpu") -> dict:
+    """K, H and the interval default to the planner's own defaults (PlannerConfig)."""
     from softtrack.planner.config import PlannerConfig
     from softtrack.planner.sampling import PlannerPolicy
+
+    d = PlannerConfig()
+    samples, horizon = samples or d.samples, horizon or d.horizon
+    interval = interval or d.interval
 
     runner, teacher = _runner(family, device)
     for _ in range(warm):

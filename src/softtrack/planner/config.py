@@ -21,8 +21,10 @@ class PlannerConfig:
     samples: int = 16
     """K: candidate corrections per planning step (the zero correction always among them; 1: the
     teacher alone, through the whole planning machinery)."""
-    horizon: int = 25
-    """H: control steps (50 Hz) each candidate is rolled forward."""
+    horizon: int = 40
+    """H: control steps (50 Hz) each candidate is rolled forward (0.8 s). 40 since 2026-12-21: at 25 the
+    planner missed the multi-seed bar (seeds 24-26 pooled soil failures 100 -> 27), at 40 it meets it
+    (100 -> 8; docs/journal/2026-12-20-planner.md)."""
     knots: int = 1
     """Knots of the piecewise-linear correction over the horizon (1: a constant leg offset)."""
     interval: int = 2

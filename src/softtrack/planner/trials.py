@@ -23,6 +23,8 @@ kernels, or the failure penalty once a section 8 criterion has fired).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from softtrack.env.core import write_teacher_observation
@@ -40,12 +42,9 @@ class ModelSoil:
     same link states every tick, the same moves and resets; its wrenches are not applied."""
 
     def __init__(self, real_soil, bodies, preset: str | None, dt: float):
-        from dataclasses import replace
-
         from softtrack.soil.surrogate import REFERENCE_PRESET, SurrogateConfig, SurrogateSoil
 
         self.preset = preset or REFERENCE_PRESET
-        self._replace = replace
         self.soil = SurrogateSoil([self._whole(w) for w in real_soil.worlds], bodies,
                                   SurrogateConfig(preset=self.preset), dt=dt)
         self.steps = 0
@@ -53,7 +52,7 @@ class ModelSoil:
     def _whole(self, spec):
         from softtrack.terrain.geometry import PATCH_X, PATCH_Y
 
-        return self._replace(spec, patch_x=PATCH_X, patch_y=PATCH_Y)
+        return replace(spec, patch_x=PATCH_X, patch_y=PATCH_Y)
 
     def step(self, links, collider_mass=None) -> None:
         self.soil.step(links, collider_mass=collider_mass)

@@ -33,7 +33,7 @@ def _own_strings(obj):
         return obj.encode().decode() if len(obj) > 1 else obj  # one-character strings are shared by Python
     if isinstance(obj, dict):
         return {_own_strings(k): _own_strings(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)) and type(obj) in (list, tuple):
+    if type(obj) in (list, tuple):  # not named tuples or other subclasses
         return type(obj)(_own_strings(v) for v in obj)
     return obj
 

@@ -11,7 +11,11 @@ does not know the soil it stands on), (c) the 967 with the previous-action histo
 planner acts, so its last correction sits in the previous action: a leak of the label), (d) only the
 labels of rounds >= 1 (the student's own states). Each fit keeps its best held-out epoch (early stopping).
 Printed and written: held-out loss, the teacher's held-out loss (zero correction) and held-out R^2 of the
-leg corrections per variant.
+leg corrections per variant. Label sets that record the candidate inputs (distill/labels.py EXTRA_INPUTS,
+since 2026-12-21) add: (e) + the teacher's 154-value observation (the reference joint command and
+orientation: the student reads only the teacher's mean), (f) + the reference's next 0.5 s, (g) both,
+(h) both with every previous action zeroed (no leak of the label), (i) + the simulator's state
+(privileged: what the planner plans from).
 """
 
 from __future__ import annotations
@@ -24,9 +28,11 @@ import torch
 from torch import nn
 
 from softtrack.distill.fit import fit
+from softtrack.distill.labels import EXTRA_INPUTS
 from softtrack.env.observations import ACTOR_SIZE, history_term_slice
 from softtrack.policy.residual import BASE_BOUND, EXTRA_BOUND, branch
 from softtrack.robot import G1Spec
+from softtrack.teacher import OBS_SLICES
 
 
 class Student(nn.Module):
@@ -56,8 +62,9 @@ def load(run: Path):
         for c in r["chunks"]:
             with np.load(run / c["dir"] / "labels.npz") as z:
                 rows.append({"inputs": z["inputs"], "label": z["label"], "clip": z["clip"],
-                             "family": np.full(len(z["label"]), c["family"]), "round": np.full(len(z["label"]), r["round"])})
-    data = {k: np.concatenate([x[k] for x in rows]) for k in rows[0]}
+                             "family": np.full(len(z["label"]), c["family"]), "round": np.full(len(z["label"]), r["round"]),
+                             **{k: z[k] for k in EXTRA_INPUTS if k in z.files}})
+    data = {k: np.concatenate([x[k] for x in rows]) for k in rows[0] if all(k in x for x in rows)}
     return data, plan["options"]
 
 
@@ -87,6 +94,19 @@ def main(argv=None) -> None:
                 "+ terrain family one-hot (privileged)": (np.concatenate([data["inputs"], onehot], 1), np.ones(len(held), bool)),
                 "previous actions zeroed": (no_prev, np.ones(len(held), bool)),
                 "rounds >= 1 only (the student's states)": (data["inputs"], data["round"] >= 1)}
+    if all(k in data for k in EXTRA_INPUTS):  # label sets recorded since 2026-12-21 carry the candidates
+        every = np.ones(len(held), bool)
+        ref, obs = data["reference_ahead"], data["teacher_obs"]
+        obs_no_prev = obs.copy()
+        obs_no_prev[:, OBS_SLICES["actions"]] = 0.0
+        state = data["state"][:, 2:]  # qpos without the world x, y; qvel
+        variants.update({
+            "+ the teacher's observation (154)": (np.concatenate([data["inputs"], obs], 1), every),
+            "+ the reference's next 0.5 s (105)": (np.concatenate([data["inputs"], ref], 1), every),
+            "+ teacher's observation and reference ahead": (np.concatenate([data["inputs"], obs, ref], 1), every),
+            "previous actions zeroed, + observation and reference ahead":
+                (np.concatenate([no_prev, obs_no_prev, ref], 1), every),
+            "+ the simulator's state (privileged)": (np.concatenate([data["inputs"], state], 1), every)})
     res = {"run": str(run), "only_family": a.family, "only_round": a.round,
            "labels": int(len(held)), "held_out_labels": int(held.sum()), "families": fams,
            "fit": {k: opt[k] for k in ("epochs", "batch", "lr", "weight_decay", "seed")}, "variants": {}}

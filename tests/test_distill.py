@@ -14,9 +14,11 @@ import torch
 from softtrack.distill.config import DistillConfig, DistillInputError
 from softtrack.distill.fit import evaluate_loss, fit, loss_fn
 from softtrack.distill.protocol import bootstrap_reduction
+from softtrack.env.observations import history_term_slice
 from softtrack.planner.config import PlannerConfig
 from softtrack.policy.checkpoint import build_actor, load_checkpoint
 from softtrack.policy.teachers import load_teacher
+from softtrack.teacher import OBS_SLICES
 
 TINY = ["--families", "mud", "--clips", "train:train00@1.5", "train:train08@1.5", "--seconds", "0.3",
         "--rounds", "2", "--planner.samples", "4", "--planner.horizon", "5", "--epochs", "3", "--readout-seeds", "24",
@@ -107,6 +109,15 @@ def test_distill_labels_fits_checkpoints_and_runs_the_protocol_then_resumes(tmp_
         legs = build_actor(load_teacher().torch_module()).leg_mask.numpy() > 0
         assert np.abs(z["label"][:, ~legs]).max() == 0 and np.abs(z["label"][:, legs]).max() <= 1.0
         assert np.abs(z["label"]).max() > 0  # the planner corrected something
+        # the candidate inputs recorded beside the labels: the teacher's observation is the one the
+        # student's newest history sample came from, and the reference 5 frames ahead is the joint
+        # command the teacher is given 5 steps later (the command is not corrupted)
+        assert z["teacher_obs"].shape == (30, 154) and z["reference_ahead"].shape == (30, 105)
+        assert z["state"].shape == (30, (7 + 29) + (6 + 29))  # qpos, qvel: free joint and 29 joints
+        newest = z["inputs"][:, history_term_slice("joint_pos")].reshape(30, -1, 29)[:, -1]
+        np.testing.assert_array_equal(newest, z["teacher_obs"][:, OBS_SLICES["dof_pos"]])
+        ahead, later = z["reference_ahead"].reshape(15, 2, 105), z["teacher_obs"].reshape(15, 2, 154)
+        np.testing.assert_allclose(ahead[:10, :, 6:35], later[5:, :, OBS_SLICES["motion_command"]][..., :29], atol=1e-6)
     # round 1's student acted: its recorded corrections are those of round 0's checkpoint
     with np.load(out / state["rounds"][1]["chunks"][0]["dir"] / "labels.npz") as z:
         assert np.abs(z["student"]).max() > 0

@@ -21,6 +21,10 @@ from softtrack.eval.policies import ResidualPolicy
 from softtrack.planner.sampling import PlannerPolicy
 
 LABEL_FILE = "labels.npz"
+# recorded beside each label, read by no policy: the teacher's 154-value observation as it saw it (the
+# reference joint command and orientation among them), the reference's next half second
+# (PolicyInput.reference_ahead), and the simulator's generalized state qpos, qvel (PRIVILEGED)
+EXTRA_INPUTS = ("teacher_obs", "reference_ahead", "state")
 
 
 class LabelingPolicy:
@@ -33,6 +37,7 @@ class LabelingPolicy:
         self.inputs: list[np.ndarray] = []
         self.labels: list[np.ndarray] = []
         self.student_corr: list[np.ndarray] = []
+        self.extras: dict[str, list[np.ndarray]] = {k: [] for k in EXTRA_INPUTS}
         self.parts: list[tuple[np.ndarray, np.ndarray]] = []  # (teacher mean, applied correction)
 
     def info(self) -> dict:
@@ -61,16 +66,21 @@ class LabelingPolicy:
         self.inputs.append(feats)
         self.labels.append(label)
         self.student_corr.append(corr)
+        self.extras["teacher_obs"].append(np.array(inp.teacher, np.float32))  # a copy: the loop reuses its buffer
+        self.extras["reference_ahead"].append(inp.reference_ahead().astype(np.float32))
+        self.extras["state"].append(np.concatenate([inp.qpos, inp.qvel], axis=1).astype(np.float32))
         applied = label if self.expert_acts else corr
         self.parts.append((mean.copy(), applied))
         return mean + applied
 
     def arrays(self, clip_names: list[str]) -> dict[str, np.ndarray]:
         """Labels as (steps * envs) rows: inputs (967), label (29), the student's correction (29), the
-        environment's clip name, the control step."""
+        environment's clip name, the control step, and the candidate inputs the student does not read
+        (EXTRA_INPUTS), for refits that ask whether its inputs are the limit."""
         steps, n = len(self.labels), len(clip_names)
         return {"inputs": np.concatenate(self.inputs).astype(np.float32),
                 "label": np.concatenate(self.labels).astype(np.float32),
                 "student": np.concatenate(self.student_corr).astype(np.float32),
                 "clip": np.tile(np.array(clip_names), steps),
-                "step": np.repeat(np.arange(steps), n)}
+                "step": np.repeat(np.arange(steps), n),
+                **{k: np.concatenate(v) for k, v in self.extras.items()}}

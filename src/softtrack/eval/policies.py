@@ -23,6 +23,8 @@ import numpy as np
 from softtrack.env import observations as O
 from softtrack.teacher import OBS_SLICES as S
 
+REFERENCE_AHEAD_FRAMES = (5, 12, 25)  # 0.1, 0.24 and 0.5 s at the 50 Hz control rate
+
 
 class PolicyInput:
     """Everything an evaluation policy may use at one control step, all environments at once.
@@ -48,6 +50,20 @@ class PolicyInput:
     @property
     def ref_anchor_vel(self) -> np.ndarray:
         return self._refs.root_vel[self._rows]
+
+    def reference_ahead(self, frames=REFERENCE_AHEAD_FRAMES) -> np.ndarray:
+        """The reference's next frames, (N, 35 * len(frames)), computed only when asked (no policy reads
+        it; distillation records it as a candidate input): per frame ahead (clamped at the clip's last),
+        the reference pelvis position relative to the robot's pelvis and its velocity, both in the robot's
+        heading frame, then the reference joint angles (29)."""
+        refs, rows, qpos = self._refs, self._rows, self.qpos
+        yaw = O.yaw_of(qpos[:, 3:7])
+        parts = []
+        for k in frames:
+            r = np.minimum(rows + int(k), refs.offset + refs.last)
+            parts += [O.heading_rotate_inverse(yaw, refs.root_pos[r] + self._offset - qpos[:, 0:3]),
+                      O.heading_rotate_inverse(yaw, refs.root_vel[r]), refs.command[r, :29]]
+        return np.concatenate(parts, axis=1)
 
 
 class TeacherPolicy:

@@ -15,7 +15,8 @@ leg corrections per variant. Label sets that record the candidate inputs (distil
 since 2026-12-21) add: (e) + the teacher's 154-value observation (the reference joint command and
 orientation: the student reads only the teacher's mean), (f) + the reference's next 0.5 s, (g) both,
 (h) both with every previous action zeroed (no leak of the label), (i) + the simulator's state
-(privileged: what the planner plans from).
+(privileged: what the planner plans from). Beside each network fit, the held-out R^2 of a ridge
+regression on the same inputs (a linear student).
 """
 
 from __future__ import annotations
@@ -52,6 +53,19 @@ class Student(nn.Module):
 
     def correction(self, x):
         return BASE_BOUND * torch.tanh(self.base(x)) + self.leg_mask * EXTRA_BOUND * torch.tanh(self.extra(x))
+
+
+def ridge_r2_legs(x: np.ndarray, y: np.ndarray, held_in: np.ndarray, held_out: np.ndarray, lam: float = 100.0):
+    """Held-out R^2 of the leg corrections of a ridge regression on standardised inputs (a linear student,
+    the same R^2 as distill/fit.evaluate_loss): does a model with few effective weights generalise where
+    the 290,000-weight network does not?"""
+    legs = np.array(G1Spec().leg_mask) > 0
+    mu, sd = x[held_in].mean(0), x[held_in].std(0) + 1e-3
+    g = np.concatenate([(x - mu) / sd, np.ones((len(x), 1))], 1).astype(np.float64)
+    a, b = g[held_in], y[held_in][:, legs]
+    w = np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ b)
+    yo = y[held_out][:, legs]
+    return float(1 - ((g[held_out] @ w - yo) ** 2).sum() / ((yo - yo.mean(0)) ** 2).sum())
 
 
 def load(run: Path):
@@ -118,10 +132,12 @@ def main(argv=None) -> None:
                 opt["weight_decay"], opt["seed"], select="best-heldout")
         res["variants"][name] = {"inputs": int(x.shape[1]), "held_in": f["held_in_labels"], "held_out": f["held_out_labels"],
                                  **{f"heldout_{k}": v for k, v in f["heldout"].items() if k != "labels"},
-                                 "train_loss": f["train"]["loss"], "fit_s": f["fit_s"], "kept_epoch": f["kept_epoch"]}
+                                 "train_loss": f["train"]["loss"], "fit_s": f["fit_s"], "kept_epoch": f["kept_epoch"],
+                                 "ridge_r2_legs": ridge_r2_legs(x[use], data["label"][use], ~held[use], held[use])}
         v = res["variants"][name]
         print(f"{name:42s} inputs {x.shape[1]:4d}  held-out loss {v['heldout_loss']:.5f} (teacher "
-              f"{v['heldout_zero_loss']:.5f})  R^2 legs {v['heldout_r2_legs']:.3f}  train loss {v['train_loss']:.5f}")
+              f"{v['heldout_zero_loss']:.5f})  R^2 legs {v['heldout_r2_legs']:.3f} (ridge {v['ridge_r2_legs']:.3f})  "
+              f"train loss {v['train_loss']:.5f}")
     assert ACTOR_SIZE == data["inputs"].shape[1]
     out.write_text(json.dumps(res, indent=1) + "\n")
 

@@ -116,6 +116,23 @@ def test_non_finite_command_stops():
         h.step(cmd)
 
 
+def test_an_environment_mujoco_found_unstable_stops_the_run_or_marks_a_trial():
+    # a force no robot survives: MuJoCo finds the acceleration huge, resets that environment to its
+    # default state and counts a warning; the state stays finite, so only the warning tells
+    h = MujocoHost(2)
+    h.apply_link_wrenches(1, ["pelvis"], np.array([[0, 0, 1e14, 0, 0, 0]]))
+    with pytest.raises(NonFiniteStateError, match="qacc became NaN or huge in env 1"):
+        h.step(np.zeros((2, 29)))
+    trials = h.replica([0, 1])
+    assert trials.on_divergence == "mark"
+    trials.apply_link_wrenches(0, ["pelvis"], np.array([[0, 0, 1e14, 0, 0, 0]]))
+    trials.step(np.zeros((2, 29)))
+    assert trials.diverged.tolist() == [True, False]
+    trials.diverged[:] = False
+    trials.step(np.zeros((2, 29)))  # the counter was consumed: a later step is not marked again
+    assert not trials.diverged.any()
+
+
 def test_threaded_stepping_matches_serial(embedded_clip):
     states = [reference_state(embedded_clip, f) for f in (100, 900, 2500, 4000)]
     out = []

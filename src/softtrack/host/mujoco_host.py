@@ -17,6 +17,11 @@ from softtrack.host.scene import DECIMATION, SceneConfig, build_model, build_spe
 from softtrack.robot import COMMAND_CLIP, JOINT_NAMES, G1Spec
 from softtrack.rotations import quat_apply_inverse, quat_from_rpy, quat_mul
 
+# the warnings MuJoCo counts when it resets an unstable environment (mj_checkPos / Vel / Acc)
+_BAD_STATE_WARNINGS = tuple((name, int(getattr(mujoco.mjtWarning, f"mjWARN_BAD{name.upper()}")))
+                            for name in ("qpos", "qvel", "qacc"))
+_BAD_QPOS, _BAD_QVEL, _BAD_QACC = (i for _, i in _BAD_STATE_WARNINGS)
+
 
 class NonFiniteStateError(RunError):
     """The simulation produced or was given a non-finite value."""
@@ -202,6 +207,9 @@ class MujocoHost(HostBase):
             self._pool = ThreadPoolExecutor(self.threads)
             self._chunks = [list(range(k, n_envs, self.threads)) for k in range(self.threads)]
         self.targets = np.tile(self.robot.default_pos, (n_envs, 1))
+        # MuJoCo resets an environment whose state became NaN or huge; see _check_divergence
+        self.on_divergence = "raise"
+        self.diverged = np.zeros(n_envs, bool)
         self._watch = None  # bodies whose host contact force is tracked (see watch_contacts)
         self.contact_peak = np.zeros((n_envs, m.nbody))
         self.qvel_before_last_tick = None  # set to an (N, nv) array to get last-tick accelerations
@@ -319,7 +327,25 @@ class MujocoHost(HostBase):
                 for e, d in enumerate(self.datas):
                     self.qvel_before_last_tick[e] = d.qvel
             self.tick()
+        self._check_divergence()
         return self._check_finite(self.gather(self.buffers))
+
+    def _check_divergence(self) -> None:
+        """MuJoCo resets an environment whose positions, velocities or accelerations became NaN or huge
+        (above 1e10) to the model's default state and counts a warning, so no NaN ever reaches the state
+        buffers. A real environment's reset would teleport the robot, so it stops the run naming the
+        environment (``on_divergence`` "raise"); a planner trial (``on_divergence`` "mark",
+        planner/trials.py) records it in ``diverged``, which the trial world scores as a failure."""
+        for e, d in enumerate(self.datas):
+            counts = d.warning.number  # a view of MjData's counters
+            if counts[_BAD_QPOS] or counts[_BAD_QVEL] or counts[_BAD_QACC]:  # scalar reads: 2 us per env
+                which = [name for name, i in _BAD_STATE_WARNINGS if counts[i]]
+                counts[[i for _, i in _BAD_STATE_WARNINGS]] = 0
+                if self.on_divergence == "raise":
+                    raise NonFiniteStateError(
+                        f"MuJoCo's {' and '.join(which)} became NaN or huge in env {e} by tick {self.ticks} "
+                        "(MuJoCo reset that environment); an unstable simulation, not a result")
+                self.diverged[e] = True
 
     def applied_torque(self) -> np.ndarray:
         """Actuator forces of the last tick (N, 29), already clipped to the effort limits."""
@@ -383,6 +409,7 @@ class MujocoHost(HostBase):
         h.models = [self.models[e] for e in envs]
         h.datas = [mujoco.MjData(m_e) for m_e in h.models]
         h.tile_keys = [self.tile_keys[e] for e in envs]
+        h.on_divergence = "mark"
         for m_e, d in zip(h.models, h.datas):
             mujoco.mj_forward(m_e, d)
         return h

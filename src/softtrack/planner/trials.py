@@ -135,6 +135,7 @@ class TrialWorld:
         self.prev_action[:] = r.prev_action[src]
         self.failed[:] = False
         self.failed_at[:] = -1
+        self.host.diverged[:] = False
         self.t = 0
 
     def rows(self) -> np.ndarray:
@@ -160,6 +161,9 @@ class TrialWorld:
         root_p, root_q, root_v = b["qpos"][:, 0:3], b["qpos"][:, 3:7], b["qvel"][:, 0:3]
         ref_p, ref_q = refs.root_pos[rows] + self.ref_offset, refs.root_quat[rows]
         fail = self.term(root_p, ref_p, self.age_steps * dt, dt) | anchor_ori_full(root_q, ref_q, self.core.term_cfg)
+        if self.host.diverged.any():  # a trial MuJoCo found unstable (and reset): a failure, never a score
+            fail |= self.host.diverged
+            self.host.diverged[:] = False
         if self.core.placer is not None:
             fail |= tile_boundary(root_p[:, :2], self.tile_lo, self.tile_hi)
         new = fail & ~self.failed

@@ -347,14 +347,14 @@ def _distill(cfg: DistillConfig) -> int:
     if c:
         fails = [g["gate"] for g in c["gates"] if not g["pass"]]
         t, s = c["pooled_soil_failures"]["teacher"], c["pooled_soil_failures"]["student"]
-        print(f"gates at seed {c['gate_seed']}: {c['gates_passed']} of 5 pass ({', '.join(fails) or 'all pass'}); "
-              f"pooled soil failures teacher {t} -> student {s}")
+        print(f"gates at seed {c['gate_seed']}: {c['gates_passed']} of 5 pass"
+              f"{' (failed: ' + ', '.join(fails) + ')' if fails else ''}; pooled soil failures teacher {t} -> student {s}")
         ro = c["readout"]
         if ro["seeds"]:
             lo, hi = ro["ci95"]
             print(f"readout over seeds {ro['seeds'][0]}-{ro['seeds'][-1]}: teacher {sum(ro['teacher_pooled_soil_failures'])}"
                   f" -> student {sum(ro['student_pooled_soil_failures'])} pooled soil failures, reduction "
-                  f"{ro['reduction']}, 95 % interval [{lo}, {hi}]")
+                  f"{ro['reduction']:.1%}, 95 % interval [{lo:.1%}, {hi:.1%}]")
         print(f"wrote {cfg.out / 'comparison.json'}")
     print(f"wrote {state['page']}")
     return 0

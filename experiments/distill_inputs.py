@@ -68,12 +68,18 @@ def ridge_r2_legs(x: np.ndarray, y: np.ndarray, held_in: np.ndarray, held_out: n
     return float(1 - ((g[held_out] @ w - yo) ** 2).sum() / ((yo - yo.mean(0)) ** 2).sum())
 
 
-def load(run: Path):
+def load(run: Path, family: str | None = None, round_: int | None = None):
+    """Every label chunk of the run (or of one family / round); the candidate inputs are kept where
+    every chunk read has them."""
     state = json.loads((run / "distill.json").read_text())
     plan = json.loads((run / "plan.json").read_text())
     rows = []
     for r in state["rounds"]:
+        if round_ is not None and r["round"] != round_:
+            continue
         for c in r["chunks"]:
+            if family is not None and c["family"] != family:
+                continue
             with np.load(run / c["dir"] / "labels.npz") as z:
                 rows.append({"inputs": z["inputs"], "label": z["label"], "clip": z["clip"],
                              "family": np.full(len(z["label"]), c["family"]), "round": np.full(len(z["label"]), r["round"]),
@@ -92,13 +98,7 @@ def main(argv=None) -> None:
     ap.add_argument("--round", type=int, help="only this round's labels")
     a = ap.parse_args(argv)
     run, out = a.run, a.out
-    data, opt = load(run)
-    keep = np.ones(len(data["label"]), bool)
-    if a.family:
-        keep &= data["family"] == a.family
-    if a.round is not None:
-        keep &= data["round"] == a.round
-    data = {k: v[keep] for k, v in data.items()}
+    data, opt = load(run, a.family, a.round)
     held = np.isin(np.array([n.split("@")[0] for n in data["clip"]]), opt["holdout"])
     fams = sorted(set(data["family"]))
     onehot = (data["family"][:, None] == np.array(fams)[None, :]).astype(np.float32)

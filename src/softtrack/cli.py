@@ -351,10 +351,13 @@ def _distill(cfg: DistillConfig) -> int:
               f"{' (failed: ' + ', '.join(fails) + ')' if fails else ''}; pooled soil failures teacher {t} -> student {s}")
         ro = c["readout"]
         if ro["seeds"]:
-            lo, hi = ro["ci95"]
+            def pct(x):  # None where undefined (no teacher failure; one seed has no interval)
+                return "n/a" if x is None else f"{x:.1%}"
+
+            lo, hi = ro["ci95"] if ro.get("ci95") else (None, None)
             print(f"readout over seeds {ro['seeds'][0]}-{ro['seeds'][-1]}: teacher {sum(ro['teacher_pooled_soil_failures'])}"
                   f" -> student {sum(ro['student_pooled_soil_failures'])} pooled soil failures, reduction "
-                  f"{ro['reduction']:.1%}, 95 % interval [{lo:.1%}, {hi:.1%}]")
+                  f"{pct(ro['reduction'])}, 95 % interval [{pct(lo)}, {pct(hi)}]")
         print(f"wrote {cfg.out / 'comparison.json'}")
     print(f"wrote {state['page']}")
     return 0

@@ -53,12 +53,12 @@ class TwinLabeling(LabelingPolicy):
         self.twin.reset(env)
 
     def __call__(self, inp) -> np.ndarray:
-        # the twin plans first from the untouched state (planning restores the real state bit for bit:
-        # the clone-and-replay test), then the labelling step proper
-        mean = self.student.teacher.act(inp.teacher) + self.student._offset_vec
-        self.twin(inp, mean)
+        # the labelling step proper, then the twin from the same state (planning leaves the real state
+        # bit for bit as it was: the clone-and-replay test) with the teacher mean that step recorded
+        action = super().__call__(inp)
+        self.twin(inp, self.parts[-1][0])
         self.twin_labels.append(self.twin.parts[-1][1])
-        return super().__call__(inp)
+        return action
 
 
 def repeatability(a: np.ndarray, b: np.ndarray) -> dict:

@@ -83,6 +83,9 @@ def main(argv=None) -> None:
     ap.add_argument("--horizon", type=int, default=40)
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--mode", default="mppi", choices=["mppi", "argmax"])
+    ap.add_argument("--temperature", type=float, default=1.0, help="MPPI temperature (score units)")
+    ap.add_argument("--warm-start", default="shift", choices=["shift", "none"])
+    ap.add_argument("--noise", default="per-step", choices=["per-step", "common"])
     ap.add_argument("--twin-seed-offset", type=int, default=1000,
                     help="planner B's seed minus planner A's (0: the same stream, a check that must give R^2 1)")
     a = ap.parse_args(argv)
@@ -90,7 +93,8 @@ def main(argv=None) -> None:
     actor = build_actor(teacher.torch_module(), seed=a.seed)
     if a.student != "teacher":
         actor.load_residual(load_checkpoint(Path(a.student))["residual"])
-    pcfg = replace(PlannerConfig(), horizon=a.horizon, samples=a.samples, mode=a.mode)
+    pcfg = replace(PlannerConfig(), horizon=a.horizon, samples=a.samples, mode=a.mode, temperature=a.temperature,
+                   warm_start=a.warm_start, noise=a.noise)
     student = ResidualPolicy.with_actor(actor, teacher, {"student": a.student})
     lab = TwinLabeling(student, PlannerPolicy(teacher, pcfg, a.seed), PlannerPolicy(teacher, pcfg, a.seed + a.twin_seed_offset))
     ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
@@ -99,7 +103,9 @@ def main(argv=None) -> None:
     first = np.concatenate(lab.labels)
     second = np.concatenate(lab.twin_labels)
     out = {"student": a.student, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
-           "twin_seed_offset": a.twin_seed_offset, "planner": {"samples": a.samples, "horizon": a.horizon, "mode": a.mode},
+           "twin_seed_offset": a.twin_seed_offset, "planner": {"samples": a.samples, "horizon": a.horizon, "mode": a.mode,
+                                                          "temperature": a.temperature, "warm_start": a.warm_start,
+                                                          "noise": a.noise},
            "acting_failures": res["families"][a.family]["task_failures"], **repeatability(first, second)}
     write_json(a.out / "repeatability.json", out)
     print(json.dumps({k: v for k, v in out.items() if k != "per_joint_correlation"}, indent=1))

@@ -126,12 +126,38 @@ def test_planner_changes_actions_and_stays_in_the_bound(teacher):
     assert np.all(c1[0] == 0) and np.array_equal(c1, c2)
 
 
+@pytest.mark.parametrize("warm_start", ["none", "shift"])
+def test_without_a_warm_start_and_with_common_noise_a_correction_is_a_function_of_the_state(teacher, warm_start):
+    """warm_start none + noise common: a planner that has planned five steps and a fresh one with the same
+    seed give the same correction from the same state (labels for distillation); with the warm start the
+    earlier plans change it (the check can fail)."""
+    r = _runner(teacher, "surrogate", "mud")
+    cfg = PlannerConfig(samples=4, horizon=3, interval=1, noise_scale=1.0, noise="common", warm_start=warm_start)
+    old = PlannerPolicy(teacher, cfg, seed=5)
+    old.bind(r)
+    old.start(1)
+    r.policy = old
+    for _ in range(5):
+        r.step()
+    fresh = PlannerPolicy(teacher, cfg, seed=5)
+    fresh.bind(r)
+    fresh.start(1)
+    inp = r.policy_input()
+    a, b = old(inp), fresh(inp)
+    assert np.abs(old.parts[-1][1]).max() > 0  # it corrected something
+    assert np.array_equal(a, b) == (warm_start == "none")
+    if warm_start == "none":
+        assert old.summary()["kept_candidate_counts"]["warm_start"] == 0
+
+
 def test_knots_and_options():
     w = knot_weights(np.arange(5), 5, 3)
     np.testing.assert_allclose(w.sum(1), 1.0)
     np.testing.assert_allclose(w[[0, 2, 4]], np.eye(3))
     with pytest.raises(PlannerInputError, match="--planner.samples"):
         PlannerConfig(samples=0).check()
+    with pytest.raises(PlannerInputError, match="--planner.warm-start"):
+        PlannerConfig(warm_start="previous").check()
     with pytest.raises(PlannerInputError, match="--planner.knots"):
         PlannerConfig(horizon=3, knots=4).check()
 

@@ -40,6 +40,11 @@ class PlannerConfig:
     """`per-step`: fresh perturbations at every planning step (drawn from (seed, planning step)); `common`: the
     same K - 2 perturbations at every planning step (common random numbers), so the kept correction depends
     on the state and the warm start, not on which draws a step happened to get (labels for distillation)."""
+    warm_start: Literal["shift", "none"] = "shift"
+    """`shift`: the candidates perturb the kept plan shifted by `interval` (candidate 1 is that plan); `none`: they
+    perturb the zero correction (candidates 1..K-1 are all noise), so a planning step does not depend on the
+    plans before it: with `noise common` its correction is a function of the state alone (labels for
+    distillation)."""
     xy_weight: float = 2.0
     """Weight of the pelvis XY path kernel exp(-|dxy|^2 / 0.30^2) (section 7's anchor XY factor)."""
     velocity_weight: float = 1.0
@@ -75,5 +80,7 @@ class PlannerConfig:
             raise PlannerInputError("--planner.mode mppi needs --planner.temperature > 0")
         if self.noise not in ("per-step", "common"):
             raise PlannerInputError(f"--planner.noise must be per-step or common, got {self.noise!r}")
+        if self.warm_start not in ("shift", "none"):
+            raise PlannerInputError(f"--planner.warm-start must be shift or none, got {self.warm_start!r}")
         if self.mode not in ("argmax", "mppi"):
             raise PlannerInputError(f"--planner.mode must be argmax or mppi, got {self.mode!r}")

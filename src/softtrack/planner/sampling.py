@@ -13,7 +13,8 @@ mean + bound * tanh(u) on the twelve leg joints (bound 0.25 + 0.75 = 1.0 there),
 u is piecewise linear over ``knots`` knots of the horizon (one knot: a constant offset). Candidate
 0 is always the zero correction, candidate 1 the warm-started plan, the rest that plan plus
 Gaussian noise of ``noise_scale``, drawn from a stream seeded by (seed, planning step): the same
-numbers whatever ran before (``noise common``: the same draws at every planning step). The first
+numbers whatever ran before (``noise common``: the same draws at every planning step). With
+``warm_start none`` candidates 1..K-1 are the zero correction plus noise: no plan carries over. The first
 trial step applies the teacher's action on the real (possibly corrupted) observation, which the
 real environment receives; the later ones see no noise.
 
@@ -114,15 +115,16 @@ class PlannerPolicy:
         return mean + corr
 
     def candidates(self) -> np.ndarray:
-        """(K, N, knots, 12): zero, the shifted plan, the shifted plan plus noise."""
+        """(K, N, knots, 12): zero, the shifted plan, the shifted plan plus noise (warm start `none`: zero,
+        then zero plus noise)."""
         cfg, K = self.cfg, self.cfg.samples
-        nominal = np.einsum("ij,njl->nil", self.w_shift, self.plan)
-        cand = np.zeros((K, *nominal.shape))
-        if K >= 2:
-            cand[1] = nominal
-        if K >= 3:
+        cand = np.zeros((K, self.n, cfg.knots, len(self.legs)))
+        first = 1 if cfg.warm_start == "none" else 2  # the first noisy candidate
+        if cfg.warm_start == "shift":
+            cand[1:] = np.einsum("ij,njl->nil", self.w_shift, self.plan)
+        if K > first:
             rng = np.random.default_rng([self.seed, PLAN_STREAM, self.plans if cfg.noise == "per-step" else 0])
-            cand[2:] = nominal + cfg.noise_scale * rng.standard_normal((K - 2, *nominal.shape))
+            cand[first:] += cfg.noise_scale * rng.standard_normal((K - first, *cand.shape[1:]))
         return cand
 
     def _plan(self, mean: np.ndarray) -> None:
@@ -156,11 +158,12 @@ class PlannerPolicy:
 
     def summary(self) -> dict:
         """Planning statistics of the run (wall time is this machine's, the trials' share of it)."""
+        warm = self.cfg.warm_start == "shift"
         return {"privileged": True, "planning_steps": self.plans, "planning_wall_s": self.plan_s,
                 "planning_s_per_step": self.plan_s / max(self.plans, 1), "trial_env_steps": self.trial_env_steps,
                 "kept_candidate_counts": {"zero": int(self.kept[0]) if len(self.kept) else 0,
-                                          "warm_start": int(self.kept[1]) if len(self.kept) > 1 else 0,
-                                          "sampled": int(self.kept[2:].sum())},
+                                          "warm_start": int(self.kept[1]) if len(self.kept) > 1 and warm else 0,
+                                          "sampled": int(self.kept[2 if warm else 1:].sum())},
                 "trials_zero_candidate_failed": self.nominal_failures,
                 "trials_kept_candidate_failed": self.predicted_failures,
                 "note": "privileged: the planner uses the simulator (robot, soil state, reference) as its model",

@@ -34,30 +34,35 @@ from softtrack.robot import G1Spec
 
 
 class TwinLabeling(LabelingPolicy):
-    """LabelingPolicy with a second, independently seeded planner labelling the same states."""
+    """LabelingPolicy with more independently seeded planners labelling the same states."""
 
-    def __init__(self, student, planner, twin, expert_acts: bool = False):
+    def __init__(self, student, planner, twins, expert_acts: bool = False):
         super().__init__(student, planner, expert_acts)
-        self.twin, self.twin_labels = twin, []
+        self.twins = list(twins)
+        self.twin_labels: list[list[np.ndarray]] = [[] for _ in self.twins]
 
     def bind(self, runner) -> None:
         super().bind(runner)
-        self.twin.bind(runner)
+        for t in self.twins:
+            t.bind(runner)
 
     def start(self, n: int) -> None:
         super().start(n)
-        self.twin.start(n)
+        for t in self.twins:
+            t.start(n)
 
     def reset(self, env: int) -> None:
         super().reset(env)
-        self.twin.reset(env)
+        for t in self.twins:
+            t.reset(env)
 
     def __call__(self, inp) -> np.ndarray:
-        # the labelling step proper, then the twin from the same state (planning leaves the real state
+        # the labelling step proper, then the twins from the same state (planning leaves the real state
         # bit for bit as it was: the clone-and-replay test) with the teacher mean that step recorded
         action = super().__call__(inp)
-        self.twin(inp, self.parts[-1][0])
-        self.twin_labels.append(self.twin.parts[-1][1])
+        for t, out in zip(self.twins, self.twin_labels):
+            t(inp, self.parts[-1][0])
+            out.append(t.parts[-1][1])
         return action
 
 
@@ -88,6 +93,10 @@ def main(argv=None) -> None:
     ap.add_argument("--noise", default="per-step", choices=["per-step", "common"])
     ap.add_argument("--twin-seed-offset", type=int, default=1000,
                     help="planner B's seed minus planner A's (0: the same stream, a check that must give R^2 1)")
+    ap.add_argument("--planners", type=int, default=2,
+                    help="planners on the same states (planner i's seed: --seed + i * offset); with 4 or more, also "
+                         "the repeatability of the mean of half of them against the mean of the other half "
+                         "(an ensemble label)")
     a = ap.parse_args(argv)
     teacher = load_teacher("holosoma-ppo")
     actor = build_actor(teacher.torch_module(), seed=a.seed)
@@ -96,19 +105,30 @@ def main(argv=None) -> None:
     pcfg = replace(PlannerConfig(), horizon=a.horizon, samples=a.samples, mode=a.mode, temperature=a.temperature,
                    warm_start=a.warm_start, noise=a.noise)
     student = ResidualPolicy.with_actor(actor, teacher, {"student": a.student})
-    lab = TwinLabeling(student, PlannerPolicy(teacher, pcfg, a.seed), PlannerPolicy(teacher, pcfg, a.seed + a.twin_seed_offset))
+    if a.planners < 2:
+        ap.error("--planners must be at least 2")
+    twins = [PlannerPolicy(teacher, pcfg, a.seed + i * a.twin_seed_offset) for i in range(1, a.planners)]
+    lab = TwinLabeling(student, PlannerPolicy(teacher, pcfg, a.seed), twins)
     ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
                           duration=a.seconds, out=a.out / "run", planner=pcfg, force=True)
     res = run_evaluation(ecfg, True, given=(lab, lab.info(), teacher))
-    first = np.concatenate(lab.labels)
-    second = np.concatenate(lab.twin_labels)
+    every = [np.concatenate(lab.labels)] + [np.concatenate(t) for t in lab.twin_labels]
+    first, second = every[0], every[1]
+    ensemble = {}
+    if len(every) >= 4:
+        half = len(every) // 2
+        pairs = [repeatability(every[i], every[j]) for i in range(len(every)) for j in range(i + 1, len(every))]
+        ensemble = {"planners": len(every), "pairwise_ceiling_r2_mean": float(np.mean([x["ceiling_r2"] for x in pairs])),
+                    f"mean_of_{half}_against_mean_of_{len(every) - half}": repeatability(
+                        np.mean(every[:half], axis=0), np.mean(every[half: 2 * half], axis=0))}
     out = {"student": a.student, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
            "twin_seed_offset": a.twin_seed_offset, "planner": {"samples": a.samples, "horizon": a.horizon, "mode": a.mode,
                                                           "temperature": a.temperature, "warm_start": a.warm_start,
                                                           "noise": a.noise},
-           "acting_failures": res["families"][a.family]["task_failures"], **repeatability(first, second)}
+           "acting_failures": res["families"][a.family]["task_failures"], **repeatability(first, second),
+           **({"ensemble": ensemble} if ensemble else {})}
     write_json(a.out / "repeatability.json", out)
-    print(json.dumps({k: v for k, v in out.items() if k != "per_joint_correlation"}, indent=1))
+    print(json.dumps({k: v for k, v in out.items() if k != "per_joint_correlation"}, indent=1, default=str))
 
 
 if __name__ == "__main__":

@@ -142,3 +142,22 @@ def run_main(capsys, *args: str) -> tuple[int, str, str]:
         code = e.code
     got = capsys.readouterr()
     return code, got.out, got.err
+
+
+def small_runner(teacher, backend: str, family: str):
+    """A real evaluation loop on the first dev clip, one environment, observation noise off (so a planner's
+    trials and the real steps see the same inputs); the teacher acts until a test sets ``runner.policy``."""
+    from softtrack.env.reference import EnvTask
+    from softtrack.eval.policies import TeacherPolicy
+    from softtrack.eval.rollout import TrackingRunner
+    from softtrack.motion.library import window_set
+    from softtrack.soil.config import SoilConfig
+    from softtrack.soil.setup import build_world
+    from softtrack.terrain.map import build_map
+    from softtrack.terrain.placement import PlacementConfig, Placer
+
+    tasks = [EnvTask(family, window_set("dev")[0])]
+    placer = Placer(build_map(0), PlacementConfig(), seed=23)
+    host, coupling = build_world(SoilConfig(backend=backend), [family], placer, drive=teacher.drive)
+    return TrackingRunner(tasks, TeacherPolicy(teacher), seed=23, host=host, placer=placer, coupling=coupling,
+                          obs_noise=None)

@@ -161,6 +161,38 @@ def test_distill_labels_fits_checkpoints_and_runs_the_protocol_then_resumes(tmp_
     assert len(reg["labels_from_chunks"]) == 3  # the source run's three chunks, by SHA256
 
 
+def test_a_chained_label_is_the_mean_of_independent_planners_sharing_one_trial_world():
+    """--chains 2: on the same states (the student acts, so labels do not move the robot), the label is the
+    mean of two planners' corrections, and each chain's correction is what that planner alone gives: the
+    chains share the trial environments without touching each other's plans."""
+    from conftest import small_runner
+    from softtrack.distill.config import CHAIN_SEED_STRIDE
+    from softtrack.distill.labels import LabelingPolicy
+    from softtrack.eval.policies import ResidualPolicy
+    from softtrack.planner.sampling import PlannerPolicy
+
+    teacher = load_teacher()
+    cfg = PlannerConfig(samples=4, horizon=3, interval=2, noise_scale=1.0)
+    seeds = [7, 7 + CHAIN_SEED_STRIDE]
+
+    def labels(chain_seeds):
+        r = small_runner(teacher, "surrogate", "mud")
+        student = ResidualPolicy.with_actor(build_actor(teacher.torch_module()), teacher, {})
+        lab = LabelingPolicy(student, [PlannerPolicy(teacher, cfg, s) for s in chain_seeds], expert_acts=False)
+        lab.bind(r)
+        lab.start(1)
+        r.policy = lab
+        for _ in range(4):
+            r.step()
+        return np.stack(lab.labels), lab
+
+    both, lab = labels(seeds)
+    alone = [labels([s])[0] for s in seeds]
+    assert not np.array_equal(alone[0], alone[1])  # two chains disagree: the mean is not either one
+    np.testing.assert_allclose(both, (alone[0] + alone[1]) / 2, atol=1e-6)
+    assert lab.info()["chains"] == 2 and lab.summary()["chains"] == 2
+
+
 def test_a_setting_added_after_registration_counts_as_unchanged_only_at_its_default():
     from softtrack.distill.run import _MISSING, _same
 

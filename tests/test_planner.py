@@ -9,19 +9,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from softtrack.env.reference import EnvTask
+from conftest import small_runner
 from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
-from softtrack.eval.policies import TeacherPolicy
-from softtrack.eval.rollout import TrackingRunner
-from softtrack.motion.library import window_set
 from softtrack.planner.config import PlannerConfig, PlannerInputError
 from softtrack.planner.sampling import PlannerPolicy, knot_weights
 from softtrack.planner.trials import TrialWorld
 from softtrack.policy.teachers import load_teacher
 from softtrack.soil.config import SoilConfig
-from softtrack.soil.setup import build_world
-from softtrack.terrain.map import build_map
-from softtrack.terrain.placement import PlacementConfig, Placer
 
 
 @pytest.fixture(scope="module")
@@ -29,23 +23,12 @@ def teacher():
     return load_teacher(None)
 
 
-def _runner(teacher, backend: str, family: str):
-    """A real evaluation loop with observation noise off (so trials and the real steps see the same inputs)."""
-    clip = window_set("dev")[0]
-    tasks = [EnvTask(family, clip)]
-    placer = Placer(build_map(0), PlacementConfig(), seed=23)
-    host, coupling = build_world(SoilConfig(backend=backend), [family], placer, drive=teacher.drive)
-    runner = TrackingRunner(tasks, TeacherPolicy(teacher), seed=23, host=host, placer=placer, coupling=coupling,
-                            obs_noise=None)
-    return runner
-
-
 @pytest.mark.parametrize("backend,family", [("rigid", "ground"), ("surrogate", "mud")])
 def test_clone_and_replay_is_bit_exact(teacher, backend, family):
     """Clone the real state into the trial host (3 copies), replay the zero correction for a few steps
     with the teacher on each trial's own observations: every copy's state equals the real environment's
     next states bit for bit, observations and soil included."""
-    r = _runner(teacher, backend, family)
+    r = small_runner(teacher, backend, family)
     for _ in range(5):  # away from the reset state: moving, soil loaded
         r.step()
     if backend == "surrogate":
@@ -76,7 +59,7 @@ def test_clone_and_replay_is_bit_exact(teacher, backend, family):
 
 def test_clone_detects_a_changed_state(teacher):
     """The bit-exact check can fail: a trial whose state is nudged by 1e-12 leaves the real path."""
-    r = _runner(teacher, "rigid", "ground")
+    r = small_runner(teacher, "rigid", "ground")
     for _ in range(3):
         r.step()
     w = TrialWorld(r, 1)
@@ -110,7 +93,7 @@ def test_k1_planner_reproduces_the_teacher_evaluation(tmp_path):
 def test_planner_changes_actions_and_stays_in_the_bound(teacher):
     """K = 4 on mud: corrections only on the twelve leg joints, inside the residual's bound of 1.0;
     the zero candidate is candidate 0 and a planning step's draws are seeded by (seed, step)."""
-    r = _runner(teacher, "surrogate", "mud")
+    r = small_runner(teacher, "surrogate", "mud")
     p = PlannerPolicy(teacher, PlannerConfig(samples=4, horizon=3, interval=1, noise_scale=1.0), seed=5)
     p.bind(r)
     p.start(1)
@@ -131,7 +114,7 @@ def test_without_a_warm_start_and_with_common_noise_a_correction_is_a_function_o
     """warm_start none + noise common: a planner that has planned five steps and a fresh one with the same
     seed give the same correction from the same state (labels for distillation); with the warm start the
     earlier plans change it (the check can fail)."""
-    r = _runner(teacher, "surrogate", "mud")
+    r = small_runner(teacher, "surrogate", "mud")
     cfg = PlannerConfig(samples=4, horizon=3, interval=1, noise_scale=1.0, noise="common", warm_start=warm_start)
     old = PlannerPolicy(teacher, cfg, seed=5)
     old.bind(r)

@@ -13,6 +13,8 @@ from softtrack.soil.config import SoilConfig
 from softtrack.teacher import DEFAULT_TEACHER
 from softtrack.terrain.families import Family
 
+CHAIN_SEED_STRIDE = 1000  # label chain i plans with the round's seed + 1000 i
+
 
 class DistillInputError(InputError):
     pass
@@ -53,6 +55,10 @@ class DistillConfig:
     """The ground: --soil surrogate (the default preset) or rigid; the planner cannot clone MPM."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     """The labelling planner (planner/config.py, docs/planner.md). PRIVILEGED: it uses the simulator."""
+    chains: int = 1
+    """Planners per label: the label is the mean of this many independently seeded planners' corrections at
+    the same state (chain i's seed: the round's + CHAIN_SEED_STRIDE i), which averages out the part of a label that is a
+    planner's own random history (a label costs this many plans; round 0's planner acts with the mean)."""
     epochs: int = 40
     """Passes over the aggregated labels per fit."""
     batch: int = 512
@@ -89,7 +95,7 @@ class DistillConfig:
                                     "snapshot of its state); use --soil surrogate or rigid")
         if self.planner.samples < 2:
             raise DistillInputError("--planner.samples must be at least 2 to label anything but the teacher")
-        for name in ("rounds", "epochs", "batch"):
+        for name in ("rounds", "epochs", "batch", "chains"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise DistillInputError(f"--{name} must be a positive integer, got {v!r}")

@@ -28,12 +28,16 @@ EXTRA_INPUTS = ("teacher_obs", "reference_ahead", "state")
 
 
 class LabelingPolicy:
-    """The student acts (or the planner, with ``expert_acts``); the planner labels every step."""
+    """The student acts (or the planner, with ``expert_acts``); the planner labels every step. With more
+    than one planner (``chains``: independently seeded, each with its own warm-started plan) the label is
+    the mean of their corrections: if each is the state's correction plus noise of its own random history,
+    the mean of M has 1/M of the noise (experiments/label_repeatability.py --planners measures it)."""
 
     privileged = True  # the labels use the simulator as the planner's model
 
-    def __init__(self, student: ResidualPolicy, planner: PlannerPolicy, expert_acts: bool):
-        self.student, self.planner, self.expert_acts = student, planner, bool(expert_acts)
+    def __init__(self, student: ResidualPolicy, planner: PlannerPolicy | list[PlannerPolicy], expert_acts: bool):
+        self.planners = list(planner) if isinstance(planner, (list, tuple)) else [planner]
+        self.student, self.planner, self.expert_acts = student, self.planners[0], bool(expert_acts)
         self.inputs: list[np.ndarray] = []
         self.labels: list[np.ndarray] = []
         self.student_corr: list[np.ndarray] = []
@@ -42,26 +46,38 @@ class LabelingPolicy:
 
     def info(self) -> dict:
         return {"policy": "distill-labeling", "privileged": True, "acting": "planner" if self.expert_acts else "student",
-                "planner": self.planner.info()["planner"], "student": self.student.info}
+                "planner": self.planner.info()["planner"], "chains": len(self.planners),
+                "planner_seeds": [p.seed for p in self.planners], "student": self.student.info}
 
     def bind(self, runner) -> None:
         self.planner.bind(runner)
+        for p in self.planners[1:]:
+            p.world = self.planner.world  # one set of trial environments: the chains plan one after another
 
     def start(self, n: int) -> None:
         self.student.start(n)
-        self.planner.start(n)
+        for p in self.planners:
+            p.start(n)
 
     def reset(self, env: int) -> None:
         self.student.reset(env)
-        self.planner.reset(env)
+        for p in self.planners:
+            p.reset(env)
 
     def summary(self) -> dict:
-        return self.planner.summary()
+        out = self.planner.summary()
+        if len(self.planners) > 1:
+            out["chains"] = len(self.planners)
+            out["planning_wall_s"] = sum(p.plan_s for p in self.planners)
+            out["trial_env_steps"] = sum(p.trial_env_steps for p in self.planners)
+        return out
 
     def __call__(self, inp) -> np.ndarray:
         feats, mean = self.student.inputs(inp)
-        self.planner(inp, mean)  # plans (or follows its plan) from this state; records (mean, correction)
-        label = self.planner.parts[-1][1]
+        for p in self.planners:
+            p(inp, mean)  # plans (or follows its plan) from this state; records (mean, correction)
+        label = self.planner.parts[-1][1] if len(self.planners) == 1 else \
+            np.mean([p.parts[-1][1] for p in self.planners], axis=0, dtype=np.float32)
         corr = self.student.correction(feats)
         self.inputs.append(feats)
         self.labels.append(label)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softtrack.distill.config import DistillConfig, DistillInputError
+from softtrack.distill.config import CHAIN_SEED_STRIDE, DistillConfig, DistillInputError
 from softtrack.distill.fit import fit
 from softtrack.distill.labels import LABEL_FILE, LabelingPolicy
 from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
@@ -111,8 +111,8 @@ def label_chunk(cfg: DistillConfig, teacher, actor, r: int, family: str, clips, 
 
     d = cfg.out / "labels" / f"round{r}_{family}"
     student = ResidualPolicy.with_actor(actor, teacher, {"distill_round": r})
-    planner = PlannerPolicy(teacher, cfg.planner, cfg.seed + r)
-    lab = LabelingPolicy(student, planner, expert_acts=(r == 0))
+    planners = [PlannerPolicy(teacher, cfg.planner, cfg.seed + r + CHAIN_SEED_STRIDE * i) for i in range(cfg.chains)]
+    lab = LabelingPolicy(student, planners, expert_acts=(r == 0))
     ecfg = EvaluateConfig(policy="distill-labeling", teacher=cfg.teacher, families=(family,), clips=cfg.clips,
                           seed=cfg.seed + r, duration=cfg.seconds, out=d, soil=cfg.soil, planner=cfg.planner, force=True)
     t0 = time.perf_counter()
@@ -167,7 +167,8 @@ def checkpoint(cfg: DistillConfig, teacher, actor, r: int, chunks: list[dict], f
                       "distill": {"round": r, "labels": [{k: c[k] for k in ("dir", "labels", "labels_sha256")}
                                                          for c in chunks],
                                   "clips": list(cfg.clips), "families": list(cfg.families),
-                                  "planner": asdict(cfg.planner), "heldout_loss": fitted["heldout"]["loss"]}}, path)
+                                  "planner": asdict(cfg.planner), "chains": cfg.chains,
+                                  "heldout_loss": fitted["heldout"]["loss"]}}, path)
     return path, sha
 
 

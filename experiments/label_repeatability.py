@@ -91,6 +91,7 @@ def main(argv=None) -> None:
     ap.add_argument("--temperature", type=float, default=1.0, help="MPPI temperature (score units)")
     ap.add_argument("--warm-start", default="shift", choices=["shift", "none"])
     ap.add_argument("--noise", default="per-step", choices=["per-step", "common"])
+    ap.add_argument("--effort-weight", type=float, default=0.0, help="score cost per step of the squared correction")
     ap.add_argument("--twin-seed-offset", type=int, default=1000,
                     help="planner B's seed minus planner A's (0: the same stream, a check that must give R^2 1)")
     ap.add_argument("--planners", type=int, default=2,
@@ -103,7 +104,7 @@ def main(argv=None) -> None:
     if a.student != "teacher":
         actor.load_residual(load_checkpoint(Path(a.student))["residual"])
     pcfg = replace(PlannerConfig(), horizon=a.horizon, samples=a.samples, mode=a.mode, temperature=a.temperature,
-                   warm_start=a.warm_start, noise=a.noise)
+                   warm_start=a.warm_start, noise=a.noise, effort_weight=a.effort_weight)
     student = ResidualPolicy.with_actor(actor, teacher, {"student": a.student})
     if a.planners < 2:
         ap.error("--planners must be at least 2")
@@ -124,7 +125,7 @@ def main(argv=None) -> None:
     out = {"student": a.student, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
            "twin_seed_offset": a.twin_seed_offset, "planner": {"samples": a.samples, "horizon": a.horizon, "mode": a.mode,
                                                           "temperature": a.temperature, "warm_start": a.warm_start,
-                                                          "noise": a.noise},
+                                                          "noise": a.noise, "effort_weight": a.effort_weight},
            "acting_failures": res["families"][a.family]["task_failures"], **repeatability(first, second),
            **({"ensemble": ensemble} if ensemble else {})}
     write_json(a.out / "repeatability.json", out)

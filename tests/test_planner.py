@@ -133,6 +133,22 @@ def test_without_a_warm_start_and_with_common_noise_a_correction_is_a_function_o
         assert old.summary()["kept_candidate_counts"]["warm_start"] == 0
 
 
+def test_a_large_effort_weight_keeps_the_zero_correction(teacher):
+    """--planner.effort-weight: the score charges the correction's size, so at a weight no tracking gain can
+    pay for, every planning step keeps candidate 0 (the teacher alone); at zero it corrects."""
+    for weight, corrects in ((1e6, False), (0.0, True)):
+        r = small_runner(teacher, "surrogate", "mud")
+        p = PlannerPolicy(teacher, PlannerConfig(samples=4, horizon=3, interval=1, noise_scale=1.0,
+                                                 effort_weight=weight), seed=5)
+        p.bind(r)
+        p.start(1)
+        r.policy = p
+        for _ in range(3):
+            r.step()
+        assert (np.abs(np.stack([c for _, c in p.parts])).max() > 0) == corrects
+        assert (p.summary()["kept_candidate_counts"]["zero"] == 3) == (not corrects)
+
+
 def test_knots_and_options():
     w = knot_weights(np.arange(5), 5, 3)
     np.testing.assert_allclose(w.sum(1), 1.0)

@@ -56,6 +56,10 @@ class PlannerConfig:
     failure_penalty: float = 10.0
     """Score per step of a trial at or after a section 8 failure (anchor height, orientation, tile
     boundary), in place of its tracking terms: a sooner failure costs more."""
+    effort_weight: float = 0.0
+    """Score cost per step of the correction's size: this weight times the mean over the twelve leg actions of
+    the squared correction (normalized action units). Among candidates that track alike the smaller wins, so
+    the plan does not drift by chance along corrections the score cannot tell apart (labels for distillation)."""
     model_preset: str | None = None
     """Surrogate preset of the planner's model soil (None: the real soil's own; with --soil mpm, which
     cannot be cloned, the calibrated default surrogate stepped beside it); another one plans on one soil
@@ -72,7 +76,7 @@ class PlannerConfig:
             raise PlannerInputError(f"--planner.interval ({self.interval}) cannot exceed --planner.horizon "
                                     f"({self.horizon}): the plan must cover the steps until the next one")
         for name in ("temperature", "noise_scale", "xy_weight", "velocity_weight", "height_weight",
-                     "orientation_weight", "failure_penalty"):
+                     "orientation_weight", "failure_penalty", "effort_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise PlannerInputError(f"--planner.{name.replace('_', '-')} must be a finite number >= 0, got {v}")

@@ -4,9 +4,10 @@ Every ``interval`` control steps, for all N real environments at once: clone the
 the K*N trial environments (planner/trials.py), roll K candidate leg corrections forward over H
 control steps with the frozen teacher evaluated on each trial's own (noise-free) observations,
 score each trial (the pelvis XY path, planar velocity and height kernels of section 7, a failure
-penalty for the section 8 criteria) and keep the best candidate (`argmax`, predictive sampling) or
-the exp(score / temperature) weighted mean (`mppi`). The kept plan is applied until the next
-planning step and shifted by ``interval`` to seed the next one (warm start).
+penalty for the section 8 criteria, optionally a cost of the correction's size) and keep the best
+candidate (`argmax`, predictive sampling) or the exp(score / temperature) weighted mean (`mppi`). The
+kept plan is applied until the next planning step and shifted by ``interval`` to seed the next one
+(warm start).
 
 Corrections go through the residual's channel and bound (policy/residual.py): action = teacher
 mean + bound * tanh(u) on the twelve leg joints (bound 0.25 + 0.75 = 1.0 there), zero elsewhere;
@@ -137,7 +138,10 @@ class PlannerPolicy:
         first = np.tile(mean, (K, 1))  # the real environment's teacher action, on its real observation
         for t in range(cfg.horizon):
             base = first if t == 0 else self.teacher.act(w.observation())
-            score += w.step(base + self.correction(flat, t))
+            corr = self.correction(flat, t)
+            score += w.step(base + corr)
+            if cfg.effort_weight > 0:
+                score -= cfg.effort_weight * np.mean(np.square(corr[:, self.legs], dtype=np.float64), axis=1)
         score = score.reshape(K, N)
         failed = w.failed.reshape(K, N)
         if cfg.mode == "argmax":

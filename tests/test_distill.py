@@ -135,7 +135,7 @@ def test_distill_labels_fits_checkpoints_and_runs_the_protocol_then_resumes(tmp_
     code, _, err = _main(capsys, out, *TINY)
     assert code == 2 and "--resume" in err
     mtime = (out / state["rounds"][0]["chunks"][0]["dir"] / "labels.npz").stat().st_mtime_ns
-    code, stdout, err = _main(capsys, out, *TINY, "--resume")
+    code, stdout, err = _main(capsys, out, *TINY, "--resume", "--host-threads", "2")  # how fast: not registered
     assert code == 0, err[-2000:]
     assert "round 0: kept" in stdout and "round 1: kept" in stdout
     assert (out / state["rounds"][0]["chunks"][0]["dir"] / "labels.npz").stat().st_mtime_ns == mtime

@@ -57,7 +57,7 @@ class DistillConfig:
     """The labelling planner (planner/config.py, docs/planner.md). PRIVILEGED: it uses the simulator."""
     chains: int = 1
     """Planners per label: the label is the mean of this many independently seeded planners' corrections at
-    the same state (chain i's seed: the round's + CHAIN_SEED_STRIDE i), which averages out the part of a label that is a
+    the same state (chain i's seed: the round's + 1000 i), which averages out the part of a label that is a
     planner's own random history (a label costs this many plans; round 0's planner acts with the mean)."""
     epochs: int = 40
     """Passes over the aggregated labels per fit."""
@@ -86,6 +86,9 @@ class DistillConfig:
     """Robot-seconds per dev clip and family in the protocol's evaluations."""
     protocol: bool = True
     """Run the protocol after the last round (--no-protocol: labels and fits only)."""
+    host_threads: int = 1
+    """Threads stepping the MuJoCo environments, the planner's trials among them (results are identical for
+    any count; how fast, not what: not registered, so a resumed run may change it)."""
 
     def check(self) -> None:
         self.planner.check()
@@ -95,7 +98,7 @@ class DistillConfig:
                                     "snapshot of its state); use --soil surrogate or rigid")
         if self.planner.samples < 2:
             raise DistillInputError("--planner.samples must be at least 2 to label anything but the teacher")
-        for name in ("rounds", "epochs", "batch", "chains"):
+        for name in ("rounds", "epochs", "batch", "chains", "host_threads"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise DistillInputError(f"--{name} must be a positive integer, got {v!r}")

@@ -63,7 +63,8 @@ def evaluation(cfg: DistillConfig, name: str, policy: str, seed: int, progress: 
     if finished_run(d) and (d / "evaluation.json").is_file():
         return json.loads((d / "evaluation.json").read_text())
     ecfg = EvaluateConfig(policy=policy, teacher=cfg.teacher, families=cfg.eval_families, clips=("dev",), seed=seed,
-                          duration=cfg.eval_duration, out=d, soil=replace(cfg.soil), force=True)
+                          duration=cfg.eval_duration, out=d, soil=replace(cfg.soil), force=True,
+                          host_threads=cfg.host_threads)
     res = run_evaluation(ecfg, progress)
     return {k: v for k, v in res.items() if not k.startswith("_")}
 

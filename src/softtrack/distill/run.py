@@ -38,7 +38,7 @@ STATE_FILE = "distill.json"
 
 def registration(cfg: DistillConfig, clips) -> dict:
     options = json.loads(json.dumps(asdict(cfg), default=str))
-    for k in ("out", "resume", "protocol"):  # where and whether: not what is registered
+    for k in ("out", "resume", "protocol", "host_threads"):  # where, whether and how fast: not what is registered
         options.pop(k)
     if cfg.labels_from is not None:
         other = json.loads((Path(cfg.labels_from) / STATE_FILE).read_text())
@@ -114,7 +114,8 @@ def label_chunk(cfg: DistillConfig, teacher, actor, r: int, family: str, clips, 
     planners = [PlannerPolicy(teacher, cfg.planner, cfg.seed + r + CHAIN_SEED_STRIDE * i) for i in range(cfg.chains)]
     lab = LabelingPolicy(student, planners, expert_acts=(r == 0))
     ecfg = EvaluateConfig(policy="distill-labeling", teacher=cfg.teacher, families=(family,), clips=cfg.clips,
-                          seed=cfg.seed + r, duration=cfg.seconds, out=d, soil=cfg.soil, planner=cfg.planner, force=True)
+                          seed=cfg.seed + r, duration=cfg.seconds, out=d, soil=cfg.soil, planner=cfg.planner, force=True,
+                          host_threads=cfg.host_threads)
     t0 = time.perf_counter()
     res = run_evaluation(ecfg, progress, given=(lab, lab.info(), teacher))
     wall = time.perf_counter() - t0

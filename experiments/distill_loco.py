@@ -44,12 +44,18 @@ def main(argv=None) -> None:
     ap.add_argument("family")
     ap.add_argument("out", type=Path)
     ap.add_argument("--lambdas", type=float, nargs="+", default=[1e2, 1e4])
+    ap.add_argument("--max-step", type=int, default=None,
+                    help="only the labels of control steps below this (the first seconds of each window: states "
+                         "shared with a shorter chunk of the same acting run)")
     a = ap.parse_args(argv)
     state = json.loads((a.run / "distill.json").read_text())
     chunk = next(c for c in state["rounds"][a.round]["chunks"] if c["family"] == a.family)
     legs = np.array(G1Spec().leg_mask) > 0
     with np.load(a.run / chunk["dir"] / "labels.npz") as z:
         z = dict(z)
+    if a.max_step is not None:
+        keep = z["step"] < a.max_step
+        z = {k: v[keep] for k, v in z.items()}
     x, y, windows = z["inputs"], z["label"][:, legs].astype(np.float64), z["clip"]
     no_prev = x.copy()
     no_prev[:, history_term_slice("prev_action")] = 0.0
@@ -63,7 +69,7 @@ def main(argv=None) -> None:
                      "previous actions zeroed, + the simulator's state (privileged)": np.c_[no_prev, state_xy_free],
                      "the simulator's state only (privileged)": state_xy_free}
     out = {"run": str(a.run), "round": a.round, "family": a.family, "labels": int(len(y)),
-           "windows": sorted(set(windows.tolist())), "acting": chunk["acting"], "r2_legs": {}}
+           "windows": sorted(set(windows.tolist())), "acting": chunk["acting"], "max_step": a.max_step, "r2_legs": {}}
     for name, f in variants.items():
         out["r2_legs"][name] = {f"{lam:g}": pooled_r2(f, y, windows, lam) for lam in a.lambdas}
         print(f"{name:72s} " + "  ".join(f"lambda {k}: {v:.3f}" for k, v in out["r2_legs"][name].items()), flush=True)

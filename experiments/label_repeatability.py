@@ -10,7 +10,8 @@ from the same real state and give their corrections; the acting policy's action 
 If two labels of one state differ as much as labels of different states, no regressor on any input can
 fit them: 1 - E|a - b|^2 / (2 Var a) is the R^2 the best function of the state could reach if the two
 labels are independent draws around it (the *repeatability ceiling*). Written: OUT_DIR/repeatability.json
-(and the evaluation run of the acting policy in OUT_DIR/run).
+(and the evaluation run of the acting policy in OUT_DIR/run), OUT_DIR/labels.npz (every planner's labels,
+the student's inputs, clip and control step per state).
 """
 
 from __future__ import annotations
@@ -129,6 +130,12 @@ def main(argv=None) -> None:
            "acting_failures": res["families"][a.family]["task_failures"], **repeatability(first, second),
            **({"ensemble": ensemble} if ensemble else {})}
     write_json(a.out / "repeatability.json", out)
+    from softtrack.provenance import save_npz
+
+    n = len(lab.labels[0])
+    names = [t.clip.name for t in res["_runner"].tasks]
+    save_npz(a.out / "labels.npz", labels=np.stack(every), inputs=np.concatenate(lab.inputs),
+             clip=np.tile(np.array(names), len(lab.labels)), step=np.repeat(np.arange(len(lab.labels)), n))
     print(json.dumps({k: v for k, v in out.items() if k != "per_joint_correlation"}, indent=1, default=str))
 
 

@@ -16,10 +16,12 @@ def _run(args):
     return subprocess.run([sys.executable, "-m", "softtrack.cli", *args], capture_output=True, text=True)
 
 
-def test_teacher_on_rigid_ground_dev_clips(tmp_path):
+def test_teacher_on_rigid_ground_dev_clips(tmp_path, capsys):
     out = tmp_path / "ev"
     assert main(["evaluate", "--policy", "teacher", "--families", "ground", "--clips", "dev", "--seed", "23",
                  "--duration", "10", "--out", str(out)]) == 0
+    # not on a terminal (a log): progress as lines, the last one at the end
+    assert "evaluate: 30.0/30.0 robot-s (100 %)" in capsys.readouterr().out
     res = json.loads((out / "evaluation.json").read_text())
     fam = res["families"]["ground"]
     assert res["soil_backend"] == "rigid"

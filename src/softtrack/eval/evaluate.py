@@ -24,6 +24,7 @@ from softtrack.eval.rollout import TrackingRunner
 from softtrack.host.mujoco_host import ResetNoise
 from softtrack.motion.library import resolve_clips
 from softtrack.planner.config import PlannerConfig
+from softtrack.progress import LogProgress, on_terminal
 from softtrack.provenance import RunDir, append_jsonl, save_npz, write_json
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import isolation_receipt
@@ -197,7 +198,9 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
 
                 recorder = runner.on_step = Recorder(runner)
             total = len(tasks) * cfg.duration
-            if progress:
+            if progress and not on_terminal():  # a log file: a line a minute, not a bar drawn only at the end
+                runner.run(cfg.duration, LogProgress("evaluate", total, "robot-s"))
+            elif progress:
                 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
                 with Progress(TextColumn("[bold]evaluate"), BarColumn(),

@@ -37,8 +37,8 @@ from softtrack.robot import G1Spec
 class TwinLabeling(LabelingPolicy):
     """LabelingPolicy with more independently seeded planners labelling the same states."""
 
-    def __init__(self, student, planner, twins, expert_acts: bool = False):
-        super().__init__(student, planner, expert_acts)
+    def __init__(self, student, planner, twins, expert_acts: bool = False, center: str = "planner"):
+        super().__init__(student, planner, expert_acts, center)
         self.twins = list(twins)
         self.twin_labels: list[list[np.ndarray]] = [[] for _ in self.twins]
 
@@ -62,6 +62,8 @@ class TwinLabeling(LabelingPolicy):
         # bit for bit as it was: the clone-and-replay test) with the teacher mean that step recorded
         action = super().__call__(inp)
         for t, out in zip(self.twins, self.twin_labels):
+            if self.center == "student":
+                t.center_on(self.student_corr[-1])
             t(inp, self.parts[-1][0])
             out.append(t.parts[-1][1])
         return action
@@ -92,6 +94,8 @@ def main(argv=None) -> None:
     ap.add_argument("--temperature", type=float, default=1.0, help="MPPI temperature (score units)")
     ap.add_argument("--warm-start", default="shift", choices=["shift", "none"])
     ap.add_argument("--noise", default="per-step", choices=["per-step", "common"])
+    ap.add_argument("--center", default="planner", choices=["planner", "student"],
+                    help="where a planning step's candidates start: the planner's own plan or the student's correction")
     ap.add_argument("--effort-weight", type=float, default=0.0, help="score cost per step of the squared correction")
     ap.add_argument("--twin-seed-offset", type=int, default=1000,
                     help="planner B's seed minus planner A's (0: the same stream, a check that must give R^2 1)")
@@ -110,7 +114,7 @@ def main(argv=None) -> None:
     if a.planners < 2:
         ap.error("--planners must be at least 2")
     twins = [PlannerPolicy(teacher, pcfg, a.seed + i * a.twin_seed_offset) for i in range(1, a.planners)]
-    lab = TwinLabeling(student, PlannerPolicy(teacher, pcfg, a.seed), twins)
+    lab = TwinLabeling(student, PlannerPolicy(teacher, pcfg, a.seed), twins, center=a.center)
     ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
                           duration=a.seconds, out=a.out / "run", planner=pcfg, force=True)
     res = run_evaluation(ecfg, True, given=(lab, lab.info(), teacher))
@@ -126,7 +130,8 @@ def main(argv=None) -> None:
     out = {"student": a.student, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
            "twin_seed_offset": a.twin_seed_offset, "planner": {"samples": a.samples, "horizon": a.horizon, "mode": a.mode,
                                                           "temperature": a.temperature, "warm_start": a.warm_start,
-                                                          "noise": a.noise, "effort_weight": a.effort_weight},
+                                                          "noise": a.noise, "effort_weight": a.effort_weight,
+                                                          "center": a.center},
            "acting_failures": res["families"][a.family]["task_failures"], **repeatability(first, second),
            **({"ensemble": ensemble} if ensemble else {})}
     write_json(a.out / "repeatability.json", out)

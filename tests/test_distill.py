@@ -193,6 +193,40 @@ def test_a_chained_label_is_the_mean_of_independent_planners_sharing_one_trial_w
     assert lab.info()["chains"] == 2 and lab.summary()["chains"] == 2
 
 
+@pytest.mark.parametrize("center", ["student", "planner"])
+def test_student_centred_labels_perturb_the_students_correction(center):
+    """--label-center student: with K = 2 and argmax, a planning step chooses between the zero correction and
+    the acting student's own leg correction, so every label is one of those two; centred on the planner
+    (its plan starts at zero) every label is zero. The student here has a nonzero correction."""
+    from conftest import small_runner
+    from softtrack.distill.labels import LabelingPolicy
+    from softtrack.eval.policies import ResidualPolicy
+    from softtrack.planner.sampling import PlannerPolicy
+
+    teacher = load_teacher()
+    actor = build_actor(teacher.torch_module())
+    with torch.no_grad():
+        actor.extra[-1].bias.fill_(0.4)  # a student that corrects the legs
+    r = small_runner(teacher, "surrogate", "mud")
+    student = ResidualPolicy.with_actor(actor, teacher, {})
+    lab = LabelingPolicy(student, PlannerPolicy(teacher, PlannerConfig(samples=2, horizon=3, interval=1), 3),
+                         expert_acts=False, center=center)
+    lab.bind(r)
+    lab.start(1)
+    r.policy = lab
+    for _ in range(4):
+        r.step()
+    legs = actor.leg_mask.numpy() > 0
+    label, own = np.concatenate(lab.labels)[:, legs], np.concatenate(lab.student_corr)[:, legs]
+    assert np.abs(own).min() > 0.1
+    zero = np.all(label == 0, axis=1)
+    if center == "planner":
+        assert zero.all()
+    else:
+        same = np.all(np.abs(label - own) < 1e-5, axis=1)
+        assert np.all(zero | same) and same.any()
+
+
 def test_a_setting_added_after_registration_counts_as_unchanged_only_at_its_default():
     from softtrack.distill.run import _MISSING, _same
 

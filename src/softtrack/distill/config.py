@@ -59,6 +59,11 @@ class DistillConfig:
     """Planners per label: the label is the mean of this many independently seeded planners' corrections at
     the same state (chain i's seed: the round's + 1000 i), which averages out the part of a label that is a
     planner's own random history (a label costs this many plans; round 0's planner acts with the mean)."""
+    label_center: Literal["planner", "student"] = "planner"
+    """Where a planning step's candidates start: `planner`, its own warm-started plan (a chain whose random
+    history two planners do not share: most of a label); `student`, the acting policy's correction at that
+    state, so a label is a local improvement of the student's action (in round 0 the student is the teacher).
+    Corrections score alike in many directions; centred on the student, a label keeps the student's choice."""
     epochs: int = 40
     """Passes over the aggregated labels per fit."""
     batch: int = 512

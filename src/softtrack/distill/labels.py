@@ -25,19 +25,28 @@ LABEL_FILE = "labels.npz"
 # reference joint command and orientation among them), the reference's next half second
 # (PolicyInput.reference_ahead), and the simulator's generalized state qpos, qvel (PRIVILEGED)
 EXTRA_INPUTS = ("teacher_obs", "reference_ahead", "state")
+# where a planning step's candidates start: the planner's own warm-started plan, or the acting student's correction
+LABEL_CENTERS = ("planner", "student")
 
 
 class LabelingPolicy:
     """The student acts (or the planner, with ``expert_acts``); the planner labels every step. With more
     than one planner (``chains``: independently seeded, each with its own warm-started plan) the label is
     the mean of their corrections: if each is the state's correction plus noise of its own random history,
-    the mean of M has 1/M of the noise (experiments/label_repeatability.py --planners measures it)."""
+    the mean of M has 1/M of the noise (experiments/label_repeatability.py --planners measures it).
+    ``center="student"``: every planning step perturbs the student's own correction at that state instead of
+    the planner's shifted plan, so a label is a local improvement of the student's action: where several
+    corrections score alike, the label stays in the student's mode instead of a planner chain's."""
 
     privileged = True  # the labels use the simulator as the planner's model
 
-    def __init__(self, student: ResidualPolicy, planner: PlannerPolicy | list[PlannerPolicy], expert_acts: bool):
+    def __init__(self, student: ResidualPolicy, planner: PlannerPolicy | list[PlannerPolicy], expert_acts: bool,
+                 center: str = "planner"):
+        if center not in LABEL_CENTERS:
+            raise ValueError(f"center must be one of {LABEL_CENTERS}, got {center!r}")
         self.planners = list(planner) if isinstance(planner, (list, tuple)) else [planner]
         self.student, self.planner, self.expert_acts = student, self.planners[0], bool(expert_acts)
+        self.center = center
         self.inputs: list[np.ndarray] = []
         self.labels: list[np.ndarray] = []
         self.student_corr: list[np.ndarray] = []
@@ -47,7 +56,8 @@ class LabelingPolicy:
     def info(self) -> dict:
         return {"policy": "distill-labeling", "privileged": True, "acting": "planner" if self.expert_acts else "student",
                 "planner": self.planner.info()["planner"], "chains": len(self.planners),
-                "planner_seeds": [p.seed for p in self.planners], "student": self.student.info}
+                "planner_seeds": [p.seed for p in self.planners], "label_center": self.center,
+                "student": self.student.info}
 
     def bind(self, runner) -> None:
         self.planner.bind(runner)
@@ -74,11 +84,13 @@ class LabelingPolicy:
 
     def __call__(self, inp) -> np.ndarray:
         feats, mean = self.student.inputs(inp)
+        corr = self.student.correction(feats)
         for p in self.planners:
+            if self.center == "student":
+                p.center_on(corr)  # a planning step improves the student's action, not the planner's own plan
             p(inp, mean)  # plans (or follows its plan) from this state; records (mean, correction)
         label = self.planner.parts[-1][1] if len(self.planners) == 1 else \
             np.mean([p.parts[-1][1] for p in self.planners], axis=0, dtype=np.float32)
-        corr = self.student.correction(feats)
         self.inputs.append(feats)
         self.labels.append(label)
         self.student_corr.append(corr)

@@ -112,7 +112,7 @@ def label_chunk(cfg: DistillConfig, teacher, actor, r: int, family: str, clips, 
     d = cfg.out / "labels" / f"round{r}_{family}"
     student = ResidualPolicy.with_actor(actor, teacher, {"distill_round": r})
     planners = [PlannerPolicy(teacher, cfg.planner, cfg.seed + r + CHAIN_SEED_STRIDE * i) for i in range(cfg.chains)]
-    lab = LabelingPolicy(student, planners, expert_acts=(r == 0))
+    lab = LabelingPolicy(student, planners, expert_acts=(r == 0), center=cfg.label_center)
     ecfg = EvaluateConfig(policy="distill-labeling", teacher=cfg.teacher, families=(family,), clips=cfg.clips,
                           seed=cfg.seed + r, duration=cfg.seconds, out=d, soil=cfg.soil, planner=cfg.planner, force=True,
                           host_threads=cfg.host_threads)
@@ -169,6 +169,7 @@ def checkpoint(cfg: DistillConfig, teacher, actor, r: int, chunks: list[dict], f
                                                          for c in chunks],
                                   "clips": list(cfg.clips), "families": list(cfg.families),
                                   "planner": asdict(cfg.planner), "chains": cfg.chains,
+                                  "label_center": cfg.label_center,
                                   "heldout_loss": fitted["heldout"]["loss"]}}, path)
     return path, sha
 

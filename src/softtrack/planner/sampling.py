@@ -35,6 +35,7 @@ from softtrack.planner.trials import TrialWorld
 from softtrack.policy.residual import BASE_BOUND, EXTRA_BOUND
 from softtrack.robot import G1Spec
 
+CENTER_CLIP = 0.995  # |tanh(u)| of a given centre at most this (the bound itself has no finite u)
 PLAN_STREAM = 0x706C616E  # "plan": the candidates' random stream, apart from every other stream of the seed
 
 
@@ -70,6 +71,7 @@ class PlannerPolicy:
         knot_t = np.linspace(0, H - 1, cfg.knots) if cfg.knots > 1 else np.zeros(1)
         self.w_shift = knot_weights(knot_t + cfg.interval, H, cfg.knots)  # (knots, knots): plan shifted by interval
         self.world: TrialWorld | None = None
+        self._center: np.ndarray | None = None  # a correction the next planning step perturbs (center_on)
         self.parts: list[tuple[np.ndarray, np.ndarray]] = []
         self.plans = 0
         self.plan_s = 0.0
@@ -115,13 +117,22 @@ class PlannerPolicy:
         self.parts.append((mean.copy(), corr))
         return mean + corr
 
+    def center_on(self, correction: np.ndarray) -> None:
+        """Let the next planning step's candidates perturb this correction ((N, 29); the legs are read) in place
+        of the shifted plan: a local improvement of another policy's action (distillation's student-centred
+        labels). Used once; a later call replaces it."""
+        u = np.arctanh(np.clip(np.asarray(correction, np.float64)[:, self.legs] / self.bound, -CENTER_CLIP, CENTER_CLIP))
+        self._center = np.repeat(u[:, None, :], self.cfg.knots, axis=1)
+
     def candidates(self) -> np.ndarray:
         """(K, N, knots, 12): zero, the shifted plan, the shifted plan plus noise (warm start `none`: zero,
-        then zero plus noise)."""
+        then zero plus noise; after ``center_on``: zero, the given correction, it plus noise)."""
         cfg, K = self.cfg, self.cfg.samples
         cand = np.zeros((K, self.n, cfg.knots, len(self.legs)))
-        first = 1 if cfg.warm_start == "none" else 2  # the first noisy candidate
-        if cfg.warm_start == "shift":
+        first = 1 if cfg.warm_start == "none" and self._center is None else 2  # the first noisy candidate
+        if self._center is not None:
+            cand[1:] = self._center
+        elif cfg.warm_start == "shift":
             cand[1:] = np.einsum("ij,njl->nil", self.w_shift, self.plan)
         if K > first:
             rng = np.random.default_rng([self.seed, PLAN_STREAM, self.plans if cfg.noise == "per-step" else 0])
@@ -132,6 +143,7 @@ class PlannerPolicy:
         t0 = time.perf_counter()
         cfg, K, N, w = self.cfg, self.cfg.samples, self.n, self.world
         cand = self.candidates()
+        self._center = None
         w.load()
         flat = cand.reshape(K * N, cfg.knots, len(self.legs))
         score = np.zeros(K * N)

@@ -11,7 +11,8 @@ If two labels of one state differ as much as labels of different states, no regr
 fit them: 1 - E|a - b|^2 / (2 Var a) is the R^2 the best function of the state could reach if the two
 labels are independent draws around it (the *repeatability ceiling*). Written: OUT_DIR/repeatability.json
 (and the evaluation run of the acting policy in OUT_DIR/run), OUT_DIR/labels.npz (every planner's labels,
-the student's inputs, clip and control step per state).
+the student's inputs and correction, clip and control step per state). With ``--center student`` also the
+repeatability of the step from the student's correction (label minus the student's own correction).
 """
 
 from __future__ import annotations
@@ -134,12 +135,17 @@ def main(argv=None) -> None:
                                                           "center": a.center},
            "acting_failures": res["families"][a.family]["task_failures"], **repeatability(first, second),
            **({"ensemble": ensemble} if ensemble else {})}
+    student_corr = np.concatenate(lab.student_corr)
+    if a.center == "student":
+        # a centred label is the student's own correction plus the planner's step from it; the student's part
+        # is a function of the state by construction, so the ceiling that matters is the step's
+        out["step_from_student"] = repeatability(first - student_corr, second - student_corr)
     write_json(a.out / "repeatability.json", out)
     from softtrack.provenance import save_npz
 
     n = len(lab.labels[0])
     names = [t.clip.name for t in res["_runner"].tasks]
-    save_npz(a.out / "labels.npz", labels=np.stack(every), inputs=np.concatenate(lab.inputs),
+    save_npz(a.out / "labels.npz", labels=np.stack(every), inputs=np.concatenate(lab.inputs), student=student_corr,
              clip=np.tile(np.array(names), len(lab.labels)), step=np.repeat(np.arange(len(lab.labels)), n))
     print(json.dumps({k: v for k, v in out.items() if k != "per_joint_correlation"}, indent=1, default=str))
 

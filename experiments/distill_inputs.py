@@ -108,7 +108,7 @@ def main(argv=None) -> None:
                 "+ terrain family one-hot (privileged)": (np.concatenate([data["inputs"], onehot], 1), np.ones(len(held), bool)),
                 "previous actions zeroed": (no_prev, np.ones(len(held), bool)),
                 "rounds >= 1 only (the student's states)": (data["inputs"], data["round"] >= 1)}
-    if all(k in data for k in EXTRA_INPUTS):  # label sets recorded since 2026-12-21 carry the candidates
+    if all(k in data for k in EXTRA_INPUTS[:3]):  # label sets recorded since 2026-12-21 carry the candidates
         every = np.ones(len(held), bool)
         ref, obs = data["reference_ahead"], data["teacher_obs"]
         obs_no_prev = obs.copy()
@@ -121,6 +121,12 @@ def main(argv=None) -> None:
             "previous actions zeroed, + observation and reference ahead":
                 (np.concatenate([no_prev, obs_no_prev, ref], 1), every),
             "+ the simulator's state (privileged)": (np.concatenate([data["inputs"], state], 1), every)})
+    if "soil_under_feet" in data:  # recorded since 2026-12-21 12:00 UTC
+        soil = data["soil_under_feet"]
+        variants.update({
+            "+ the soil under the feet (privileged)": (np.concatenate([data["inputs"], soil], 1), np.ones(len(held), bool)),
+            "+ the simulator's state and the soil under the feet (privileged)":
+                (np.concatenate([data["inputs"], data["state"][:, 2:], soil], 1), np.ones(len(held), bool))})
     res = {"run": str(run), "only_family": a.family, "only_round": a.round,
            "labels": int(len(held)), "held_out_labels": int(held.sum()), "families": fams,
            "fit": {k: opt[k] for k in ("epochs", "batch", "lr", "weight_decay", "seed")}, "variants": {}}

@@ -44,6 +44,9 @@ def main(argv=None) -> None:
     ap.add_argument("family")
     ap.add_argument("out", type=Path)
     ap.add_argument("--lambdas", type=float, nargs="+", default=[1e2, 1e4])
+    ap.add_argument("--target", choices=["label", "step"], default="label",
+                    help="what is predicted: the label, or the step from the acting student's own correction (label "
+                         "minus the student's correction; for student-centred labels, the part the planner adds)")
     ap.add_argument("--max-step", type=int, default=None,
                     help="only the labels of control steps below this (the first seconds of each window: states "
                          "shared with a shorter chunk of the same acting run)")
@@ -56,7 +59,8 @@ def main(argv=None) -> None:
     if a.max_step is not None:
         keep = z["step"] < a.max_step
         z = {k: v[keep] for k, v in z.items()}
-    x, y, windows = z["inputs"], z["label"][:, legs].astype(np.float64), z["clip"]
+    y = z["label"] - z["student"] if a.target == "step" else z["label"]
+    x, y, windows = z["inputs"], y[:, legs].astype(np.float64), z["clip"]
     no_prev = x.copy()
     no_prev[:, history_term_slice("prev_action")] = 0.0
     variants = {"student inputs (967)": x, "previous actions zeroed": no_prev, "mean only": np.zeros((len(x), 0))}
@@ -68,8 +72,15 @@ def main(argv=None) -> None:
                      np.c_[no_prev, obs, z["reference_ahead"]],
                      "previous actions zeroed, + the simulator's state (privileged)": np.c_[no_prev, state_xy_free],
                      "the simulator's state only (privileged)": state_xy_free}
+    if "soil_under_feet" in z:
+        soil = z["soil_under_feet"]
+        variants |= {"previous actions zeroed, + the soil under the feet (privileged)": np.c_[no_prev, soil],
+                     "previous actions zeroed, + the simulator's state and the soil under the feet (privileged)":
+                     np.c_[no_prev, state_xy_free, soil],
+                     "the soil under the feet only (privileged)": soil}
     out = {"run": str(a.run), "round": a.round, "family": a.family, "labels": int(len(y)),
-           "windows": sorted(set(windows.tolist())), "acting": chunk["acting"], "max_step": a.max_step, "r2_legs": {}}
+           "windows": sorted(set(windows.tolist())), "acting": chunk["acting"], "max_step": a.max_step, "target": a.target,
+           "r2_legs": {}}
     for name, f in variants.items():
         out["r2_legs"][name] = {f"{lam:g}": pooled_r2(f, y, windows, lam) for lam in a.lambdas}
         print(f"{name:72s} " + "  ".join(f"lambda {k}: {v:.3f}" for k, v in out["r2_legs"][name].items()), flush=True)

@@ -118,6 +118,14 @@ def test_distill_labels_fits_checkpoints_and_runs_the_protocol_then_resumes(tmp_
         np.testing.assert_array_equal(newest, z["teacher_obs"][:, OBS_SLICES["dof_pos"]])
         ahead, later = z["reference_ahead"].reshape(15, 2, 105), z["teacher_obs"].reshape(15, 2, 154)
         np.testing.assert_allclose(ahead[:10, :, 6:35], later[5:, :, OBS_SLICES["motion_command"]][..., :29], atol=1e-6)
+        # the soil under each foot: a loaded foot stands at the bottom of its footprint (the lowest surface in
+        # its window within 3 cm of the sole) and the mud around it stands above the sole (the foot sank)
+        soil = z["soil_under_feet"]
+        assert soil.shape == (30, 2 + 2 * 25)
+        windows = soil[:, 2:].reshape(30, 2, 25)
+        loaded = soil[:, :2] > 50.0
+        assert loaded.any()
+        assert np.all(windows.min(-1)[loaded] <= 0.03) and windows.max(-1)[loaded].max() > 0.02
     # round 1's student acted: its recorded corrections are those of round 0's checkpoint
     with np.load(out / state["rounds"][1]["chunks"][0]["dir"] / "labels.npz") as z:
         assert np.abs(z["student"]).max() > 0

@@ -23,8 +23,32 @@ from softtrack.planner.sampling import PlannerPolicy
 LABEL_FILE = "labels.npz"
 # recorded beside each label, read by no policy: the teacher's 154-value observation as it saw it (the
 # reference joint command and orientation among them), the reference's next half second
-# (PolicyInput.reference_ahead), and the simulator's generalized state qpos, qvel (PRIVILEGED)
-EXTRA_INPUTS = ("teacher_obs", "reference_ahead", "state")
+# (PolicyInput.reference_ahead), the simulator's generalized state qpos, qvel (PRIVILEGED), and the soil under
+# each foot (soil_under_feet: the load a foot force sensor would read, and the soil's own state, PRIVILEGED)
+EXTRA_INPUTS = ("teacher_obs", "reference_ahead", "state", "soil_under_feet")
+FEET = ("left_ankle_roll_link", "right_ankle_roll_link")
+SOIL_WINDOW, SOIL_SQUARE_M = 5, 0.04  # squares per side of the surface window centred under each foot, their size
+
+
+def soil_under_feet(runner, n: int) -> np.ndarray:
+    """(n, 2 + 2 * SOIL_WINDOW**2) per environment: each foot's soil force magnitude in the last tick (N), then per
+    foot the material surface minus the sole's lowest point on SOIL_WINDOW x SOIL_WINDOW squares of SOIL_SQUARE_M
+    centred under the foot (m; negative: the sole is below the surface, i.e. sunk; 0 where there is no material).
+    What the qpos and qvel of ``state`` do not hold: the heightfield the feet have pressed. Zeros off soil."""
+    out = np.zeros((n, 2 + 2 * SOIL_WINDOW ** 2), np.float32)
+    c = getattr(runner, "coupling", None)
+    if c is None:
+        return out
+    host = c.host
+    ids = [host.body_id(f) for f in FEET]
+    out[:, :2] = c.material_force[:, ids]
+    half = SOIL_WINDOW * SOIL_SQUARE_M / 2
+    for i, e in enumerate(c.soil_envs):
+        for k, (f, side) in enumerate(zip(ids, ("left", "right"))):
+            xy = host.datas[e].xpos[f][:2]
+            win = c.soil.surface_window(i, xy - half, SOIL_WINDOW, SOIL_SQUARE_M) - c.sole_height(e, side)
+            out[e, 2 + k * SOIL_WINDOW ** 2: 2 + (k + 1) * SOIL_WINDOW ** 2] = np.nan_to_num(win.ravel(), nan=0.0)
+    return out
 # where a planning step's candidates start: the planner's own warm-started plan, or the acting student's correction
 LABEL_CENTERS = ("planner", "student")
 
@@ -60,6 +84,7 @@ class LabelingPolicy:
                 "student": self.student.info}
 
     def bind(self, runner) -> None:
+        self.runner = runner
         self.planner.bind(runner)
         for p in self.planners[1:]:
             p.world = self.planner.world  # one set of trial environments: the chains plan one after another
@@ -97,6 +122,7 @@ class LabelingPolicy:
         self.extras["teacher_obs"].append(np.array(inp.teacher, np.float32))  # a copy: the loop reuses its buffer
         self.extras["reference_ahead"].append(inp.reference_ahead().astype(np.float32))
         self.extras["state"].append(np.concatenate([inp.qpos, inp.qvel], axis=1).astype(np.float32))
+        self.extras["soil_under_feet"].append(soil_under_feet(self.runner, len(feats)))
         applied = label if self.expert_acts else corr
         self.parts.append((mean.copy(), applied))
         return mean + applied

@@ -28,11 +28,12 @@ def pooled_r2(features: np.ndarray, y: np.ndarray, windows: np.ndarray, lam: flo
     res = tot = 0.0
     for w in sorted(set(windows)):
         te, tr = windows == w, windows != w
-        mu, sd = features[tr].mean(0), features[tr].std(0) + 1e-3
-        a = np.c_[(features[tr] - mu) / sd, np.ones(tr.sum())]
-        b = np.c_[(features[te] - mu) / sd, np.ones(te.sum())]
-        coef = np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ y[tr])
-        res += ((b @ coef - y[te]) ** 2).sum()
+        # standardised features, the intercept (the training windows' mean label) not penalised: rows before
+        # 2026-12-21 12:20 UTC penalised it too, which shrank the mean label towards zero at large lambda
+        mu, sd, ym = features[tr].mean(0), features[tr].std(0) + 1e-3, y[tr].mean(0)
+        a, b = (features[tr] - mu) / sd, (features[te] - mu) / sd
+        coef = np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ (y[tr] - ym))
+        res += ((b @ coef + ym - y[te]) ** 2).sum()
         tot += ((y[te] - y[te].mean(0)) ** 2).sum()
     return float(1 - res / tot)
 

@@ -97,10 +97,16 @@ def test_planner_changes_actions_and_stays_in_the_bound(teacher):
     p = PlannerPolicy(teacher, PlannerConfig(samples=4, horizon=3, interval=1, noise_scale=1.0), seed=5)
     p.bind(r)
     p.start(1)
+    p.trials = []  # record every candidate's score (the action-value probe's data)
     r.policy = p
     for _ in range(4):
         r.step()
     corr = np.stack([c for _, c in p.parts])
+    # argmax: the applied correction is the best-scoring recorded candidate's
+    assert len(p.trials) == 4 and p.trials[0][0].shape == (4, 1, 12) and p.trials[0][1].shape == (4, 1)
+    for (cand, score, _), c in zip(p.trials, corr):
+        assert np.all(cand[0] == 0)
+        np.testing.assert_allclose(c[0, p.legs], p.bound * np.tanh(cand[np.argmax(score[:, 0]), 0]), atol=1e-6)
     legs = np.zeros(29, bool)
     legs[p.legs] = True
     assert np.all(corr[..., ~legs] == 0) and np.all(np.abs(corr) <= 1.0)

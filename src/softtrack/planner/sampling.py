@@ -78,6 +78,9 @@ class PlannerPolicy:
         self.trial_env_steps = 0
         self.kept = np.zeros(0, np.int64)  # per candidate: how often it was the argmax
         self.predicted_failures = 0  # planning steps (per environment) whose kept candidate failed in its trial
+        # None, or a list that every planning step appends (candidates (K, N, knots * 12) before tanh, scores (K, N),
+        # trial failed (K, N)) to: the data of an action-value fit (experiments/action_value_probe.py)
+        self.trials: list | None = None
         self.nominal_failures = 0  # ... whose zero candidate failed in its trial
 
     def info(self) -> dict:
@@ -156,6 +159,8 @@ class PlannerPolicy:
                 score -= cfg.effort_weight * np.mean(np.square(corr[:, self.legs], dtype=np.float64), axis=1)
         score = score.reshape(K, N)
         failed = w.failed.reshape(K, N)
+        if self.trials is not None:
+            self.trials.append((cand.reshape(K, N, -1).astype(np.float32), score.astype(np.float32), failed.copy()))
         if cfg.mode == "argmax":
             best = np.argmax(score, axis=0)  # the first of equal scores: the zero correction wins a tie
             self.plan = cand[best, np.arange(N)]

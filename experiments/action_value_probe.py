@@ -1,0 +1,136 @@
+"""Can an action-value learned from the planner's rollouts choose corrections on a window it has not seen?
+(docs/journal/2026-12-21-distillation.md)
+
+    .venv/bin/python experiments/action_value_probe.py src/softtrack/data/policies/soil-residual-v2.pt OUT_DIR \\
+        --family mud --clips train@2.0 train:train01@1.0 train:train03@1.0 train:train05@1.0 train:train07@1.0 \\
+        --seconds 1.2 --samples 64
+
+A student acts on training clips as in a DAgger round; at every planning step the planner (PRIVILEGED: it plans
+on the simulator) scores its K candidate leg corrections from the real state, and every (state, candidate,
+score) is kept (PlannerPolicy.trials). A candidate's score is a deterministic function of the state and the
+candidate (the trials replay the simulator bit for bit, without observation noise), so an action-value needs
+no planner's random history: the advantage A(s, u) = score(s, u) - score(s, 0) is regressed, leave one
+window out, on features of u alone (a fixed preference over corrections: what the windows' mean label is to a
+label regression) and on u crossed with the principal components of the student's 967 inputs (or of the
+privileged simulator state and soil under the feet). On each held-out state the fitted model picks the best
+of the K recorded candidates; the probe reports the true advantage of that pick as a fraction of the best
+candidate's, against the mean candidate's (0: no better than a random pick, 1: the planner's own best).
+Written: OUT_DIR/trials.npz, OUT_DIR/action_value.json (and the acting run in OUT_DIR/run).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from softtrack.distill.labels import LabelingPolicy
+from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
+from softtrack.eval.policies import ResidualPolicy
+from softtrack.planner.config import PlannerConfig
+from softtrack.planner.sampling import PlannerPolicy
+from softtrack.policy.checkpoint import build_actor, load_checkpoint
+from softtrack.policy.teachers import load_teacher
+from softtrack.provenance import save_npz, write_json
+
+
+def features(u: np.ndarray, z: np.ndarray | None) -> np.ndarray:
+    """(rows, F): u, u^2 and, with state components z, u crossed with z (a state-dependent preference)."""
+    parts = [u, u ** 2]
+    if z is not None:
+        parts.append((u[:, :, None] * z[:, None, :]).reshape(len(u), -1))
+    return np.concatenate(parts, axis=1)
+
+
+def loco(adv, cand, states, windows, n_pc: int | None, lam: float) -> dict:
+    """Leave-one-window-out: fit the advantage on the other windows, pick a candidate per held-out state."""
+    P, K = adv.shape
+    picked_frac, r2_res, r2_tot = [], 0.0, 0.0
+    for w in sorted(set(windows)):
+        te, tr = windows == w, windows != w
+        z_tr = z_te = None
+        if n_pc:
+            mu, sd = states[tr].mean(0), states[tr].std(0) + 1e-3
+            x_tr, x_te = (states[tr] - mu) / sd, (states[te] - mu) / sd
+            _, _, vt = np.linalg.svd(x_tr, full_matrices=False)
+            basis = vt[:n_pc].T
+            z_tr, z_te = x_tr @ basis, x_te @ basis
+            scale = z_tr.std(0) + 1e-6
+            z_tr, z_te = z_tr / scale, z_te / scale
+        f_tr = features(cand[tr].reshape(-1, cand.shape[-1]), None if z_tr is None else np.repeat(z_tr, K, axis=0))
+        f_te = features(cand[te].reshape(-1, cand.shape[-1]), None if z_te is None else np.repeat(z_te, K, axis=0))
+        y_tr = adv[tr].reshape(-1)
+        fm, fs, ym = f_tr.mean(0), f_tr.std(0) + 1e-6, y_tr.mean()
+        a = (f_tr - fm) / fs
+        coef = np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ (y_tr - ym))
+        pred = (((f_te - fm) / fs) @ coef + ym).reshape(-1, K)
+        true = adv[te]
+        r2_res += ((pred - true) ** 2).sum()
+        r2_tot += ((true - true.mean(1, keepdims=True)) ** 2).sum()
+        pick = true[np.arange(len(true)), np.argmax(pred, axis=1)]
+        best, mean = true.max(1), true.mean(1)
+        ok = best - mean > 1e-9
+        picked_frac.append(((pick - mean)[ok] / (best - mean)[ok]))
+    frac = np.concatenate(picked_frac)
+    return {"pick_fraction_of_best_mean": float(frac.mean()), "pick_fraction_of_best_median": float(np.median(frac)),
+            "advantage_r2_within_state": float(1 - r2_res / r2_tot), "states": int(len(frac))}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("student", help="a residual checkpoint that acts, or 'teacher'")
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--family", default="mud")
+    ap.add_argument("--clips", nargs="+", default=["train@2.0"])
+    ap.add_argument("--seconds", type=float, default=1.2)
+    ap.add_argument("--seed", type=int, default=103)
+    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--horizon", type=int, default=40)
+    ap.add_argument("--components", type=int, nargs="+", default=[4, 16], help="principal components of the state")
+    ap.add_argument("--lambdas", type=float, nargs="+", default=[1e1, 1e3])
+    ap.add_argument("--analyse-only", action="store_true", help="reuse OUT_DIR/trials.npz")
+    a = ap.parse_args(argv)
+    if not a.analyse_only:
+        teacher = load_teacher("holosoma-ppo")
+        actor = build_actor(teacher.torch_module(), seed=a.seed)
+        if a.student != "teacher":
+            actor.load_residual(load_checkpoint(Path(a.student))["residual"])
+        pcfg = replace(PlannerConfig(), horizon=a.horizon, samples=a.samples, mode="mppi")
+        planner = PlannerPolicy(teacher, pcfg, a.seed)
+        planner.trials = []
+        lab = LabelingPolicy(ResidualPolicy.with_actor(actor, teacher, {"student": a.student}), planner, expert_acts=False)
+        ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
+                              duration=a.seconds, out=a.out / "run", planner=pcfg, force=True)
+        res = run_evaluation(ecfg, True, given=(lab, lab.info(), teacher))
+        names = np.array([t.clip.name for t in res["_runner"].tasks])
+        steps = np.arange(0, len(lab.labels), pcfg.interval)[:len(planner.trials)]  # the control steps that planned
+        save_npz(a.out / "trials.npz", cand=np.stack([t[0] for t in planner.trials]),
+                 score=np.stack([t[1] for t in planner.trials]), failed=np.stack([t[2] for t in planner.trials]),
+                 inputs=np.stack([lab.inputs[s] for s in steps]),
+                 state=np.stack([np.c_[lab.extras["state"][s][:, 2:], lab.extras["soil_under_feet"][s]] for s in steps]),
+                 clip=names)
+    z = np.load(a.out / "trials.npz")
+    cand, score = z["cand"], z["score"]  # (P, K, N, 12), (P, K, N)
+    P, K, N = score.shape
+    adv = (score - score[:, :1]).transpose(0, 2, 1).reshape(P * N, K)  # per (planning step, env): K advantages
+    c = cand.transpose(0, 2, 1, 3).reshape(P * N, K, -1)
+    windows = np.tile(z["clip"], P)
+    inputs, state = z["inputs"].reshape(P * N, -1), z["state"].reshape(P * N, -1)
+    out = {"student": a.student, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
+           "samples": K, "horizon": a.horizon, "planning_states": int(P * N), "windows": sorted(set(windows.tolist())),
+           "mean_best_advantage": float(adv.max(1).mean()), "mean_advantage": float(adv.mean()), "models": {}}
+    for lam in a.lambdas:
+        out["models"][f"u only, lambda {lam:g}"] = loco(adv, c, inputs, windows, None, lam)
+        for n_pc in a.components:
+            out["models"][f"u x {n_pc} PCs of the student's inputs, lambda {lam:g}"] = loco(adv, c, inputs, windows, n_pc, lam)
+            out["models"][f"u x {n_pc} PCs of qpos, qvel and the soil under the feet (privileged), lambda {lam:g}"] = \
+                loco(adv, c, state, windows, n_pc, lam)
+    write_json(a.out / "action_value.json", out)
+    for k, v in out["models"].items():
+        print(f"{k:90s} pick {v['pick_fraction_of_best_mean']:.3f}  R2 {v['advantage_r2_within_state']:.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -91,6 +91,7 @@ def main(argv=None) -> None:
     ap.add_argument("--components", type=int, nargs="+", default=[4, 16], help="principal components of the state")
     ap.add_argument("--lambdas", type=float, nargs="+", default=[1e1, 1e3])
     ap.add_argument("--analyse-only", action="store_true", help="reuse OUT_DIR/trials.npz")
+    ap.add_argument("--host-threads", type=int, default=1, help="threads stepping the environments and trials")
     a = ap.parse_args(argv)
     if not a.analyse_only:
         teacher = load_teacher("holosoma-ppo")
@@ -102,7 +103,8 @@ def main(argv=None) -> None:
         planner.trials = []
         lab = LabelingPolicy(ResidualPolicy.with_actor(actor, teacher, {"student": a.student}), planner, expert_acts=False)
         ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
-                              duration=a.seconds, out=a.out / "run", planner=pcfg, force=True)
+                              duration=a.seconds, out=a.out / "run", planner=pcfg, force=True,
+                              host_threads=a.host_threads)
         res = run_evaluation(ecfg, True, given=(lab, lab.info(), teacher))
         names = np.array([t.clip.name for t in res["_runner"].tasks])
         steps = np.arange(0, len(lab.labels), pcfg.interval)[:len(planner.trials)]  # the control steps that planned

@@ -5,16 +5,19 @@
         --family mud --clips train@2.0 train:train01@1.0 train:train03@1.0 train:train05@1.0 train:train07@1.0 \\
         --seconds 1.2 --samples 64
 
-A student acts on training clips as in a DAgger round; at every planning step the planner (PRIVILEGED: it plans
-on the simulator) scores its K candidate leg corrections from the real state, and every (state, candidate,
-score) is kept (PlannerPolicy.trials). A candidate's score is a deterministic function of the state and the
-candidate (the trials replay the simulator bit for bit, without observation noise), so an action-value needs
-no planner's random history: the advantage A(s, u) = score(s, u) - score(s, 0) is regressed, leave one
-window out, on features of u alone (a fixed preference over corrections: what the windows' mean label is to a
-label regression) and on u crossed with the principal components of the student's 967 inputs (or of the
-privileged simulator state and soil under the feet). On each held-out state the fitted model picks the best
-of the K recorded candidates; the probe reports the true advantage of that pick as a fraction of the best
-candidate's, against the mean candidate's (0: no better than a random pick, 1: the planner's own best).
+A student acts on training clips as in a DAgger round; at every planning step the planner (PRIVILEGED: it
+plans on the simulator) scores its K candidate leg corrections from the real state, and every (state,
+candidate, score) is kept (PlannerPolicy.trials). A candidate's score is a deterministic function of the
+state and the candidate (the trials replay the simulator bit for bit, without observation noise), so an
+action-value needs no planner's random history. The advantage A(s, u) = score(s, u) - score(s, 0), as its
+rank among the state's K candidates (the failure penalty gives the raw advantage heavy tails; the raw fit
+is reported too), is regressed leave one window out on features of u alone (a fixed preference over
+corrections: what the windows' mean label is to a label regression) and on u crossed with the principal
+components of the student's 967 inputs (or of the privileged simulator state and soil under the feet).
+On each held-out state the fitted model picks the best of the K recorded candidates; the probe reports
+the true advantage of that pick as a fraction of the best candidate's, against the mean candidate's (0: no
+better than a random pick, 1: the planner's own best), and the within-state correlation of the predicted
+and true ranks.
 Written: OUT_DIR/trials.npz, OUT_DIR/action_value.json (and the acting run in OUT_DIR/run).
 """
 
@@ -44,10 +47,29 @@ def features(u: np.ndarray, z: np.ndarray | None) -> np.ndarray:
     return np.concatenate(parts, axis=1)
 
 
-def loco(adv, cand, states, windows, n_pc: int | None, lam: float) -> dict:
-    """Leave-one-window-out: fit the advantage on the other windows, pick a candidate per held-out state."""
+def within_state_ranks(adv: np.ndarray) -> np.ndarray:
+    """(states, K) each candidate's rank among its state's K, scaled to [0, 1] (robust to the failure penalty's tails)."""
+    return adv.argsort(1).argsort(1) / (adv.shape[1] - 1.0)
+
+
+def row_correlation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a, b = a - a.mean(1, keepdims=True), b - b.mean(1, keepdims=True)
+    return (a * b).sum(1) / np.sqrt((a * a).sum(1) * (b * b).sum(1) + 1e-12)
+
+
+def pick_fraction(adv: np.ndarray, pick: np.ndarray) -> np.ndarray:
+    """The true advantage of each state's picked candidate, (pick - mean) / (best - mean) over its K."""
+    best, mean = adv.max(1), adv.mean(1)
+    ok = best - mean > 1e-9
+    return (adv[np.arange(len(adv)), pick] - mean)[ok] / (best - mean)[ok]
+
+
+def loco(adv, cand, states, windows, n_pc: int | None, lam: float, target: str = "rank") -> dict:
+    """Leave-one-window-out: fit the advantage (or its within-state rank) on the other windows, pick a
+    candidate per held-out state."""
     P, K = adv.shape
-    picked_frac, r2_res, r2_tot = [], 0.0, 0.0
+    fit_to = within_state_ranks(adv) if target == "rank" else adv
+    picked_frac, corr, r2_res, r2_tot = [], [], 0.0, 0.0
     for w in sorted(set(windows)):
         te, tr = windows == w, windows != w
         z_tr = z_te = None
@@ -61,21 +83,20 @@ def loco(adv, cand, states, windows, n_pc: int | None, lam: float) -> dict:
             z_tr, z_te = z_tr / scale, z_te / scale
         f_tr = features(cand[tr].reshape(-1, cand.shape[-1]), None if z_tr is None else np.repeat(z_tr, K, axis=0))
         f_te = features(cand[te].reshape(-1, cand.shape[-1]), None if z_te is None else np.repeat(z_te, K, axis=0))
-        y_tr = adv[tr].reshape(-1)
+        y_tr = fit_to[tr].reshape(-1)
         fm, fs, ym = f_tr.mean(0), f_tr.std(0) + 1e-6, y_tr.mean()
         a = (f_tr - fm) / fs
         coef = np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ (y_tr - ym))
         pred = (((f_te - fm) / fs) @ coef + ym).reshape(-1, K)
-        true = adv[te]
+        true = fit_to[te]
         r2_res += ((pred - true) ** 2).sum()
         r2_tot += ((true - true.mean(1, keepdims=True)) ** 2).sum()
-        pick = true[np.arange(len(true)), np.argmax(pred, axis=1)]
-        best, mean = true.max(1), true.mean(1)
-        ok = best - mean > 1e-9
-        picked_frac.append(((pick - mean)[ok] / (best - mean)[ok]))
+        corr.append(row_correlation(pred, true))
+        picked_frac.append(pick_fraction(adv[te], np.argmax(pred, axis=1)))
     frac = np.concatenate(picked_frac)
-    return {"pick_fraction_of_best_mean": float(frac.mean()), "pick_fraction_of_best_median": float(np.median(frac)),
-            "advantage_r2_within_state": float(1 - r2_res / r2_tot), "states": int(len(frac))}
+    return {"target": target, "pick_fraction_of_best_mean": float(frac.mean()),
+            "pick_fraction_of_best_median": float(np.median(frac)), "r2_within_state": float(1 - r2_res / r2_tot),
+            "rank_correlation_within_state": float(np.concatenate(corr).mean()), "states": int(len(frac))}
 
 
 def main(argv=None) -> None:
@@ -122,8 +143,18 @@ def main(argv=None) -> None:
     inputs, state = z["inputs"].reshape(P * N, -1), z["state"].reshape(P * N, -1)
     out = {"student": a.student, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
            "samples": K, "horizon": a.horizon, "planning_states": int(P * N), "windows": sorted(set(windows.tolist())),
-           "mean_best_advantage": float(adv.max(1).mean()), "mean_advantage": float(adv.mean()), "models": {}}
+           "mean_best_advantage": float(adv.max(1).mean()), "mean_advantage": float(adv.mean()),
+           "advantage_percentiles_1_10_50_90_99": np.percentile(adv, [1, 10, 50, 90, 99]).tolist(),
+           "trial_failed_fraction": float(z["failed"].mean()),
+           # fixed picks for scale: the zero correction (candidate 0) and the planner's warm-started plan (1)
+           "reference_picks": {"zero correction": float(pick_fraction(adv, np.zeros(len(adv), int)).mean()),
+                               "the planner's warm-started plan": float(pick_fraction(adv, np.ones(len(adv), int)).mean())},
+           # do candidates nearer the warm-started plan rank higher? (the noisy candidates 2..K-1)
+           "rank_correlation_with_closeness_to_the_plan": float(row_correlation(
+               within_state_ranks(adv)[:, 2:], -np.linalg.norm(c[:, 2:] - c[:, 1:2], axis=2)).mean()),
+           "models": {}}
     for lam in a.lambdas:
+        out["models"][f"u only, lambda {lam:g}, raw advantage"] = loco(adv, c, inputs, windows, None, lam, "advantage")
         out["models"][f"u only, lambda {lam:g}"] = loco(adv, c, inputs, windows, None, lam)
         for n_pc in a.components:
             out["models"][f"u x {n_pc} PCs of the student's inputs, lambda {lam:g}"] = loco(adv, c, inputs, windows, n_pc, lam)
@@ -131,7 +162,9 @@ def main(argv=None) -> None:
                 loco(adv, c, state, windows, n_pc, lam)
     write_json(a.out / "action_value.json", out)
     for k, v in out["models"].items():
-        print(f"{k:90s} pick {v['pick_fraction_of_best_mean']:.3f}  R2 {v['advantage_r2_within_state']:.3f}", flush=True)
+        print(f"{k:90s} pick {v['pick_fraction_of_best_mean']:.3f}  rank corr {v['rank_correlation_within_state']:.3f}",
+              flush=True)
+    print({k: out[k] for k in ("reference_picks", "rank_correlation_with_closeness_to_the_plan", "trial_failed_fraction")})
 
 
 if __name__ == "__main__":

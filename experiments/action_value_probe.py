@@ -99,6 +99,47 @@ def loco(adv, cand, states, windows, n_pc: int | None, lam: float, target: str =
             "rank_correlation_within_state": float(np.concatenate(corr).mean()), "states": int(len(frac))}
 
 
+def loco_mlp(adv, cand, states, windows, n_pc: int, epochs: int = 30, seed: int = 0) -> dict:
+    """The same leave-one-window-out pick with a small network: (u, n_pc state components) -> the rank,
+    128 x 128 tanh, Adam 1e-3, batches of 1,024 (a neural action-value at this data scale)."""
+    import torch
+
+    P, K = adv.shape
+    ranks = within_state_ranks(adv)
+    picked_frac, corr = [], []
+    for w in sorted(set(windows)):
+        te, tr = windows == w, windows != w
+        mu, sd = states[tr].mean(0), states[tr].std(0) + 1e-3
+        x_tr, x_te = (states[tr] - mu) / sd, (states[te] - mu) / sd
+        _, _, vt = np.linalg.svd(x_tr, full_matrices=False)
+        basis = vt[:n_pc].T
+        z_tr, z_te = x_tr @ basis, x_te @ basis
+        scale = z_tr.std(0) + 1e-6
+
+        def rows(c, z):
+            return np.concatenate([c.reshape(-1, c.shape[-1]), np.repeat(z / scale, K, axis=0)], axis=1).astype(np.float32)
+
+        f_tr, f_te = torch.from_numpy(rows(cand[tr], z_tr)), torch.from_numpy(rows(cand[te], z_te))
+        y_tr = torch.from_numpy(ranks[tr].reshape(-1, 1).astype(np.float32))
+        torch.manual_seed(seed)
+        net = torch.nn.Sequential(torch.nn.Linear(f_tr.shape[1], 128), torch.nn.Tanh(), torch.nn.Linear(128, 128),
+                                  torch.nn.Tanh(), torch.nn.Linear(128, 1))
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+        gen = torch.Generator().manual_seed(seed)
+        for _ in range(epochs):
+            for idx in torch.randperm(len(f_tr), generator=gen).split(1024):
+                opt.zero_grad()
+                torch.nn.functional.mse_loss(net(f_tr[idx]), y_tr[idx]).backward()
+                opt.step()
+        with torch.no_grad():
+            pred = net(f_te).numpy().reshape(-1, K)
+        corr.append(row_correlation(pred, ranks[te]))
+        picked_frac.append(pick_fraction(adv[te], np.argmax(pred, axis=1)))
+    frac = np.concatenate(picked_frac)
+    return {"target": "rank", "model": "mlp 128x128", "epochs": epochs, "pick_fraction_of_best_mean": float(frac.mean()),
+            "rank_correlation_within_state": float(np.concatenate(corr).mean()), "states": int(len(frac))}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("student", help="a residual checkpoint that acts, or 'teacher'")
@@ -112,6 +153,7 @@ def main(argv=None) -> None:
     ap.add_argument("--components", type=int, nargs="+", default=[4, 16], help="principal components of the state")
     ap.add_argument("--lambdas", type=float, nargs="+", default=[1e1, 1e3])
     ap.add_argument("--analyse-only", action="store_true", help="reuse OUT_DIR/trials.npz")
+    ap.add_argument("--mlp-epochs", type=int, default=30, help="epochs of the network action-value (0: skip it)")
     ap.add_argument("--host-threads", type=int, default=1, help="threads stepping the environments and trials")
     a = ap.parse_args(argv)
     if not a.analyse_only:
@@ -160,6 +202,12 @@ def main(argv=None) -> None:
             out["models"][f"u x {n_pc} PCs of the student's inputs, lambda {lam:g}"] = loco(adv, c, inputs, windows, n_pc, lam)
             out["models"][f"u x {n_pc} PCs of qpos, qvel and the soil under the feet (privileged), lambda {lam:g}"] = \
                 loco(adv, c, state, windows, n_pc, lam)
+    if a.mlp_epochs > 0:
+        for n_pc in a.components:
+            out["models"][f"network: u and {n_pc} PCs of the student's inputs"] = loco_mlp(
+                adv, c, inputs, windows, n_pc, a.mlp_epochs)
+            out["models"][f"network: u and {n_pc} PCs of qpos, qvel and the soil under the feet (privileged)"] = loco_mlp(
+                adv, c, state, windows, n_pc, a.mlp_epochs)
     write_json(a.out / "action_value.json", out)
     for k, v in out["models"].items():
         print(f"{k:90s} pick {v['pick_fraction_of_best_mean']:.3f}  rank corr {v['rank_correlation_within_state']:.3f}",

@@ -64,6 +64,17 @@ def pick_fraction(adv: np.ndarray, pick: np.ndarray) -> np.ndarray:
     return (adv[np.arange(len(adv)), pick] - mean)[ok] / (best - mean)[ok]
 
 
+def state_components(states: np.ndarray, tr: np.ndarray, te: np.ndarray, n_pc: int) -> tuple[np.ndarray, np.ndarray]:
+    """The first n_pc principal components of the standardised states, fitted on the rows ``tr``, each scaled to
+    unit spread there: (train rows, test rows)."""
+    mu, sd = states[tr].mean(0), states[tr].std(0) + 1e-3
+    x_tr, x_te = (states[tr] - mu) / sd, (states[te] - mu) / sd
+    _, _, vt = np.linalg.svd(x_tr, full_matrices=False)
+    z_tr, z_te = x_tr @ vt[:n_pc].T, x_te @ vt[:n_pc].T
+    scale = z_tr.std(0) + 1e-6
+    return z_tr / scale, z_te / scale
+
+
 def loco(adv, cand, states, windows, n_pc: int | None, lam: float, target: str = "rank") -> dict:
     """Leave-one-window-out: fit the advantage (or its within-state rank) on the other windows, pick a
     candidate per held-out state."""
@@ -72,15 +83,7 @@ def loco(adv, cand, states, windows, n_pc: int | None, lam: float, target: str =
     picked_frac, corr, r2_res, r2_tot = [], [], 0.0, 0.0
     for w in sorted(set(windows)):
         te, tr = windows == w, windows != w
-        z_tr = z_te = None
-        if n_pc:
-            mu, sd = states[tr].mean(0), states[tr].std(0) + 1e-3
-            x_tr, x_te = (states[tr] - mu) / sd, (states[te] - mu) / sd
-            _, _, vt = np.linalg.svd(x_tr, full_matrices=False)
-            basis = vt[:n_pc].T
-            z_tr, z_te = x_tr @ basis, x_te @ basis
-            scale = z_tr.std(0) + 1e-6
-            z_tr, z_te = z_tr / scale, z_te / scale
+        z_tr, z_te = state_components(states, tr, te, n_pc) if n_pc else (None, None)
         f_tr = features(cand[tr].reshape(-1, cand.shape[-1]), None if z_tr is None else np.repeat(z_tr, K, axis=0))
         f_te = features(cand[te].reshape(-1, cand.shape[-1]), None if z_te is None else np.repeat(z_te, K, axis=0))
         y_tr = fit_to[tr].reshape(-1)
@@ -109,15 +112,10 @@ def loco_mlp(adv, cand, states, windows, n_pc: int, epochs: int = 30, seed: int 
     picked_frac, corr = [], []
     for w in sorted(set(windows)):
         te, tr = windows == w, windows != w
-        mu, sd = states[tr].mean(0), states[tr].std(0) + 1e-3
-        x_tr, x_te = (states[tr] - mu) / sd, (states[te] - mu) / sd
-        _, _, vt = np.linalg.svd(x_tr, full_matrices=False)
-        basis = vt[:n_pc].T
-        z_tr, z_te = x_tr @ basis, x_te @ basis
-        scale = z_tr.std(0) + 1e-6
+        z_tr, z_te = state_components(states, tr, te, n_pc)
 
         def rows(c, z):
-            return np.concatenate([c.reshape(-1, c.shape[-1]), np.repeat(z / scale, K, axis=0)], axis=1).astype(np.float32)
+            return np.concatenate([c.reshape(-1, c.shape[-1]), np.repeat(z, K, axis=0)], axis=1).astype(np.float32)
 
         f_tr, f_te = torch.from_numpy(rows(cand[tr], z_tr)), torch.from_numpy(rows(cand[te], z_te))
         y_tr = torch.from_numpy(ranks[tr].reshape(-1, 1).astype(np.float32))

@@ -19,6 +19,7 @@ import numpy as np
 
 from softtrack.eval.policies import ResidualPolicy
 from softtrack.planner.sampling import PlannerPolicy
+from softtrack.robot import FOOT_LINKS
 
 LABEL_FILE = "labels.npz"
 # recorded beside each label, read by no policy: the teacher's 154-value observation as it saw it (the
@@ -26,8 +27,9 @@ LABEL_FILE = "labels.npz"
 # (PolicyInput.reference_ahead), the simulator's generalized state qpos, qvel (PRIVILEGED), and the soil under
 # each foot (soil_under_feet: the load a foot force sensor would read, and the soil's own state, PRIVILEGED)
 EXTRA_INPUTS = ("teacher_obs", "reference_ahead", "state", "soil_under_feet")
-FEET = ("left_ankle_roll_link", "right_ankle_roll_link")
 SOIL_WINDOW, SOIL_SQUARE_M = 5, 0.04  # squares per side of the surface window centred under each foot, their size
+# where a planning step's candidates start: the planner's own warm-started plan, or the acting student's correction
+LABEL_CENTERS = ("planner", "student")
 
 
 def soil_under_feet(runner, n: int) -> np.ndarray:
@@ -40,7 +42,7 @@ def soil_under_feet(runner, n: int) -> np.ndarray:
     if c is None:
         return out
     host = c.host
-    ids = [host.body_id(f) for f in FEET]
+    ids = [host.body_id(f) for f in FOOT_LINKS]
     out[:, :2] = c.material_force[:, ids]
     half = SOIL_WINDOW * SOIL_SQUARE_M / 2
     for i, e in enumerate(c.soil_envs):
@@ -49,8 +51,6 @@ def soil_under_feet(runner, n: int) -> np.ndarray:
             win = c.soil.surface_window(i, xy - half, SOIL_WINDOW, SOIL_SQUARE_M) - c.sole_height(e, side)
             out[e, 2 + k * SOIL_WINDOW ** 2: 2 + (k + 1) * SOIL_WINDOW ** 2] = np.nan_to_num(win.ravel(), nan=0.0)
     return out
-# where a planning step's candidates start: the planner's own warm-started plan, or the acting student's correction
-LABEL_CENTERS = ("planner", "student")
 
 
 class LabelingPolicy:

@@ -78,10 +78,10 @@ class PlannerPolicy:
         self.trial_env_steps = 0
         self.kept = np.zeros(0, np.int64)  # per candidate: how often it was the argmax
         self.predicted_failures = 0  # planning steps (per environment) whose kept candidate failed in its trial
+        self.nominal_failures = 0  # ... whose zero candidate failed in its trial
         # None, or a list that every planning step appends (candidates (K, N, knots * 12) before tanh, scores (K, N),
         # trial failed (K, N)) to: the data of an action-value fit (experiments/action_value_probe.py)
         self.trials: list | None = None
-        self.nominal_failures = 0  # ... whose zero candidate failed in its trial
 
     def info(self) -> dict:
         return {"policy": "planner", "privileged": True, "planner": asdict(self.cfg), "planner_seed": self.seed,

@@ -29,7 +29,7 @@ class LogProgress:
 
     def line(self, elapsed: float) -> str:
         frac = self.done / self.total if self.total > 0 else 1.0
-        left = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
+        left = max(0.0, elapsed * (1 - frac) / frac) if frac > 0 else float("nan")  # no "-0 s" at the end
         return (f"{self.what}: {self.done:.1f}/{self.total:.1f} {self.unit} ({100 * frac:.0f} %), "
                 f"{elapsed:.0f} s so far, about {left:.0f} s left")
 

@@ -38,6 +38,29 @@ def pooled_r2(features: np.ndarray, y: np.ndarray, windows: np.ndarray, lam: flo
     return float(1 - res / tot)
 
 
+def input_variants(z: dict) -> dict[str, np.ndarray]:
+    """The input sets a ridge is fitted on, from one labels.npz (the candidate inputs where it has them)."""
+    x = z["inputs"]
+    no_prev = x.copy()
+    no_prev[:, history_term_slice("prev_action")] = 0.0
+    variants = {"student inputs (967)": x, "previous actions zeroed": no_prev, "mean only": np.zeros((len(x), 0))}
+    if "teacher_obs" in z:
+        obs = z["teacher_obs"].copy()
+        obs[:, OBS_SLICES["actions"]] = 0.0
+        state_xy_free = z["state"][:, 2:]
+        variants |= {"previous actions zeroed, + teacher's observation and reference ahead":
+                     np.c_[no_prev, obs, z["reference_ahead"]],
+                     "previous actions zeroed, + the simulator's state (privileged)": np.c_[no_prev, state_xy_free],
+                     "the simulator's state only (privileged)": state_xy_free}
+    if "soil_under_feet" in z:
+        soil = z["soil_under_feet"]
+        variants |= {"previous actions zeroed, + the soil under the feet (privileged)": np.c_[no_prev, soil],
+                     "previous actions zeroed, + the simulator's state and the soil under the feet (privileged)":
+                     np.c_[no_prev, state_xy_free, soil],
+                     "the soil under the feet only (privileged)": soil}
+    return variants
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
@@ -61,24 +84,8 @@ def main(argv=None) -> None:
         keep = z["step"] < a.max_step
         z = {k: v[keep] for k, v in z.items()}
     y = z["label"] - z["student"] if a.target == "step" else z["label"]
-    x, y, windows = z["inputs"], y[:, legs].astype(np.float64), z["clip"]
-    no_prev = x.copy()
-    no_prev[:, history_term_slice("prev_action")] = 0.0
-    variants = {"student inputs (967)": x, "previous actions zeroed": no_prev, "mean only": np.zeros((len(x), 0))}
-    if "teacher_obs" in z:
-        obs = z["teacher_obs"].copy()
-        obs[:, OBS_SLICES["actions"]] = 0.0
-        state_xy_free = z["state"][:, 2:]
-        variants |= {"previous actions zeroed, + teacher's observation and reference ahead":
-                     np.c_[no_prev, obs, z["reference_ahead"]],
-                     "previous actions zeroed, + the simulator's state (privileged)": np.c_[no_prev, state_xy_free],
-                     "the simulator's state only (privileged)": state_xy_free}
-    if "soil_under_feet" in z:
-        soil = z["soil_under_feet"]
-        variants |= {"previous actions zeroed, + the soil under the feet (privileged)": np.c_[no_prev, soil],
-                     "previous actions zeroed, + the simulator's state and the soil under the feet (privileged)":
-                     np.c_[no_prev, state_xy_free, soil],
-                     "the soil under the feet only (privileged)": soil}
+    y, windows = y[:, legs].astype(np.float64), z["clip"]
+    variants = input_variants(z)
     out = {"run": str(a.run), "round": a.round, "family": a.family, "labels": int(len(y)),
            "windows": sorted(set(windows.tolist())), "acting": chunk["acting"], "max_step": a.max_step, "target": a.target,
            "r2_legs": {}}

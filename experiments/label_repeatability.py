@@ -98,6 +98,9 @@ def main(argv=None) -> None:
     ap.add_argument("--center", default="planner", choices=["planner", "student"],
                     help="where a planning step's candidates start: the planner's own plan or the student's correction")
     ap.add_argument("--effort-weight", type=float, default=0.0, help="score cost per step of the squared correction")
+    ap.add_argument("--acting", default="student", choices=["student", "planner"],
+                    help="who acts: the student (a DAgger round's states) or planner A (round 0's states)")
+    ap.add_argument("--host-threads", type=int, default=1, help="threads that step the environments' simulators")
     ap.add_argument("--twin-seed-offset", type=int, default=1000,
                     help="planner B's seed minus planner A's (0: the same stream, a check that must give R^2 1)")
     ap.add_argument("--planners", type=int, default=2,
@@ -115,9 +118,10 @@ def main(argv=None) -> None:
     if a.planners < 2:
         ap.error("--planners must be at least 2")
     twins = [PlannerPolicy(teacher, pcfg, a.seed + i * a.twin_seed_offset) for i in range(1, a.planners)]
-    lab = TwinLabeling(student, PlannerPolicy(teacher, pcfg, a.seed), twins, center=a.center)
+    lab = TwinLabeling(student, PlannerPolicy(teacher, pcfg, a.seed), twins, expert_acts=a.acting == "planner",
+                       center=a.center)
     ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
-                          duration=a.seconds, out=a.out / "run", planner=pcfg, force=True)
+                          duration=a.seconds, out=a.out / "run", planner=pcfg, force=True, host_threads=a.host_threads)
     res = run_evaluation(ecfg, True, given=(lab, lab.info(), teacher))
     every = [np.concatenate(lab.labels)] + [np.concatenate(t) for t in lab.twin_labels]
     first, second = every[0], every[1]
@@ -128,7 +132,7 @@ def main(argv=None) -> None:
         ensemble = {"planners": len(every), "pairwise_ceiling_r2_mean": float(np.mean([x["ceiling_r2"] for x in pairs])),
                     f"mean_of_{half}_against_mean_of_{len(every) - half}": repeatability(
                         np.mean(every[:half], axis=0), np.mean(every[half: 2 * half], axis=0))}
-    out = {"student": a.student, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
+    out = {"student": a.student, "acting": a.acting, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
            "twin_seed_offset": a.twin_seed_offset, "planner": {"samples": a.samples, "horizon": a.horizon, "mode": a.mode,
                                                           "temperature": a.temperature, "warm_start": a.warm_start,
                                                           "noise": a.noise, "effort_weight": a.effort_weight,
@@ -143,10 +147,10 @@ def main(argv=None) -> None:
     write_json(a.out / "repeatability.json", out)
     from softtrack.provenance import save_npz
 
-    n = len(lab.labels[0])
     names = [t.clip.name for t in res["_runner"].tasks]
-    save_npz(a.out / "labels.npz", labels=np.stack(every), inputs=np.concatenate(lab.inputs), student=student_corr,
-             clip=np.tile(np.array(names), len(lab.labels)), step=np.repeat(np.arange(len(lab.labels)), n))
+    # planner A's label and what a distillation chunk keeps (inputs, the student's correction, clip, step, the
+    # candidate inputs and the soil under the feet) as `label`, ...; every planner's labels as `labels`
+    save_npz(a.out / "labels.npz", labels=np.stack(every), **lab.arrays(names))
     print(json.dumps({k: v for k, v in out.items() if k != "per_joint_correlation"}, indent=1, default=str))
 
 

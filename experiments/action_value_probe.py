@@ -37,6 +37,7 @@ from softtrack.planner.sampling import PlannerPolicy
 from softtrack.policy.checkpoint import build_actor, load_checkpoint
 from softtrack.policy.teachers import load_teacher
 from softtrack.provenance import save_npz, write_json
+from softtrack.soil.config import SoilConfig
 
 
 def features(u: np.ndarray, z: np.ndarray | None) -> np.ndarray:
@@ -143,6 +144,9 @@ def main(argv=None) -> None:
     ap.add_argument("student", help="a residual checkpoint that acts, or 'teacher'")
     ap.add_argument("out", type=Path)
     ap.add_argument("--family", default="mud")
+    ap.add_argument("--soil", default="surrogate", choices=["surrogate", "rigid"],
+                    help="the ground (the default calibrated surrogate; before 2026-12-21 14:15 UTC this script ran "
+                         "rigid ground whatever --family said: its family was only a name)")
     ap.add_argument("--clips", nargs="+", default=["train@2.0"])
     ap.add_argument("--seconds", type=float, default=1.2)
     ap.add_argument("--seed", type=int, default=103)
@@ -165,6 +169,7 @@ def main(argv=None) -> None:
         lab = LabelingPolicy(ResidualPolicy.with_actor(actor, teacher, {"student": a.student}), planner, expert_acts=False)
         ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
                               duration=a.seconds, out=a.out / "run", planner=pcfg, force=True,
+                              soil=SoilConfig(backend=a.soil),
                               host_threads=a.host_threads)
         res = run_evaluation(ecfg, True, given=(lab, lab.info(), teacher))
         names = np.array([t.clip.name for t in res["_runner"].tasks])
@@ -181,7 +186,7 @@ def main(argv=None) -> None:
     c = cand.transpose(0, 2, 1, 3).reshape(P * N, K, -1)
     windows = np.tile(z["clip"], P)
     inputs, state = z["inputs"].reshape(P * N, -1), z["state"].reshape(P * N, -1)
-    out = {"student": a.student, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
+    out = {"student": a.student, "soil": a.soil, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
            "samples": K, "horizon": a.horizon, "planning_states": int(P * N), "windows": sorted(set(windows.tolist())),
            "mean_best_advantage": float(adv.max(1).mean()), "mean_advantage": float(adv.mean()),
            "advantage_percentiles_1_10_50_90_99": np.percentile(adv, [1, 10, 50, 90, 99]).tolist(),

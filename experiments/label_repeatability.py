@@ -10,8 +10,10 @@ from the same real state and give their corrections; the acting policy's action 
 If two labels of one state differ as much as labels of different states, no regressor on any input can
 fit them: 1 - E|a - b|^2 / (2 Var a) is the R^2 the best function of the state could reach if the two
 labels are independent draws around it (the *repeatability ceiling*). Written: OUT_DIR/repeatability.json
-(and the evaluation run of the acting policy in OUT_DIR/run), OUT_DIR/labels.npz (every planner's labels,
-the student's inputs and correction, clip and control step per state). With ``--center student`` also the
+(and the evaluation run of the acting policy in OUT_DIR/run), OUT_DIR/labels.npz (every planner's labels as
+`labels`, and what a distillation chunk's labels.npz holds: planner A's as `label`, the student's inputs and
+correction, clip and control step per state, the candidate inputs and the soil under the feet). ``--acting
+planner`` lets planner A act (round 0's states). With ``--center student`` also the
 repeatability of the step from the student's correction (label minus the student's own correction).
 """
 
@@ -33,6 +35,7 @@ from softtrack.policy.checkpoint import build_actor, load_checkpoint
 from softtrack.policy.teachers import load_teacher
 from softtrack.provenance import write_json
 from softtrack.robot import G1Spec
+from softtrack.soil.config import SoilConfig
 
 
 class TwinLabeling(LabelingPolicy):
@@ -86,6 +89,9 @@ def main(argv=None) -> None:
     ap.add_argument("student", help="a residual checkpoint that acts, or 'teacher' (the zero correction)")
     ap.add_argument("out", type=Path)
     ap.add_argument("--family", default="mud")
+    ap.add_argument("--soil", default="surrogate", choices=["surrogate", "rigid"],
+                    help="the ground (the default calibrated surrogate; before 2026-12-21 14:15 UTC this script ran "
+                         "rigid ground whatever --family said: its family was only a name)")
     ap.add_argument("--clips", nargs="+", default=["train@2.0"])
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=102)
@@ -121,7 +127,8 @@ def main(argv=None) -> None:
     lab = TwinLabeling(student, PlannerPolicy(teacher, pcfg, a.seed), twins, expert_acts=a.acting == "planner",
                        center=a.center)
     ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
-                          duration=a.seconds, out=a.out / "run", planner=pcfg, force=True, host_threads=a.host_threads)
+                          duration=a.seconds, out=a.out / "run", planner=pcfg, force=True,
+                          soil=SoilConfig(backend=a.soil), host_threads=a.host_threads)
     res = run_evaluation(ecfg, True, given=(lab, lab.info(), teacher))
     every = [np.concatenate(lab.labels)] + [np.concatenate(t) for t in lab.twin_labels]
     first, second = every[0], every[1]
@@ -132,7 +139,8 @@ def main(argv=None) -> None:
         ensemble = {"planners": len(every), "pairwise_ceiling_r2_mean": float(np.mean([x["ceiling_r2"] for x in pairs])),
                     f"mean_of_{half}_against_mean_of_{len(every) - half}": repeatability(
                         np.mean(every[:half], axis=0), np.mean(every[half: 2 * half], axis=0))}
-    out = {"student": a.student, "acting": a.acting, "family": a.family, "clips": a.clips, "seconds": a.seconds, "seed": a.seed,
+    out = {"student": a.student, "acting": a.acting, "soil": a.soil, "family": a.family, "clips": a.clips,
+           "seconds": a.seconds, "seed": a.seed,
            "twin_seed_offset": a.twin_seed_offset, "planner": {"samples": a.samples, "horizon": a.horizon, "mode": a.mode,
                                                           "temperature": a.temperature, "warm_start": a.warm_start,
                                                           "noise": a.noise, "effort_weight": a.effort_weight,

@@ -1,0 +1,106 @@
+"""Do the planner's corrections carry from window to window when the windows move like the dev clips?
+(docs/journal/2026-12-21-distillation.md, "Fast windows")
+
+    .venv/bin/python experiments/window_transfer.py OUT.json \\
+        --set train=runs/distill-v6/labels/round0_mud/labels.npz --set fast=runs/fast-labels/labels.npz
+
+Each --set NAME=labels.npz is one label file (a distillation chunk's, or experiments/label_repeatability.py's),
+its windows the clip names. For each set: leave-one-window-out ridge R^2 of the leg corrections for every input
+set of distill_loco.py (pooled as there: residuals over each held-out window's variance about its own mean), the
+share of the labels' variance that is a per-window mean, and, for a set with more windows than the smallest,
+the same R^2 on random subsets of the smallest set's window count (so that sets of unequal size compare). For
+each ordered pair of sets: fitted on every window of one, predicting each window of the other (the same pooled
+R^2). A diagnostic: the fast windows are the dev and reserved clips, which no candidate may be trained on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from distill_loco import input_variants, pooled_r2
+from softtrack.provenance import write_json
+from softtrack.robot import G1Spec
+
+SUBSET_VARIANTS = ("student inputs (967)", "mean only",
+                   "previous actions zeroed, + the simulator's state and the soil under the feet (privileged)")
+
+
+def transfer_r2(fa: np.ndarray, ya: np.ndarray, fb: np.ndarray, yb: np.ndarray, wb: np.ndarray, lam: float) -> float:
+    """Ridge fitted on every row of A (standardised by A, intercept unpenalised), R^2 on B pooled over B's windows."""
+    mu, sd, ym = fa.mean(0), fa.std(0) + 1e-3, ya.mean(0)
+    a, b = (fa - mu) / sd, (fb - mu) / sd
+    coef = np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ (ya - ym))
+    pred = b @ coef + ym
+    tot = sum(((yb[wb == w] - yb[wb == w].mean(0)) ** 2).sum() for w in set(wb.tolist()))
+    return float(1 - ((pred - yb) ** 2).sum() / tot)
+
+
+def between_window_share(y: np.ndarray, w: np.ndarray) -> float:
+    """The share of the labels' variance about their overall mean that is each window's own mean."""
+    total = ((y - y.mean(0)) ** 2).sum()
+    within = sum(((y[w == k] - y[w == k].mean(0)) ** 2).sum() for k in set(w.tolist()))
+    return float(1 - within / total)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--set", action="append", required=True, metavar="NAME=LABELS_NPZ",
+                    help="a named label file (at least one; two or more for the transfer table)")
+    ap.add_argument("--lambdas", type=float, nargs="+", default=[1e2, 1e4])
+    ap.add_argument("--subsets", type=int, default=20, help="random window subsets per larger set")
+    ap.add_argument("--seed", type=int, default=0, help="the subsets' generator")
+    a = ap.parse_args(argv)
+    legs = np.array(G1Spec().leg_mask) > 0
+    sets = {}
+    for spec in a.set:
+        name, _, path = spec.partition("=")
+        if not path:
+            ap.error(f"--set wants NAME=LABELS_NPZ, got {spec!r}")
+        with np.load(path) as z:
+            z = {k: z[k] for k in z.files if k != "labels"}
+        sets[name] = {"path": path, "y": z["label"][:, legs].astype(np.float64), "w": z["clip"],
+                      "x": input_variants(z)}
+    common = set.intersection(*(set(s["x"]) for s in sets.values()))
+    smallest = min(len(set(s["w"].tolist())) for s in sets.values())
+    rng = np.random.default_rng(a.seed)
+    out = {"sets": {}, "transfer": {}, "lambdas": a.lambdas}
+    for name, s in sets.items():
+        windows = sorted(set(s["w"].tolist()))
+        rec = {"path": s["path"], "labels": int(len(s["y"])), "windows": windows,
+               "mean_abs_label": float(np.abs(s["y"]).mean()),
+               "between_window_share_of_variance": between_window_share(s["y"], s["w"]),
+               "loo_r2_legs": {v: {f"{lam:g}": pooled_r2(f, s["y"], s["w"], lam) for lam in a.lambdas}
+                               for v, f in s["x"].items()}}
+        if len(windows) > smallest:
+            picks = [sorted(rng.choice(windows, smallest, replace=False).tolist()) for _ in range(a.subsets)]
+            rec[f"loo_r2_legs_on_{smallest}_window_subsets"] = sub = {}
+            for v in (v for v in SUBSET_VARIANTS if v in s["x"]):
+                vals = {f"{lam:g}": [] for lam in a.lambdas}
+                for p in picks:
+                    keep = np.isin(s["w"], p)
+                    for lam in a.lambdas:
+                        vals[f"{lam:g}"].append(pooled_r2(s["x"][v][keep], s["y"][keep], s["w"][keep], lam))
+                sub[v] = {k: {"mean": float(np.mean(x)), "min": float(np.min(x)), "max": float(np.max(x))}
+                          for k, x in vals.items()}
+        out["sets"][name] = rec
+        print(f"{name}: {rec['labels']} labels, {len(windows)} windows, between-window share "
+              f"{rec['between_window_share_of_variance']:.2f}", flush=True)
+        for v, r in rec["loo_r2_legs"].items():
+            print(f"  {v:72s} " + "  ".join(f"lambda {k}: {x:.3f}" for k, x in r.items()), flush=True)
+    for (na, sa), (nb, sb) in itertools.permutations(sets.items(), 2):
+        out["transfer"][f"{na} -> {nb}"] = t = {
+            v: {f"{lam:g}": transfer_r2(sa["x"][v], sa["y"], sb["x"][v], sb["y"], sb["w"], lam) for lam in a.lambdas}
+            for v in sorted(common)}
+        print(f"fitted on {na}, predicting {nb}:", flush=True)
+        for v, r in t.items():
+            print(f"  {v:72s} " + "  ".join(f"lambda {k}: {x:.3f}" for k, x in r.items()), flush=True)
+    write_json(a.out, out)
+
+
+if __name__ == "__main__":
+    main()

@@ -75,12 +75,13 @@ def test_observation_corruption_is_on_by_default_seeded_and_recorded(tmp_path):
     assert key(a) != key(off) and key(a) != key(c)
 
 
-def test_soil_families_run_on_rigid_and_say_so(tmp_path):
+def test_soil_families_run_on_rigid_and_say_so(tmp_path, capsys):
     out = tmp_path / "fam"
     assert main(["evaluate", "--families", "ground", "sand", "mud", "mixed_rocks", "--clips", "dev",
                  "--duration", "1", "--out", str(out)]) == 0
     res = json.loads((out / "evaluation.json").read_text())
     assert res["soil_backend"] == "rigid" and list(res["families"]) == ["ground", "sand", "mud", "mixed_rocks"]
+    assert "sand, mud, mixed_rocks run on flat rigid ground" in capsys.readouterr().err
 
 
 @pytest.fixture()

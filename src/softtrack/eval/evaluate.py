@@ -7,6 +7,7 @@ only once the run completed.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -142,6 +143,11 @@ def prepare(cfg: EvaluateConfig, given=None):
     teacher) built by the caller (distillation's labelling policy) in place of --policy."""
     families = check_families(cfg.families)
     cfg.soil.check()
+    if cfg.soil.backend == "rigid" and set(families) - {"ground"}:
+        # allowed (the families' layouts on flat ground, recorded as soil_backend "rigid"), but easy to do unmeant:
+        # two experiment scripts labelled "mud" for a day on rigid ground because their config left the soil out
+        print(f"note: {', '.join(f for f in families if f != 'ground')} run on flat rigid ground here (--soil rigid, "
+              "the default); give --soil surrogate or --soil mpm for the soil", file=sys.stderr)
     from softtrack.soil.setup import check_host
 
     check_host(cfg.soil, cfg.host)

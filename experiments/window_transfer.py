@@ -10,7 +10,8 @@ set of distill_loco.py (pooled as there: residuals over each held-out window's v
 share of the labels' variance that is a per-window mean, and, for a set with more windows than the smallest,
 the same R^2 on random subsets of the smallest set's window count (so that sets of unequal size compare). For
 each ordered pair of sets: fitted on every window of one, predicting each window of the other (the same pooled
-R^2). A diagnostic: the fast windows are the dev and reserved clips, which no candidate may be trained on.
+R^2). With two planners' labels in a file, the repeatability ceiling split into the windows' means and the
+part within windows. A diagnostic: the fast windows are the dev and reserved clips, which no candidate may be trained on.
 """
 
 from __future__ import annotations
@@ -46,6 +47,41 @@ def between_window_share(y: np.ndarray, w: np.ndarray) -> float:
     return float(1 - within / total)
 
 
+def demeaned(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Each window's rows minus that window's mean."""
+    out = v.astype(np.float64).copy()
+    for k in set(w.tolist()):
+        out[w == k] -= out[w == k].mean(0)
+    return out
+
+
+def split_ceilings(la: np.ndarray, lb: np.ndarray, w: np.ndarray) -> dict:
+    """Two planners' labels of the same states: the repeatability ceiling (1 - E|a - b|^2 / 2 Var a) of the
+    windows' mean labels, and of the labels about their window's mean (the part a fit across windows learns)."""
+    ks = sorted(set(w.tolist()))
+    ma, mb = (np.array([v[w == k].mean(0) for k in ks]) for v in (la, lb))
+    da, db = demeaned(la, w), demeaned(lb, w)
+    return {"window_means_correlation": float(np.corrcoef(ma.ravel(), mb.ravel())[0, 1]),
+            "ceiling_r2_window_means": float(1 - ((ma - mb) ** 2).sum() / (2 * ((ma - la.mean(0)) ** 2).sum())),
+            "ceiling_r2_within_windows": float(1 - ((da - db) ** 2).sum() / (2 * (da ** 2).sum())),
+            "ceiling_r2": float(1 - ((la - lb) ** 2).sum() / (2 * ((la - la.mean(0)) ** 2).sum()))}
+
+
+def running_means(x: np.ndarray, w: np.ndarray, step: np.ndarray, tau_steps: float) -> np.ndarray:
+    """Causal exponentially weighted means of each window's rows over its control steps (time constant
+    tau_steps): the slow part of what the student has seen so far, as a recurrent input could keep it."""
+    out = np.empty_like(x, dtype=np.float64)
+    alpha = 1.0 / max(tau_steps, 1.0)
+    for k in set(w.tolist()):
+        idx = np.flatnonzero(w == k)
+        idx = idx[np.argsort(step[idx], kind="stable")]
+        m = x[idx[0]].astype(np.float64)
+        for i in idx:
+            m = (1 - alpha) * m + alpha * x[i]
+            out[i] = m
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
@@ -54,6 +90,9 @@ def main(argv=None) -> None:
     ap.add_argument("--lambdas", type=float, nargs="+", default=[1e2, 1e4])
     ap.add_argument("--subsets", type=int, default=20, help="random window subsets per larger set")
     ap.add_argument("--seed", type=int, default=0, help="the subsets' generator")
+    ap.add_argument("--running-mean-s", type=float, nargs="*", default=[0.5, 2.0],
+                    help="time constants (s) of running means of the inputs (previous actions zeroed) added as inputs")
+    ap.add_argument("--control-hz", type=float, default=50.0, help="control steps per second of the label files")
     a = ap.parse_args(argv)
     legs = np.array(G1Spec().leg_mask) > 0
     sets = {}
@@ -62,20 +101,31 @@ def main(argv=None) -> None:
         if not path:
             ap.error(f"--set wants NAME=LABELS_NPZ, got {spec!r}")
         with np.load(path) as z:
+            twins = z["labels"][:2, :, legs].astype(np.float64) if "labels" in z.files else None
             z = {k: z[k] for k in z.files if k != "labels"}
-        sets[name] = {"path": path, "y": z["label"][:, legs].astype(np.float64), "w": z["clip"],
-                      "x": input_variants(z)}
+        x = input_variants(z)
+        for tau in a.running_mean_s:
+            slow = running_means(x["previous actions zeroed"], z["clip"], z["step"], tau * a.control_hz)
+            x[f"previous actions zeroed, + their running means over {tau:g} s"] = np.c_[x["previous actions zeroed"], slow]
+        sets[name] = {"path": path, "y": z["label"][:, legs].astype(np.float64), "w": z["clip"], "x": x, "twins": twins}
     common = set.intersection(*(set(s["x"]) for s in sets.values()))
     smallest = min(len(set(s["w"].tolist())) for s in sets.values())
     rng = np.random.default_rng(a.seed)
-    out = {"sets": {}, "transfer": {}, "lambdas": a.lambdas}
+    out = {"sets": {}, "transfer": {}, "lambdas": a.lambdas, "running_mean_s": a.running_mean_s}
     for name, s in sets.items():
         windows = sorted(set(s["w"].tolist()))
         rec = {"path": s["path"], "labels": int(len(s["y"])), "windows": windows,
                "mean_abs_label": float(np.abs(s["y"]).mean()),
                "between_window_share_of_variance": between_window_share(s["y"], s["w"]),
                "loo_r2_legs": {v: {f"{lam:g}": pooled_r2(f, s["y"], s["w"], lam) for lam in a.lambdas}
-                               for v, f in s["x"].items()}}
+                               for v, f in s["x"].items()},
+               # the same with labels and inputs taken about each window's own mean: does the part of a label that
+               # varies within a window follow the state the same way on every window (the window's mean given)?
+               "loo_r2_legs_within_window": {v: {f"{lam:g}": pooled_r2(demeaned(f, s["w"]), demeaned(s["y"], s["w"]),
+                                                                       s["w"], lam) for lam in a.lambdas}
+                                             for v, f in s["x"].items() if f.shape[1]}}
+        if s["twins"] is not None:  # two planners labelled the same states (label_repeatability.py)
+            rec["repeatability_split"] = split_ceilings(s["twins"][0], s["twins"][1], s["w"])
         if len(windows) > smallest:
             picks = [sorted(rng.choice(windows, smallest, replace=False).tolist()) for _ in range(a.subsets)]
             rec[f"loo_r2_legs_on_{smallest}_window_subsets"] = sub = {}
@@ -89,8 +139,11 @@ def main(argv=None) -> None:
                           for k, x in vals.items()}
         out["sets"][name] = rec
         print(f"{name}: {rec['labels']} labels, {len(windows)} windows, between-window share "
-              f"{rec['between_window_share_of_variance']:.2f}", flush=True)
+              f"{rec['between_window_share_of_variance']:.2f}", rec.get("repeatability_split", ""), flush=True)
         for v, r in rec["loo_r2_legs"].items():
+            print(f"  {v:72s} " + "  ".join(f"lambda {k}: {x:.3f}" for k, x in r.items()), flush=True)
+        print("  within windows (labels and inputs about each window's mean):")
+        for v, r in rec["loo_r2_legs_within_window"].items():
             print(f"  {v:72s} " + "  ".join(f"lambda {k}: {x:.3f}" for k, x in r.items()), flush=True)
     for (na, sa), (nb, sb) in itertools.permutations(sets.items(), 2):
         out["transfer"][f"{na} -> {nb}"] = t = {

@@ -1,5 +1,5 @@
 """Do the planner's corrections carry from window to window when the windows move like the dev clips?
-(docs/journal/2026-12-21-distillation.md, "Fast windows")
+(docs/journal/2026-12-21-distillation.md, "On the soil: the label measurements again")
 
     .venv/bin/python experiments/window_transfer.py OUT.json \\
         --set train=runs/distill-v6/labels/round0_mud/labels.npz --set fast=runs/fast-labels/labels.npz
@@ -7,7 +7,9 @@
 Each --set NAME=labels.npz is one label file (a distillation chunk's, or experiments/label_repeatability.py's),
 its windows the clip names. For each set: leave-one-window-out ridge R^2 of the leg corrections for every input
 set of distill_loco.py (pooled as there: residuals over each held-out window's variance about its own mean), the
-share of the labels' variance that is a per-window mean, and, for a set with more windows than the smallest,
+share of the labels' variance that is a per-window mean, the same R^2 with labels and inputs taken about each
+window's own mean (does the part of a label that varies within a window follow the state alike on every window?),
+inputs with their causal running means added (--running-mean-s), and, for a set with more windows than the smallest,
 the same R^2 on random subsets of the smallest set's window count (so that sets of unequal size compare). For
 each ordered pair of sets: fitted on every window of one, predicting each window of the other (the same pooled
 R^2). With two planners' labels in a file, the repeatability ceiling split into the windows' means and the

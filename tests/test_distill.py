@@ -243,3 +243,40 @@ def test_a_setting_added_after_registration_counts_as_unchanged_only_at_its_defa
     assert not _same(old["planner"], {"samples": 16, "noise": "common"}, {"samples": 16, "noise": "per-step"})
     assert not _same(old["planner"], {"samples": 8, "noise": "per-step"}, {"samples": 16, "noise": "per-step"})
     assert _same(_MISSING, None, None) and not _same(_MISSING, ["abc"], None)
+
+
+def _experiment(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parent.parent / "experiments" / f"{name}.py"
+    sys.path.insert(0, str(path.parent))  # window_transfer imports distill_loco beside it
+    try:
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path.remove(str(path.parent))
+    return mod
+
+
+def test_label_repeatability_runs_on_the_soil_and_window_transfer_reads_it(tmp_path):
+    """experiments/label_repeatability.py labels on the soil it is given (until 2026-12-21 it ran rigid ground
+    whatever --family said): the run's config names the surrogate and the soil under the feet is recorded. Two
+    planners on one random stream (--twin-seed-offset 0) label alike, so window_transfer.py's repeatability
+    ceilings, of the whole label, the window means and the part within windows, are all 1."""
+    out = tmp_path / "lr"
+    _experiment("label_repeatability").main(
+        ["teacher", str(out), "--family", "mud", "--clips", "train:train00", "train:train08", "--seconds", "0.12",
+         "--samples", "4", "--horizon", "4", "--acting", "planner", "--twin-seed-offset", "0", "--seed", "104"])
+    assert json.loads((out / "run" / "config.json").read_text())["soil"]["backend"] == "surrogate"
+    rep = json.loads((out / "repeatability.json").read_text())
+    assert rep["soil"] == "surrogate" and rep["acting"] == "planner" and rep["r2_of_b_predicting_a"] == 1.0
+    with np.load(out / "labels.npz") as z:
+        assert z["labels"].shape == (2, len(z["label"]), 29) and set(z["clip"]) == {"train00", "train08"}
+        assert np.abs(z["soil_under_feet"][:, :2]).max() > 0  # the feet's soil force: on rigid ground all zero
+    res = tmp_path / "wt.json"
+    _experiment("window_transfer").main([str(res), "--set", f"a={out / 'labels.npz'}", "--running-mean-s", "0.5"])
+    split = json.loads(res.read_text())["sets"]["a"]["repeatability_split"]
+    assert split == pytest.approx({"window_means_correlation": 1.0, "ceiling_r2_window_means": 1.0,
+                                   "ceiling_r2_within_windows": 1.0, "ceiling_r2": 1.0})

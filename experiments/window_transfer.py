@@ -12,8 +12,9 @@ window's own mean (does the part of a label that varies within a window follow t
 inputs with their causal running means added (--running-mean-s), and, for a set with more windows than the smallest,
 the same R^2 on random subsets of the smallest set's window count (so that sets of unequal size compare). For
 each ordered pair of sets: fitted on every window of one, predicting each window of the other (the same pooled
-R^2). With two planners' labels in a file, the repeatability ceiling split into the windows' means and the
-part within windows. A diagnostic: the fast windows are the dev and reserved clips, which no candidate may be trained on.
+R^2). --pooled-curve: the sets pooled, R^2 against the number of windows fitted. With two planners' labels in
+a file, the repeatability ceiling split into the windows' means and the part within windows. A diagnostic: the
+fast windows are the dev and reserved clips, which no candidate may be trained on.
 """
 
 from __future__ import annotations
@@ -69,6 +70,20 @@ def split_ceilings(la: np.ndarray, lb: np.ndarray, w: np.ndarray) -> dict:
             "ceiling_r2": float(1 - ((la - lb) ** 2).sum() / (2 * ((la - la.mean(0)) ** 2).sum()))}
 
 
+def subset_r2(s: dict, picks: list[list[str]], lambdas) -> dict:
+    """Leave-one-window-out R^2 of SUBSET_VARIANTS on each window subset of ``picks``: mean, min and max."""
+    sub = {}
+    for v in (v for v in SUBSET_VARIANTS if v in s["x"]):
+        vals = {f"{lam:g}": [] for lam in lambdas}
+        for p in picks:
+            keep = np.isin(s["w"], p)
+            for lam in lambdas:
+                vals[f"{lam:g}"].append(pooled_r2(s["x"][v][keep], s["y"][keep], s["w"][keep], lam))
+        sub[v] = {k: {"mean": float(np.mean(x)), "min": float(np.min(x)), "max": float(np.max(x))}
+                  for k, x in vals.items()}
+    return sub
+
+
 def running_means(x: np.ndarray, w: np.ndarray, step: np.ndarray, tau_steps: float) -> np.ndarray:
     """Causal exponentially weighted means of each window's rows over its control steps (time constant
     tau_steps): the slow part of what the student has seen so far, as a recurrent input could keep it."""
@@ -94,6 +109,9 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0, help="the subsets' generator")
     ap.add_argument("--running-mean-s", type=float, nargs="*", default=[0.5, 2.0],
                     help="time constants (s) of running means of the inputs (previous actions zeroed) added as inputs")
+    ap.add_argument("--pooled-curve", type=int, nargs="*", default=[],
+                    help="window counts: the sets pooled (windows named SET/CLIP), leave-one-window-out R^2 on --subsets "
+                         "random subsets of each count (the whole pool once): does R^2 rise with more windows?")
     ap.add_argument("--control-hz", type=float, default=50.0, help="control steps per second of the label files")
     a = ap.parse_args(argv)
     legs = np.array(G1Spec().leg_mask) > 0
@@ -130,15 +148,7 @@ def main(argv=None) -> None:
             rec["repeatability_split"] = split_ceilings(s["twins"][0], s["twins"][1], s["w"])
         if len(windows) > smallest:
             picks = [sorted(rng.choice(windows, smallest, replace=False).tolist()) for _ in range(a.subsets)]
-            rec[f"loo_r2_legs_on_{smallest}_window_subsets"] = sub = {}
-            for v in (v for v in SUBSET_VARIANTS if v in s["x"]):
-                vals = {f"{lam:g}": [] for lam in a.lambdas}
-                for p in picks:
-                    keep = np.isin(s["w"], p)
-                    for lam in a.lambdas:
-                        vals[f"{lam:g}"].append(pooled_r2(s["x"][v][keep], s["y"][keep], s["w"][keep], lam))
-                sub[v] = {k: {"mean": float(np.mean(x)), "min": float(np.min(x)), "max": float(np.max(x))}
-                          for k, x in vals.items()}
+            rec[f"loo_r2_legs_on_{smallest}_window_subsets"] = subset_r2(s, picks, a.lambdas)
         out["sets"][name] = rec
         print(f"{name}: {rec['labels']} labels, {len(windows)} windows, between-window share "
               f"{rec['between_window_share_of_variance']:.2f}", rec.get("repeatability_split", ""), flush=True)
@@ -154,6 +164,21 @@ def main(argv=None) -> None:
         print(f"fitted on {na}, predicting {nb}:", flush=True)
         for v, r in t.items():
             print(f"  {v:72s} " + "  ".join(f"lambda {k}: {x:.3f}" for k, x in r.items()), flush=True)
+    if a.pooled_curve:
+        names = [v for v in SUBSET_VARIANTS if v in common]
+        pool = {"y": np.concatenate([s["y"] for s in sets.values()]),
+                "w": np.concatenate([np.char.add(f"{n}/", s["w"].astype(str)) for n, s in sets.items()]),
+                "x": {v: np.concatenate([s["x"][v] for s in sets.values()]) for v in names}}
+        windows = sorted(set(pool["w"].tolist()))
+        out["pooled_curve"] = curve = {"windows": windows}
+        for k in a.pooled_curve:
+            if not 2 <= k <= len(windows):
+                ap.error(f"--pooled-curve {k}: between 2 and the pooled {len(windows)} windows")
+            n = 1 if k == len(windows) else a.subsets
+            curve[str(k)] = subset_r2(pool, [sorted(rng.choice(windows, k, replace=False).tolist()) for _ in range(n)],
+                                      a.lambdas)
+            print(f"pooled, {k} windows: " + "  ".join(f"{v}: {r[f'{a.lambdas[-1]:g}']['mean']:.3f}"
+                                                      for v, r in curve[str(k)].items()), flush=True)
     write_json(a.out, out)
 
 

@@ -25,19 +25,14 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
+from acting_run import acting_student, add_acting_arguments, run_acting
 from softtrack.distill.labels import LabelingPolicy
-from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
-from softtrack.eval.policies import ResidualPolicy
 from softtrack.planner.config import PlannerConfig
 from softtrack.planner.sampling import PlannerPolicy
-from softtrack.policy.checkpoint import build_actor, load_checkpoint
-from softtrack.policy.teachers import load_teacher
 from softtrack.provenance import save_npz, write_json
-from softtrack.soil.config import SoilConfig
 
 
 def features(u: np.ndarray, z: np.ndarray | None) -> np.ndarray:
@@ -141,37 +136,19 @@ def loco_mlp(adv, cand, states, windows, n_pc: int, epochs: int = 30, seed: int 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("student", help="a residual checkpoint that acts, or 'teacher'")
-    ap.add_argument("out", type=Path)
-    ap.add_argument("--family", default="mud")
-    ap.add_argument("--soil", default="surrogate", choices=["surrogate", "rigid"],
-                    help="the ground (the default calibrated surrogate; before 2026-12-21 14:15 UTC this script ran "
-                         "rigid ground whatever --family said: its family was only a name)")
-    ap.add_argument("--clips", nargs="+", default=["train@2.0"])
-    ap.add_argument("--seconds", type=float, default=1.2)
-    ap.add_argument("--seed", type=int, default=103)
-    ap.add_argument("--samples", type=int, default=64)
-    ap.add_argument("--horizon", type=int, default=40)
+    add_acting_arguments(ap, seconds=1.2, seed=103, samples=64)
     ap.add_argument("--components", type=int, nargs="+", default=[4, 16], help="principal components of the state")
     ap.add_argument("--lambdas", type=float, nargs="+", default=[1e1, 1e3])
     ap.add_argument("--analyse-only", action="store_true", help="reuse OUT_DIR/trials.npz")
     ap.add_argument("--mlp-epochs", type=int, default=30, help="epochs of the network action-value (0: skip it)")
-    ap.add_argument("--host-threads", type=int, default=1, help="threads stepping the environments and trials")
     a = ap.parse_args(argv)
     if not a.analyse_only:
-        teacher = load_teacher("holosoma-ppo")
-        actor = build_actor(teacher.torch_module(), seed=a.seed)
-        if a.student != "teacher":
-            actor.load_residual(load_checkpoint(Path(a.student))["residual"])
+        teacher, student = acting_student(a)
         pcfg = replace(PlannerConfig(), horizon=a.horizon, samples=a.samples, mode="mppi")
         planner = PlannerPolicy(teacher, pcfg, a.seed)
         planner.trials = []
-        lab = LabelingPolicy(ResidualPolicy.with_actor(actor, teacher, {"student": a.student}), planner, expert_acts=False)
-        ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
-                              duration=a.seconds, out=a.out / "run", planner=pcfg, force=True,
-                              soil=SoilConfig(backend=a.soil),
-                              host_threads=a.host_threads)
-        res = run_evaluation(ecfg, True, given=(lab, lab.info(), teacher))
+        lab = LabelingPolicy(student, planner, expert_acts=False)
+        res = run_acting(a, lab, teacher, pcfg)
         names = np.array([t.clip.name for t in res["_runner"].tasks])
         steps = np.arange(0, len(lab.labels), pcfg.interval)[:len(planner.trials)]  # the control steps that planned
         save_npz(a.out / "trials.npz", cand=np.stack([t[0] for t in planner.trials]),

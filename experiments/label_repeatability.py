@@ -22,20 +22,15 @@ from __future__ import annotations
 import argparse
 import json
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
+from acting_run import acting_student, add_acting_arguments, run_acting
 from softtrack.distill.labels import LabelingPolicy
-from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
-from softtrack.eval.policies import ResidualPolicy
 from softtrack.planner.config import PlannerConfig
 from softtrack.planner.sampling import PlannerPolicy
-from softtrack.policy.checkpoint import build_actor, load_checkpoint
-from softtrack.policy.teachers import load_teacher
 from softtrack.provenance import write_json
 from softtrack.robot import G1Spec
-from softtrack.soil.config import SoilConfig
 
 
 class TwinLabeling(LabelingPolicy):
@@ -86,17 +81,7 @@ def repeatability(a: np.ndarray, b: np.ndarray) -> dict:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("student", help="a residual checkpoint that acts, or 'teacher' (the zero correction)")
-    ap.add_argument("out", type=Path)
-    ap.add_argument("--family", default="mud")
-    ap.add_argument("--soil", default="surrogate", choices=["surrogate", "rigid"],
-                    help="the ground (the default calibrated surrogate; before 2026-12-21 14:15 UTC this script ran "
-                         "rigid ground whatever --family said: its family was only a name)")
-    ap.add_argument("--clips", nargs="+", default=["train@2.0"])
-    ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--seed", type=int, default=102)
-    ap.add_argument("--horizon", type=int, default=40)
-    ap.add_argument("--samples", type=int, default=16)
+    add_acting_arguments(ap, seconds=3.0, seed=102, samples=16)
     ap.add_argument("--mode", default="mppi", choices=["mppi", "argmax"])
     ap.add_argument("--temperature", type=float, default=1.0, help="MPPI temperature (score units)")
     ap.add_argument("--warm-start", default="shift", choices=["shift", "none"])
@@ -106,7 +91,6 @@ def main(argv=None) -> None:
     ap.add_argument("--effort-weight", type=float, default=0.0, help="score cost per step of the squared correction")
     ap.add_argument("--acting", default="student", choices=["student", "planner"],
                     help="who acts: the student (a DAgger round's states) or planner A (round 0's states)")
-    ap.add_argument("--host-threads", type=int, default=1, help="threads that step the environments' simulators")
     ap.add_argument("--twin-seed-offset", type=int, default=1000,
                     help="planner B's seed minus planner A's (0: the same stream, a check that must give R^2 1)")
     ap.add_argument("--planners", type=int, default=2,
@@ -114,22 +98,15 @@ def main(argv=None) -> None:
                          "the repeatability of the mean of half of them against the mean of the other half "
                          "(an ensemble label)")
     a = ap.parse_args(argv)
-    teacher = load_teacher("holosoma-ppo")
-    actor = build_actor(teacher.torch_module(), seed=a.seed)
-    if a.student != "teacher":
-        actor.load_residual(load_checkpoint(Path(a.student))["residual"])
+    teacher, student = acting_student(a)
     pcfg = replace(PlannerConfig(), horizon=a.horizon, samples=a.samples, mode=a.mode, temperature=a.temperature,
                    warm_start=a.warm_start, noise=a.noise, effort_weight=a.effort_weight)
-    student = ResidualPolicy.with_actor(actor, teacher, {"student": a.student})
     if a.planners < 2:
         ap.error("--planners must be at least 2")
     twins = [PlannerPolicy(teacher, pcfg, a.seed + i * a.twin_seed_offset) for i in range(1, a.planners)]
     lab = TwinLabeling(student, PlannerPolicy(teacher, pcfg, a.seed), twins, expert_acts=a.acting == "planner",
                        center=a.center)
-    ecfg = EvaluateConfig(policy="distill-labeling", families=(a.family,), clips=tuple(a.clips), seed=a.seed,
-                          duration=a.seconds, out=a.out / "run", planner=pcfg, force=True,
-                          soil=SoilConfig(backend=a.soil), host_threads=a.host_threads)
-    res = run_evaluation(ecfg, True, given=(lab, lab.info(), teacher))
+    res = run_acting(a, lab, teacher, pcfg)
     every = [np.concatenate(lab.labels)] + [np.concatenate(t) for t in lab.twin_labels]
     first, second = every[0], every[1]
     ensemble = {}

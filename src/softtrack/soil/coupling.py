@@ -98,6 +98,7 @@ class HostSoilCoupling:
         # soils stepped with the same link states after the material (their wrenches are not applied),
         # moved and reset with it: the planner's model soil beside a soil it cannot clone (planner/trials.py)
         self.followers: list = []
+        self.last_wrench: np.ndarray | None = None
         import mujoco
 
         m = host.model
@@ -142,6 +143,7 @@ class HostSoilCoupling:
         rows = self._soil_rows
         for i, e in enumerate(self.soil_envs):
             host.queue_body_wrenches(e, self.body_ids, W[i])  # W was checked finite by the soil backend
+        self.last_wrench = W  # what the material exchanged with each link this tick (followers may read it)
         for f in self.followers:
             f.step(links, collider_mass=mass)
         self.material_force[rows, self._cols] = F

@@ -96,6 +96,23 @@ HANDSET_MATERIALS = {
                              viscosity=100.0, suction=800.0),
 }
 MATERIAL_INDEX = {"none": 0, "sand": 1, "mud": 2}
+SOIL_MATERIALS = ("sand", "mud")  # the soil rows of the parameter table, in MATERIAL_INDEX order
+STIFFNESS_PARAMS = ("k_c", "k_phi", "k_unload")
+"""The moduli a stiffness scale multiplies: the Bekker yield moduli and the elastic (unloading) modulus. Scaling all
+three by one factor scales every pressure at a given penetration and leaves the plastic surface a given motion
+leaves unchanged (the surface after flow is bottom + p_yield / k_unload)."""
+DAMPING_PARAMS = ("yield_stress", "viscosity")
+"""The rate terms a damping scale multiplies: the Bingham yield stress and viscosity (mud's velocity-dependent
+resistance)."""
+
+
+def scale_material(m: "SurrogateMaterial", stiffness: float = 1.0, damping: float = 1.0) -> "SurrogateMaterial":
+    """``m`` with its stiffness moduli (STIFFNESS_PARAMS) times ``stiffness`` and its rate terms (DAMPING_PARAMS)
+    times ``damping``; every other parameter unchanged (the x0.5 / x2 preset worlds and the MPC's model)."""
+    from dataclasses import replace as _replace
+
+    return _replace(m, **{k: getattr(m, k) * stiffness for k in STIFFNESS_PARAMS},
+                    **{k: getattr(m, k) * damping for k in DAMPING_PARAMS})
 HANDSET_PRESET = "handset"
 """The hand-set parameters above (the default until 2026-12-17; every learning result before then ran on it)."""
 REFERENCE_PRESET = "mpm_voxel0.01_v2"
@@ -219,6 +236,9 @@ class SurrogateSoil:
         self.elastic = np.zeros((self.n_envs, len(self.owner)))  # per-point elastic penetration (relax_K > 0)
         self.wrench = np.zeros((self.n_envs, self.n_bodies, 6))
         self.force_norm = np.zeros((self.n_envs, self.n_bodies))
+        self.groups: np.ndarray | None = None  # per world its parameter group (set_world_materials), or None
+        self.keep_parts = False  # numpy kernel: keep each point's vertical force parts (vertical_parts)
+        self.vertical_parts: dict[str, np.ndarray] | None = None
         self._warp = None
         if cfg.kernel == "warp":
             from softtrack.soil.surrogate_warp import PARAMS, WarpStep
@@ -251,6 +271,8 @@ class SurrogateSoil:
         self.offset[i] = [spec.origin_xy[0], spec.origin_xy[1], 0.0]
         self.bed[i] = spec.bed.bottom_z
         self.mat[i] = self._material_map(spec)
+        if self.groups is not None:
+            self._group_rows([i])
         if self._warp is not None:
             self._warp.update_worlds()
 
@@ -262,6 +284,49 @@ class SurrogateSoil:
         self._param_rows = np.stack([self._params[k] for k in self._param_names], axis=1)
         if getattr(self, "_warp", None) is not None:
             self._warp.set_parameters(self._param_rows)
+
+    def set_world_materials(self, groups, materials: list[dict[str, "SurrogateMaterial"]]) -> None:
+        """Per-world materials: world ``w`` takes ``materials[groups[w]]`` (its sand and mud). The parameter table
+        gets two soil rows per group and each world's material map points at its group's rows, so one kernel
+        launch steps worlds of different soils (the MPC's per-robot model, its robust set). Call again with new
+        values as often as needed (same groups: the table is updated in place)."""
+        groups = np.asarray(groups, np.int64)
+        if groups.shape != (self.n_envs,) or len(materials) <= (groups.max() if len(groups) else -1):
+            raise ValueError(f"groups must give each of the {self.n_envs} worlds a group of the {len(materials)} given")
+        rows = [self._param_rows[0]]
+        keys = list(SurrogateMaterial.__dataclass_fields__)
+        for mats in materials:
+            for name in SOIL_MATERIALS:
+                m = mats.get(name, SurrogateMaterial())
+                rows.append(np.array([float(getattr(m, k)) for k in keys]))
+        table = np.stack(rows)
+        regroup = self.groups is None or not np.array_equal(self.groups, groups)
+        if regroup:
+            base = self._base_materials()
+            if len(table) > np.iinfo(np.int8).max and self.mat.dtype == np.int8:
+                self.mat = self.mat.astype(np.int16)
+            self.groups = groups
+            self.mat[...] = base
+            self._group_rows(range(self.n_envs))
+        self._param_rows = table
+        self._param_names = keys
+        self.materials = {k: v for k, v in materials[0].items()}  # describe(): the first group's
+        if self._warp is not None:
+            self._warp.set_parameters(table)
+            if regroup:
+                self._warp.update_worlds()
+
+    def _base_materials(self) -> np.ndarray:
+        """The material map with group offsets removed (1 sand, 2 mud, 0 none)."""
+        if self.groups is None:
+            return self.mat.copy()
+        return np.where(self.mat > 0, (self.mat - 1) % len(SOIL_MATERIALS) + 1, 0).astype(self.mat.dtype)
+
+    def _group_rows(self, worlds) -> None:
+        """Point worlds' material maps (holding base indices) at their group's rows."""
+        for w in worlds:
+            m = self.mat[w]
+            m[m > 0] += len(SOIL_MATERIALS) * int(self.groups[w])
 
     def _parameter_table(self) -> dict[str, np.ndarray]:
         keys = [f.name for f in SurrogateMaterial.__dataclass_fields__.values()]
@@ -374,7 +439,11 @@ class SurrogateSoil:
         v_dir = np.divide(vel, speed[..., None], out=np.zeros_like(vel), where=speed[..., None] > 1e-9)
         F = np.concatenate([F_h, Fz[..., None]], axis=-1) - v_dir * visc[..., None]
         # extraction resistance (mud suction) while immersed and moving up
-        F[..., 2] -= np.where(immersed & (vel[..., 2] > 0), prm["suction"] * area, 0.0)
+        suction = np.where(immersed & (vel[..., 2] > 0), prm["suction"] * area, 0.0)
+        F[..., 2] -= suction
+        if self.keep_parts:  # the vertical force by the terms a stiffness or a damping scale multiplies (scale_material)
+            self.vertical_parts = {"stiffness": Fz, "damping": -v_dir[..., 2] * visc, "rest": -suction,
+                                   "material": mat}
         return F
 
     def _deform(self, env, ix, iy, old, new, mask) -> None:
@@ -471,7 +540,9 @@ class SurrogateSoil:
             self.worlds = list(src.worlds) * c
             self.offset[...] = np.tile(src.offset, (c, 1))
             self.bed[...] = np.tile(src.bed, c)
-            self.mat.reshape(c, n, *self.mat.shape[1:])[...] = src.mat
+            self.mat.reshape(c, n, *self.mat.shape[1:])[...] = src._base_materials()
+            if self.groups is not None:
+                self._group_rows(range(self.n_envs))
             if self._warp is not None:
                 self._warp.update_worlds()
         for k in ("height", "shear_j", "elastic", "fresh", "wrench", "force_norm"):

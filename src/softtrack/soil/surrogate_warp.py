@@ -270,6 +270,7 @@ class WarpStep:
         self._wf, self._wt = self.w_force.numpy(), self.w_torque.numpy()
 
     _fast = None
+    prm = None
 
     def update_worlds(self) -> None:
         """Copy the soil's per-world geometry (tile offset, material map, bed) to the device after a move
@@ -280,6 +281,10 @@ class WarpStep:
         self.bed.assign(np.ascontiguousarray(soil.bed))
 
     def set_parameters(self, rows: np.ndarray) -> None:
+        rows = np.ascontiguousarray(rows, dtype=np.float64)
+        if getattr(self, "prm", None) is not None and tuple(self.prm.shape) == rows.shape:
+            self.prm.assign(rows)  # in place: the recorded launch keeps pointing at this buffer
+            return
         self.prm = wp.array(np.ascontiguousarray(rows, dtype=np.float64), dtype=wp.float64, device=self.device)
         self._launches = None  # recorded again with the new table
 

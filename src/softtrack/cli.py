@@ -274,6 +274,10 @@ def _evaluate(cfg: EvaluateConfig) -> int:
         pl = res["planner"]
         print(f"privileged: true (the planner plans on the simulator's own state: an upper bound, not a deployable "
               f"policy); {pl['planning_steps']} planning steps, {pl['planning_s_per_step']:.2f} s each")
+    elif res.get("mpc"):  # --policy mpc: its own model and estimate
+        m = res["mpc"]
+        print(f"mpc (not privileged): {m['planning_steps']} planning steps, {m['planning_s_per_step']:.2f} s each; "
+              f"model: {m['model_soil']}" + (f"; scales at the end {m['scales_end']}" if "scales_end" in m else ""))
     from softtrack.view.evaluation_page import evaluation_figures, write_evaluation_page
 
     evaluation_figures(cfg.out, res["_runner"])

@@ -24,7 +24,7 @@ from softtrack.eval.policies import TeacherPolicy
 from softtrack.eval.rollout import TrackingRunner
 from softtrack.host.mujoco_host import ResetNoise
 from softtrack.motion.library import resolve_clips
-from softtrack.planner.config import PlannerConfig
+from softtrack.planner.config import MPCConfig, PlannerConfig
 from softtrack.progress import LogProgress, on_terminal
 from softtrack.provenance import RunDir, append_jsonl, save_npz, write_json
 from softtrack.soil.config import SoilConfig
@@ -41,7 +41,8 @@ class EvaluateConfig:
     """Evaluate a policy on reference clips (report sections 10.3 and 11)."""
     policy: str = "teacher"
     """`teacher` (the frozen --teacher itself), `planner` (teacher-guided sampling on the simulator, --planner.*;
-    PRIVILEGED: it plans on the simulator's own state, an upper bound, not a deployable policy), the name of a
+    PRIVILEGED: it plans on the simulator's own state, an upper bound, not a deployable policy), `mpc` (the same
+    sampling on the MPC's own soil model and state estimate, --planner.* and --mpc.*; not privileged), the name of a
     policy shipped in the package (data/policies, e.g. soil-residual-v1) or a checkpoint file from `softtrack
     train` (teacher + residual, mean actions)."""
     teacher: str = DEFAULT_TEACHER
@@ -93,7 +94,11 @@ class EvaluateConfig:
     """Replace a finished run in --out (otherwise refused)."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     """With --policy planner: its samples, horizon, knots, replanning interval, mode, temperature, noise scale
-    and score weights (planner/config.py, docs/planner.md). PRIVILEGED: it uses the simulator as its model."""
+    and score weights (planner/config.py, docs/planner.md). PRIVILEGED: it uses the simulator as its model.
+    With --policy mpc: the same options of the MPC's sampling and scoring."""
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    """With --policy mpc: its model soil's prior, state estimate, on-line identification and robust scoring
+    (planner/config.py, docs/mpc.md)."""
 
 
 
@@ -108,9 +113,9 @@ def make_tasks(families, clips) -> list[EnvTask]:
 
 
 def make_policy(name: str, teacher_spec: str | None = None, device: str = "cpu",
-                planner: PlannerConfig | None = None, seed: int = 0):
-    """(policy, its info for evaluation.json, the teacher) for a --policy over a --teacher; ``planner`` and
-    ``seed``: the options and seed of --policy planner."""
+                planner: PlannerConfig | None = None, seed: int = 0, mpc: MPCConfig | None = None):
+    """(policy, its info for evaluation.json, the teacher) for a --policy over a --teacher; ``planner``, ``mpc``
+    and ``seed``: the options and seed of --policy planner and --policy mpc."""
     from softtrack.policy.teachers import load_teacher
 
     teacher = load_teacher(teacher_spec)
@@ -120,6 +125,11 @@ def make_policy(name: str, teacher_spec: str | None = None, device: str = "cpu",
         from softtrack.planner.sampling import PlannerPolicy
 
         policy = PlannerPolicy(teacher, planner or PlannerConfig(), seed)
+        return policy, policy.info(), teacher
+    if name == "mpc":
+        from softtrack.planner.mpc import MPCPolicy
+
+        policy = MPCPolicy(teacher, planner or PlannerConfig(), mpc or MPCConfig(), seed)
         return policy, policy.info(), teacher
     from softtrack.policy.checkpoint import shipped_policies, shipped_policy_path
 
@@ -134,7 +144,7 @@ def make_policy(name: str, teacher_spec: str | None = None, device: str = "cpu",
             raise EvaluationInputError(f"--policy {name}: {e}") from e
         info = {**policy.info, "shipped_policy": name} if name in shipped else policy.info
         return policy, info, teacher
-    raise EvaluationInputError(f"unknown policy {name!r}: use `teacher`, a shipped policy "
+    raise EvaluationInputError(f"unknown policy {name!r}: use `teacher`, `planner`, `mpc`, a shipped policy "
                                f"({', '.join(shipped) or 'none shipped'}) or the path of a checkpoint (.pt) from softtrack train")
 
 
@@ -156,13 +166,16 @@ def prepare(cfg: EvaluateConfig, given=None):
     if not (cfg.duration > 0 and np.isfinite(cfg.duration)):
         raise EvaluationInputError(f"--duration must be a positive number of seconds, got {cfg.duration}")
     assets.asset_path(assets.G1_MJCF)
-    if cfg.policy == "planner":
+    if cfg.policy in ("planner", "mpc"):
         cfg.planner.check()
+        if cfg.policy == "mpc":
+            cfg.mpc.check()
         if cfg.host != "mujoco":
-            raise EvaluationInputError("--policy planner runs its trials on the CPU MuJoCo host: use --host mujoco")
+            raise EvaluationInputError(f"--policy {cfg.policy} runs its trials on the CPU MuJoCo host: use --host mujoco")
         if cfg.action_noise_std > 0:
-            raise EvaluationInputError("--policy planner takes no --action-noise-std")
-    policy, policy_info, teacher = given or make_policy(cfg.policy, cfg.teacher, cfg.soil.device, cfg.planner, cfg.seed)
+            raise EvaluationInputError(f"--policy {cfg.policy} takes no --action-noise-std")
+    policy, policy_info, teacher = given or make_policy(cfg.policy, cfg.teacher, cfg.soil.device, cfg.planner, cfg.seed,
+                                                        cfg.mpc)
     clips = resolve_clips(cfg.clips, teacher.name if teacher.registered else cfg.teacher)
     if not (cfg.action_noise_std >= 0 and np.isfinite(cfg.action_noise_std)):
         raise EvaluationInputError(f"--action-noise-std must be >= 0, got {cfg.action_noise_std}")
@@ -223,6 +236,12 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
         if getattr(policy, "privileged", False):  # the planner: its numbers use the simulator as the model
             result["privileged"] = True
             result["planner"] = policy.summary()
+        elif getattr(policy, "mpc", None) is not None:  # --policy mpc: its model, estimate and identification
+            result["privileged"] = False
+            result["mpc"] = policy.summary()
+            if coupling is not None:
+                result["mpc"]["identification_truth"] = identification_truth(coupling.soil.describe(), cfg.mpc,
+                                                                             result["mpc"])
         if getattr(policy, "parts", None):
             from softtrack.eval.accounting import action_accounting
 
@@ -256,6 +275,29 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     result["_runner"] = runner
     result["_coupling"] = coupling
     return result
+
+
+def identification_truth(world: dict, mpc: MPCConfig, summary: dict) -> dict:
+    """The MPC's logged scales against the world's, where the world has them (written by the evaluation from the
+    world's own soil description after the run; the MPC never reads it): a preset written as the prior's materials
+    times a scale (``scaled_from``, ``scale``), or the prior itself (scale 1). Elsewhere: none (the world is not
+    a scaling of the prior)."""
+    info = world.get("preset") or {}
+    name = info.get("preset")
+    if world.get("backend") == "surrogate" and name == mpc.prior:
+        truth = {"stiffness": 1.0, "damping": 1.0}
+    elif world.get("backend") == "surrogate" and info.get("scaled_from") == mpc.prior and "scale" in info:
+        truth = {k: float(info["scale"][k]) for k in ("stiffness", "damping")}
+    else:
+        return {"world": name, "backend": world.get("backend"), "truth": None,
+                "note": f"the world is not a scaling of the prior {mpc.prior}: no true scale"}
+    want = np.array([truth["stiffness"], truth["damping"]] * 2)
+    rows = []
+    for rec in summary.get("identification_log", []):
+        sc = np.asarray(rec["scales"])
+        rows.append({"t_s": rec["t_s"], "contact_s": rec["contact_s"],
+                     "relative_error": (sc / want - 1.0).round(5).tolist()})
+    return {"world": name, "truth": truth, "scale_names": summary.get("scale_names"), "log": rows}
 
 
 def summarize(tasks, runner, families, cfg, policy_info) -> dict:

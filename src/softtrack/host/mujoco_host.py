@@ -439,6 +439,29 @@ class MujocoHost(HostBase):
         self._has_pending[:] = [src._has_pending[int(e)] for e in idx]
         self.gather(self.buffers)
 
+    def load_estimate(self, src: "MujocoHost", envs, qpos: np.ndarray, qvel: np.ndarray, pending: np.ndarray) -> None:
+        """Environment j starts from a given state of ``src``'s environment ``envs[j]``: its tile's model (the
+        terrain's layout), a fresh MjData (no solver warm start, no applied forces of ``src``), ``qpos[e]`` and
+        ``qvel[e]`` (an estimate; e = envs[j]), ``src``'s PD targets (the robot's own last command) and
+        ``pending[e]`` (nbody, 6) as the wrench queued for the first tick (the MPC's model soil)."""
+        idx = np.asarray(envs, dtype=np.int64)
+        for j, e in enumerate(idx):
+            e = int(e)
+            m_e = src.models[e]
+            if self.models[j] is not m_e:
+                self.models[j], self.datas[j] = m_e, mujoco.MjData(m_e)
+                self.tile_keys[j] = src.tile_keys[e]
+            d = self.datas[j]
+            mujoco.mj_resetData(m_e, d)
+            d.qpos[:] = qpos[e]
+            d.qvel[:] = qvel[e]
+            d.ctrl[:] = src.datas[e].ctrl
+            mujoco.mj_step1(m_e, d)  # the derived quantities every tick's mj_step2 expects
+        self.targets[:] = src.targets[idx]
+        self._pending[:] = pending[idx]
+        self._has_pending[:] = [bool(pending[int(e)].any()) for e in idx]
+        self.gather(self.buffers)
+
     def state(self) -> RobotState:
         return self._robot_state(np.stack([d.qpos for d in self.datas]), np.stack([d.qvel for d in self.datas]))
 

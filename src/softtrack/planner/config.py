@@ -88,3 +88,73 @@ class PlannerConfig:
             raise PlannerInputError(f"--planner.warm-start must be shift or none, got {self.warm_start!r}")
         if self.mode not in ("argmax", "mppi"):
             raise PlannerInputError(f"--planner.mode must be argmax or mppi, got {self.mode!r}")
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Model-predictive control: the planner's sampling and scoring (--planner.*) on a model that knows only what a
+    robot could know (planner/mpc.py, docs/mpc.md): its own soil model (a surrogate built from these options, never
+    from the world's soil settings), identified on line from noisy foot loads, and trials started from a state
+    estimate rather than the world's exact state."""
+    prior: str = "mpm_voxel0.01_v2"
+    """The model soil's prior: a shipped surrogate preset (or a preset JSON file) whose sand and mud the model starts
+    from and the identification scales. The calibrated default; a world equal to it is the model's own."""
+    cell: float = 0.01
+    """Heightfield cell (m) of the model soil."""
+    estimate: Literal["noisy", "exact"] = "noisy"
+    """`noisy`: the trials start from an estimate (joint angles and velocities and base angular velocity as the
+    corrupted observation reads them, base tilt from the corrupted gravity, heading and base position drifting
+    from integrated gyro and velocity noise, base velocity with --mpc.velocity-noise); `exact`: from the world's
+    state (no drift, no noise; still no contact warm start and no world soil state)."""
+    velocity_noise: float = 0.1
+    """Std (m/s per axis, each control step) of the base linear velocity estimate's error; the base position
+    estimate integrates it from the episode's start (a drift)."""
+    identify: Literal["rls", "off"] = "rls"
+    """`rls`: per robot and material, the scales of the model's stiffness and damping estimated on line by recursive
+    least squares from the feet's measured vertical soil loads; `off`: the prior's parameters throughout."""
+    load_noise: float = 20.0
+    """Std (N) of the white noise on each foot's measured vertical soil load, per 5 ms tick."""
+    load_gain_error: float = 0.05
+    """Half-width of each foot's load-measurement gain error (a uniform draw per robot and foot, fixed for the run)."""
+    forgetting: float = 0.999
+    """RLS forgetting factor per tick with foot contact (0.999: a memory of about 1,000 loaded ticks, 5 s)."""
+    prior_std: float = 0.5
+    """Prior standard deviation of each scale (the scales start at 1, the prior preset)."""
+    id_noise: float = 50.0
+    """The measurement std (N) the RLS assumes: load noise plus the model's own error."""
+    scale_min: float = 0.2
+    """Smallest scale the model uses (the estimate is clipped to [scale_min, scale_max])."""
+    scale_max: float = 5.0
+    """Largest scale the model uses."""
+    robust_models: int = 1
+    """M model soils per candidate (robust scoring): the estimate times exp(-spread .. +spread) spread evenly; 1: off."""
+    robust_spread: float = 0.4
+    """Half-range, in log scale, of the robust set's stiffness and damping multipliers (0.4: x0.67 to x1.49)."""
+    robust_score: Literal["mean", "worst"] = "mean"
+    """How a candidate's M scores make one: their mean, or the worst of M."""
+
+    def check(self) -> None:
+        from softtrack.soil.surrogate import load_materials
+
+        load_materials(self.prior)  # an unknown preset is refused in one line (InputError)
+        for name in ("cell", "forgetting", "scale_min", "scale_max", "id_noise"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise PlannerInputError(f"--mpc.{name.replace('_', '-')} must be a finite number > 0, got {v}")
+        for name in ("velocity_noise", "load_noise", "load_gain_error", "prior_std", "robust_spread"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise PlannerInputError(f"--mpc.{name.replace('_', '-')} must be a finite number >= 0, got {v}")
+        if self.forgetting > 1:
+            raise PlannerInputError(f"--mpc.forgetting must be in (0, 1], got {self.forgetting}")
+        if not self.scale_min < 1 < self.scale_max:
+            raise PlannerInputError("--mpc.scale-min must be below 1 and --mpc.scale-max above it (the prior is 1)")
+        if self.load_gain_error >= 1:
+            raise PlannerInputError(f"--mpc.load-gain-error must be below 1, got {self.load_gain_error}")
+        if not isinstance(self.robust_models, int) or self.robust_models < 1:
+            raise PlannerInputError(f"--mpc.robust-models must be a positive integer, got {self.robust_models!r}")
+        for name, allowed in (("estimate", ("noisy", "exact")), ("identify", ("rls", "off")),
+                              ("robust_score", ("mean", "worst"))):
+            if getattr(self, name) not in allowed:
+                raise PlannerInputError(f"--mpc.{name.replace('_', '-')} must be one of {', '.join(allowed)}, "
+                                        f"got {getattr(self, name)!r}")

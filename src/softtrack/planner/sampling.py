@@ -60,6 +60,7 @@ class PlannerPolicy:
     step for the action accounting; ``summary()`` its planning statistics."""
 
     privileged = True
+    pool = "mean"  # how the scores of one candidate's model variants make one (the MPC's robust scoring)
 
     def __init__(self, teacher, cfg: PlannerConfig = PlannerConfig(), seed: int = 0):
         cfg.check()
@@ -147,18 +148,20 @@ class PlannerPolicy:
         cfg, K, N, w = self.cfg, self.cfg.samples, self.n, self.world
         cand = self.candidates()
         self._center = None
-        w.load()
-        flat = cand.reshape(K * N, cfg.knots, len(self.legs))
-        score = np.zeros(K * N)
-        first = np.tile(mean, (K, 1))  # the real environment's teacher action, on its real observation
+        self._load_trials()
+        M = w.k // K  # model variants per candidate (the MPC's robust scoring; 1 for the planner)
+        flat = np.repeat(cand, M, axis=0).reshape(K * M * N, cfg.knots, len(self.legs))  # trial (k * M + m) * N + e
+        score = np.zeros(K * M * N)
+        first = np.tile(mean, (K * M, 1))  # the real environment's teacher action, on its real observation
         for t in range(cfg.horizon):
             base = first if t == 0 else self.teacher.act(w.observation())
             corr = self.correction(flat, t)
             score += w.step(base + corr)
             if cfg.effort_weight > 0:
                 score -= cfg.effort_weight * np.mean(np.square(corr[:, self.legs], dtype=np.float64), axis=1)
-        score = score.reshape(K, N)
-        failed = w.failed.reshape(K, N)
+        score = score.reshape(K, M, N)
+        score = score.min(axis=1) if self.pool == "worst" else score.mean(axis=1)
+        failed = w.failed.reshape(K, M, N).any(axis=1)
         if self.trials is not None:
             self.trials.append((cand.reshape(K, N, -1).astype(np.float32), score.astype(np.float32), failed.copy()))
         if cfg.mode == "argmax":
@@ -174,8 +177,12 @@ class PlannerPolicy:
             self.predicted_failures += int(failed[np.argmax(score, axis=0), np.arange(N)].sum())
         self.nominal_failures += int(failed[0].sum())
         self.plans += 1
-        self.trial_env_steps += K * N * cfg.horizon
+        self.trial_env_steps += K * M * N * cfg.horizon
         self.plan_s += time.perf_counter() - t0
+
+    def _load_trials(self) -> None:
+        """The trials take the real environments' exact state (the MPC starts them from its estimate instead)."""
+        self.world.load()
 
     def summary(self) -> dict:
         """Planning statistics of the run (wall time is this machine's, the trials' share of it)."""

@@ -76,7 +76,10 @@ class TrialWorld:
     """K copies of the N real environments of an evaluation loop (eval.rollout.TrackingRunner or
     anything with its ``host``, ``coupling``, ``core``, ``refs`` and observation indices)."""
 
-    def __init__(self, runner, copies: int, cfg: PlannerConfig = PlannerConfig()):
+    def __init__(self, runner, copies: int, cfg: PlannerConfig = PlannerConfig(), soil_model=None, models: int = 1):
+        """``soil_model``: the MPC's own model soil (planner/model.py) in place of the world's soil: the trials then
+        never see the world's soil state; ``models``: how many of the copies are model variants of one candidate
+        (robust scoring: copy c uses model c % models)."""
         host, coupling = runner.host, runner.coupling
         if not isinstance(host, MujocoHost):
             raise PlannerInputError("the planner's trials run on the CPU MuJoCo host only (--host mujoco)")
@@ -86,7 +89,15 @@ class TrialWorld:
         self.host = host.replica(self.src)
         self.coupling = None
         self.model: ModelSoil | None = None
-        if coupling is not None:
+        self.soil_model = soil_model
+        if coupling is not None and soil_model is not None:
+            from softtrack.soil.coupling import HostSoilCoupling
+
+            envs = [c * n + e for c in range(k) for e in coupling.soil_envs]
+            self.coupling = HostSoilCoupling(self.host, soil_model.trial_soil(k, models), envs, coupling.bodies,
+                                             collider_mass=coupling.collider_mass)
+            self.host.on_tick = self.coupling
+        elif coupling is not None:
             soil = coupling.soil
             if not hasattr(soil, "replica"):  # MPM: plan on a surrogate that follows it (module docstring)
                 self.model = ModelSoil(soil, coupling.bodies, cfg.model_preset, host.dt)
@@ -118,12 +129,25 @@ class TrialWorld:
         self._xy, self._z, self._v, self._ori = w.anchor_xy ** 2, w.anchor_z ** 2, w.pelvis_xy_vel ** 2, w.anchor_ori ** 2
         self.t = 0
 
-    def load(self) -> None:
-        """Every trial takes its real environment's exact state (see the module docstring)."""
+    def load(self, estimate=None) -> None:
+        """Every trial takes its real environment's exact state (see the module docstring); with ``estimate``
+        ((qpos, qvel, over_s) of the N environments: the MPC's state estimate and its own sustained-height
+        counter) the trials start from that instead, with no solver warm start, on the MPC's model soil."""
         r, src = self.runner, self.src
-        self.host.load_from(r.host, src)
+        if estimate is None:
+            self.host.load_from(r.host, src)
+        else:
+            qpos, qvel, _ = estimate
+            pending = np.zeros((self.n, r.host.model.nbody, 6))
+            if self.soil_model is not None and r.coupling is not None:
+                rc = r.coupling
+                pending[np.asarray(rc.soil_envs)[:, None], rc.body_ids[None, :]] = self.soil_model.pending_wrench()
+            self.host.load_estimate(r.host, src, qpos, qvel, pending)
         if self.coupling is not None:
-            self.coupling.soil.load_from(self.model.soil if self.model is not None else r.coupling.soil)
+            if self.soil_model is not None:
+                self.soil_model.fill(self.coupling.soil)
+            else:
+                self.coupling.soil.load_from(self.model.soil if self.model is not None else r.coupling.soil)
         core = self.core
         self.clip = core.clip_of[src]
         self.last = core.last[src]
@@ -131,7 +155,7 @@ class TrialWorld:
         self.age_steps[:] = core.ep_steps[src]
         self.ref_offset = core.ref_offset[src]
         self.tile_lo, self.tile_hi = core.tile_lo[src], core.tile_hi[src]
-        self.term.over_s[:] = core.anchor_term.over_s[src]
+        self.term.over_s[:] = (core.anchor_term.over_s if estimate is None else estimate[2])[src]
         self.prev_action[:] = r.prev_action[src]
         self.failed[:] = False
         self.failed_at[:] = -1

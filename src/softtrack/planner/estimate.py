@@ -1,0 +1,93 @@
+"""The MPC's state estimate: where its trials start, built from what a robot measures.
+
+Per environment and control step (``--mpc.estimate noisy``):
+
+- joint angles and velocities and the base angular velocity are read off the teacher's observation, i.e. with
+  section 6's corruption (the very draws the real observation got at this step);
+- the base tilt is the one whose gravity direction is the observation's corrupted projected gravity, and the
+  heading drifts by the integral of the gyro's noise about the body's vertical since the episode's start;
+- the base linear velocity is the world's plus Gaussian noise of ``velocity_noise`` per axis (drawn from the
+  MPC's own stream, never the world's), and the base position is the world's start position plus the integral of
+  that noise since the episode's start: a drift that grows as a random walk.
+
+``exact``: the world's state, unchanged (the check that, with everything else equal, the MPC reproduces the
+oracle planner). Either way the estimate carries no contact warm start and no soil state: those the trials build
+from their own model (planner/trials.py, ``TrialWorld.load_estimate``).
+
+The sustained-height counter of section 8's anchor criterion is the MPC's own, run on the estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from softtrack.env.observations import gravity_in_body
+from softtrack.env.terminations import AnchorPosTermination
+from softtrack.rotations import quat_mul
+from softtrack.teacher import OBS_SLICES as S
+
+ESTIMATE_STREAM = 0x657374  # "est": the velocity noise, apart from every other stream of the seed
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) of the shortest rotations taking unit vectors a (N, 3) onto b (N, 3)."""
+    q = np.concatenate([1.0 + np.sum(a * b, axis=-1, keepdims=True), np.cross(a, b)], axis=-1)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+class StateEstimate:
+    """The estimate of N environments' generalized state (qpos, qvel in MuJoCo's layout)."""
+
+    def __init__(self, runner, mode: str, velocity_noise: float, seed: int):
+        h = runner.host
+        self.mode, self.sigma_v = mode, float(velocity_noise)
+        nq, nv = h.model.nq, h.model.nv
+        self.qa = np.arange(nq)[h.qpos_adr]
+        self.da = np.arange(nv)[h.dof_adr]
+        self.default = h.robot.default_pos
+        self.dt = h.control_dt
+        self.rng = np.random.default_rng([int(seed), ESTIMATE_STREAM])
+        self.term = AnchorPosTermination(runner.n, runner.core.term_cfg)
+        self.drift = np.zeros((runner.n, 3))  # base position error (m), integrated velocity noise
+        self.yaw_drift = np.zeros(runner.n)  # heading error (rad), integrated gyro noise
+        self.qpos = self.qvel = None
+
+    def reset(self, env: int) -> None:
+        """A new episode: the robot starts where it is placed (the reference's start), so no drift yet."""
+        self.drift[env] = 0.0
+        self.yaw_drift[env] = 0.0
+        self.term.reset([env])
+
+    def update(self, inp, ref_pos: np.ndarray, age_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """This control step's estimate (qpos (N, nq), qvel (N, nv)); also steps the estimate's own
+        sustained-height counter against the reference pelvis ``ref_pos`` at episode age ``age_s``."""
+        qpos, qvel = inp.qpos.copy(), inp.qvel.copy()
+        if self.mode == "noisy":
+            obs = inp.teacher.astype(np.float64)
+            gyro = obs[:, S["base_ang_vel"]]
+            gyro_noise = gyro - qvel[:, 3:6]
+            qpos[:, self.qa] = obs[:, S["dof_pos"]] + self.default
+            qvel[:, self.da] = obs[:, S["dof_vel"]]
+            qvel[:, 3:6] = gyro
+            noise_v = self.sigma_v * self.rng.standard_normal((len(qpos), 3))
+            qvel[:, 0:3] += noise_v
+            self.drift += self.dt * noise_v
+            qpos[:, 0:3] += self.drift
+            self.yaw_drift += self.dt * gyro_noise[:, 2]
+            q = qpos[:, 3:7]
+            g_true = gravity_in_body(q)
+            g_seen = g_true + inp.gravity_noise
+            g_seen /= np.linalg.norm(g_seen, axis=-1, keepdims=True)
+            tilt = rotation_between(g_seen, g_true)  # E: body-frame error, E g_seen = g_true, so E^T g_true = g_seen
+            half = 0.5 * self.yaw_drift
+            yaw = np.stack([np.cos(half), np.zeros_like(half), np.zeros_like(half), np.sin(half)], axis=-1)
+            q_est = quat_mul(yaw, quat_mul(q, tilt))
+            qpos[:, 3:7] = q_est / np.linalg.norm(q_est, axis=-1, keepdims=True)
+        self.term(qpos[:, 0:3], ref_pos, age_s, self.dt)
+        self.qpos, self.qvel = qpos, qvel
+        return qpos, qvel
+
+    def errors(self, inp) -> dict:
+        """This step's estimate against the world's state (for the log; the MPC itself never reads it)."""
+        return {"position_m": np.linalg.norm(self.qpos[:, 0:3] - inp.qpos[:, 0:3], axis=-1),
+                "velocity_mps": np.linalg.norm(self.qvel[:, 0:3] - inp.qvel[:, 0:3], axis=-1)}

@@ -155,6 +155,24 @@ def planner_rows(device: str, quick: bool) -> dict:
         return {"error": _error(e)}
 
 
+def mpc_rows(device: str, quick: bool) -> dict:
+    """The MPC (issue 43) at its defaults: real-time factor for one robot with 1 and 2 host threads and the trials'
+    stepping cost against bare MuJoCo, as in `make bench`; its trials run on the MuJoCo C host on the CPU, the model
+    and trial soils on --device."""
+    import bench_mpc
+
+    t0 = time.perf_counter()
+    try:
+        from softtrack.planner.config import PlannerConfig
+
+        small = PlannerConfig(samples=2, horizon=2, interval=2) if quick else None
+        r = bench_mpc.measure(device=device, rtf_steps=2 if quick else 8, reps=1 if quick else 2, planner=small)
+        return {**r, "wall_s": round(time.perf_counter() - t0, 1),
+                "note": "trials on the CPU MuJoCo host only (no Warp host path for soil tiles)"}
+    except Exception as e:  # noqa: BLE001
+        return {"error": _error(e)}
+
+
 def device_info(device: str) -> dict:
     info = {"device": device, "python": platform.python_version(), "machine": platform.machine()}
     try:
@@ -188,6 +206,7 @@ def main(argv=None) -> dict:
         "mjwarp_host": mjwarp_rows(args.device, (4,) if quick else (1024, 4096), 2 if quick else 50),
         "training": training_rows(args.device, 4 if quick else 64, 1 if quick else 2),
         "planner": planner_rows(args.device, quick),
+        "mpc": mpc_rows(args.device, quick),
     }
     result["wall_s"] = round(time.perf_counter() - t0, 1)
     write_json(args.out, result)

@@ -34,3 +34,6 @@ def test_gpu_check_quick_on_the_cpu_writes_every_row(tmp_path):
     (mjw,) = r["mjwarp_host"]
     assert "error" not in mjw, mjw
     assert mjw["environments"] == 4 and mjw["env_steps_per_s"] > 0
+    m = r["mpc"]
+    assert "error" not in m, m
+    assert [row["host_threads"] for row in m["realtime"]] == [1, 2] and m["floor"]["ratio"] > 0

@@ -291,7 +291,7 @@ def identification_truth(world: dict, mpc: MPCConfig, summary: dict) -> dict:
     else:
         return {"world": name, "backend": world.get("backend"), "truth": None,
                 "note": f"the world is not a scaling of the prior {mpc.prior}: no true scale"}
-    want = np.array([truth["stiffness"], truth["damping"]] * 2)
+    want = np.array([truth["stiffness"], truth["damping"], 1.0, 1.0] * 2)  # friction and lateral: unscaled
     rows = []
     for rec in summary.get("identification_log", []):
         sc = np.asarray(rec["scales"])

@@ -110,10 +110,11 @@ class MPCConfig:
     """Std (m/s per axis, each control step) of the base linear velocity estimate's error; the base position
     estimate integrates it from the episode's start (a drift)."""
     identify: Literal["rls", "off"] = "rls"
-    """`rls`: per robot and material, the scales of the model's stiffness and damping estimated on line by recursive
-    least squares from the feet's measured vertical soil loads; `off`: the prior's parameters throughout."""
+    """`rls`: per robot and material, the scales of the model's stiffness, damping, friction and lateral resistance
+    estimated on line by recursive least squares from the feet's measured soil forces; `off`: the prior's parameters
+    throughout."""
     load_noise: float = 20.0
-    """Std (N) of the white noise on each foot's measured vertical soil load, per 5 ms tick."""
+    """Std (N) of the white noise on each component of each foot's measured soil force, per 5 ms tick."""
     load_gain_error: float = 0.05
     """Half-width of each foot's load-measurement gain error (a uniform draw per robot and foot, fixed for the run)."""
     forgetting: float = 0.999
@@ -122,12 +123,13 @@ class MPCConfig:
     """Prior standard deviation of each scale (the scales start at 1, the prior preset)."""
     id_noise: float = 50.0
     """The measurement std (N) the RLS assumes: load noise plus the model's own error."""
-    scale_min: float = 0.2
+    scale_min: float = 0.05
     """Smallest scale the model uses (the estimate is clipped to [scale_min, scale_max])."""
-    scale_max: float = 5.0
+    scale_max: float = 10.0
     """Largest scale the model uses."""
     robust_models: int = 1
-    """M model soils per candidate (robust scoring): the estimate times exp(-spread .. +spread) spread evenly; 1: off."""
+    """M model soils per candidate (robust scoring): the estimate's stiffness and damping times exp(-spread .. +spread)
+    spread evenly; 1: off."""
     robust_spread: float = 0.4
     """Half-range, in log scale, of the robust set's stiffness and damping multipliers (0.4: x0.67 to x1.49)."""
     robust_score: Literal["mean", "worst"] = "mean"

@@ -6,29 +6,31 @@ sand and mud strips, rocks and bed are: a map) and is stepped after every real t
 as a follower of the soil coupling, so its heightfield is what the model makes of the robot's own footsteps. Its
 wrenches are never applied to the robot; they start the trials (the first tick's queued soil wrench).
 
-**Per-robot parameters.** Each robot (environment) has four scales: sand stiffness, sand damping, mud stiffness,
-mud damping, multiplying the prior's moduli (soil/surrogate.py ``scale_material``: k_c, k_phi, k_unload; yield
-stress, viscosity). Scaling the three moduli together scales every pressure at a given penetration and leaves the
-plastic surface a motion leaves unchanged, so the follower's heightfield does not depend on the scales; one
-follower serves any estimate, and its vertical force on a foot is exactly linear in them:
+**Per-robot parameters.** Each robot (environment) has eight scales, four per material (sand, mud): stiffness,
+damping, friction, lateral, multiplying the prior's moduli, rate terms, shear strength and lateral coefficient
+(soil/surrogate.py ``scale_material``). None of them changes the plastic surface a motion leaves (scaling the
+three moduli together scales every pressure at a given penetration; the surface after flow is bottom + p_yield /
+k_unload), so the follower's heightfield does not depend on the scales; one follower serves any estimate, and its
+force on a foot is exactly linear in each scale given the others:
 
-    F_z = a_sand S_sand + b_sand D_sand + a_mud S_mud + b_mud D_mud + R
+    F = sum over materials m of (a_m S_m + b_m D_m + f_m T_m + l_m L_m) + R
 
-(S: the Bekker/elastic pressure term at unit stiffness, D: the Bingham term at unit damping, R: suction, which no
-scale touches), summed over the foot's sample points by the material under each.
+(3-vectors summed over the foot's sample points by the material under each: S the Bekker/elastic pressure at unit
+stiffness, D the Bingham term at unit damping, T the Janosi-Hanamoto shear at unit friction (its pressure at the
+current stiffness), L the lateral resistance at unit lateral scale, R suction, which no scale touches).
 
 **Identification** (``--mpc.identify rls``): recursive least squares with forgetting on that linear model, one
-4-parameter estimator per robot, updated every tick a foot presses the model's soil, from each foot's measured
-vertical soil load. The measurement is the world's soil wrench on the foot link with a per-foot gain error and
-white noise (``--mpc.load-gain-error``, ``--mpc.load-noise``): it stands for a foot-load estimate from joint
+8-parameter estimator per robot, updated every tick a foot presses the model's soil, from each foot's measured
+soil force (3 components). The measurement is the world's soil wrench on the foot link with a per-foot gain error
+and white noise (``--mpc.load-gain-error``, ``--mpc.load-noise``): it stands for a foot-force estimate from joint
 torques, which on the G1 would need the rigid-body dynamics with accelerations (docs/mpc.md says why this
 stand-in was chosen). The prior (scales 1, std ``--mpc.prior-std``) and the clip to [scale_min, scale_max]
-bound an estimate made from few steps; a scale whose regressor never moves (sand's damping: sand has no
-Bingham term) stays at its prior. The estimate persists over a robot's episodes (the same robot in the same
-world); a reset clears the heightfield only.
+bound an estimate made from few steps; a scale whose regressor never moves (sand's damping: sand has no Bingham
+term; mud's friction: the prior's mud has no shear strength) stays at its prior. The estimate persists over a
+robot's episodes (the same robot in the same world); a reset clears the heightfield only.
 
 **Robust scoring** (``--mpc.robust-models M``): the trials are K x M x N worlds; model m of robot e uses e's
-estimate times exp(spread (2m / (M - 1) - 1)) on all four scales.
+estimate times exp(spread (2m / (M - 1) - 1)) on its stiffness and damping scales.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ import numpy as np
 from softtrack.hashing import sha256_bytes
 from softtrack.planner.config import MPCConfig
 from softtrack.soil.surrogate import (
+    SCALE_KINDS,
     SOIL_MATERIALS,
     SurrogateConfig,
     SurrogateMaterial,
@@ -52,7 +55,11 @@ from softtrack.soil.surrogate import (
 LOAD_STREAM = 0x6C6F6164  # "load": the foot-load measurement noise, apart from every other stream of the seed
 CONTACT_N = 10.0
 """A foot presses the model's soil of a material when that material's unit-scale stiffness regressor exceeds this (N)."""
-SCALES = ("sand_stiffness", "sand_damping", "mud_stiffness", "mud_damping")
+SCALES = tuple(f"{m}_{k}" for m in SOIL_MATERIALS for k in SCALE_KINDS)
+"""The estimate's order: sand stiffness, damping, friction, lateral, then mud's."""
+NK = len(SCALE_KINDS)
+ROBUST_KINDS = np.array([k in ("stiffness", "damping") for k in SCALE_KINDS] * len(SOIL_MATERIALS))
+"""The scales the robust set varies (the vertical response: what the planner's score is most sensitive to)."""
 
 
 def whole_patch(spec):
@@ -79,8 +86,9 @@ class SoilModel:
             self.soil.prev_points = np.zeros((self.soil.n_envs, len(self.soil.owner), 3))
         n = self.n = self.soil.n_envs
         self.dt = dt
-        self.theta = np.ones((n, 4))  # the estimate (unclipped)
-        self.P = np.tile(np.eye(4) * cfg.prior_std ** 2, (n, 1, 1))
+        npar = len(SCALES)
+        self.theta = np.ones((n, npar))  # the estimate
+        self.P = np.tile(np.eye(npar) * cfg.prior_std ** 2, (n, 1, 1))
         names = list(coupling.names)
         self.feet = np.array([names.index(f"{s}_ankle_roll_link") for s in ("left", "right")])
         owner = self.soil.owner
@@ -89,7 +97,7 @@ class SoilModel:
             self.foot_of_point[owner == b] = f
         rng = np.random.default_rng([int(seed), LOAD_STREAM])
         self.rng = rng
-        self.gain = 1.0 + rng.uniform(-cfg.load_gain_error, cfg.load_gain_error, (n, 2))
+        self.gain = 1.0 + rng.uniform(-cfg.load_gain_error, cfg.load_gain_error, (n, 2, 1))
         self.contact_ticks = np.zeros((n, 2), np.int64)  # per robot, ticks with a foot on sand / on mud
         self.updates = np.zeros(n, np.int64)
         self.ticks = 0
@@ -103,18 +111,18 @@ class SoilModel:
 
     # ---- the estimate as materials ------------------------------------------------------------
     def scales(self) -> np.ndarray:
-        """(N, 4) scales the model uses now: the estimate clipped to [scale_min, scale_max]."""
+        """(N, 8) scales the model uses now: the estimate clipped to [scale_min, scale_max] (SCALES order)."""
         return np.clip(self.theta, self.cfg.scale_min, self.cfg.scale_max)
 
     def materials(self, multipliers: np.ndarray) -> list[dict[str, SurrogateMaterial]]:
-        """Materials per group (m, robot) = m * N + robot: the estimate times multiplier m."""
+        """Materials per group (m, robot) = m * N + robot: the estimate, its stiffness and damping times multiplier m."""
         sc = self.scales()
         out = []
         for mult in np.atleast_1d(multipliers):
             for e in range(self.n):
-                s = sc[e] * mult
-                out.append({"sand": scale_material(self.prior["sand"], s[0], s[1]),
-                            "mud": scale_material(self.prior["mud"], s[2], s[3])})
+                s = np.where(ROBUST_KINDS, sc[e] * mult, sc[e])
+                out.append({name: scale_material(self.prior[name], *s[NK * j:NK * (j + 1)])
+                            for j, name in enumerate(SOIL_MATERIALS)})
         return out
 
     def model_hash(self) -> str:
@@ -141,28 +149,28 @@ class SoilModel:
 
     # ---- identification ------------------------------------------------------------------------
     def regressors(self) -> tuple[np.ndarray, np.ndarray]:
-        """From the follower's last tick: (phi (N, 2 feet, 4) unit-scale regressors, rest (N, 2 feet)), each foot's
-        vertical force = phi . theta + rest."""
-        parts = self.soil.vertical_parts
+        """From the follower's last tick: (phi (N, 2 feet, 3 axes, 8) unit-scale regressors, rest (N, 2 feet, 3)),
+        each foot's soil force = phi . theta + rest (module docstring)."""
+        parts = self.soil.force_parts
         mat = parts["material"]
         base = np.where(mat > 0, (mat - 1) % len(SOIL_MATERIALS), -1)  # 0 sand, 1 mud, -1 none
         sc = self.scales()
-        phi = np.zeros((self.n, 2, 4))
-        rest = np.zeros((self.n, 2))
+        phi = np.zeros((self.n, 2, 3, len(SCALES)))
+        rest = np.zeros((self.n, 2, 3))
         for f in range(2):
             on = self.foot_of_point == f
             rest[:, f] = parts["rest"][:, on].sum(axis=1)
             for m in range(len(SOIL_MATERIALS)):
-                sel = on[None, :] & (base == m)
-                a, b = sc[:, 2 * m], sc[:, 2 * m + 1]
-                phi[:, f, 2 * m] = np.where(sel, parts["stiffness"], 0.0).sum(axis=1) / a
-                phi[:, f, 2 * m + 1] = np.where(sel, parts["damping"], 0.0).sum(axis=1) / b
+                sel = (on[None, :] & (base == m))[..., None]
+                for k, kind in enumerate(SCALE_KINDS):
+                    j = NK * m + k
+                    phi[:, f, :, j] = np.where(sel, parts[kind], 0.0).sum(axis=1) / sc[:, j, None]
         return phi, rest
 
     def measured_loads(self) -> np.ndarray:
-        """(N, 2) each foot's vertical soil load as the robot measures it (the world's soil wrench, noisy)."""
+        """(N, 2 feet, 3) each foot's soil force as the robot measures it (the world's soil wrench, noisy)."""
         W = self.coupling.last_wrench  # (n_soil_envs, B, 6) of this tick, same order as the model's worlds
-        true = W[:, self.feet, 2]
+        true = W[:, self.feet, 0:3]
         return true * self.gain + self.cfg.load_noise * self.rng.standard_normal(true.shape)
 
     def _identify(self) -> None:
@@ -171,25 +179,29 @@ class SoilModel:
         y = self.measured_loads()
         r = cfg.id_noise ** 2
         lam = cfg.forgetting
-        for m in range(len(SOIL_MATERIALS)):
-            self.contact_ticks[:, m] += (phi[:, :, 2 * m] > CONTACT_N).any(axis=1)
+        stiff = phi[:, :, 2, 0::NK]  # (N, 2 feet, materials): the vertical pressure term at unit stiffness
+        self.contact_ticks += (stiff > CONTACT_N).any(axis=1)
         for f in range(2):
-            h = phi[:, f]  # (N, 4)
-            active = h[:, 0::2].sum(axis=1) > CONTACT_N
+            active = stiff[:, f].sum(axis=1) > CONTACT_N
             if not active.any():
                 continue
-            Ph = np.einsum("nij,nj->ni", self.P, h)
-            s = np.einsum("ni,ni->n", h, Ph) + r
-            K = Ph / s[:, None]
-            err = y[:, f] - rest[:, f] - np.einsum("ni,ni->n", h, self.theta)
-            upd = active[:, None]
-            self.theta = np.where(upd, self.theta + K * err[:, None], self.theta)
-            P_new = (self.P - np.einsum("ni,nj->nij", K, Ph)) / lam
-            P_new = 0.5 * (P_new + np.transpose(P_new, (0, 2, 1)))
-            self.P = np.where(upd[:, :, None], P_new, self.P)
-            self.updates += active
-            self._res_sq += np.where(active, err ** 2, 0.0)
-            self._res_n += active
+            for ax in (2, 0, 1):  # the vertical, then the two horizontal components: three scalar updates
+                h = phi[:, f, ax]
+                Ph = np.einsum("nij,nj->ni", self.P, h)
+                s = np.einsum("ni,ni->n", h, Ph) + r
+                K = Ph / s[:, None]
+                err = y[:, f, ax] - rest[:, f, ax] - np.einsum("ni,ni->n", h, self.theta)
+                upd = active[:, None]
+                self.theta = np.where(upd, self.theta + K * err[:, None], self.theta)
+                P_new = self.P - np.einsum("ni,nj->nij", K, Ph)
+                if ax == 2:  # forget once per loaded foot and tick
+                    P_new = P_new / lam
+                P_new = 0.5 * (P_new + np.transpose(P_new, (0, 2, 1)))
+                self.P = np.where(upd[:, :, None], P_new, self.P)
+                if ax == 2:
+                    self.updates += active
+                    self._res_sq += np.where(active, err ** 2, 0.0)
+                    self._res_n += active
         # the estimate stays within the bounds the model uses (no wind-up outside them)
         self.theta = np.clip(self.theta, cfg.scale_min, cfg.scale_max)
 

@@ -104,15 +104,28 @@ leaves unchanged (the surface after flow is bottom + p_yield / k_unload)."""
 DAMPING_PARAMS = ("yield_stress", "viscosity")
 """The rate terms a damping scale multiplies: the Bingham yield stress and viscosity (mud's velocity-dependent
 resistance)."""
+FRICTION_PARAMS = ("cohesion", "friction_angle")
+"""What a friction scale f multiplies: the cohesion, and tan(friction_angle) (the angle becomes arctan(f tan phi)),
+so the Janosi-Hanamoto shear (c + p tan phi)(1 - exp(-j / K)) scales by f."""
+LATERAL_PARAMS = ("alpha_lateral",)
+"""What a lateral scale multiplies: the RFT-style coefficient of the horizontal resistance on immersed sides."""
+SCALE_KINDS = ("stiffness", "damping", "friction", "lateral")
 
 
-def scale_material(m: "SurrogateMaterial", stiffness: float = 1.0, damping: float = 1.0) -> "SurrogateMaterial":
-    """``m`` with its stiffness moduli (STIFFNESS_PARAMS) times ``stiffness`` and its rate terms (DAMPING_PARAMS)
-    times ``damping``; every other parameter unchanged (the x0.5 / x2 preset worlds and the MPC's model)."""
+def scale_material(m: "SurrogateMaterial", stiffness: float = 1.0, damping: float = 1.0, friction: float = 1.0,
+                   lateral: float = 1.0) -> "SurrogateMaterial":
+    """``m`` with its stiffness moduli (STIFFNESS_PARAMS) times ``stiffness``, its rate terms (DAMPING_PARAMS) times
+    ``damping``, its shear strength (FRICTION_PARAMS) times ``friction`` and its lateral coefficient times
+    ``lateral``; every other parameter unchanged (the x0.5 / x2 preset worlds and the MPC's model). None of them
+    changes the heightfield a given motion leaves, only the forces."""
+    import math
     from dataclasses import replace as _replace
 
     return _replace(m, **{k: getattr(m, k) * stiffness for k in STIFFNESS_PARAMS},
-                    **{k: getattr(m, k) * damping for k in DAMPING_PARAMS})
+                    **{k: getattr(m, k) * damping for k in DAMPING_PARAMS},
+                    cohesion=m.cohesion * friction,
+                    friction_angle=m.friction_angle if friction == 1 else math.atan(friction * math.tan(m.friction_angle)),
+                    alpha_lateral=m.alpha_lateral * lateral)
 HANDSET_PRESET = "handset"
 """The hand-set parameters above (the default until 2026-12-17; every learning result before then ran on it)."""
 REFERENCE_PRESET = "mpm_voxel0.01_v2"
@@ -237,8 +250,8 @@ class SurrogateSoil:
         self.wrench = np.zeros((self.n_envs, self.n_bodies, 6))
         self.force_norm = np.zeros((self.n_envs, self.n_bodies))
         self.groups: np.ndarray | None = None  # per world its parameter group (set_world_materials), or None
-        self.keep_parts = False  # numpy kernel: keep each point's vertical force parts (vertical_parts)
-        self.vertical_parts: dict[str, np.ndarray] | None = None
+        self.keep_parts = False  # numpy kernel: keep each point's force by the terms a scale multiplies (force_parts)
+        self.force_parts: dict[str, np.ndarray] | None = None
         self._warp = None
         if cfg.kernel == "warp":
             from softtrack.soil.surrogate_warp import PARAMS, WarpStep
@@ -431,7 +444,9 @@ class SurrogateSoil:
             1 - np.exp(-self.shear_j / np.maximum(prm["shear_K"], 1e-9))) * area
         # RFT-style lateral resistance on the immersed side area, rate independent
         lateral = prm["alpha_lateral"] * prm["density"] * GRAVITY * depth * np.minimum(depth, 2 * r) * self.lengths[None]
-        F_h = -dir_h * (np.where(contact, shear, 0.0) + np.where(speed_h > 1e-9, lateral, 0.0))[..., None]
+        shear_h = -dir_h * np.where(contact, shear, 0.0)[..., None]
+        lateral_h = -dir_h * np.where(speed_h > 1e-9, lateral, 0.0)[..., None]
+        F_h = shear_h + lateral_h
         # Bingham viscous resistance (mud) against the full velocity while immersed
         speed = np.sqrt(np.einsum("npi,npi->np", vel, vel))
         visc = np.where(immersed, (prm["yield_stress"] * np.tanh(speed / 0.01)
@@ -441,9 +456,12 @@ class SurrogateSoil:
         # extraction resistance (mud suction) while immersed and moving up
         suction = np.where(immersed & (vel[..., 2] > 0), prm["suction"] * area, 0.0)
         F[..., 2] -= suction
-        if self.keep_parts:  # the vertical force by the terms a stiffness or a damping scale multiplies (scale_material)
-            self.vertical_parts = {"stiffness": Fz, "damping": -v_dir[..., 2] * visc, "rest": -suction,
-                                   "material": mat}
+        if self.keep_parts:  # each point's force by the terms a scale multiplies (scale_material), 3-vectors
+            zero = np.zeros_like(Fz)
+            self.force_parts = {"stiffness": np.stack([zero, zero, Fz], axis=-1), "damping": -v_dir * visc[..., None],
+                                "friction": np.concatenate([shear_h, zero[..., None]], axis=-1),
+                                "lateral": np.concatenate([lateral_h, zero[..., None]], axis=-1),
+                                "rest": np.stack([zero, zero, -suction], axis=-1), "material": mat}
         return F
 
     def _deform(self, env, ix, iy, old, new, mask) -> None:

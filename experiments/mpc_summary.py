@@ -1,0 +1,131 @@
+"""Summarise the MPC study (docs/journal/2026-12-22-mpc.md) into one JSON file and print its tables.
+
+    .venv/bin/python experiments/mpc_summary.py runs/mpc docs/data/mpc_2026-12-22.json
+
+RUNS_DIR holds the run directories experiments/mpc_runs.py writes (WHO_WORLD_sSEED[_mud]), its walls.txt and
+commands.txt. Per world and seed: each policy's families, the five gates against the teacher in the same world
+(the study's own functions, the `cpu` plan's thresholds), pooled soil failures; seeds 24-26 pooled per world and
+over the worlds the bar names (handset, cpu_voxel0.04, the x0.5 world); the MPC's identification against the
+world's true scale where one exists (the x0.5 and x2 worlds: the log after 3 s of soil contact).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+from planner_summary import family_rows, gates, pool_seeds
+
+WHO = ("teacher", "planner", "mpcnoid", "mpc")
+POOLED_WORLDS = ("handset", "cpu_voxel0.04", "mpm_voxel0.01_v2_x0.5")
+SCALE_NAMES = tuple(f"{m}_{k}" for m in ("sand", "mud") for k in ("stiffness", "damping", "friction", "lateral"))
+UNIDENTIFIABLE = ("sand_damping", "mud_friction")  # sand has no rate term, the prior's mud no shear strength
+SCALED = ("sand_stiffness", "mud_stiffness", "mud_damping")  # what the x0.5 / x2 worlds scale (and sand's damping, 0)
+
+
+def parse(name: str):
+    parts = name.split("_")
+    mud = parts[-1] == "mud"
+    seed = int(parts[-2 if mud else -1][1:])
+    world = "_".join(parts[1:-2 if mud else -1])
+    return parts[0], world, seed, mud
+
+
+def identification(ev: dict) -> dict | None:
+    """Per soil environment and identifiable scale: the largest relative error at or after 3 s of contact on that
+    material, and the first logged error past 3 s; the bar reads the scales the world scaled (SCALED)."""
+    truth = (ev.get("mpc") or {}).get("identification_truth") or {}
+    if not truth.get("truth"):
+        return None
+    envs = ev["mpc"].get("soil_envs", [])
+    out = []
+    for i, env in enumerate(envs):
+        row = {"env": env}
+        for j, name in enumerate(SCALE_NAMES):
+            if name in UNIDENTIFIABLE:
+                continue
+            m = j // 4
+            after = [r["relative_error"][i][j] for r in truth["log"] if r["contact_s"][i][m] >= 3.0]
+            if after:
+                row[name] = {"first_after_3s": after[0], "max_abs_after_3s": max(abs(x) for x in after),
+                             "logs_after_3s": len(after)}
+        out.append(row)
+    worst = [v["max_abs_after_3s"] for r in out for k, v in r.items() if k in SCALED]
+    other = [v["max_abs_after_3s"] for r in out for k, v in r.items() if k not in SCALED and k != "env"]
+    return {"truth": truth["truth"], "per_env": out, "max_abs_error_after_3s": max(worst) if worst else None,
+            "within_25pct": (max(worst) <= 0.25) if worst else None,
+            "max_abs_error_after_3s_unscaled_kinds": max(other) if other else None}
+
+
+def main(argv=None) -> None:
+    runs, out = map(Path, (argv or sys.argv[1:])[:2])
+    g = tomllib.loads(resources.files("softtrack").joinpath("data", "plans", "cpu.toml").read_text())["gates"]
+    walls, commands = {}, {}
+    for line in (runs / "walls.txt").read_text().splitlines():
+        name, rc, wall = line.split()
+        walls[name] = {"rc": int(rc.split("=")[1]), "wall_s": float(wall.split("=")[1])}
+    for line in (runs / "commands.txt").read_text().splitlines():
+        name, cmd = line.split(": ", 1)
+        commands[name] = cmd
+    ev = {d.name: json.loads((d / "evaluation.json").read_text()) for d in sorted(runs.iterdir())
+          if d.is_dir() and (d / "evaluation.json").exists()}
+    doc = {"what": "issue 43: the MPC (its own soil model and state estimate) against the teacher in worlds whose soil "
+                   "it was never given; the oracle planner and the MPC without identification beside it",
+           "prior": "mpm_voxel0.01_v2 (the calibrated default; the default world is the MPC's own prior and does not "
+                    "count for the bars)", "gate_thresholds": g, "runs": {}, "table": {}, "pooled": {}}
+    for name, e in ev.items():
+        who, world, seed, mud = parse(name)
+        m = e.get("mpc") or e.get("planner") or {}
+        doc["runs"][name] = {"command": commands.get(name), **walls.get(name, {}), "who": who, "world": world,
+                             "seed": seed, "families": family_rows(e),
+                             "planning_s_per_step": m.get("planning_s_per_step"),
+                             "scales_end": m.get("scales_end"), "identification": identification(e),
+                             "estimate": m.get("estimate")}
+    for name, e in ev.items():
+        who, world, seed, mud = parse(name)
+        if who == "teacher":
+            continue
+        t = ev.get(f"teacher_{world}_s{seed}")
+        if t is None:
+            continue
+        fams = list(e["families"])
+        tf = {f: t["families"][f] for f in fams}
+        row = gates(tf, e["families"], g) if not mud else {
+            "mud_failures": [t["families"]["mud"]["task_failures"], e["families"]["mud"]["task_failures"]],
+            "mud_root_rmse_m": [t["families"]["mud"]["root_rmse_m"], e["families"]["mud"]["root_rmse_m"]]}
+        doc["table"].setdefault(f"{world}_s{seed}", {})[who + ("_mud" if mud else "")] = row
+    for world in sorted({parse(n)[1] for n in ev}):
+        seeds = [s for s in (24, 25, 26) if f"mpc_{world}_s{s}" in ev and f"teacher_{world}_s{s}" in ev]
+        if len(seeds) == 3:
+            t = pool_seeds([ev[f"teacher_{world}_s{s}"] for s in seeds])
+            p = pool_seeds([ev[f"mpc_{world}_s{s}"] for s in seeds])
+            doc["pooled"][world] = {"seeds": seeds, **gates(t, p, g)}
+    have = [w for w in POOLED_WORLDS if w in doc["pooled"]]
+    if have:
+        t = sum(doc["pooled"][w]["pooled_soil_failures"][0] for w in have)
+        p = sum(doc["pooled"][w]["pooled_soil_failures"][1] for w in have)
+        doc["pooled_bar"] = {"worlds": have, "complete": len(have) == len(POOLED_WORLDS), "teacher": t, "mpc": p,
+                             "fraction": p / t if t else None, "bar": "at most a third", "pass": p * 3 <= t}
+    from softtrack.provenance import write_json
+
+    write_json(out, doc)
+    print("| world, seed | teacher | oracle planner | MPC, no identification | MPC |")
+    print("|---|---|---|---|---|")
+    for key, row in sorted(doc["table"].items()):
+        def cell(who):
+            r = row.get(who)
+            if r is None:
+                r = row.get(who + "_mud")
+                return f"mud {r['mud_failures'][1]}" if r else "–"
+            return f"{r['pooled_soil_failures'][1]} ({r['passed']}/5)"
+        t = next(iter(row.values()))
+        tv = t["pooled_soil_failures"][0] if "pooled_soil_failures" in t else f"mud {t['mud_failures'][0]}"
+        print(f"| {key} | {tv} | {cell('planner')} | {cell('mpcnoid')} | {cell('mpc')} |")
+    print(json.dumps({"pooled": doc["pooled"], "pooled_bar": doc.get("pooled_bar")}, indent=1, default=str)[:3000])
+
+
+if __name__ == "__main__":
+    main()

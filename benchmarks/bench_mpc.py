@@ -7,8 +7,10 @@ robot time over wall time of whole replanning periods, after a warm-up.
 
 The floor: the three dev clips on mud, the MPC's trials loaded from its estimate (K x 3 trial environments); the
 trials' rollout (H control steps of every trial: teacher, PD, MuJoCo ticks, the model soil, the score) per trial
-env-step, against bare ``mujoco.mj_step`` of the same trial MjData (same models, same start states, controls held,
-4 ticks per env-step, no soil, no teacher) in a plain loop. Bar: at most 1.3 x.
+env-step, against the bare MuJoCo stepping of the same environments: the mj_step2 + mj_step1 calls of those very
+ticks, timed inside the same rollout (the same states, contacts and forces; stepping the trial MjData again without
+the soil would move the robots differently). Bar: at most 1.3 x. The parts (teacher, model soil, the rest) say
+where the difference goes.
 Run: `make bench` or `.venv/bin/python benchmarks/bench_mpc.py`.
 """
 
@@ -71,27 +73,83 @@ def trial_floor(reps: int = 2, device: str = "cpu", planner=None) -> dict:
     trials = w.k * w.n
     flat = policy.candidates().reshape(trials, cfg.knots, len(policy.legs))
     first = np.tile(mean, (w.k, 1))
-    best_trial, best_bare = np.inf, np.inf
+    import softtrack.host.mujoco_host as host_module
+
+    class TimedMujoco:  # mujoco as the host module sees it, with its two stepping calls timed
+        def __init__(self):
+            self.s = 0.0
+
+        def __getattr__(self, name):
+            return getattr(mujoco, name)
+
+        def mj_step1(self, m, d):
+            t = time.perf_counter()
+            mujoco.mj_step1(m, d)
+            self.s += time.perf_counter() - t
+
+        def mj_step2(self, m, d):
+            t = time.perf_counter()
+            mujoco.mj_step2(m, d)
+            self.s += time.perf_counter() - t
+
+    timed = TimedMujoco()
+    best = {"trial": np.inf, "teacher": np.inf, "mujoco": np.inf}
     for _ in range(reps):
         policy._load_trials()
+        t_teacher = 0.0
+        host_module.mujoco, timed.s = timed, 0.0
+        try:
+            t = time.perf_counter()
+            score = np.zeros(trials)
+            for s in range(cfg.horizon):
+                if s == 0:
+                    base = first
+                else:
+                    t1 = time.perf_counter()
+                    base = teacher.act(w.observation())
+                    t_teacher += time.perf_counter() - t1
+                score += w.step(base + policy.correction(flat, s))
+            wall = time.perf_counter() - t
+        finally:
+            host_module.mujoco = mujoco
+        if wall < best["trial"]:
+            best = {"trial": wall, "teacher": t_teacher, "mujoco": timed.s}
+    soil_s = _model_soil_share(w, policy, cfg, teacher, first, flat)
+    env_steps = trials * cfg.horizon
+    us = {k: v / env_steps * 1e6 for k, v in best.items()}
+    ratio = best["trial"] / best["mujoco"]
+    return {"trial_environments": trials, "horizon": cfg.horizon, "trial_us_per_env_step": us["trial"],
+            "bare_mujoco_us_per_env_step": us["mujoco"], "ratio": ratio, "target_ratio": TARGET,
+            "parts_us_per_env_step": {"mujoco_step": us["mujoco"], "teacher": us["teacher"],
+                                      "model_soil": soil_s / env_steps * 1e6,
+                                      "rest_pd_coupling_score_python": us["trial"] - us["mujoco"] - us["teacher"]
+                                      - soil_s / env_steps * 1e6},
+            "floor": "the MuJoCo calls (mj_step2 + mj_step1) of the trials' own ticks, timed inside the same rollout",
+            "pass": ratio <= TARGET}
+
+
+def _model_soil_share(w, policy, cfg, teacher, first, flat) -> float:
+    """Seconds the trials' model soil (its Warp step) takes in one rollout, timed around the soil's step."""
+    soil = w.coupling.soil if w.coupling is not None else None
+    if soil is None:
+        return 0.0
+    inner, total = soil.step, [0.0]
+
+    def timed_step(links, collider_mass=None):
         t = time.perf_counter()
-        score = np.zeros(trials)
+        out = inner(links, collider_mass=collider_mass)
+        total[0] += time.perf_counter() - t
+        return out
+
+    policy._load_trials()
+    soil.step = timed_step
+    try:
         for s in range(cfg.horizon):
             base = first if s == 0 else teacher.act(w.observation())
-            score += w.step(base + policy.correction(flat, s))
-        best_trial = min(best_trial, time.perf_counter() - t)
-        policy._load_trials()
-        h = w.host
-        t = time.perf_counter()
-        for m_e, d in zip(h.models, h.datas):
-            for _ in range(cfg.horizon * 4):
-                mujoco.mj_step(m_e, d)
-        best_bare = min(best_bare, time.perf_counter() - t)
-    env_steps = trials * cfg.horizon
-    ratio = best_trial / best_bare
-    return {"trial_environments": trials, "horizon": cfg.horizon, "trial_us_per_env_step": best_trial / env_steps * 1e6,
-            "bare_mujoco_us_per_env_step": best_bare / env_steps * 1e6, "ratio": ratio, "target_ratio": TARGET,
-            "pass": ratio <= TARGET}
+            w.step(base + policy.correction(flat, s))
+    finally:
+        del soil.step
+    return total[0]
 
 
 def measure(device: str = "cpu", rtf_steps: int = 8, reps: int = 2, planner=None) -> dict:
@@ -112,6 +170,9 @@ def main(device: str = "cpu") -> dict:
     print(f"trials ({f['trial_environments']} environments x H {f['horizon']}): {f['trial_us_per_env_step']:.0f} us per "
           f"trial env-step against bare MuJoCo {f['bare_mujoco_us_per_env_step']:.0f} us: ratio {f['ratio']:.2f} "
           f"(target <= {TARGET}): {'PASS' if f['pass'] else 'FAIL'}")
+    p = f["parts_us_per_env_step"]
+    print(f"  per trial env-step: MuJoCo {p['mujoco_step']:.0f} us, teacher {p['teacher']:.0f} us, model soil "
+          f"{p['model_soil']:.0f} us, PD + coupling + score + Python {p['rest_pd_coupling_score_python']:.0f} us")
     return r
 
 

@@ -258,3 +258,20 @@ def test_cli_mpc_records_its_options(tmp_path, capsys):
     assert "mpc (not privileged)" in capsys.readouterr().out
     with pytest.raises(PlannerInputError):
         MPCConfig(scale_min=2.0).check()
+
+
+def test_the_mpc_acts_in_mpm_on_its_own_model(tmp_path):
+    """On Newton MPM (8 cm voxel, a shallow bed) the MPC's model follows the real feet, is identified from the MPM
+    wrenches, and the evaluation names it; no world truth exists there (the world is not a scaling of the prior)."""
+    from softtrack.cli import main
+
+    out = tmp_path / "mpm"
+    assert main(["evaluate", "--policy", "mpc", "--planner.samples", "2", "--planner.horizon", "2",
+                 "--soil", "mpm", "--voxel", "0.08", "--depth", "0.06", "--families", "sand", "--clips", "dev:dev0_5s",
+                 "--duration", "0.1", "--out", str(out)]) == 0
+    ev = json.loads((out / "evaluation.json").read_text())
+    m = ev["mpc"]
+    assert ev["soil_backend"] == "mpm" and ev["privileged"] is False and m["planning_steps"] == 3
+    assert m["model_soil_ticks"] == 20 and m["model_soil"].startswith("surrogate, prior mpm_voxel0.01_v2")
+    assert m["identification_truth"]["truth"] is None
+    assert len(m["scales_end"]) == 1 and len(m["scales_end"][0]) == 8

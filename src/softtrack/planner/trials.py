@@ -23,8 +23,6 @@ kernels, or the failure penalty once a section 8 criterion has fired).
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from softtrack.env.core import write_teacher_observation
@@ -32,6 +30,7 @@ from softtrack.env.rewards import KernelWidths
 from softtrack.env.terminations import AnchorPosTermination, anchor_ori_error_sq, anchor_ori_full, tile_boundary
 from softtrack.host.mujoco_host import MujocoHost
 from softtrack.planner.config import PlannerConfig, PlannerInputError
+from softtrack.planner.model import whole_patch
 from softtrack.teacher import OBS_CLIP, OBS_SIZE
 from softtrack.teacher import OBS_SLICES as S
 
@@ -45,21 +44,16 @@ class ModelSoil:
         from softtrack.soil.surrogate import REFERENCE_PRESET, SurrogateConfig, SurrogateSoil
 
         self.preset = preset or REFERENCE_PRESET
-        self.soil = SurrogateSoil([self._whole(w) for w in real_soil.worlds], bodies,
+        self.soil = SurrogateSoil([whole_patch(w) for w in real_soil.worlds], bodies,
                                   SurrogateConfig(preset=self.preset), dt=dt)
         self.steps = 0
-
-    def _whole(self, spec):
-        from softtrack.terrain.geometry import PATCH_X, PATCH_Y
-
-        return replace(spec, patch_x=PATCH_X, patch_y=PATCH_Y)
 
     def step(self, links, collider_mass=None) -> None:
         self.soil.step(links, collider_mass=collider_mass)
         self.steps += 1
 
     def retile(self, i: int, spec) -> None:
-        self.soil.retile(i, self._whole(spec))
+        self.soil.retile(i, whole_patch(spec))
 
     def reset(self, env_ids) -> None:
         self.soil.reset(env_ids)

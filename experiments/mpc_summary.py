@@ -60,6 +60,42 @@ def identification(ev: dict) -> dict | None:
             "max_abs_error_after_3s_unscaled_kinds": max(other) if other else None}
 
 
+def identification_figure(ev: dict, path: Path) -> None:
+    """The scales the MPC identified, second by second, in the worlds with a true scale (and the prior's own)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [(n, e) for n, e in sorted(ev.items()) if n.startswith("mpc_") and
+            ((e.get("mpc") or {}).get("identification_truth") or {}).get("truth")]
+    if not runs:
+        return
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.4), squeeze=False, sharey=True)
+    for ax, (name, e) in zip(axes[0], runs):
+        m = e["mpc"]
+        log = m["identification_log"]
+        t = [r["t_s"] for r in log]
+        truth = m["identification_truth"]["truth"]
+        names, per = list(e["families"]), max(len(e["clips"]), 1)  # environments: families outermost, then clips
+        fams = {env: names[env // per] for env in m["soil_envs"]}
+        for i, env in enumerate(m["soil_envs"]):
+            for j, (sn, style) in enumerate((("sand_stiffness", "-"), ("mud_stiffness", "--"), ("mud_damping", ":"))):
+                k = SCALE_NAMES.index(sn)
+                ys = [r["scales"][i][k] for r in log]
+                if max(abs(y - 1) for y in ys) > 1e-9:
+                    ax.plot(t, ys, style, lw=1, color=f"C{i % 10}", label=f"env {env} {fams.get(env, '')} {sn}")
+        ax.axhline(truth["stiffness"], color="k", lw=0.8)
+        ax.axhspan(truth["stiffness"] * 0.75, truth["stiffness"] * 1.25, color="0.9", zorder=0)
+        ax.set_yscale("log")
+        ax.set_title(name.replace("mpc_", "world ").replace("_s", ", seed "), fontsize=9)
+        ax.set_xlabel("robot time (s)")
+    axes[0][0].set_ylabel("identified scale (truth: black, ±25 %: grey)")
+    axes[0][-1].legend(fontsize=5, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main(argv=None) -> None:
     runs, out = map(Path, (argv or sys.argv[1:])[:2])
     g = tomllib.loads(resources.files("softtrack").joinpath("data", "plans", "cpu.toml").read_text())["gates"]
@@ -112,6 +148,7 @@ def main(argv=None) -> None:
     from softtrack.provenance import write_json
 
     write_json(out, doc)
+    identification_figure(ev, out.with_suffix(".png"))
     print("| world, seed | teacher | oracle planner | MPC, no identification | MPC |")
     print("|---|---|---|---|---|")
     for key, row in sorted(doc["table"].items()):

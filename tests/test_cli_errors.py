@@ -57,6 +57,7 @@ CASES = [
     ("evaluate --depth 0.5", "depth"),
     ("evaluate --soil lava", "--soil"),
     ("evaluate --policy mpc --mpc.prior nosuch", "unknown surrogate preset"),
+    ("evaluate --policy planner --planner.model-preset nosuch", "unknown surrogate preset"),
     ("evaluate --policy mpc --mpc.robust-models 0", "--mpc.robust-models must be a positive integer"),
     ("evaluate --policy mpc --mpc.scale-min 2", "--mpc.scale-min must be below 1"),
     ("evaluate --families lava", "invalid choice 'lava'"),

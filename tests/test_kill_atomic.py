@@ -79,3 +79,23 @@ def test_a_page_rewritten_while_killed_is_old_or_new(tmp_path):
     for _ in range(5):
         kill_at([sys.executable, "-c", code, str(target)], rng.uniform(0.0, 1.2), tmp_path, after=target)
         assert check_every_file(tmp_path) == 1
+
+
+def test_atomic_files_get_the_umask_mode_like_a_plain_write(tmp_path):
+    """A file written atomically is as readable as one written with open(): mkstemp's 0600 would hide config.json,
+    evaluation.json and the pages from a colleague or a web server."""
+    import os
+
+    from softtrack.provenance import write_json
+
+    old = os.umask(0o022)
+    try:
+        write_json(tmp_path / "a.json", {"x": 1})
+        (tmp_path / "b.json").write_text("{}")
+        os.umask(0o077)
+        write_json(tmp_path / "c.json", {"x": 1})
+    finally:
+        os.umask(old)
+    mode = lambda p: (tmp_path / p).stat().st_mode & 0o777  # noqa: E731
+    assert mode("a.json") == mode("b.json") == 0o644
+    assert mode("c.json") == 0o600

@@ -40,14 +40,24 @@ def _jsonable(o):
     return o
 
 
+def _file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would give a new file (0o666 less the umask): mkstemp makes 0o600,
+    which a colleague, a shared results folder or a web server serving the pages cannot read."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write a file so that a reader (or a crash at any moment) sees the old file or the new one,
-    never a torn one: a unique temporary name in the same folder, fsync, rename, fsync the folder."""
+    never a torn one: a unique temporary name in the same folder, fsync, rename, fsync the folder.
+    The file gets the umask's usual mode, as a plain write would."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), _file_mode())
             f.write(data)
             f.flush()
             os.fsync(f.fileno())

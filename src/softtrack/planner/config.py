@@ -88,6 +88,10 @@ class PlannerConfig:
             raise PlannerInputError(f"--planner.warm-start must be shift or none, got {self.warm_start!r}")
         if self.mode not in ("argmax", "mppi"):
             raise PlannerInputError(f"--planner.mode must be argmax or mppi, got {self.mode!r}")
+        if self.model_preset is not None:  # refused before a run directory exists, not when the trials are built
+            from softtrack.soil.surrogate import load_materials
+
+            load_materials(self.model_preset)
 
 
 @dataclass(frozen=True)

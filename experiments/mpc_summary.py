@@ -101,8 +101,9 @@ def main(argv=None) -> None:
     g = tomllib.loads(resources.files("softtrack").joinpath("data", "plans", "cpu.toml").read_text())["gates"]
     walls, commands = {}, {}
     for line in (runs / "walls.txt").read_text().splitlines():
-        name, rc, wall = line.split()
-        walls[name] = {"rc": int(rc.split("=")[1]), "wall_s": float(wall.split("=")[1])}
+        name, rc, wall = line.split(maxsplit=2)
+        w = wall.split("=", 1)[1]
+        walls[name] = {"rc": int(rc.split("=")[1]), "wall_s": float(w) if w.replace(".", "", 1).isdigit() else None}
     for line in (runs / "commands.txt").read_text().splitlines():
         name, cmd = line.split(": ", 1)
         commands[name] = cmd
@@ -115,7 +116,9 @@ def main(argv=None) -> None:
     for name, e in ev.items():
         who, world, seed, mud = parse(name)
         m = e.get("mpc") or e.get("planner") or {}
-        doc["runs"][name] = {"command": commands.get(name), **walls.get(name, {}), "who": who, "world": world,
+        receipt = json.loads((runs / name / "receipt.json").read_text())
+        doc["runs"][name] = {"command": commands.get(name), **walls.get(name, {}), "wall_s": receipt.get("wall_time_s"),
+                             "git": receipt.get("git"), "who": who, "world": world,
                              "seed": seed, "families": family_rows(e),
                              "planning_s_per_step": m.get("planning_s_per_step"),
                              "scales_end": m.get("scales_end"), "identification": identification(e),

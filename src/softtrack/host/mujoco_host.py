@@ -414,6 +414,14 @@ class MujocoHost(HostBase):
             mujoco.mj_forward(m_e, d)
         return h
 
+    def _take_model(self, j: int, src: "MujocoHost", e: int):
+        """Environment j takes ``src``'s environment e's model (its tile), with fresh MjData when that changes it."""
+        m_e = src.models[e]
+        if self.models[j] is not m_e:
+            self.models[j], self.datas[j] = m_e, mujoco.MjData(m_e)
+            self.tile_keys[j] = src.tile_keys[e]
+        return m_e
+
     def load_from(self, src: "MujocoHost", envs) -> None:
         """Environment j takes the exact state of ``src``'s environment ``envs[j]`` (MuJoCo integration
         state through mj_getState/mj_setState, PD targets, the queued soil wrenches), switching to its
@@ -422,10 +430,7 @@ class MujocoHost(HostBase):
         bufs: dict[int, np.ndarray] = {}
         for j, e in enumerate(envs):
             e = int(e)
-            m_e = src.models[e]
-            if self.models[j] is not m_e:
-                self.models[j], self.datas[j] = m_e, mujoco.MjData(m_e)
-                self.tile_keys[j] = src.tile_keys[e]
+            m_e = self._take_model(j, src, e)
             buf = bufs.get(e)
             if buf is None:
                 buf = bufs[e] = np.empty(mujoco.mj_stateSize(m_e, spec))
@@ -447,10 +452,7 @@ class MujocoHost(HostBase):
         idx = np.asarray(envs, dtype=np.int64)
         for j, e in enumerate(idx):
             e = int(e)
-            m_e = src.models[e]
-            if self.models[j] is not m_e:
-                self.models[j], self.datas[j] = m_e, mujoco.MjData(m_e)
-                self.tile_keys[j] = src.tile_keys[e]
+            m_e = self._take_model(j, src, e)
             d = self.datas[j]
             mujoco.mj_resetData(m_e, d)
             d.qpos[:] = qpos[e]

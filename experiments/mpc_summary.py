@@ -71,7 +71,7 @@ def identification_figure(ev: dict, path: Path) -> None:
             ((e.get("mpc") or {}).get("identification_truth") or {}).get("truth")]
     if not runs:
         return
-    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.4), squeeze=False, sharey=True)
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs) + 2.6, 3.6), squeeze=False, sharey=True)
     for ax, (name, e) in zip(axes[0], runs):
         m = e["mpc"]
         log = m["identification_log"]
@@ -91,8 +91,9 @@ def identification_figure(ev: dict, path: Path) -> None:
         ax.set_title(name.replace("mpc_", "world ").replace("_s", ", seed "), fontsize=9)
         ax.set_xlabel("robot time (s)")
     axes[0][0].set_ylabel("identified scale (truth: black, ±25 %: grey)")
-    axes[0][-1].legend(fontsize=5, loc="best")
-    fig.tight_layout()
+    handles, labels = axes[0][-1].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=6, loc="center right")
+    fig.tight_layout(rect=(0, 0, 1 - 2.6 / (4.2 * len(runs) + 2.6), 1))
     fig.savefig(path, dpi=110)
 
 

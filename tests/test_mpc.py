@@ -256,6 +256,12 @@ def test_cli_mpc_records_its_options(tmp_path, capsys):
     cfg = json.loads((out / "config.json").read_text())
     assert "mpc" in json.dumps(cfg)
     assert "mpc (not privileged)" in capsys.readouterr().out
+    rigid = tmp_path / "r"  # flat rigid ground: no soil, so no model soil; the estimate still starts the trials
+    assert main(["evaluate", "--policy", "mpc", "--families", "ground", "--clips", "dev:dev0_5s", "--duration", "0.1",
+                 "--planner.samples", "2", "--planner.horizon", "2", "--out", str(rigid)]) == 0
+    ev = json.loads((rigid / "evaluation.json").read_text())
+    assert ev["soil_backend"] == "rigid" and ev["mpc"]["model_soil"].startswith("none")
+    assert ev["mpc"]["estimate"]["mode"] == "noisy" and max(ev["mpc"]["estimate"]["max_position_error_m"]) > 0
     with pytest.raises(PlannerInputError):
         MPCConfig(scale_min=2.0).check()
 

@@ -88,6 +88,16 @@ CASES = [
     ("train --teacher-ankle-offset nan", "NaN"),
     ("train --env.host-threads 0", "--env.host-threads must be positive"),
     ("train --out {d}/finished", "already holds a finished run"),
+    # compare
+    ("compare soil-residual-v2 --seeds 24-", "--seeds '24-'"),
+    ("compare soil-residual-v2 --seeds 26-24", "--seeds '26-24'"),
+    ("compare soil-residual-v2 --seeds 24,24", "names a seed twice"),
+    ("compare nosuch", "unknown policy 'nosuch'"),
+    ("compare teacher", "nothing to compare"),
+    ("compare soil-residual-v2 --workers 0", "--workers must be a positive integer"),
+    ("compare soil-residual-v2 --duration 0", "--duration must be positive"),
+    ("compare soil-residual-v2 --soil rigid", "--soil rigid with soil families"),
+    ("compare soil-residual-v2 --out {d}/finished", "holds another command's run"),
     # study and report
     ("study --plan nosuch", "neither a built-in plan"),
     ("study --plan {d}/bad.toml", "bad.toml"),

@@ -13,11 +13,11 @@ import torch
 
 from softtrack.distill.config import DistillConfig, DistillInputError
 from softtrack.distill.fit import evaluate_loss, fit, loss_fn
-from softtrack.distill.protocol import bootstrap_reduction
 from softtrack.env.observations import history_term_slice
 from softtrack.planner.config import PlannerConfig
 from softtrack.policy.checkpoint import build_actor, load_checkpoint
 from softtrack.policy.teachers import load_teacher
+from softtrack.study.compare import bootstrap_reduction
 from softtrack.teacher import OBS_SLICES
 
 TINY = ["--families", "mud", "--clips", "train:train00@1.5", "train:train08@1.5", "--seconds", "0.3",

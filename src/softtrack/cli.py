@@ -25,6 +25,7 @@ from softtrack.probes.force_depth import ForceDepthConfig
 from softtrack.probes.guided_foot import GuidedFootConfig
 from softtrack.probes.terramechanics import BandConfig
 from softtrack.rl.config import TrainConfig
+from softtrack.study.compare import CompareConfig
 from softtrack.study.report import ReportConfig
 from softtrack.study.runner import StudyConfig
 from softtrack.terrain.describe import TerrainConfig
@@ -242,6 +243,7 @@ Commands = Union[
     Annotated[CalibrateConfig, tyro.conf.subcommand("calibrate")],
     Annotated[TrainConfig, tyro.conf.subcommand("train")],
     Annotated[ExportConfig, tyro.conf.subcommand("export")],
+    Annotated[CompareConfig, tyro.conf.subcommand("compare")],
     Annotated[StudyConfig, tyro.conf.subcommand("study")],
     Annotated[DistillConfig, tyro.conf.subcommand("distill")],
     Annotated[ReportConfig, tyro.conf.subcommand("report")],
@@ -342,6 +344,20 @@ def _study(cfg: StudyConfig) -> int:
     return 0
 
 
+def _compare(cfg: CompareConfig) -> int:
+    from softtrack.study.compare import change_with_interval, run_compare
+
+    doc = run_compare(cfg)
+    for p, c in doc["policies"].items():
+        pf = c["pooled_soil_failures"]
+        print(f"{p}{' (PRIVILEGED)' if doc['privileged'].get(p) else ''} vs {doc['baseline']} over seeds {cfg.seeds}: "
+              f"pooled soil failures {pf['baseline_total']} -> {pf['candidate_total']}, {change_with_interval(pf)}; "
+              f"all five gates at {len(c['seeds_passing_all_gates'])} of {len(doc['seeds'])} seeds"
+              + ("" if c["paired"] else " (not paired: the clips differ)"))
+    print(f"wrote {cfg.out / 'comparison.json'} and {cfg.out / 'comparison.html'}")
+    return 0
+
+
 def _distill(cfg: DistillConfig) -> int:
     from softtrack.distill.run import run_distill
 
@@ -427,7 +443,7 @@ def _fidelity(cfg: FidelityConfig) -> int:
 HANDLERS = {DemoConfig: _demo, EvaluateConfig: _evaluate, AssetsConfig: _assets, ClipsConfig: _clips,
             ProbeConfig: lambda cfg: _probe(cfg.probe), CalibrateConfig: _calibrate, TrainConfig: _train,
             ExportConfig: _export,
-            StudyConfig: _study, DistillConfig: _distill, ReportConfig: _report, TerrainConfig: _terrain,
+            CompareConfig: _compare, StudyConfig: _study, DistillConfig: _distill, ReportConfig: _report, TerrainConfig: _terrain,
             FidelityConfig: _fidelity, RenderConfig: _render, ViewConfig: _view}
 
 

@@ -40,6 +40,9 @@ def _jsonable(o):
     return o
 
 
+jsonable = _jsonable  # a config or result as plain JSON types (what write_json writes)
+
+
 def _file_mode() -> int:
     """The mode a plain ``open(path, "w")`` would give a new file (0o666 less the umask): mkstemp makes 0o600,
     which a colleague, a shared results folder or a web server serving the pages cannot read."""

@@ -76,6 +76,9 @@ CASES = [
     ("train --envs 3 --env.streams twins", "--envs 3 is odd"),
     ("train --ppo.antithetic", "add --env.streams twins"),
     ("evaluate --out {d}/finished", "already holds a finished run; use --force"),
+    ("evaluate --resume {d}/empty_dir", "no resume.pkl there"),
+    ("evaluate --resume {d}/tampered_run", "no resume.pkl there"),
+    ("evaluate --checkpoint-every-s -1", "negative"),
     # train
     ("train --rollouts 0", "--rollouts must be positive"),
     ("train --envs 100", "tiles"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import os
 import re
@@ -263,6 +264,8 @@ def _demo(cfg: DemoConfig) -> int:
 def _evaluate(cfg: EvaluateConfig) -> int:
     from softtrack.eval.evaluate import run_evaluation
 
+    if cfg.resume is not None:  # the interrupted run's folder is this run's
+        cfg = dataclasses.replace(cfg, out=cfg.resume)
     if cfg.video:  # before anything is written: a machine that cannot render says so first
         from softtrack.view.render import check_gl
 
@@ -507,7 +510,7 @@ def main(argv: list[str] | None = None) -> int:
         return dispatch(cfg)
     except (InputError, RunError) as e:
         print(f"softtrack: error: {e}", file=sys.stderr)
-        return 2
+        return 128 + e.signum if getattr(e, "signum", None) else 2  # interrupted: the shell's convention
     except OSError as e:  # an unwritable --out, a full disk, an unreadable file: one line, not a traceback
         print(f"softtrack: error: {e.strerror or e} ({e.filename or 'file system'}); check the paths given",
               file=sys.stderr)

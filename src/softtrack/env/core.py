@@ -30,9 +30,10 @@ from softtrack.env.terminations import (
     time_out,
 )
 from softtrack.host.mujoco_host import MujocoHost, ResetNoise
-from softtrack.soil.setup import move_to_tile
+from softtrack.soil.setup import move_to_tile, set_host_tile
 from softtrack.teacher import OBS_CLIP, OBS_PROPRIO
 from softtrack.teacher import OBS_SLICES as S
+from softtrack.terrain.geometry import bed_for_depth
 
 
 def write_teacher_observation(obs: np.ndarray, proprio: np.ndarray, command: np.ndarray, ref_ori: np.ndarray,
@@ -96,6 +97,34 @@ class EnvCore:
         elif self.coupling is not None:
             self.coupling.reset(e)
         self.host.reset([e], state, reset_noise, rng)
+
+    # ---- exact resume: everything a later step depends on, host, placement and soil included ---------
+    STATE = ("clip_of", "frame", "ep_steps", "ref_offset", "tile_lo", "tile_hi")
+
+    def snapshot(self) -> dict:
+        """The episode state, the host's, the placer's and the soil's (NotImplementedError where a soil
+        backend cannot snapshot its state: MPM)."""
+        snap = {k: getattr(self, k).copy() for k in self.STATE}
+        snap["anchor_over_s"] = self.anchor_term.over_s.copy()
+        snap["host"] = self.host.snapshot()
+        snap["placer"] = None if self.placer is None else self.placer.snapshot()
+        snap["coupling"] = None if self.coupling is None else self.coupling.snapshot()
+        return snap
+
+    def restore(self, snap: dict) -> None:
+        if self.placer is not None:
+            self.placer.restore(snap["placer"])
+            if self.host.has_tiles:  # each environment back on its snapshot tile before its state is restored
+                bed = bed_for_depth(self.depth)
+                for e, tile in self.placer.tile_of.items():
+                    set_host_tile(self.host, e, tile, bed)
+        self.host.restore(snap["host"])
+        self.anchor_term.over_s[:] = snap["anchor_over_s"]
+        for k in self.STATE:
+            getattr(self, k)[:] = snap[k]
+        self.last[:] = self.refs.last[self.clip_of]
+        if self.coupling is not None:
+            self.coupling.restore(snap["coupling"])
 
     def rows(self, frame: np.ndarray | None = None) -> np.ndarray:
         """Rows of the reference tables at the environments' current frames (or ``frame``)."""

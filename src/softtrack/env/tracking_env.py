@@ -35,17 +35,14 @@ from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix, yaw_of
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import FOOT_LINK_PATTERN
 from softtrack.soil.mpm import MPMConfig
-from softtrack.soil.setup import set_host_tile
 from softtrack.teacher import OBS_SIZE
 from softtrack.teacher import OBS_SLICES as S
 from softtrack.terrain.families import Family
-from softtrack.terrain.geometry import bed_for_depth
 from softtrack.terrain.placement import PlacementConfig
 
 # undesired-contact exemptions (section 7): ankle pitch/roll, wrist-yaw and elbow links
 CONTACT_EXEMPT = ("ankle_pitch_link", "ankle_roll_link", "wrist_yaw_link", "elbow_link", "foot_contact_point")
 WRISTS = ("left_wrist_yaw_link", "right_wrist_yaw_link")
-CORE_STATE = ("clip_of", "frame", "ep_steps", "ref_offset", "tile_lo", "tile_hi")  # snapshot keys of the core
 
 
 @dataclass(frozen=True)
@@ -380,38 +377,22 @@ class TrackingEnv:
 
     # ---- exact resume --------------------------------------------------------------------
     def snapshot(self) -> dict:
-        snap = {"host": self.host.snapshot(), "placer": self.placer.snapshot(), "rng": self.rng.bit_generator.state,
+        snap = {"core": self.core.snapshot(), "rng": self.rng.bit_generator.state,
                 "env_rngs": None if self.env_rngs is None else [r.bit_generator.state for r in self.env_rngs],
                 "history": self.history.state(), "clean_history": self._clean_history.state(),
-                "anchor_over_s": self.core.anchor_term.over_s.copy(), "episode_starts": list(self.episode_starts),
-                "obs": {k: v.copy() for k, v in self.obs.items()}}
-        for k in CORE_STATE:
-            snap[k] = getattr(self.core, k).copy()
+                "episode_starts": list(self.episode_starts), "obs": {k: v.copy() for k, v in self.obs.items()}}
         for k in ("prev_action", "prev_applied"):
             snap[k] = getattr(self, k).copy()
-        if self.coupling is not None:
-            snap["coupling"] = self.coupling.snapshot()
         return snap
 
     def restore(self, snap: dict) -> None:
-        self.placer.restore(snap["placer"])
-        if self.host.has_tiles:  # each environment back on its snapshot tile before its state is restored
-            bed = bed_for_depth(self.cfg.soil.depth)
-            for e, tile in self.placer.tile_of.items():
-                set_host_tile(self.host, e, tile, bed)
-        self.host.restore(snap["host"])
+        self.core.restore(snap["core"])
         self.rng.bit_generator.state = snap["rng"]
         for r, st in zip(self.env_rngs or (), snap.get("env_rngs") or ()):
             r.bit_generator.state = st
         self.history.load_state(snap["history"])
         self._clean_history.load_state(snap["clean_history"])
-        self.core.anchor_term.over_s[:] = snap["anchor_over_s"]
         self.episode_starts = list(snap["episode_starts"])
         self.obs = {k: v.copy() for k, v in snap["obs"].items()}
-        for k in CORE_STATE:
-            getattr(self.core, k)[:] = snap[k]
-        self.core.last[:] = self.refs.last[self.core.clip_of]
         for k in ("prev_action", "prev_applied"):
             getattr(self, k)[:] = snap[k]
-        if self.coupling is not None:
-            self.coupling.restore(snap["coupling"])

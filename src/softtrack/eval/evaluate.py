@@ -7,7 +7,10 @@ only once the run completed.
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -18,7 +21,7 @@ from softtrack import assets
 from softtrack.env.observations import ObservationNoise
 from softtrack.env.reference import EnvTask
 from softtrack.env.terminations import TerminationConfig
-from softtrack.errors import InputError
+from softtrack.errors import InputError, RunError
 from softtrack.eval.metrics import pool
 from softtrack.eval.policies import TeacherPolicy
 from softtrack.eval.rollout import TrackingRunner
@@ -92,6 +95,15 @@ class EvaluateConfig:
     """With --video: the first episode of each family and clip, every failed episode, or all."""
     force: bool = False
     """Replace a finished run in --out (otherwise refused)."""
+    checkpoint_every_s: float = 60.0
+    """Wall-clock seconds between resume points (OUT/resume.pkl, its SHA256 in OUT/resume.json, written atomically),
+    and one when interrupted (SIGTERM, SIGINT: then a partial evaluation.json, marked partial, with the episodes
+    ended so far). 0: a resume point only when interrupted. Not possible on MPM soil, for --policy mpc or while
+    recording (their state has no snapshot): those write the partial evaluation only."""
+    resume: Path | None = None
+    """Continue the interrupted evaluation in this folder from its last resume point, with its recorded settings
+    (leave the other options out; --host-threads and --checkpoint-every-s may change). It ends byte-identical to
+    the uninterrupted run."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     """With --policy planner: its samples, horizon, knots, replanning interval, mode, temperature, noise scale
     and score weights (planner/config.py, docs/planner.md). PRIVILEGED: it uses the simulator as its model.
@@ -165,6 +177,8 @@ def prepare(cfg: EvaluateConfig, given=None):
         raise EvaluationInputError("--host mjwarp does not record (--record, --video, --record-soil need the CPU host)")
     if not (cfg.duration > 0 and np.isfinite(cfg.duration)):
         raise EvaluationInputError(f"--duration must be a positive number of seconds, got {cfg.duration}")
+    if not (cfg.checkpoint_every_s >= 0 and np.isfinite(cfg.checkpoint_every_s)):
+        raise EvaluationInputError(f"--checkpoint-every-s must be >= 0 seconds, got {cfg.checkpoint_every_s}")
     assets.asset_path(assets.G1_MJCF)
     if cfg.policy in ("planner", "mpc"):
         cfg.planner.check()
@@ -187,8 +201,74 @@ def prepare(cfg: EvaluateConfig, given=None):
     return families, clips, policy, policy_info, teacher
 
 
+class EvaluationInterrupted(RunError):
+    """SIGTERM or SIGINT stopped an evaluation: what it did so far is on disk, marked partial."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.signum = signum
+
+
+class Interruption:
+    """Within ``with``: SIGTERM and SIGINT stop the loop after the current step instead of killing it, and
+    resume points are written every ``cfg.checkpoint_every_s`` seconds and on the interruption."""
+
+    def __init__(self, cfg: EvaluateConfig, run_path: Path, episodes: list, resumable: bool, note=print):
+        self.cfg, self.path, self.episodes, self.resumable, self.note = cfg, run_path, episodes, resumable, note
+        self.signum: int | None = None
+        self.last = time.monotonic()
+        self.saved_at_step: int | None = None
+        self.why_not: str | None = None if resumable else "recording runs have no resume point"
+
+    def __enter__(self):
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._old[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, h in self._old.items():
+            signal.signal(sig, h)
+        return False
+
+    def _on_signal(self, signum, frame):
+        self.signum = signum
+
+    def save(self, runner) -> None:
+        if not self.resumable or self.saved_at_step == runner.steps_done:
+            return
+        try:
+            snap = runner.snapshot()
+        except NotImplementedError as e:  # MPM soil, the MPC: no resume point, said once
+            self.resumable, self.why_not = False, str(e)
+            self.note(f"note: no resume points for this run ({e}); an interruption keeps a partial evaluation only",
+                      file=sys.stderr)
+            return
+        from softtrack.eval import resume
+
+        resume.save(self.path, self.cfg, snap, self.episodes)
+        self.saved_at_step = runner.steps_done
+
+    def after_step(self, runner) -> bool:
+        every = self.cfg.checkpoint_every_s
+        if self.signum is not None:
+            self.save(runner)
+            return True
+        if every > 0 and time.monotonic() - self.last >= every:
+            self.save(runner)
+            self.last = time.monotonic()
+        return False
+
+
 def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool = False, given=None) -> dict:
     """``given``: (policy, info, teacher) in place of --policy (see ``prepare``)."""
+    resume_state = None
+    if cfg.resume is not None:
+        from softtrack.eval import resume
+
+        resume_state = resume.load(cfg.resume)
+        cfg = resume.resumed_config(cfg, resume_state["config"], EvaluateConfig())
     record_soil = record_soil or cfg.record_soil
     families, clips, policy, policy_info, teacher = prepare(cfg, given)
     run = RunDir(cfg.out, "evaluate", cfg)
@@ -201,33 +281,32 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
         if coupling is not None:
             write_json(run.path / "soil_readback.json", coupling.soil.describe())
         recorder = None
+        episodes = list(resume_state["episodes"]) if resume_state else []  # the episodes ended so far
 
         def episode_end(rec):
+            episodes.append(rec)
             append_jsonl(episodes_log, rec)
             if recorder is not None:
                 recorder.episode_end(rec)
 
         with open(run.log_path("episodes.jsonl"), "w") as episodes_log:
+            for rec in episodes:  # a resumed run's episodes before its resume point
+                append_jsonl(episodes_log, rec)
             runner = TrackingRunner(tasks, policy, cfg.terminations, ResetNoise() if cfg.reset_noise else None,
                                     cfg.seed, host=host, on_episode_end=episode_end,
                                     placer=placer, coupling=coupling,
                                     obs_noise=ObservationNoise() if cfg.obs_noise else None, depth=cfg.soil.depth)
+            if resume_state is not None:
+                runner.restore(resume_state["runner"])
             if cfg.record or cfg.video:
                 from softtrack.eval.recording import Recorder
 
                 recorder = runner.on_step = Recorder(runner)
-            total = len(tasks) * cfg.duration
-            if progress and not on_terminal():  # a log file: a line a minute, not a bar drawn only at the end
-                runner.run(cfg.duration, LogProgress("evaluate", total, "robot-s"))
-            elif progress:
-                from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-                with Progress(TextColumn("[bold]evaluate"), BarColumn(),
-                              TextColumn("{task.completed:.1f}/{task.total:.1f} robot-s"), TimeRemainingColumn()) as bar:
-                    tid = bar.add_task("eval", total=total)
-                    runner.run(cfg.duration, lambda ds: bar.advance(tid, ds))
-            else:
-                runner.run(cfg.duration)
+            guard = Interruption(cfg, run.path, episodes, resumable=not (cfg.record or cfg.video or record_soil))
+            with guard:
+                finished = drive(runner, cfg, len(tasks), progress, guard.after_step)
+        if not finished:
+            partial(cfg, run, tasks, runner, families, policy_info, guard)
         teacher.verify_unchanged()
         with open(run.log_path("placements.jsonl"), "w") as f:
             for rec in placer.receipts:
@@ -266,15 +345,60 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
         if recorder is not None:
             recorder.save(run.path, tasks, placer, cfg.soil.backend, cfg.soil.depth)
         write_json(run.path / "evaluation.json", result)
+    except EvaluationInterrupted:
+        raise  # its receipt says interrupted
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise
+    from softtrack.eval import resume
+
+    resume.remove(run.path)  # finished: nothing to continue (nor a stale point of an earlier, interrupted run)
     run.finish("ok", seed=cfg.seed, assets=assets.receipt(), policy=policy_info,
+               resumed_from_step=None if resume_state is None else resume_state["runner"]["steps_done"],
                clips={c.name: c.source for c in clips}, terrain_map_sha256=terrain.digest,
                observation_noise=cfg.obs_noise, isolation=isolation_receipt(coupling))
     result["_runner"] = runner
     result["_coupling"] = coupling
     return result
+
+
+def drive(runner, cfg: EvaluateConfig, n_tasks: int, progress: bool, after_step) -> bool:
+    """Step the runner to the end (progress as a bar on a terminal, a line a minute in a log); False when
+    interrupted."""
+    total = n_tasks * cfg.duration
+    done = runner.steps_done * n_tasks * runner.host.control_dt  # a resumed run's robot-seconds so far
+    if progress and not on_terminal():  # a log file: a line a minute, not a bar drawn only at the end
+        bar = LogProgress("evaluate", total, "robot-s")
+        bar.done = done
+        return runner.run(cfg.duration, bar, after_step) is not None
+    if progress:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        with Progress(TextColumn("[bold]evaluate"), BarColumn(),
+                      TextColumn("{task.completed:.1f}/{task.total:.1f} robot-s"), TimeRemainingColumn()) as bar:
+            tid = bar.add_task("eval", total=total, completed=done)
+            return runner.run(cfg.duration, lambda ds: bar.advance(tid, ds), after_step) is not None
+    return runner.run(cfg.duration, None, after_step) is not None
+
+
+def partial(cfg: EvaluateConfig, run: RunDir, tasks, runner, families, policy_info, guard: Interruption) -> None:
+    """An interrupted run: evaluation.json from the steps done so far, marked partial; the receipt says
+    interrupted; EvaluationInterrupted says how to continue."""
+    name = signal.Signals(guard.signum).name
+    result = summarize(tasks, runner, families, cfg, policy_info)
+    steps = int(round(cfg.duration / runner.host.control_dt))
+    can = guard.saved_at_step is not None
+    result["partial"] = {"signal": name, "steps_done": runner.steps_done, "steps": steps,
+                         "robot_seconds_per_clip": runner.steps_done * runner.host.control_dt,
+                         "resume": f"softtrack evaluate --resume {cfg.out}" if can else None,
+                         "why_no_resume": None if can else guard.why_not}
+    write_json(run.path / "evaluation.json", result)
+    run.finish("interrupted", signal=name, steps_done=runner.steps_done)
+    raise EvaluationInterrupted(
+        f"interrupted by {name} at step {runner.steps_done} of {steps}: a partial evaluation (marked partial) is in "
+        f"{run.path / 'evaluation.json'}; " + (f"continue with `softtrack evaluate --resume {cfg.out}`" if can else
+                                               f"it cannot be resumed ({guard.why_not}); run it again"),
+        guard.signum)
 
 
 def identification_truth(world: dict, mpc: MPCConfig, summary: dict) -> dict:

@@ -74,6 +74,13 @@ class TeacherPolicy:
         self.teacher = teacher
         self.parts = [] if record else None  # (teacher mean, zero correction) per step, for action accounting
 
+    def snapshot(self) -> dict:
+        return {"parts": None if self.parts is None else list(self.parts)}
+
+    def restore(self, snap: dict) -> None:
+        if self.parts is not None:
+            self.parts[:] = snap["parts"]
+
     def __call__(self, inp: PolicyInput) -> np.ndarray:
         a = self.teacher.act(inp.teacher)
         if self.parts is not None:
@@ -137,6 +144,13 @@ class ResidualPolicy:
     def reset(self, env: int) -> None:
         self.history.reset([env])
 
+    def snapshot(self) -> dict:
+        return {"parts": list(self.parts), "history": self.history.state()}
+
+    def restore(self, snap: dict) -> None:
+        self.parts[:] = snap["parts"]
+        self.history.load_state(snap["history"])
+
     def inputs(self, inp: PolicyInput) -> tuple[np.ndarray, np.ndarray]:
         """(the actor's 967 values, the teacher's mean) for this step; pushes this step into the history."""
         obs, qpos, qvel = inp.teacher, inp.qpos, inp.qvel
@@ -170,6 +184,13 @@ class NoisyPolicy:
         self.parts = getattr(policy, "parts", None)
         if hasattr(policy, "start"):
             self.start, self.reset = policy.start, policy.reset
+
+    def snapshot(self) -> dict:
+        return {"policy": self.policy.snapshot(), "rng": self.rng.bit_generator.state}
+
+    def restore(self, snap: dict) -> None:
+        self.policy.restore(snap["policy"])
+        self.rng.bit_generator.state = snap["rng"]
 
     def __call__(self, inp: PolicyInput) -> np.ndarray:
         a = self.policy(inp)

@@ -11,6 +11,7 @@ rotations come from MuJoCo's own matrices.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -133,6 +134,42 @@ class TrackingRunner:
         for e in range(n):
             self._reset(e)
         self._buf = h.gather(h.buffers)
+        self.steps_done = 0
+
+    # ---- exact resume: an interrupted evaluation continues from its last snapshot, byte for byte ----------
+    def snapshot(self) -> dict:
+        """Everything a later step depends on: the world (host, placement, soil), the random streams, the
+        episode bookkeeping, the metrics log so far and the policy's own state. NotImplementedError where a
+        part cannot snapshot (MPM soil, the MPC's model)."""
+        if not hasattr(self.policy, "snapshot"):
+            raise NotImplementedError(f"the policy ({type(self.policy).__name__}) cannot snapshot its state")
+        lg = self.log
+        return {"steps_done": self.steps_done, "core": self.core.snapshot(), "policy": self.policy.snapshot(),
+                "obs_rng": self.obs_rng.bit_generator.state, "rng": self.rng.bit_generator.state,
+                "ep_index": self.ep_index.copy(), "started_at_zero": self.started_at_zero.copy(),
+                "contact_at_start": self.contact_at_start.copy(),
+                "episode_stats": [copy.deepcopy(s) for s in self.episode_stats],
+                "log": {"len": lg.len, "arrays": {k: v[:lg.len].copy() for k, v in lg.arrays.items()}},
+                "obs": self._obs.copy(), "gravity_noise": self.gravity_noise.copy(),
+                "buf": {k: v.copy() for k, v in self._buf.items()}}
+
+    def restore(self, snap: dict) -> None:
+        self.core.restore(snap["core"])
+        self.policy.restore(snap["policy"])
+        self.obs_rng.bit_generator.state = snap["obs_rng"]
+        self.rng.bit_generator.state = snap["rng"]
+        for k in ("ep_index", "started_at_zero", "contact_at_start"):
+            getattr(self, k)[:] = snap[k]
+        self.episode_stats = [copy.deepcopy(s) for s in snap["episode_stats"]]
+        n = snap["log"]["len"]
+        cap = max(self.log._cap, 1 << max(0, (n - 1).bit_length()))
+        self.log.arrays = {k: np.concatenate([v, np.zeros((cap - n, *v.shape[1:]), v.dtype)])
+                           for k, v in snap["log"]["arrays"].items()}
+        self.log.len, self.log._cap = n, cap
+        self._obs[:] = snap["obs"]  # prev_action is a view into it
+        self.gravity_noise = snap["gravity_noise"].copy()
+        self._buf = {k: v.copy() for k, v in snap["buf"].items()}
+        self.steps_done = snap["steps_done"]
 
     @property
     def frame(self) -> np.ndarray:
@@ -171,6 +208,7 @@ class TrackingRunner:
         return PolicyInput(obs, self.gravity_noise, b["qpos"], b["qvel"], self.refs, rows, self.core.ref_offset)
 
     def step(self) -> None:
+        self.steps_done += 1
         action = self.policy(self.policy_input())
         h, core = self.host, self.core
         b = self._buf = core.advance(action)
@@ -238,10 +276,16 @@ class TrackingRunner:
         return [Trace(t=list(t), root=list(err["root_pos"][:, e]), ref_root=list(err["ref_root_pos"][:, e]),
                       episode=list(err["episode"][:, e])) for e in range(self.n)]
 
-    def run(self, duration_s: float, progress: Callable[[float], None] | None = None) -> list[TrackingStats]:
+    def run(self, duration_s: float, progress: Callable[[float], None] | None = None,
+            after_step: Callable[["TrackingRunner"], bool] | None = None) -> list[TrackingStats] | None:
+        """Step until ``duration_s`` of robot time per environment (counting steps already done by a
+        restored runner). ``after_step``: called after every step; returning True stops the run early
+        (an interruption), and run returns None."""
         steps = int(round(duration_s / self.host.control_dt))
-        for _ in range(steps):
+        while self.steps_done < steps:
             self.step()
             if progress:
                 progress(self.n * self.host.control_dt)
+            if after_step is not None and after_step(self) and self.steps_done < steps:
+                return None
         return self.stats

@@ -62,6 +62,9 @@ class MPCPolicy(PlannerPolicy):
         self.estimate_error_max = np.zeros((n, 2))
         self.estimate_steps = 0
 
+    def snapshot(self) -> dict:
+        raise NotImplementedError("the MPC's soil model and state estimate have no snapshot")
+
     def reset(self, env: int) -> None:
         super().reset(env)
         if self.estimate is not None:

@@ -25,6 +25,7 @@ PolicyInput. Its numbers bound what a deployable residual could reach; they are 
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import asdict
 
@@ -100,6 +101,20 @@ class PlannerPolicy:
 
     def reset(self, env: int) -> None:
         self.plan[env] = 0.0  # a new episode starts from the teacher alone
+
+    # the state a later planning step depends on (its candidates' noise is drawn from (seed, plans)), and its counts
+    SNAPSHOT = ("plan", "since", "kept", "plans", "plan_s", "trial_env_steps", "predicted_failures",
+                "nominal_failures", "_center")
+
+    def snapshot(self) -> dict:
+        if self.trials is not None:
+            raise NotImplementedError("a planner recording its trials (an action-value probe) cannot snapshot them")
+        return {"parts": list(self.parts), **{k: copy.deepcopy(getattr(self, k)) for k in self.SNAPSHOT}}
+
+    def restore(self, snap: dict) -> None:
+        self.parts[:] = snap["parts"]
+        for k in self.SNAPSHOT:
+            setattr(self, k, copy.deepcopy(snap[k]))
 
     def correction(self, plan: np.ndarray, t: int) -> np.ndarray:
         """(..., 29) corrections of plans (..., knots, 12) at step t of their horizon."""

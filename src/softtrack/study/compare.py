@@ -49,7 +49,7 @@ BOOTSTRAP_DRAWS = 10_000
 GATE_NUMBERS = {"soil_failure_reduction": 1, "zero_ground_failures": 2, "no_rmse_regression": 3,
                 "material_exposure": 4, "full_reference_with_contact": 5}
 # settings that say where and how fast an evaluation runs, not what it computes (results are identical for any)
-NOT_RESULT_SETTINGS = ("out", "force", "host_threads")
+NOT_RESULT_SETTINGS = ("out", "force", "host_threads", "resume", "checkpoint_every_s")
 
 
 class CompareInputError(InputError):
@@ -280,10 +280,17 @@ def load_evaluation(d: Path, duration: float) -> dict:
 def _run_one(ecfg: EvaluateConfig) -> str:
     """One evaluation in a worker process, its progress lines in OUT/evaluations/NAME_sSEED.log."""
     from softtrack.eval.evaluate import run_evaluation
+    from softtrack.eval.resume import ResumeInputError
 
     log = Path(str(ecfg.out) + ".log")
     log.parent.mkdir(parents=True, exist_ok=True)
-    with open(log, "w") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+    with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        if (Path(ecfg.out) / "resume.json").is_file():  # interrupted before: continue from its resume point
+            try:
+                run_evaluation(replace(ecfg, resume=ecfg.out, force=False), progress=True)
+                return str(ecfg.out)
+            except ResumeInputError as e:
+                print(f"compare: not resumed ({e}); running it again")
         run_evaluation(ecfg, progress=True)
     return str(ecfg.out)
 

@@ -1,0 +1,143 @@
+"""Interrupted evaluations: SIGTERM / SIGINT leave a partial evaluation marked partial and a resume point;
+`--resume DIR` continues from the last resume point and ends byte-identical to the uninterrupted run, however
+often and wherever the run was killed (real `softtrack evaluate` processes, the real teacher, residual and
+planner, the surrogate soil)."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+EVALUATE = [sys.executable, "-m", "softtrack.cli", "evaluate"]
+RESULT_FILES = ("evaluation.json", "episodes.jsonl", "placements.jsonl")
+
+
+def _args(out: Path, *extra: str) -> list[str]:
+    return [*EVALUATE, "--soil", "surrogate", "--families", "ground", "mud", "--clips", "dev:dev0_5s", "--seed", "24",
+            *extra, "--out", str(out)]
+
+
+def _run(argv, timeout=600):
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
+
+
+def _interrupt(argv, run_dir: Path, sig: int, delay_s: float) -> subprocess.CompletedProcess:
+    """Start the command, wait for its first resume point, then send ``sig`` after ``delay_s``."""
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not (run_dir / "resume.json").is_file():
+        assert p.poll() is None, p.communicate()
+        assert time.time() - t0 < 300
+        time.sleep(0.02)
+    time.sleep(delay_s)
+    p.send_signal(sig)
+    out, err = p.communicate(timeout=300)
+    return subprocess.CompletedProcess(argv, p.returncode, out, err)
+
+
+def _same_results(a: Path, b: Path, drop=()) -> None:
+    for name in RESULT_FILES:
+        if name == "evaluation.json" and drop:
+            ja, jb = (json.loads((d / name).read_text()) for d in (a, b))
+            for k in drop:
+                ja.get("planner", {}).pop(k, None), jb.get("planner", {}).pop(k, None)
+            assert ja == jb
+        else:
+            assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_killed_anywhere_and_resumed_it_ends_byte_identical(tmp_path):
+    """First a SIGTERM (a partial evaluation, marked partial; exit status 143), then SIGKILLs at random points
+    (no handler runs: the last periodic resume point counts), each followed by --resume, until it finishes."""
+    full = tmp_path / "full"
+    r = _run(_args(full, "--duration", "6"))
+    assert r.returncode == 0, r.stderr
+    d = tmp_path / "int"
+    argv = _args(d, "--duration", "6", "--checkpoint-every-s", "0.1")
+    r = _interrupt(argv, d, signal.SIGTERM, 0.3)
+    assert r.returncode == 128 + signal.SIGTERM, r.stderr
+    assert "interrupted by SIGTERM" in r.stderr and f"--resume {d}" in r.stderr
+    part = json.loads((d / "evaluation.json").read_text())["partial"]
+    assert part["signal"] == "SIGTERM" and 0 < part["steps_done"] < part["steps"]
+    assert json.loads((d / "receipt.json").read_text())["exit_status"] == "interrupted"
+    rng = random.Random(7)
+    kills = 0
+    for _ in range(6):
+        resumed = [*EVALUATE, "--resume", str(d), "--checkpoint-every-s", "0.1"]
+        if kills < 3:
+            p = subprocess.Popen(resumed, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            time.sleep(rng.uniform(2.0, 4.0))  # start-up is about 2 s here
+            if p.poll() is None:
+                p.send_signal(signal.SIGKILL)
+                kills += 1
+            p.communicate(timeout=300)
+            if (d / "receipt.json").is_file() and json.loads((d / "receipt.json").read_text())["exit_status"] == "ok":
+                break
+            continue
+        r = _run(resumed)
+        assert r.returncode == 0, r.stderr
+        break
+    assert json.loads((d / "receipt.json").read_text())["exit_status"] == "ok"
+    assert kills >= 1
+    _same_results(full, d)
+    assert not (d / "resume.pkl").exists()  # finished: nothing left to continue
+
+
+@pytest.mark.parametrize("policy", ["soil-residual-v2", "planner"])
+def test_a_policy_with_state_resumes_exactly(tmp_path, policy):
+    """The residual's observation history and the planner's warm-started plan are part of the resume point."""
+    extra = ["--policy", policy, "--duration", "2"]
+    if policy == "planner":
+        extra += ["--planner.samples", "4", "--planner.horizon", "6"]
+    full, d = tmp_path / "full", tmp_path / "int"
+    r = _run(_args(full, *extra))
+    assert r.returncode == 0, r.stderr
+    r = _interrupt(_args(d, *extra, "--checkpoint-every-s", "0.05"), d, signal.SIGINT, 0.2)
+    assert r.returncode == 128 + signal.SIGINT, r.stderr
+    r = _run([*EVALUATE, "--resume", str(d)])
+    assert r.returncode == 0, r.stderr
+    assert json.loads((d / "receipt.json").read_text())["resumed_from_step"] > 0
+    _same_results(full, d, drop=("planning_s_per_step", "planning_wall_s"))  # this machine's wall time
+
+
+def test_a_run_that_cannot_snapshot_keeps_a_partial_evaluation(tmp_path):
+    """The MPC's model has no snapshot: SIGTERM still leaves the episodes so far, marked partial, and says why
+    there is no resume point."""
+    d = tmp_path / "mpc"
+    argv = _args(d, "--policy", "mpc", "--planner.samples", "2", "--planner.horizon", "4", "--duration", "4",
+                 "--checkpoint-every-s", "0.05")
+    log = tmp_path / "err.txt"
+    with open(log, "w") as f:
+        p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=f, text=True)
+        t0 = time.time()
+        while "no resume points" not in log.read_text():  # its first resume point was refused: it is stepping
+            assert p.poll() is None and time.time() - t0 < 300, log.read_text()
+            time.sleep(0.05)
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=300)
+    err = log.read_text()
+    assert p.returncode == 128 + signal.SIGTERM, err
+    part = json.loads((d / "evaluation.json").read_text())["partial"]
+    assert part["resume"] is None and "no snapshot" in part["why_no_resume"]
+    assert "cannot be resumed" in err and not (d / "resume.pkl").exists()
+
+
+def test_resume_refuses_a_changed_setting_and_a_tampered_point(tmp_path):
+    d = tmp_path / "int"
+    r = _interrupt(_args(d, "--duration", "6", "--checkpoint-every-s", "0.1"), d, signal.SIGTERM, 0.2)
+    assert r.returncode == 128 + signal.SIGTERM
+    r = _run([*EVALUATE, "--resume", str(d), "--seed", "25"])
+    assert r.returncode == 2 and "--seed differs from the interrupted run's (24)" in r.stderr, r.stderr
+    data = (d / "resume.pkl").read_bytes()
+    (d / "resume.pkl").write_bytes(data[: len(data) // 2])
+    r = _run([*EVALUATE, "--resume", str(d)])
+    assert r.returncode == 2 and "does not match the SHA256" in r.stderr, r.stderr
+    assert os.path.getsize(d / "resume.pkl") == len(data) // 2  # nothing rewritten

@@ -56,3 +56,28 @@ def test_mjwarp_host_matches_the_mujoco_c_host_on_the_cpu_device():
     dist = np.linalg.norm(roots["c"] - roots["w"], axis=-1)
     assert dist[:25].max() < 1e-5  # the first 100 ticks
     assert dist.max() < 0.05  # 400 ticks
+
+
+@pytest.mark.slow  # MuJoCo Warp compiles its CPU kernels: about a minute on a fresh machine
+def test_mjwarp_host_stops_a_diverged_or_overflowed_world_naming_it():
+    """The CPU host's divergence check on MuJoCo Warp (which resets and warns of nothing by itself): a world
+    whose velocity became huge, and contacts dropped for want of buffer space, each stop the run naming the
+    environment."""
+    from softtrack.host.mjwarp_host import MjWarpHost
+    from softtrack.host.mujoco_host import NonFiniteStateError
+
+    st = reference_state(window_set("dev")[0], 0)
+    state = RobotState(*[np.repeat(np.atleast_2d(getattr(st, f)), 2, 0) for f in RobotState.__dataclass_fields__])
+    h = MjWarpHost(2, device="cpu")
+    h.reset([0, 1], state)
+    h.step(np.zeros((2, 29)))  # a sane step passes
+    qvel = h.wd.qvel.numpy()
+    qvel[1, 0] = 1e12
+    h.wd.qvel.assign(qvel)
+    with pytest.raises(NonFiniteStateError, match="NaN or huge in env 1"):
+        h.step(np.zeros((2, 29)))
+    tight = MjWarpHost(2, device="cpu", nconmax_per_env=1)
+    tight.reset([0, 1], state)
+    with pytest.raises(NonFiniteStateError, match=r"overflowed \(.*\) in env 0"):
+        for _ in range(3):
+            tight.step(np.zeros((2, 29)))

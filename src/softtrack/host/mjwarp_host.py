@@ -18,10 +18,12 @@ from __future__ import annotations
 import numpy as np
 
 from softtrack.errors import RunError
-from softtrack.host.mujoco_host import HostBase, ResetNoise, RobotState
+from softtrack.host.mujoco_host import HostBase, NonFiniteStateError, ResetNoise, RobotState
 from softtrack.host.scene import DECIMATION, SceneConfig, build_model
 from softtrack.robot import JOINT_NAMES
 from softtrack.rotations import quat_apply_inverse
+
+MAX_STATE = 1e10  # MuJoCo's mjMAXVAL-style bound: a larger position or velocity is a diverged simulation
 
 
 class MjWarpHostError(RunError):
@@ -64,6 +66,10 @@ class MjWarpHost(HostBase):
         self.buffers: dict | None = None
         self.qvel_before_last_tick = None
         self.models = [m] * self.n_envs  # what readers of the CPU host's per-environment models expect
+        ot = mjw.OverflowType if hasattr(mjw, "OverflowType") else None
+        # the overflows that drop contacts or constraints (not the solver's iteration limits, as on the CPU host)
+        self._serious = 0 if ot is None else (ot.NEFC | ot.NJMAX_NNZ | ot.BROADPHASE | ot.NARROWPHASE | ot.CCD
+                                              | ot.HFIELD | ot.NVMAX | ot.EPA_HORIZON)
 
     # ---- the CPU host's interface ---------------------------------------------------------
     @property
@@ -100,7 +106,29 @@ class MjWarpHost(HostBase):
         self.set_command(command)
         for _ in range(DECIMATION):
             self.tick()
-        return self._check_finite(self.gather(self.buffers), "MuJoCo Warp")
+        b = self.gather(self.buffers)
+        self._check_divergence(b)
+        return self._check_finite(b, "MuJoCo Warp")
+
+    def _check_divergence(self, b: dict) -> None:
+        """The CPU host's check on MuJoCo Warp, which resets nothing and warns of nothing by itself: a world whose
+        positions or velocities became NaN or huge (|x| >= 1e10, MuJoCo's own threshold for a bad state), or
+        whose contacts or constraints overflowed their buffers (contacts dropped: the step is not the model's),
+        stops the run naming the environment and the tick."""
+        q = b["qstate"]
+        bad = np.flatnonzero(~(np.abs(q) < MAX_STATE).all(1))  # NaN compares false
+        if len(bad):
+            raise NonFiniteStateError(f"MuJoCo Warp's state became NaN or huge in env {bad[0]} by tick {self.ticks}; "
+                                      "an unstable simulation, not a result")
+        overflow = getattr(self.wd, "overflow", None)
+        if overflow is not None:
+            ov = overflow.numpy() & int(self._serious)
+            if ov.any():
+                e = int(np.flatnonzero(ov)[0])
+                names = [f.name for f in type(self._serious) if f & int(ov[e]) and f.name]
+                raise NonFiniteStateError(
+                    f"MuJoCo Warp overflowed ({', '.join(names)}) in env {e} by tick {self.ticks}: contacts or "
+                    "constraints were dropped; raise the host's nconmax_per_env / njmax_per_env")
 
     def reset(self, env_ids, state: RobotState, noise: ResetNoise | None = None,
               rng: np.random.Generator | None = None) -> RobotState:

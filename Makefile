@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DEVICE ?= cpu
 
-.PHONY: demo test coverage test-slow bench assets system-deps clean-venv
+.PHONY: demo test coverage test-slow bench leaderboard assets system-deps clean-venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -53,6 +53,13 @@ test-slow: assets
 
 bench: assets
 	$(BIN)/python benchmarks/run_all.py --device $(DEVICE)
+
+# docs/leaderboard.md through `softtrack compare` over seeds 24-31 (WORKERS evaluations side by side); the
+# evaluations stay in runs/leaderboard, so a second run only adds what is missing. The planner row takes
+# about 20 minutes per seed on one core here, the others seconds.
+WORKERS ?= 1
+leaderboard: assets
+	$(BIN)/python scripts/leaderboard.py --workers $(WORKERS)
 
 clean-venv:
 	rm -rf $(VENV)

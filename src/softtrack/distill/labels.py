@@ -87,7 +87,7 @@ class LabelingPolicy:
         self.runner = runner
         self.planner.bind(runner)
         for p in self.planners[1:]:
-            p.world = self.planner.world  # one set of trial environments: the chains plan one after another
+            p.world, p.keys = self.planner.world, self.planner.keys  # one set of trial environments, one after another
 
     def start(self, n: int) -> None:
         self.student.start(n)

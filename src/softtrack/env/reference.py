@@ -9,10 +9,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from softtrack.env.tracking_error import in_anchor_frame
+from softtrack.hashing import sha256_bytes
 from softtrack.host.mujoco_host import RobotState
 from softtrack.motion.clip import MotionClip
 from softtrack.robot import ANCHOR_BODY, TEACHER_REF_BODY, TRACKED_BODIES
 from softtrack.rotations import quat_to_matrix
+from softtrack.terrain.families import FAMILIES
 
 
 def reference_state(clip: MotionClip, frame: int) -> RobotState:
@@ -28,6 +30,13 @@ class EnvTask:
     """One environment's job: a terrain family and a clip."""
     family: str
     clip: MotionClip
+
+    @property
+    def stream_key(self) -> tuple[int, int]:
+        """What the environment's random streams are keyed by besides the seed and the episode: its family and
+        its clip (by name), never its index, so that the same family and clip draw the same numbers whatever
+        else runs beside them."""
+        return FAMILIES.index(self.family), int(sha256_bytes(self.clip.name.encode())[:12], 16)
 
 
 class ReferenceBank:

@@ -274,7 +274,7 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     run = RunDir(cfg.out, "evaluate", cfg)
     tasks = make_tasks(families, clips)
     terrain = build_map(cfg.terrain_seed)
-    placer = Placer(terrain, cfg.placement, seed=cfg.seed)
+    placer = Placer(terrain, cfg.placement, seed=cfg.seed, keys=[t.stream_key for t in tasks])
     try:
         host, coupling = build_world(cfg.soil, [t.family for t in tasks], placer, cfg.host_threads, record_soil,
                                      drive=teacher.drive, host=cfg.host)

@@ -163,8 +163,13 @@ class ResidualPolicy:
         return O.actor_observation(self.history.flat(), mean, feedback), mean
 
     def correction(self, feats: np.ndarray) -> np.ndarray:
-        with self._torch.no_grad():
-            return self.actor.correction(self._torch.from_numpy(feats).to(self.device)).cpu().numpy()
+        """The residual's correction, one environment at a time: PyTorch's float32 sums depend on the batch's
+        size (measured: 2e-8 between 12 rows and 3), so a batch would let what runs beside an environment
+        change its episodes."""
+        torch = self._torch
+        with torch.no_grad():
+            x = torch.from_numpy(feats).to(self.device)
+            return torch.cat([self.actor.correction(x[i:i + 1]) for i in range(len(feats))]).cpu().numpy()
 
     def __call__(self, inp: PolicyInput) -> np.ndarray:
         feats, mean = self.inputs(inp)

@@ -78,6 +78,9 @@ class StepLog:
         return out
 
 
+OBS_STREAM, RESET_STREAM = 6, 7  # the streams of an environment's observation corruption and reset noise
+
+
 class TrackingRunner:
     """The evaluation loop: N environments, each tracking one (family, clip) with automatic resets.
 
@@ -94,16 +97,20 @@ class TrackingRunner:
                  on_episode_end: Callable[[dict], None] | None = None, placer=None, coupling=None,
                  obs_noise: ObservationNoise | None = None, depth: float = 0.14):
         """``obs_noise``: section 6's observation corruption (evaluation keeps it on, as the report's
-        recorded configuration did), drawn from its own stream of ``seed``; ``depth``: the soil bed
-        depth, for moving an environment to another tile at a reset."""
+        recorded configuration did); ``depth``: the soil bed depth, for moving an environment to another tile
+        at a reset. Every random stream (corruption, reset noise, and the placer's when it was given the
+        tasks' keys) is drawn from (seed, the environment's family and clip, its episode), restarted at every
+        episode: the same policy, family, clip and seed give the same episodes whatever else runs."""
         self.tasks = tasks
         self.obs_noise = obs_noise
-        self.obs_rng = np.random.default_rng([seed, 6])  # section 6's noise: its own stream of the seed
+        self.seed = int(seed)
+        self.keys = [t.stream_key for t in tasks]
         self.n = n = len(tasks)
+        self.obs_rngs = [self._rng(e, OBS_STREAM, 0) for e in range(n)]  # section 6's noise, per environment
+        self.reset_rngs = [self._rng(e, RESET_STREAM, 0) for e in range(n)]
         self.host = h = host or MujocoHost(n)
         self.policy = policy
         self.reset_noise = reset_noise
-        self.rng = np.random.default_rng(seed)
         self.placer, self.coupling = placer, coupling  # coupling: HostSoilCoupling (soil backends), or None
         self.refs = ReferenceBank([t.clip for t in tasks])  # row block e: environment e's clip
         self.core = EnvCore(h, coupling, placer, [t.family for t in tasks], [t.clip for t in tasks], self.refs,
@@ -145,7 +152,8 @@ class TrackingRunner:
             raise NotImplementedError(f"the policy ({type(self.policy).__name__}) cannot snapshot its state")
         lg = self.log
         return {"steps_done": self.steps_done, "core": self.core.snapshot(), "policy": self.policy.snapshot(),
-                "obs_rng": self.obs_rng.bit_generator.state, "rng": self.rng.bit_generator.state,
+                "obs_rngs": [r.bit_generator.state for r in self.obs_rngs],
+                "reset_rngs": [r.bit_generator.state for r in self.reset_rngs],
                 "ep_index": self.ep_index.copy(), "started_at_zero": self.started_at_zero.copy(),
                 "contact_at_start": self.contact_at_start.copy(),
                 "episode_stats": [copy.deepcopy(s) for s in self.episode_stats],
@@ -156,8 +164,8 @@ class TrackingRunner:
     def restore(self, snap: dict) -> None:
         self.core.restore(snap["core"])
         self.policy.restore(snap["policy"])
-        self.obs_rng.bit_generator.state = snap["obs_rng"]
-        self.rng.bit_generator.state = snap["rng"]
+        for r, st in zip(self.obs_rngs + self.reset_rngs, snap["obs_rngs"] + snap["reset_rngs"]):
+            r.bit_generator.state = st
         for k in ("ep_index", "started_at_zero", "contact_at_start"):
             getattr(self, k)[:] = snap[k]
         self.episode_stats = [copy.deepcopy(s) for s in snap["episode_stats"]]
@@ -171,6 +179,9 @@ class TrackingRunner:
         self._buf = {k: v.copy() for k, v in snap["buf"].items()}
         self.steps_done = snap["steps_done"]
 
+    def _rng(self, e: int, stream: int, episode: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed, stream, *self.keys[e], int(episode)])
+
     @property
     def frame(self) -> np.ndarray:
         return self.core.frame
@@ -181,7 +192,13 @@ class TrackingRunner:
         self.prev_action[e] = 0.0
         if hasattr(self.policy, "reset"):
             self.policy.reset(e)
-        self.core.place(e, e, 0, self.reset_noise, self.rng)
+        k = int(self.ep_index[e])
+        if k > 0:  # episode k's own streams (episode 0's were made with the runner)
+            self.obs_rngs[e] = self._rng(e, OBS_STREAM, k)
+            self.reset_rngs[e] = self._rng(e, RESET_STREAM, k)
+        if self.placer is not None and hasattr(self.placer, "begin_episode"):
+            self.placer.begin_episode(e, k)
+        self.core.place(e, e, 0, self.reset_noise, self.reset_rngs[e])
         if self.coupling is not None:
             self.contact_at_start[e] = self.coupling.contact_ticks[e]
 
@@ -194,8 +211,9 @@ class TrackingRunner:
         # dof_vel: one gather from [qpos, qvel]; R_robot^T R_ref, first two columns row-major
         robot_torso = b["xmat"][:, self.torso_id].reshape(-1, 3, 3)
         noise = None
-        if self.obs_noise is not None:  # the same draws, in the same order, as the training environment
-            noise = draw_noise(self.obs_noise, self.obs_rng, self.n)
+        if self.obs_noise is not None:  # each environment's own stream (the terms in the training env's order)
+            per_env = [draw_noise(self.obs_noise, r, 1) for r in self.obs_rngs]
+            noise = {k: np.concatenate([d[k] for d in per_env]) for k in per_env[0]}
             self.gravity_noise = noise["gravity"]
         return write_teacher_observation(
             self._obs, b["qstate"][:, self._proprio_idx] - self._proprio_offset, self.refs.command[rows],

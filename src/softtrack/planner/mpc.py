@@ -55,6 +55,7 @@ class MPCPolicy(PlannerPolicy):
         self.soil_model = SoilModel(coupling, self.mpc, runner.host.dt, self.seed) if coupling is not None else None
         self.world = TrialWorld(runner, self.cfg.samples * M, self.cfg, soil_model=self.soil_model, models=M)
         self.estimate = StateEstimate(runner, self.mpc.estimate, self.mpc.velocity_noise, self.seed)
+        self.keys = getattr(runner, "keys", None)
 
     def start(self, n: int) -> None:
         super().start(n)

@@ -73,6 +73,7 @@ class PlannerPolicy:
         knot_t = np.linspace(0, H - 1, cfg.knots) if cfg.knots > 1 else np.zeros(1)
         self.w_shift = knot_weights(knot_t + cfg.interval, H, cfg.knots)  # (knots, knots): plan shifted by interval
         self.world: TrialWorld | None = None
+        self.keys: list[tuple[int, ...]] | None = None  # the environments' stream keys (EnvTask.stream_key)
         self._center: np.ndarray | None = None  # a correction the next planning step perturbs (center_on)
         self.parts: list[tuple[np.ndarray, np.ndarray]] = []
         self.plans = 0
@@ -92,6 +93,7 @@ class PlannerPolicy:
     def bind(self, runner) -> None:
         """The evaluation loop whose environments this planner plans for (its host, soil and episode state)."""
         self.world = TrialWorld(runner, self.cfg.samples, self.cfg)
+        self.keys = getattr(runner, "keys", None)
 
     def start(self, n: int) -> None:
         self.n = n
@@ -154,8 +156,14 @@ class PlannerPolicy:
         elif cfg.warm_start == "shift":
             cand[1:] = np.einsum("ij,njl->nil", self.w_shift, self.plan)
         if K > first:
-            rng = np.random.default_rng([self.seed, PLAN_STREAM, self.plans if cfg.noise == "per-step" else 0])
-            cand[first:] += cfg.noise_scale * rng.standard_normal((K - first, *cand.shape[1:]))
+            step = self.plans if cfg.noise == "per-step" else 0
+            if self.keys is None:  # no keyed environments (a loop without tasks): one stream for all
+                rng = np.random.default_rng([self.seed, PLAN_STREAM, step])
+                cand[first:] += cfg.noise_scale * rng.standard_normal((K - first, *cand.shape[1:]))
+            else:  # each environment's own stream: the same candidates whatever else runs beside it
+                for e, key in enumerate(self.keys):
+                    rng = np.random.default_rng([self.seed, PLAN_STREAM, *key, step])
+                    cand[first:, e] += cfg.noise_scale * rng.standard_normal((K - first, *cand.shape[2:]))
         return cand
 
     def _plan(self, mean: np.ndarray) -> None:

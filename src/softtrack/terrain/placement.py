@@ -220,24 +220,41 @@ def own_tiles(terrain: TerrainMap, families: list[str], envs) -> dict[int, list[
     return out
 
 
+PLACEMENT_STREAM = 0x706C616365  # "place": the placement streams of keyed environments
+
+
 class Placer:
     """Tile allocation + placement for a batch of environments, with receipts."""
 
     def __init__(self, terrain: TerrainMap, cfg: PlacementConfig = PlacementConfig(), seed: int = 0,
-                 streams: tuple[list[str], list[int]] | None = None):
+                 streams: tuple[list[str], list[int]] | None = None, keys: list[tuple[int, ...]] | None = None):
         """Every reset (``__call__``) draws a free tile of the environment's family (section 8);
         ``assign`` draws one ahead of the first reset (to build host geometry and material worlds),
         which that first reset then uses. ``streams`` (every stream's family, the stream of each of
         this process's environments): per-environment random streams and tile sets instead of one
-        shared stream and pool (``--env.streams per-env`` or ``twins``)."""
+        shared stream and pool (``--env.streams per-env`` or ``twins``). ``keys`` (evaluation): each environment's
+        stream key (its family and clip, ``EnvTask.stream_key``); its draws then come from a stream of (seed, key,
+        episode), restarted at every episode by ``begin_episode``, whatever other environments run."""
         self.terrain = terrain
         self.cfg = cfg
         self.allocator = TileAllocator(terrain, None if streams is None else own_tiles(terrain, *streams))
         self.rng = np.random.default_rng(seed)
         self.env_rngs = None if streams is None else [np.random.default_rng([seed, e, 1]) for e in streams[1]]
+        self.seed, self.keys = int(seed), keys
+        if keys is not None:
+            self.env_rngs = [self._episode_rng(e, 0) for e in range(len(keys))]
         self.receipts: list[dict] = []
         self.tile_of: dict[int, Tile] = {}
         self._assigned: set[int] = set()  # environments whose next reset uses the tile assign() drew
+
+    def _episode_rng(self, env: int, episode: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed, PLACEMENT_STREAM, *self.keys[env], int(episode)])
+
+    def begin_episode(self, env: int, episode: int) -> None:
+        """Environment ``env`` starts episode ``episode``: its placement draws restart from (seed, key, episode)
+        (episode 0's stream is the one its first tile was assigned from)."""
+        if self.keys is not None and episode > 0:
+            self.env_rngs[env] = self._episode_rng(env, episode)
 
     def rng_of(self, env: int) -> np.random.Generator:
         return self.rng if self.env_rngs is None else self.env_rngs[env]

@@ -1,0 +1,37 @@
+"""Random streams follow the episode, not the environment's index: every stream of an evaluation (observation
+corruption, placement, reset noise, the planner's candidates) is drawn from (seed, family, clip, episode), so
+one family run alone, in the four-family panel or in the panel in another order gives the same episodes
+(real `softtrack evaluate` runs: the ONNX teacher, the shipped residual, the surrogate soil)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+EVALUATE = [sys.executable, "-m", "softtrack.cli", "evaluate", "--soil", "surrogate", "--seed", "24"]
+
+
+def _family(tmp_path, name, families, *extra):
+    out = tmp_path / name
+    r = subprocess.run([*EVALUATE, "--families", *families, *extra, "--out", str(out)], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    fam = json.loads((out / "evaluation.json").read_text())["families"]["mud"]
+    eps = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    return fam, sorted((e["clip"], e["episode"], json.dumps(e, sort_keys=True)) for e in eps if e["family"] == "mud")
+
+
+@pytest.mark.parametrize("policy, panels", [
+    ("teacher", [("mud",), ("ground", "sand", "mud", "mixed_rocks"), ("mixed_rocks", "mud", "sand", "ground")]),
+    ("soil-residual-v2", [("mud",), ("sand", "mud")]),
+])
+def test_a_family_gives_the_same_episodes_whatever_runs_beside_it(tmp_path, policy, panels):
+    got = [_family(tmp_path, f"p{i}", fams, "--policy", policy, "--duration", "3") for i, fams in enumerate(panels)]
+    first_fam, first_eps = got[0]
+    assert first_fam["task_failures"] > 0 and first_eps  # the teacher fails on mud: the streams matter
+    for fam, eps in got[1:]:
+        assert eps == first_eps
+        assert fam == first_fam  # failures, RMSEs, placement, action accounting

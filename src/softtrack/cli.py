@@ -353,7 +353,8 @@ def _compare(cfg: CompareConfig) -> int:
     doc = run_compare(cfg)
     for p, c in doc["policies"].items():
         pf = c["pooled_soil_failures"]
-        print(f"{p}{' (PRIVILEGED)' if doc['privileged'].get(p) else ''} vs {doc['baseline']} over seeds {cfg.seeds}: "
+        over = f"seed{'s' if len(doc['seeds']) > 1 else ''} {cfg.seeds}"
+        print(f"{p}{' (PRIVILEGED)' if doc['privileged'].get(p) else ''} vs {doc['baseline']} over {over}: "
               f"pooled soil failures {pf['baseline_total']} -> {pf['candidate_total']}, {change_with_interval(pf)}; "
               f"all five gates at {len(c['seeds_passing_all_gates'])} of {len(doc['seeds'])} seeds"
               + ("" if c["paired"] else " (not paired: the clips differ)"))

@@ -54,7 +54,7 @@ test-slow: assets
 bench: assets
 	$(BIN)/python benchmarks/run_all.py --device $(DEVICE)
 
-# docs/leaderboard.md through `softtrack compare` over seeds 24-31 (WORKERS evaluations side by side); the
+# docs/leaderboard.md through `softtrack compare` over seeds 24-31, the planner over 24-26 (WORKERS side by side); the
 # evaluations stay in runs/leaderboard, so a second run only adds what is missing. The planner row takes
 # about 20 minutes per seed on one core here, the others seconds.
 WORKERS ?= 1

@@ -1,15 +1,17 @@
 """Run a `softtrack export` file on the G1 in plain MuJoCo: no softtrack code, only mujoco, onnxruntime, numpy.
 
-    python examples/deploy_onnx_mujoco.py --onnx policy.onnx --mjcf g1_29dof.xml --clip clip.npz --seconds 4
+    python examples/deploy_onnx_mujoco.py --onnx policy.onnx --mjcf g1_29dof.xml --clip clip.npz
 
-Everything the robot side needs comes from the file's metadata (dof_names, kp, kd, effort_limit,
-action_scale, default_dof_angles, obs_layout, control_dt) and the clip (BeyondMimic / holosoma npz:
-fps, joint_pos, joint_vel, body_names, body_pos_w, body_quat_w, body_lin_vel_w, body_ang_vel_w).
-Physics at 200 Hz with MuJoCo's implicitfast integrator, four ticks per 50 Hz control step, the
-motors turned into PD drives (force = kp (target - q) - kd qdot, clipped at the effort limit), a
-rigid floor at z = 0. Prints one JSON line: steps run, lowest pelvis height, largest pelvis distance
-from the reference, largest pelvis height error (evaluation fails a robot at 0.30 m sustained), mean
-joint-angle error.
+Everything the robot side needs comes from the file's metadata and the clip (BeyondMimic / holosoma npz: fps,
+joint_pos, joint_vel, body_names, body_pos_w, body_quat_w, body_lin_vel_w, body_ang_vel_w): the joints and drives
+(dof_names, kp, kd, effort_limit, default_dof_angles; the graph applies action_scale), the observation layout
+(obs_layout, control_dt), and `robot_side`, what softtrack's host sets that the MJCF does not: the physics tick
+and integrator, the joint friction, the floor geom the MJCF's contact pairs name, the PD drives inside every tick.
+`terminations` gives the evaluation's failure rule, which this loop applies. Runs the clip from its first frame
+to its end (or --seconds) and stops at a failure. Prints one JSON line: steps run, the failure (time and
+criterion, or null), lowest pelvis height, largest pelvis distance from the reference, largest pelvis height and
+orientation errors, mean joint-angle error, and the pelvis position RMSE against the reference (evaluation's root
+RMSE).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ def main():
     ap.add_argument("--onnx", required=True)
     ap.add_argument("--mjcf", required=True, help="the G1 29-DoF MJCF (holosoma's g1_29dof.xml)")
     ap.add_argument("--clip", required=True, help="reference motion npz")
-    ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--seconds", type=float, default=None, help="robot-seconds to run (default: to the clip's end)")
     args = ap.parse_args()
 
     sess = ort.InferenceSession(args.onnx, providers=["CPUExecutionProvider"])
@@ -51,12 +53,16 @@ def main():
     lay = {k: slice(*v) for k, v in md["obs_layout"].items()}
     hist_size = sum(d for _, d in md["history_layout"]["terms"]) * md["history_layout"]["length"]
     dt_control = float(md["control_dt"])
+    side, term = md["robot_side"], md["terminations"]
+    ticks = int(side["decimation"])
 
     spec = mujoco.MjSpec.from_file(args.mjcf)
-    spec.option.timestep = dt_control / 4
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.timestep = float(side["physics_dt"])
+    spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{side['integrator'].upper()}")
+    fl = side["floor"]
     floor = spec.worldbody.add_geom()
-    floor.name, floor.type, floor.size, floor.friction = "floor", mujoco.mjtGeom.mjGEOM_PLANE, [0, 0, 0.05], [0.8, 0.005, 1e-4]
+    floor.name, floor.type, floor.size, floor.friction = fl["name"], mujoco.mjtGeom.mjGEOM_PLANE, fl["size"], fl["friction"]
+    floor.pos = [0.0, 0.0, fl["z"]]
     m = spec.compile()
     for i, n in enumerate(names):  # motors -> PD drives evaluated inside every tick
         a = m.actuator(n).id
@@ -68,7 +74,7 @@ def main():
         m.actuator_biasprm[a, 1], m.actuator_biasprm[a, 2] = -kp[i], -kd[i]
         m.actuator_ctrllimited[a], m.actuator_forcelimited[a] = 0, 1
         m.actuator_forcerange[a] = (-effort[i], effort[i])
-    m.dof_frictionloss[6:] = 0.0
+    m.dof_frictionloss[6:] = float(side["joint_frictionloss"])
     d = mujoco.MjData(m)
     qa = np.array([m.jnt_qposadr[m.joint(n).id] for n in names])
     va = np.array([m.jnt_dofadr[m.joint(n).id] for n in names])
@@ -88,8 +94,10 @@ def main():
     obs = np.zeros((1, 154), np.float32)
     history = np.zeros((1, hist_size), np.float32)
     prev = np.zeros(29)
-    steps = min(int(args.seconds / dt_control), len(jp) - 1)
-    low, far, dz, jerr = np.inf, 0.0, 0.0, []
+    steps = len(jp) - 1 if args.seconds is None else min(int(round(args.seconds / dt_control)), len(jp) - 1)
+    low, far, dz, dori, jerr, sq = np.inf, 0.0, 0.0, 0.0, [], []
+    failure, over_s = None, 0.0
+    run = 0
     for k in range(steps):
         R = rot(d.qpos[3:7])
         obs[0, lay["actions"]] = np.clip(prev, -100, 100)
@@ -107,15 +115,36 @@ def main():
         actions, target, history = sess.run(["actions", "joint_pos_target", "history_out"], feeds)
         prev = actions[0].astype(float)
         d.ctrl[act] = target[0]
-        for _ in range(4):
-            mujoco.mj_step(m, d)
+        for _ in range(ticks):  # mj_step2 then mj_step1 (robot_side "tick"): the kinematics read next are current
+            mujoco.mj_step2(m, d)
+            mujoco.mj_step1(m, d)
+        run = k + 1
+        age = run * dt_control
         low = min(low, float(d.qpos[2]))
         far = max(far, float(np.linalg.norm(bp[k + 1, pel] - d.qpos[0:3])))
-        dz = max(dz, abs(float(bp[k + 1, pel, 2] - d.qpos[2])))
+        sq.append(float(np.sum((bp[k + 1, pel] - d.qpos[0:3]) ** 2)))
+        err_z = abs(float(bp[k + 1, pel, 2] - d.qpos[2]))
+        dz = max(dz, err_z)
+        q = d.qpos[3:7] / np.linalg.norm(d.qpos[3:7])
+        ori = 2 * np.arccos(min(1.0, abs(float(q @ bq[k + 1, pel]) / np.linalg.norm(bq[k + 1, pel]))))
+        dori = max(dori, ori)
         jerr.append(float(np.abs(d.qpos[qa] - jp[k + 1]).mean()))
-    print(json.dumps({"steps": steps, "seconds": steps * dt_control, "min_pelvis_height_m": round(low, 3),
-                      "max_pelvis_distance_from_reference_m": round(far, 3),
-                      "max_pelvis_height_error_m": round(dz, 3), "mean_joint_error_rad": round(float(np.mean(jerr)), 4)}))
+        # the evaluation's failure rule (metadata `terminations`)
+        if age > term["anchor_height_grace_s"] + 1e-9 and err_z > term["anchor_height_threshold_m"]:
+            over_s += dt_control
+        else:
+            over_s = 0.0
+        if over_s >= term["anchor_height_sustain_s"] - 1e-9 or not err_z <= term["anchor_height_immediate_m"]:
+            failure = {"t_s": round(age, 3), "criterion": "anchor_pos"}
+        elif not ori <= term["anchor_ori_threshold_rad"]:
+            failure = {"t_s": round(age, 3), "criterion": "anchor_ori_full"}
+        if failure:
+            break
+    print(json.dumps({"steps": run, "seconds": round(run * dt_control, 3), "failure": failure,
+                      "min_pelvis_height_m": round(low, 3), "max_pelvis_distance_from_reference_m": round(far, 3),
+                      "max_pelvis_height_error_m": round(dz, 3), "max_pelvis_orientation_error_rad": round(dori, 3),
+                      "mean_joint_error_rad": round(float(np.mean(jerr)), 4),
+                      "root_rmse_m": float(np.sqrt(np.mean(sq)))}))
 
 
 if __name__ == "__main__":

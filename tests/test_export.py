@@ -117,24 +117,38 @@ def test_export_matches_evaluate(exported):
     assert stateless > 1e-3
 
 
-def test_plain_loop_tracks_a_dev_clip(exported, tmp_path):
-    """examples/deploy_onnx_mujoco.py: MuJoCo + onnxruntime + the file's metadata, no softtrack code in the
-    loop (softtrack here only finds the MJCF and writes the dev clip as npz), on rigid ground."""
-    from softtrack import assets
+def test_a_loop_built_from_the_metadata_alone_tracks_every_dev_clip_to_its_end(exported, tmp_path):
+    """examples/deploy_onnx_mujoco.py builds its scene from the MJCF and the file's metadata alone (joints, drives,
+    observation layout, `robot_side`: physics tick, integrator, joint friction, the floor; `terminations`: the
+    evaluation's failure rule) and runs each dev clip from its first frame to its end on rigid ground, as
+    `softtrack evaluate --no-obs-noise` runs the same policy there: no failure on any clip (evaluate has none), and
+    the pelvis tracks as evaluate's does, root RMSE within 0.1 mm of evaluate's on the same clip (measured: 2e-6 m).
+    A loop that drops the history state or reads the kinematics one tick late (plain mj_step) misses that by
+    centimetres (tried by hand: 0.174 against 0.208 m on dev1_8s with mj_step)."""
+    from softtrack import assets, cli
     from softtrack.motion.library import resolve_clips
 
-    clip = resolve_clips(("dev:dev1_8s",))[0]
-    clip.save(tmp_path / "dev1.npz")
+    md = {k: json.loads(v) for k, v in ort.InferenceSession(str(exported), providers=["CPUExecutionProvider"])
+          .get_modelmeta().custom_metadata_map.items() if k in ("robot_side", "terminations", "command_clip_applies_to")}
+    assert md["robot_side"]["joint_frictionloss"] == 0.0 and md["robot_side"]["floor"]["name"] == "floor"
+    assert md["terminations"]["anchor_ori_threshold_rad"] == 0.8 and "actions" in md["command_clip_applies_to"]
     script = Path(__file__).resolve().parents[1] / "examples" / "deploy_onnx_mujoco.py"
-    r = subprocess.run([sys.executable, str(script), "--onnx", str(exported), "--mjcf",
-                        str(assets.asset_path(assets.G1_MJCF)), "--clip", str(tmp_path / "dev1.npz"), "--seconds", "4"],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout.strip().splitlines()[-1])
-    assert res["steps"] == 200
-    assert res["max_pelvis_height_error_m"] < 0.30  # evaluation's failure threshold, never reached
-    assert res["max_pelvis_distance_from_reference_m"] < 0.5
-    assert res["mean_joint_error_rad"] < 0.2
+    for clip in resolve_clips(("dev",)):
+        clip.save(tmp_path / f"{clip.name}.npz")
+        r = subprocess.run([sys.executable, str(script), "--onnx", str(exported), "--mjcf",
+                            str(assets.asset_path(assets.G1_MJCF)), "--clip", str(tmp_path / f"{clip.name}.npz")],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        res = json.loads(r.stdout.strip().splitlines()[-1])
+        assert res["failure"] is None, (clip.name, res)
+        assert res["steps"] == clip.num_frames - 1, (clip.name, res)  # to the clip's end
+        assert res["mean_joint_error_rad"] < 0.2, (clip.name, res)
+        ev_dir = tmp_path / f"ev_{clip.name}"
+        assert cli.main(["evaluate", "--policy", POLICY, "--families", "ground", "--clips", f"dev:{clip.name}",
+                         "--no-obs-noise", "--duration", str(clip.duration), "--out", str(ev_dir)]) == 0
+        ev = json.loads((ev_dir / "evaluation.json").read_text())["families"]["ground"]
+        assert ev["task_failures"] == 0 and ev["control_steps"] == res["steps"]
+        assert res["root_rmse_m"] == pytest.approx(ev["root_rmse_m"], abs=1e-4), (clip.name, res, ev["root_rmse_m"])
 
 
 def test_holosoma_inference_loader_accepts_the_file(exported):

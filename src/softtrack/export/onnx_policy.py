@@ -62,11 +62,14 @@ INPUT_DOC = {
     "base_lin_vel_w": "pelvis linear velocity, world frame, m/s",
     "anchor_pos_error_w": "reference pelvis position minus robot pelvis position, world frame, m",
     "ref_anchor_lin_vel_w": "reference pelvis linear velocity, world frame, m/s",
-    "history": "the previous step's history_out (state; zeros with reset = 1 at an episode's first step)",
+    "history": "the previous step's history_out (state; zeros with reset = 1 at an episode's first step); its "
+               "joint positions are relative to default_dof_angles (as obs's dof_pos), the graph clips the "
+               "whole history to +-10 where the residual reads it",
     "reset": "1.0 at an episode's first step (fills the history with this step's sample), else 0.0",
 }
 OUTPUT_DOC = {
-    "actions": "normalized actions (teacher convention): target = default_dof_angles + action_scale * clip(actions, +-20)",
+    "actions": "normalized actions (teacher convention), the teacher's mean plus the residual's correction: "
+               "target = default_dof_angles + action_scale * clip(actions, +-command_clip)",
     "joint_pos_target": "PD position targets, rad, joint order dof_names",
     "history_out": "state: pass as `history` at the next step",
 }
@@ -174,6 +177,47 @@ def resolve_policy(spec: str) -> tuple[Path, str | None]:
     return path, None
 
 
+def robot_side() -> dict:
+    """What softtrack's host sets that the G1 MJCF does not, so that a robot-side loop (examples/
+    deploy_onnx_mujoco.py) builds the very scene the policy was evaluated in (host/scene.py)."""
+    from softtrack import assets
+    from softtrack.host.scene import DECIMATION, PHYSICS_DT, RIGID_FRICTION, SceneConfig
+
+    sc = SceneConfig()
+    return {
+        "mjcf": {"package": assets.G1_MJCF[0], "path": assets.G1_MJCF[1], "sha256": assets.asset_sha256(assets.G1_MJCF)},
+        "physics_dt": PHYSICS_DT, "decimation": DECIMATION, "integrator": sc.integrator,
+        "joint_frictionloss": sc.joint_frictionloss,
+        "joint_frictionloss_note": "the MJCF sets 0.1 on every joint; the teacher trained with 0, and the host sets 0",
+        "armature": "as in the MJCF (not changed)",
+        "floor": {"name": "floor", "type": "plane", "z": 0.0, "size": [0.0, 0.0, 0.05], "friction": list(RIGID_FRICTION),
+                  "note": "the MJCF names a `floor` geom in its foot contact pairs: add it before compiling"},
+        "drives": "each motor becomes a PD position drive evaluated inside every physics tick: gainprm[0] = kp, "
+                  "biasprm[1:3] = (-kp, -kd), ctrl = joint_pos_target, ctrl unlimited, force limited to "
+                  "+-effort_limit (the MJCF's ctrlrange, +-88 on the hip roll motors, is not the limit: 139)",
+        "contact": "the MJCF's own contact settings and pairs (solref, solimp, condim), unchanged",
+        "tick": "mj_step2 then mj_step1 (after mj_forward at a reset), so that the body orientations read for the "
+                "next observation (motion_ref_ori_b uses the torso's) describe the state after the tick; a plain "
+                "mj_step leaves them one tick old, which moved the tracked pelvis by centimetres in our tests",
+        "reference_timing": "at control step k the observation's motion_command and motion_ref_ori_b and the "
+                            "anchor inputs use the reference's frame k (50 fps, one frame per control step); "
+                            "an episode starts at frame 0 in the reference state (root pose and velocities, "
+                            "joint angles and velocities of frame 0)",
+    }
+
+
+def terminations() -> dict:
+    """The evaluation's failure rule (env/terminations.py), for a robot-side loop to count failures alike."""
+    from dataclasses import asdict
+
+    from softtrack.env.terminations import TerminationConfig
+
+    return {**asdict(TerminationConfig()),
+            "rule": "failure if |pelvis z - reference pelvis z| > anchor_height_threshold_m for anchor_height_sustain_s "
+                    "(counted after anchor_height_grace_s of episode age) or > anchor_height_immediate_m at once, or "
+                    "the full pelvis orientation error > anchor_ori_threshold_rad"}
+
+
 def metadata(teacher, drive) -> dict[str, str]:
     """The file's metadata: the teacher file's own (holosoma convention, its values kept as they are), then
     ours on top, each value JSON text."""
@@ -187,11 +231,19 @@ def metadata(teacher, drive) -> dict[str, str]:
         "default_dof_angles": [float(v) for v in drive["default_pos"]],
         "effort_limit": [float(v) for v in drive["effort_limit"]],
         "command_clip": COMMAND_CLIP, "obs_clip": OBS_CLIP,
+        "command_clip_applies_to": "the actions: the graph computes joint_pos_target = default_dof_angles + "
+                                   "action_scale * clip(actions, +-command_clip); the motion command is not clipped",
+        "obs_clip_applies_to": "the previous actions fed back as obs[:, 0:29], clipped to +-obs_clip by the caller",
+        "anchor_body": "pelvis: the anchor_* and base_* inputs are the pelvis (the teacher's motion_ref_ori_b is "
+                       "about the torso_link; the embedded holosoma config's anchor name is its own, not these inputs')",
         "obs_layout": {k: [s.start, s.stop] for k, s in OBS_SLICES.items()},
         "history_layout": {"terms": [[n, d] for n, d in O.HISTORY_TERMS], "length": O.HISTORY_LENGTH,
-                           "order": "term-major, oldest sample first within a term, unclipped"},
+                           "order": "term-major, oldest sample first within a term; stored unclipped, clipped to "
+                                    "+-10 inside the graph; joint_pos relative to default_dof_angles"},
         "inputs": INPUT_DOC, "outputs": OUTPUT_DOC, "state": STATE,
         "control_dt": 0.02,
+        "robot_side": robot_side(),
+        "terminations": terminations(),
     }
     md.update({k: json.dumps(v) for k, v in ours.items()})  # every value JSON (holosoma-inference json.loads each)
     return md

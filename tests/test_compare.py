@@ -1,5 +1,6 @@
 """`softtrack compare`: the multi-seed report card, on the real teacher, the shipped residual and the surrogate
-soil at the smallest sizes that run each path (two seeds, two families, two seconds per clip: the teacher fails on mud in them)."""
+soil at the smallest sizes that run each path (two seeds, two families, two seconds per clip: the teacher fails
+on mud in them)."""
 
 from __future__ import annotations
 
@@ -156,3 +157,17 @@ def test_compare_help_names_every_option():
     for opt in ("--baseline", "--seeds", "--workers", "--executor", "--draws", "--families", "--duration"):
         assert opt in r.stdout
     assert Path(shipped_policy_path("soil-residual-v2")).is_file()
+
+
+@pytest.mark.slow  # a Ray instance's start-up and its workers' imports: about a minute here
+def test_compare_on_ray_gives_the_local_numbers(compared, tmp_path, monkeypatch):
+    """--executor ray (a local instance started by the command) runs the same evaluations as Ray tasks and ends
+    with the local run's comparison."""
+    pytest.importorskip("ray")
+    tmp, _ = compared
+    monkeypatch.setenv("RAY_worker_niceness", "0")
+    r = _compare(tmp_path, "ray", "--executor", "ray", "--workers", "2")
+    assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-3000:]
+    a = json.loads((tmp / "a" / "comparison.json").read_text())["policies"]
+    b = json.loads((tmp_path / "ray" / "comparison.json").read_text())["policies"]
+    assert a == b

@@ -55,6 +55,13 @@ def knot_weights(times: np.ndarray, horizon: int, knots: int) -> np.ndarray:
     return w
 
 
+def mppi_weights(score: np.ndarray, temperature: float) -> np.ndarray:
+    """MPPI's weights (K, N) of K candidates' scores (K, N): exp(score / temperature), normalized over the
+    candidates (the best score subtracted first, which changes nothing but the overflow)."""
+    w = np.exp((score - score.max(axis=0)) / temperature)
+    return w / w.sum(axis=0)
+
+
 class PlannerPolicy:
     """The planner as an evaluation policy: ``bind(runner)`` (the loop it plans for), then the loop's
     ``start``, ``reset`` and calls like any policy. ``parts`` records (teacher mean, correction) per
@@ -193,9 +200,7 @@ class PlannerPolicy:
             np.add.at(self.kept, best, 1)
             self.predicted_failures += int(failed[best, np.arange(N)].sum())
         else:
-            wts = np.exp((score - score.max(axis=0)) / cfg.temperature)
-            wts /= wts.sum(axis=0)
-            self.plan = np.einsum("kn,knij->nij", wts, cand)
+            self.plan = np.einsum("kn,knij->nij", mppi_weights(score, cfg.temperature), cand)
             np.add.at(self.kept, np.argmax(score, axis=0), 1)
             self.predicted_failures += int(failed[np.argmax(score, axis=0), np.arange(N)].sum())
         self.nominal_failures += int(failed[0].sum())

@@ -1,0 +1,90 @@
+"""The planner's objective checked against computations of our own, not against its recorded scores: a trial's
+score from its post-step state and the reference by the report's section-7 kernels (widths 0.30 m, 0.45 m,
+0.75 m/s), a trial placed to fall scored as the failure penalty, MPPI's weights by hand, the multi-knot
+interpolation between its knots, and candidate 1 as the shifted plan (issue: tests that fail when the code is
+wrong; each mutation named in a docstring was tried by hand and fails its test)."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from conftest import small_runner
+from softtrack.planner.config import PlannerConfig
+from softtrack.planner.sampling import PlannerPolicy, knot_weights, mppi_weights
+from softtrack.planner.trials import TrialWorld
+from softtrack.policy.teachers import load_teacher
+
+REPORT_WIDTHS = {"xy": 0.30, "z": 0.45, "v": 0.75}  # section 7: anchor xy, anchor z, pelvis planar velocity
+
+
+@pytest.fixture(scope="module")
+def teacher():
+    return load_teacher(None)
+
+
+def test_a_trial_scores_the_kernels_of_its_state_and_a_falling_one_the_penalty(teacher):
+    """Trial 0 steps from the real state; trial 1 has its pelvis lifted 0.7 m (beyond the 0.6 m immediate
+    failure). Trial 0's score equals 2 exp(-dxy²/0.30²) + 2 exp(-dz²/0.45²) + 1 exp(-dv²/0.75²) computed here
+    from its state and the clip; trial 1's is -10. Mutations tried: the penalty's sign, a kernel's width or
+    weight, the velocity kernel on 3 axes."""
+    r = small_runner(teacher, "rigid", "ground")
+    for _ in range(5):
+        r.step()
+    cfg = PlannerConfig()
+    w = TrialWorld(r, 2, cfg)
+    w.load()
+    m, d = w.host.models[1], w.host.datas[1]
+    d.qpos[2] += 0.7  # in the air: 2 mm of fall in one control step, 0.7 m off the reference
+    mujoco.mj_forward(m, d)
+    w.host.gather(w.host.buffers)
+    score = w.step(teacher.act(w.observation()))
+    assert score[1] == -cfg.failure_penalty and w.failed[1] and not w.failed[0]
+    clip = r.tasks[0].clip
+    frame = int(r.core.frame[0]) + 1
+    pel = clip.body_index("pelvis")
+    ref_p = clip.body_pos_w[frame, pel] + r.core.ref_offset[0]
+    ref_v = clip.body_lin_vel_w[frame, pel]
+    p, v = w.host.datas[0].qpos[0:3], w.host.datas[0].qvel[0:3]
+    dxy2 = (p[0] - ref_p[0]) ** 2 + (p[1] - ref_p[1]) ** 2
+    want = (cfg.xy_weight * math.exp(-dxy2 / REPORT_WIDTHS["xy"] ** 2)
+            + cfg.height_weight * math.exp(-(p[2] - ref_p[2]) ** 2 / REPORT_WIDTHS["z"] ** 2)
+            + cfg.velocity_weight * math.exp(-((v[0] - ref_v[0]) ** 2 + (v[1] - ref_v[1]) ** 2) / REPORT_WIDTHS["v"] ** 2))
+    assert score[0] == pytest.approx(want, rel=1e-12)
+    assert 0 < score[0] < cfg.xy_weight + cfg.height_weight + cfg.velocity_weight
+
+
+def test_mppi_weights_by_hand():
+    """exp(score / T) normalized over the candidates; mutations tried: no temperature, the sign, normalizing
+    over the environments."""
+    score = np.array([[1.0, 0.0], [2.0, 0.0], [4.0, -1.0]])
+    got = mppi_weights(score, 0.5)
+    e = np.exp(np.array([1.0, 2.0, 4.0]) / 0.5)
+    np.testing.assert_allclose(got[:, 0], e / e.sum(), rtol=1e-12)
+    e = np.exp(np.array([0.0, 0.0, -1.0]) / 0.5)
+    np.testing.assert_allclose(got[:, 1], e / e.sum(), rtol=1e-12)
+
+
+def test_knots_interpolate_linearly_between_their_times():
+    """Three knots over a 9-step horizon sit at steps 0, 4 and 8; step 1 is a quarter of the way from the first
+    to the second, step 6 half-way from the second to the third, step 11 holds the last. Mutation tried: frac²."""
+    w = knot_weights(np.array([0, 1, 2, 4, 6, 8, 11]), 9, 3)
+    np.testing.assert_allclose(w, [[1, 0, 0], [0.75, 0.25, 0], [0.5, 0.5, 0], [0, 1, 0], [0, 0.5, 0.5], [0, 0, 1],
+                                   [0, 0, 1]], atol=1e-15)
+
+
+def test_candidate_0_is_zero_and_candidate_1_the_plan_shifted_by_the_interval(teacher):
+    """With knots at steps 0, 4, 8 and interval 2, the shifted plan's knots are the plan at steps 2, 6 and 10
+    (held): (p0 + p1) / 2, (p1 + p2) / 2, p2. Mutation tried: an unshifted warm start."""
+    p = PlannerPolicy(teacher, PlannerConfig(samples=4, horizon=9, knots=3, interval=2, noise_scale=0.3))
+    p.start(2)
+    rng = np.random.default_rng(0)
+    p.plan = rng.standard_normal(p.plan.shape)
+    cand = p.candidates()
+    assert np.all(cand[0] == 0)
+    p0, p1, p2 = p.plan[:, 0], p.plan[:, 1], p.plan[:, 2]
+    np.testing.assert_allclose(cand[1], np.stack([(p0 + p1) / 2, (p1 + p2) / 2, p2], axis=1), atol=1e-12)
+    assert not np.allclose(cand[2], cand[1])  # the rest: the shifted plan plus noise

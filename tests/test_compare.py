@@ -126,23 +126,31 @@ def test_distills_readout_is_compares_own_numbers(compared, tmp_path):
 
 
 def test_an_interrupted_compare_resumes_without_rerunning_what_finished(compared, tmp_path):
-    """SIGINT after the first evaluation finished: running again keeps it (its receipt untouched), runs the rest,
-    and ends with the uninterrupted run's comparison. A changed setting is not mistaken for a finished run."""
+    """SIGTERM to the compare process alone, after its first evaluation finished: it stops the running evaluation
+    (which keeps a resume point), says how to continue and exits 143; running the same command again keeps the
+    finished evaluation untouched, continues the interrupted one from its resume point where it had one, and ends
+    with the uninterrupted run's comparison. A changed setting is not mistaken for a finished run."""
     tmp, _ = compared
     p = _compare(tmp_path, "b", popen=True)
     first = tmp_path / "b" / "evaluations" / "teacher_s24" / "receipt.json"
+    second = tmp_path / "b" / "evaluations" / "teacher_s25"
     t0 = time.time()
-    while not (first.is_file() and '"ok"' in first.read_text()):
+    while not (first.is_file() and '"ok"' in first.read_text() and (second / "config.json").is_file()):
         assert p.poll() is None and time.time() - t0 < 600, p.stdout.read()[-3000:]
         time.sleep(0.05)
-    os.killpg(p.pid, signal.SIGINT)
-    p.wait(timeout=120)
-    assert p.returncode != 0
+    time.sleep(2.0)  # the second evaluation is stepping
+    p.send_signal(signal.SIGTERM)
+    out, _ = p.communicate(timeout=300)
+    assert p.returncode == 128 + signal.SIGTERM, out[-3000:]
+    assert "interrupted by SIGTERM" in out and "run the same command again" in out, out[-2000:]
     assert not (tmp_path / "b" / "comparison.json").exists()
+    had_point = (second / "resume.json").is_file()
     stamp = first.read_text()
     r = _compare(tmp_path, "b")
     assert r.returncode == 0, r.stderr[-3000:]
     assert "already finished" in r.stdout and first.read_text() == stamp
+    if had_point:  # continued, not rerun
+        assert json.loads((second / "receipt.json").read_text())["resumed_from_step"] > 0
     a = json.loads((tmp / "a" / "comparison.json").read_text())["policies"]
     b = json.loads((tmp_path / "b" / "comparison.json").read_text())["policies"]
     assert a == b

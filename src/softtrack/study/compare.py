@@ -23,6 +23,7 @@ import json
 import math
 import os
 import re
+import signal
 import threading
 import time
 import tomllib
@@ -34,7 +35,7 @@ from typing import Literal
 import numpy as np
 import tyro
 
-from softtrack.errors import InputError
+from softtrack.errors import InputError, RunError
 from softtrack.eval.evaluate import EvaluateConfig
 from softtrack.hashing import sha256_bytes
 from softtrack.planner.config import MPCConfig, PlannerConfig
@@ -54,6 +55,14 @@ NOT_RESULT_SETTINGS = ("out", "force", "host_threads", "resume", "checkpoint_eve
 
 class CompareInputError(InputError):
     pass
+
+
+class CompareInterrupted(RunError):
+    """SIGTERM or SIGINT stopped a comparison: what finished is on disk."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.signum = signum
 
 
 def _surrogate() -> SoilConfig:
@@ -330,11 +339,19 @@ class _Runner:
             with lock:
                 finished.add(i)
                 e = todo[i]
+                if err and getattr(self, "signum", None) is not None:
+                    say(f"compare: {e.policy} seed {e.seed} stopped ({len(finished)}/{len(todo)})")
+                    return
                 if err:
                     errors.append(f"{e.out}: {err}")
                 say(f"compare: {e.policy} seed {e.seed} {'FAILED: ' + err if err else 'finished'} "
                     f"({len(finished)}/{len(todo)} evaluations of this run)")
 
+        self.signum = None
+        old = {}
+        if threading.current_thread() is threading.main_thread():  # SIGTERM / SIGINT: stop cleanly, keep what finished
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                old[sig] = signal.signal(sig, lambda signum, frame: setattr(self, "signum", signum))
         (self._ray if self.cfg.executor == "ray" else self._local)(todo, note)
         progress = LogProgress("compare", total_s, "robot-s") if not on_terminal() else None
         bar = None
@@ -351,6 +368,14 @@ class _Runner:
             last = done_s
             while len(finished) < len(todo):
                 time.sleep(1.0)
+                if self.signum is not None:
+                    name = signal.Signals(self.signum).name
+                    say(f"compare: {name}: stopping the running evaluations (each keeps a resume point where it can)")
+                    self.close(stop=True)
+                    raise CompareInterrupted(
+                        f"interrupted by {name}: the finished evaluations are kept in {self.cfg.out / 'evaluations'} "
+                        "and the running ones left resume points; run the same command again to continue",
+                        self.signum)
                 with lock:
                     now = done_s + sum(per[i] if i in finished else min(per[i], _logged_progress(todo[i]))
                                        for i in range(len(todo)))
@@ -366,6 +391,8 @@ class _Runner:
         finally:
             if bar is not None:
                 bar.stop()
+            for sig, h in old.items():
+                signal.signal(sig, h)
         self.close()
         return errors
 
@@ -408,10 +435,10 @@ class _Runner:
     def close(self, stop: bool = False):
         pool = getattr(self, "pool", None)
         if pool is not None:
-            if stop:  # the running workers too, not only the queued evaluations
-                for proc in list(getattr(pool, "_processes", {}).values()):
+            if stop:  # the running workers too: SIGTERM, which an evaluation turns into a resume point and a partial file
+                for proc in list((getattr(pool, "_processes", None) or {}).values()):
                     proc.terminate()
-            pool.shutdown(wait=not stop, cancel_futures=True)
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def check(cfg: CompareConfig) -> tuple[tuple[int, ...], list[str], int]:
@@ -481,6 +508,9 @@ def run_compare(cfg: CompareConfig, say=print) -> dict:
         doc["absolute"] = {p: absolute({s: ev[(p, s)] for s in seeds}, cfg.draws) for p in names}
         write_json(cfg.out / "comparison.json", doc)
         write_page(cfg, doc)
+    except CompareInterrupted as e:
+        run.finish("interrupted", signal=signal.Signals(e.signum).name)
+        raise
     except BaseException as e:
         run.finish("failed", error=f"{type(e).__name__}: {e}")
         raise

@@ -8,7 +8,10 @@ far and how long left, flushed, at most every ``every_s`` seconds and once at th
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys
+import threading
 import time
 
 
@@ -38,3 +41,19 @@ def on_terminal(stream=None) -> bool:
     """Whether a rich bar would be seen as it runs (the stream is a terminal)."""
     s = stream if stream is not None else sys.stdout
     return bool(getattr(s, "isatty", lambda: False)())
+
+
+@contextlib.contextmanager
+def stop_requests(on_signal):
+    """Within the block SIGTERM and SIGINT call ``on_signal(signum)`` instead of stopping the process (so that a
+    long loop can stop after its current step and keep what it did); the previous handlers come back after it.
+    Outside the main thread (where Python cannot set handlers) nothing changes."""
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            old[sig] = signal.signal(sig, lambda signum, frame: on_signal(signum))
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)

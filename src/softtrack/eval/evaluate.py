@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,7 @@ from softtrack.eval.rollout import TrackingRunner
 from softtrack.host.mujoco_host import ResetNoise
 from softtrack.motion.library import resolve_clips
 from softtrack.planner.config import MPCConfig, PlannerConfig
-from softtrack.progress import LogProgress, on_terminal
+from softtrack.progress import LogProgress, on_terminal, stop_requests
 from softtrack.provenance import RunDir, append_jsonl, save_npz, write_json
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import isolation_receipt
@@ -221,19 +220,12 @@ class Interruption:
         self.why_not: str | None = None if resumable else "recording runs have no resume point"
 
     def __enter__(self):
-        self._old = {}
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                self._old[sig] = signal.signal(sig, self._on_signal)
+        self._requests = stop_requests(lambda signum: setattr(self, "signum", signum))
+        self._requests.__enter__()
         return self
 
     def __exit__(self, *exc):
-        for sig, h in self._old.items():
-            signal.signal(sig, h)
-        return False
-
-    def _on_signal(self, signum, frame):
-        self.signum = signum
+        return self._requests.__exit__(*exc)
 
     def save(self, runner) -> None:
         if not self.resumable or self.saved_at_step == runner.steps_done:

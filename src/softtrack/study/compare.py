@@ -39,7 +39,7 @@ from softtrack.errors import InputError, RunError
 from softtrack.eval.evaluate import EvaluateConfig
 from softtrack.hashing import sha256_bytes
 from softtrack.planner.config import MPCConfig, PlannerConfig
-from softtrack.progress import LogProgress, on_terminal
+from softtrack.progress import LogProgress, on_terminal, stop_requests
 from softtrack.provenance import RunDir, claim_run_dir, finished_run, jsonable, save_figure, write_json
 from softtrack.soil.config import SoilConfig
 from softtrack.study.gates import pooled_soil_failures, soil_families, usefulness_gates
@@ -348,10 +348,8 @@ class _Runner:
                     f"({len(finished)}/{len(todo)} evaluations of this run)")
 
         self.signum = None
-        old = {}
-        if threading.current_thread() is threading.main_thread():  # SIGTERM / SIGINT: stop cleanly, keep what finished
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                old[sig] = signal.signal(sig, lambda signum, frame: setattr(self, "signum", signum))
+        requests = stop_requests(lambda signum: setattr(self, "signum", signum))  # stop cleanly, keep what finished
+        requests.__enter__()
         (self._ray if self.cfg.executor == "ray" else self._local)(todo, note)
         progress = LogProgress("compare", total_s, "robot-s") if not on_terminal() else None
         bar = None
@@ -391,8 +389,7 @@ class _Runner:
         finally:
             if bar is not None:
                 bar.stop()
-            for sig, h in old.items():
-                signal.signal(sig, h)
+            requests.__exit__(None, None, None)
         self.close()
         return errors
 

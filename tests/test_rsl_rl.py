@@ -45,3 +45,34 @@ def test_train_learner_rsl_rl_refuses_a_softtrack_checkpoint(tmp_path):
 
     with pytest.raises(TrainInputError, match="--learner rsl_rl"):
         run_training(TrainConfig(learner="rsl_rl", init=tmp_path / "final.pt", out=tmp_path / "run"))
+
+
+def test_the_adapter_hands_rsl_rl_the_train_envs_own_rewards_and_episode_ends():
+    """Driven through real episode ends (a 1 s time limit; one robot held at a corner of the residual's bound,
+    which makes it fall, the others with no correction), the adapter's rewards, dones and time_outs equal a twin TrackingVectorEnv's own rewards,
+    terminated | truncated and truncated, step for step. Mutations tried: a zero reward, time_outs from
+    terminated, dones without the time limit."""
+    from dataclasses import replace
+
+    from softtrack.env.terminations import TerminationConfig
+    from softtrack.gym.vector import TrackingVectorEnv
+
+    cfg = replace(EnvConfig(), terminations=TerminationConfig(episode_time_limit_s=1.0))
+    env = RslRlVecEnv(cfg, num_envs=3, seed=5)
+    twin = TrackingVectorEnv(3, family="train", backend=cfg.soil.backend, env_config=cfg, seed=5)
+    twin.reset(seed=5)
+    rng = np.random.default_rng(1)
+    bound = env._bound.numpy()
+    seen = {"term": 0, "trunc": 0}
+    push = np.sign(rng.standard_normal((3, 29)))  # robot 0 held at one corner of the bound: it falls;
+    push[1:] = 0.0  # the others track with the teacher alone until the time limit
+    for _ in range(120):
+        a = bound * push
+        _, rew, dones, extras = env.step(torch.from_numpy(a.astype(np.float32)))
+        _, rew2, term2, trunc2, _ = twin.step(np.clip(a, -bound, bound))
+        np.testing.assert_array_equal(rew.numpy(), rew2.astype(np.float32))
+        np.testing.assert_array_equal(dones.numpy(), (term2 | trunc2).astype(np.int64))
+        np.testing.assert_array_equal(extras["time_outs"].numpy(), trunc2.astype(np.float32))
+        seen["term"] += int(term2.sum())
+        seen["trunc"] += int(trunc2.sum())
+    assert seen["term"] > 0 and seen["trunc"] > 0, seen  # both kinds of episode end happened

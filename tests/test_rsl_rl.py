@@ -49,9 +49,9 @@ def test_train_learner_rsl_rl_refuses_a_softtrack_checkpoint(tmp_path):
 
 def test_the_adapter_hands_rsl_rl_the_train_envs_own_rewards_and_episode_ends():
     """Driven through real episode ends (a 1 s time limit; one robot held at a corner of the residual's bound,
-    which makes it fall, the others with no correction), the adapter's rewards, dones and time_outs equal a twin TrackingVectorEnv's own rewards,
-    terminated | truncated and truncated, step for step. Mutations tried: a zero reward, time_outs from
-    terminated, dones without the time limit."""
+    which makes it fall, the others with no correction), the adapter's rewards, dones and time_outs equal a twin
+    TrackingVectorEnv's own rewards, terminated | truncated and truncated, step for step. Mutations tried: a zero
+    reward, time_outs from terminated, dones without the time limit."""
     from dataclasses import replace
 
     from softtrack.env.terminations import TerminationConfig

@@ -16,14 +16,13 @@ one says so in comparison.json's ``next``.
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
 from softtrack.distill.config import DistillConfig
 from softtrack.eval.evaluate import EvaluateConfig, run_evaluation
 from softtrack.provenance import finished_run, write_json
-from softtrack.study.compare import compare_policy, first_failure_times, report_gates
+from softtrack.study.compare import compare_policy, load_evaluation, report_gates
 from softtrack.study.gates import pooled_soil_failures, soil_families, usefulness_gates
 
 
@@ -42,10 +41,7 @@ def evaluation(cfg: DistillConfig, name: str, policy: str, seed: int, progress: 
                               seed=seed, duration=cfg.eval_duration, out=d, soil=replace(cfg.soil), force=True,
                               host_threads=cfg.host_threads)
         run_evaluation(ecfg, progress)
-    ev = json.loads((d / "evaluation.json").read_text())
-    eps = [json.loads(line) for line in (d / "episodes.jsonl").read_text().splitlines() if line.strip()]
-    ev["first_failure_s"] = first_failure_times(eps, cfg.eval_duration)
-    return ev
+    return load_evaluation(d, cfg.eval_duration)
 
 
 def run_protocol(cfg: DistillConfig, candidate: Path, progress: bool = True) -> dict:

@@ -68,10 +68,58 @@ def test_same_transitions_as_the_train_env(vec):
         for k, v in r.terms.items():
             np.testing.assert_array_equal(info["reward_terms"][k], v)
         ends += int(term.sum() + trunc.sum())
-    # the comparison is not vacuous: another seed gives another start
+    # the comparison is not vacuous: another seed gives another start (compared with seed 5's own start, not
+    # with a stepped observation, which differs whatever reset does); the same seed again gives that start
+    obs5 = {k: v.copy() for k, v in vec.reset(seed=seed)[0].items()}
     obs6, _ = vec.reset(seed=6)
-    assert not np.array_equal(obs6["policy"], obs["policy"])
+    assert not np.array_equal(obs6["policy"], obs5["policy"])
+    np.testing.assert_array_equal(vec.reset(seed=seed)[0]["policy"], obs5["policy"])
     torch.set_num_threads(threads)
+
+
+def test_episode_ends_through_the_door_are_the_train_envs_own():
+    """Driven through real episode ends (a 1 s time limit; robot 0 held at a corner of the residual's bound,
+    which makes it fall, robot 1 with no correction until the time limit), the door's rewards, terminated,
+    truncated, autoreset observations and ``final_obs`` equal those of a TrackingEnv built as `softtrack train`
+    builds it and stepped with the same commands. Mutations tried: terminated without the failures (only the
+    reference end), truncated from the failures, ``final_obs`` the post-reset critic observation, ``_final_obs``
+    set on every environment, the autoreset observation one step old."""
+    from dataclasses import replace
+
+    from softtrack.env.terminations import TerminationConfig
+    from softtrack.env.tracking_env import EnvConfig
+    from softtrack.gym.vector import TrackingVectorEnv, make_tracking_env
+
+    cfg = replace(EnvConfig(), terminations=TerminationConfig(episode_time_limit_s=1.0))
+    env = TrackingVectorEnv(2, family="sand", backend="surrogate", env_config=cfg, seed=3)
+    obs, _ = env.reset(seed=3)
+    ref, _, _ = make_tracking_env(env.cfg, 2, 3)
+    np.testing.assert_array_equal(obs["critic"], ref.obs["critic"])
+    bound = env.single_action_space.high
+    push = np.zeros((2, 29), np.float32)
+    push[0] = bound * np.sign(np.random.default_rng(1).standard_normal(29))
+    seen = {"failed": 0, "trunc": 0}
+    for t in range(110):
+        full = ref.obs["teacher_mean"].astype(np.float64) + push
+        r = ref.step(full)
+        obs, rew, term, trunc, info = env.step(push)
+        msg = f"step {t}"
+        np.testing.assert_array_equal(rew, r.reward, err_msg=msg)
+        np.testing.assert_array_equal(term, r.failed | r.reference_end, err_msg=msg)
+        np.testing.assert_array_equal(trunc, r.truncated, err_msg=msg)
+        np.testing.assert_array_equal(info["failed"], r.failed, err_msg=msg)
+        for k in ("policy", "critic", "teacher", "teacher_mean"):  # after an end: the next episode's first
+            np.testing.assert_array_equal(obs[k], ref.obs[{"policy": "actor"}.get(k, k)], err_msg=msg)
+        if trunc.any():
+            assert info["_final_obs"].tolist() == trunc.tolist(), msg
+            i = np.flatnonzero(trunc)
+            np.testing.assert_array_equal(info["final_obs"]["critic"][i], r.terminal_critic[i], err_msg=msg)
+            assert not np.array_equal(info["final_obs"]["critic"][i], obs["critic"][i])  # not the reset state
+            assert (info["episode_step"][i] == 0).all(), msg  # reset in the same step
+        seen["failed"] += int(r.failed.sum())
+        seen["trunc"] += int(trunc.sum())
+        assert not (term & trunc).any()
+    assert seen["failed"] > 0 and seen["trunc"] > 0, seen  # both kinds of episode end happened
 
 
 def test_make_vec_steps_100_random_corrections(vec):

@@ -87,6 +87,45 @@ def test_a_fit_step_lowers_the_loss_on_a_fixed_batch():
     assert res["heldout"]["loss"] == pytest.approx(min(losses), rel=1e-6)
 
 
+def test_the_fit_never_sees_its_held_out_rows():
+    """Held-out labels set to NaN: a fit that trains on them stops with a non-finite loss (mutations tried:
+    training on every row, on the held-out rows, the batches drawn from all rows)."""
+    from softtrack.errors import RunError
+
+    actor = build_actor(load_teacher().torch_module(), seed=3)
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal((96, 967)).astype(np.float32)
+    y = np.zeros((96, 29), np.float32)
+    held = np.arange(96) % 3 == 0
+    y[held] = np.nan
+    res = fit(actor, x, y, ~held, held, epochs=2, batch=16, lr=1e-3, weight_decay=0.0, seed=0)
+    assert res["held_in_labels"] == 64 and res["held_out_labels"] == 32
+    assert all(np.isfinite(c["train_loss"]) for c in res["curve"])
+    with pytest.raises(RunError, match="non-finite"):  # the check bites when the rows are seen
+        fit(build_actor(load_teacher().torch_module(), seed=3), x, y, np.ones(96, bool), held, epochs=1,
+            batch=16, lr=1e-3, weight_decay=0.0, seed=0)
+
+
+def test_repeatability_ceilings_by_hand():
+    """The ceilings (1 - E|a - b|^2 / 2 Var a) on labels where they are not all 1, computed by hand: two windows
+    of two states, one leg joint. Whole: Var 20, E|a-b|^2 8 -> 0.8; window means (2, 6) vs (3, 5) about 4 ->
+    1 - 2/16; within windows (-1, 1, -1, 1) vs (-2, 2, 0, 0) -> 1 - 4/8. ``repeatability`` reads the legs
+    only (the other joints hold unrelated values here)."""
+    a = np.array([[1.0], [3.0], [5.0], [7.0]])
+    b = np.array([[1.0], [5.0], [5.0], [5.0]])
+    split = _experiment("window_transfer").split_ceilings(a, b, np.array([0, 0, 1, 1]))
+    assert split["ceiling_r2"] == pytest.approx(0.8)
+    assert split["ceiling_r2_window_means"] == pytest.approx(0.875)
+    assert split["ceiling_r2_within_windows"] == pytest.approx(0.5)
+    legs = np.flatnonzero(build_actor(load_teacher().torch_module()).leg_mask.numpy() > 0)
+    a29, b29 = np.random.default_rng(0).standard_normal((2, 4, 29)) * 9
+    a29[:, legs], b29[:, legs] = 0.0, 0.0
+    a29[:, legs[3]], b29[:, legs[3]] = a[:, 0], b[:, 0]
+    rep = _experiment("label_repeatability").repeatability(a29, b29)
+    assert rep["ceiling_r2"] == pytest.approx(0.8) and rep["r2_of_b_predicting_a"] == pytest.approx(0.6)
+    assert rep["labels"] == 4 and rep["mean_abs_difference"] == pytest.approx(4 / 48)
+
+
 def test_bootstrap_interval_of_a_paired_reduction():
     b = bootstrap_reduction(np.array([10, 12, 9, 11]), np.array([5, 6, 4, 6]))
     assert b["reduction"] == pytest.approx(1 - 21 / 42)
@@ -131,6 +170,15 @@ def test_distill_labels_fits_checkpoints_and_runs_the_protocol_then_resumes(tmp_
         assert np.abs(z["student"]).max() > 0
     fit1 = state["rounds"][1]["fit"]
     assert fit1["held_out_labels"] == 30 and fit1["held_in_labels"] == 30  # train08 held out, both rounds
+    # which window was held out: the round's held-out loss is the checkpoint's loss on train08's labels
+    # (the counts are symmetric, so a swapped split would pass them; mutation tried: ~held_out held out)
+    rows = [np.load(out / c["dir"] / "labels.npz") for rr in state["rounds"][:2] for c in rr["chunks"]]
+    inputs, label = (np.concatenate([z[k] for z in rows]) for k in ("inputs", "label"))
+    on08 = np.concatenate([[n.startswith("train08") for n in z["clip"]] for z in rows])
+    student = build_actor(load_teacher().torch_module())
+    student.load_residual(load_checkpoint(out / state["rounds"][1]["checkpoint"])["residual"])
+    assert fit1["heldout"]["loss"] == pytest.approx(evaluate_loss(student, inputs[on08], label[on08])["loss"], rel=1e-5)
+    assert fit1["train"]["loss"] == pytest.approx(evaluate_loss(student, inputs[~on08], label[~on08])["loss"], rel=1e-5)
     ck = load_checkpoint(out / state["final_checkpoint"])
     assert ck["distill"]["clips"] == ["train:train00@1.5", "train:train08@1.5"] and ck["critic"] == {}
     comp = json.loads((out / "comparison.json").read_text())
@@ -266,7 +314,7 @@ def test_label_repeatability_runs_on_the_soil_and_window_transfer_reads_it(tmp_p
     planners on one random stream (--twin-seed-offset 0) label alike, so window_transfer.py's repeatability
     ceilings, of the whole label, the window means and the part within windows, are all 1."""
     out = tmp_path / "lr"
-    _experiment("label_repeatability").main(
+    __experiment("label_repeatability").main(
         ["teacher", str(out), "--family", "mud", "--clips", "train:train00", "train:train08", "--seconds", "0.12",
          "--samples", "4", "--horizon", "4", "--acting", "planner", "--twin-seed-offset", "0", "--seed", "104"])
     assert json.loads((out / "run" / "config.json").read_text())["soil"]["backend"] == "surrogate"
@@ -276,7 +324,7 @@ def test_label_repeatability_runs_on_the_soil_and_window_transfer_reads_it(tmp_p
         assert z["labels"].shape == (2, len(z["label"]), 29) and set(z["clip"]) == {"train00", "train08"}
         assert np.abs(z["soil_under_feet"][:, :2]).max() > 0  # the feet's soil force: on rigid ground all zero
     res = tmp_path / "wt.json"
-    _experiment("window_transfer").main([str(res), "--set", f"a={out / 'labels.npz'}", "--running-mean-s", "0.5"])
+    __experiment("window_transfer").main([str(res), "--set", f"a={out / 'labels.npz'}", "--running-mean-s", "0.5"])
     split = json.loads(res.read_text())["sets"]["a"]["repeatability_split"]
     assert split == pytest.approx({"window_means_correlation": 1.0, "ceiling_r2_window_means": 1.0,
                                    "ceiling_r2_within_windows": 1.0, "ceiling_r2": 1.0})

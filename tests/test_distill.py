@@ -314,7 +314,7 @@ def test_label_repeatability_runs_on_the_soil_and_window_transfer_reads_it(tmp_p
     planners on one random stream (--twin-seed-offset 0) label alike, so window_transfer.py's repeatability
     ceilings, of the whole label, the window means and the part within windows, are all 1."""
     out = tmp_path / "lr"
-    __experiment("label_repeatability").main(
+    _experiment("label_repeatability").main(
         ["teacher", str(out), "--family", "mud", "--clips", "train:train00", "train:train08", "--seconds", "0.12",
          "--samples", "4", "--horizon", "4", "--acting", "planner", "--twin-seed-offset", "0", "--seed", "104"])
     assert json.loads((out / "run" / "config.json").read_text())["soil"]["backend"] == "surrogate"
@@ -324,7 +324,7 @@ def test_label_repeatability_runs_on_the_soil_and_window_transfer_reads_it(tmp_p
         assert z["labels"].shape == (2, len(z["label"]), 29) and set(z["clip"]) == {"train00", "train08"}
         assert np.abs(z["soil_under_feet"][:, :2]).max() > 0  # the feet's soil force: on rigid ground all zero
     res = tmp_path / "wt.json"
-    __experiment("window_transfer").main([str(res), "--set", f"a={out / 'labels.npz'}", "--running-mean-s", "0.5"])
+    _experiment("window_transfer").main([str(res), "--set", f"a={out / 'labels.npz'}", "--running-mean-s", "0.5"])
     split = json.loads(res.read_text())["sets"]["a"]["repeatability_split"]
     assert split == pytest.approx({"window_means_correlation": 1.0, "ceiling_r2_window_means": 1.0,
                                    "ceiling_r2_within_windows": 1.0, "ceiling_r2": 1.0})

@@ -130,6 +130,13 @@ def make_policy(name: str, teacher_spec: str | None = None, device: str = "cpu",
     from softtrack.policy.teachers import load_teacher
 
     teacher = load_teacher(teacher_spec)
+    if teacher.convention == "sonic":
+        if name != "teacher":
+            raise EvaluationInputError(f"--teacher {teacher_spec} runs with --policy teacher only (the planner, the "
+                                       "MPC and residuals need a stateless teacher with a PyTorch mirror)")
+        from softtrack.eval.policies import SonicTeacherPolicy
+
+        return SonicTeacherPolicy(teacher, record=True), {"policy": "teacher", **teacher.info()}, teacher
     if name == "teacher":
         return TeacherPolicy(teacher, record=True), {"policy": "teacher", **teacher.info()}, teacher
     if name == "planner":
@@ -189,7 +196,9 @@ def prepare(cfg: EvaluateConfig, given=None):
             raise EvaluationInputError(f"--policy {cfg.policy} takes no --action-noise-std")
     policy, policy_info, teacher = given or make_policy(cfg.policy, cfg.teacher, cfg.soil.device, cfg.planner, cfg.seed,
                                                         cfg.mpc)
-    clips = resolve_clips(cfg.clips, teacher.name if teacher.registered else cfg.teacher)
+    # a SONIC teacher tracks any G1 motion: the window sets are the default teacher's dance
+    clips = resolve_clips(cfg.clips, teacher.name if teacher.registered else
+                          (DEFAULT_TEACHER if teacher.convention == "sonic" else cfg.teacher))
     if not (cfg.action_noise_std >= 0 and np.isfinite(cfg.action_noise_std)):
         raise EvaluationInputError(f"--action-noise-std must be >= 0, got {cfg.action_noise_std}")
     if cfg.action_noise_std > 0:
@@ -264,6 +273,11 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     record_soil = record_soil or cfg.record_soil
     families, clips, policy, policy_info, teacher = prepare(cfg, given)
     run = RunDir(cfg.out, "evaluate", cfg)
+    if teacher.convention == "sonic":  # files the user pointed at: their layout and SHA256s beside the settings
+        import json
+
+        written = json.loads((run.path / "config.json").read_text())
+        write_json(run.path / "config.json", {**written, "teacher_identity": teacher.info()})
     tasks = make_tasks(families, clips)
     terrain = build_map(cfg.terrain_seed)
     placer = Placer(terrain, cfg.placement, seed=cfg.seed, keys=[t.stream_key for t in tasks])

@@ -44,6 +44,21 @@ class PolicyInput:
         self._refs, self._rows, self._offset = refs, rows, ref_offset
 
     @property
+    def rows(self) -> np.ndarray:
+        """(N,) each environment's row of the reference tables at this frame."""
+        return self._rows
+
+    @property
+    def last_rows(self) -> np.ndarray:
+        """(N,) the row of each environment's clip's last frame."""
+        return self._refs.offset + self._refs.last
+
+    @property
+    def refs(self):
+        """The reference tables (env.reference.ReferenceBank): command (joint angles, velocities), root_quat..."""
+        return self._refs
+
+    @property
     def ref_anchor_pos(self) -> np.ndarray:
         return self._refs.root_pos[self._rows] + self._offset
 
@@ -83,6 +98,57 @@ class TeacherPolicy:
 
     def __call__(self, inp: PolicyInput) -> np.ndarray:
         a = self.teacher.act(inp.teacher)
+        if self.parts is not None:
+            self.parts.append((a.copy(), np.zeros_like(a)))
+        return a
+
+
+class SonicTeacherPolicy:
+    """GEAR-SONIC (policy.sonic.SonicTeacher) as the teacher: per step its encoder's G1-mode input from the
+    reference's future frames and the robot's pelvis orientation, its decoder's histories from the same corrupted
+    proprioception the 154-value teacher sees (pelvis angular velocity, joint angles relative to the default pose,
+    joint velocities, the previous action) and the gravity direction with this step's corruption; its action
+    mapped from IsaacLab to our joint order."""
+
+    def __init__(self, teacher, record: bool = False):
+        self.teacher = teacher
+        self.parts = [] if record else None
+        self.history = None
+
+    def start(self, n_envs: int) -> None:
+        from softtrack.policy.sonic import History
+
+        self.history = History(n_envs, self.teacher.config.history)
+
+    def reset(self, env: int) -> None:
+        self.history.reset([env])
+
+    def snapshot(self) -> dict:
+        return {"parts": None if self.parts is None else list(self.parts), "history": self.history.state()}
+
+    def restore(self, snap: dict) -> None:
+        if self.parts is not None:
+            self.parts[:] = snap["parts"]
+        self.history.load_state(snap["history"])
+
+    def observations(self, inp: PolicyInput) -> np.ndarray:
+        """The encoder's input for this step; pushes this step into the decoder's histories."""
+        from softtrack.policy.sonic import encoder_observation, to_isaaclab
+
+        obs, q = inp.teacher, inp.qpos[:, 3:7]
+        self.history.push({"his_base_angular_velocity": obs[:, S["base_ang_vel"]],
+                           "his_body_joint_positions": to_isaaclab(obs[:, S["dof_pos"]]),
+                           "his_body_joint_velocities": to_isaaclab(obs[:, S["dof_vel"]]),
+                           "his_last_actions": to_isaaclab(obs[:, S["actions"]]),
+                           "his_gravity_dir": O.gravity_in_body(q) + inp.gravity_noise})
+        refs = inp.refs
+        return encoder_observation(self.teacher.config, refs.command[:, :29], refs.command[:, 29:58], refs.root_quat,
+                                   inp.rows, inp.last_rows, q)
+
+    def __call__(self, inp: PolicyInput) -> np.ndarray:
+        from softtrack.policy.sonic import from_isaaclab
+
+        a = from_isaaclab(self.teacher.step(self.observations(inp), self.history))
         if self.parts is not None:
             self.parts.append((a.copy(), np.zeros_like(a)))
         return a

@@ -402,6 +402,10 @@ ADAPTERS = {"holosoma": (HOLOSOMA_KEYS, holosoma_adapter), "mjlab": (MJLAB_KEYS,
 def load_teacher(spec: str | None = None) -> Teacher:
     """The teacher a ``--teacher NAME|PATH`` names (None: the default), behind its adapter."""
     spec = spec or DEFAULT_TEACHER
+    if spec.startswith("sonic:"):
+        from softtrack.policy.sonic import load_sonic
+
+        return load_sonic(spec)
     entry = known_teacher(spec)
     if entry is not None:
         session = OnnxTeacher(teacher_asset(spec))

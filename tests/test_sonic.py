@@ -1,0 +1,242 @@
+"""The GEAR-SONIC adapter (policy/sonic.py) without the weights: encoder and decoder files written here with the
+deployment's input and output names and widths (random weights), run through the real adapter and
+`softtrack evaluate`; each observation term checked against a computation written here from the deployment
+reference's description (docs/teachers.md), not from the adapter's code.
+
+Mutations tried by hand, each failing test_every_term_reaches_the_files_as_the_deployment_reference_builds_it:
+the reference frames at stride 1 instead of the configuration's 5; the joints in our (MuJoCo) order instead of
+IsaacLab's; the anchor orientation in the world frame (the robot's pelvis left out) and with the robot's heading
+only on the release layout; the decoder's histories newest first; a new episode's history zero-padded; the
+gravity direction without its corruption; the action left in IsaacLab order.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from softtrack.robot import JOINT_NAMES
+
+ISAACLAB = ("left_hip_pitch", "right_hip_pitch", "waist_yaw", "left_hip_roll", "right_hip_roll", "waist_roll",
+            "left_hip_yaw", "right_hip_yaw", "waist_pitch", "left_knee", "right_knee", "left_shoulder_pitch",
+            "right_shoulder_pitch", "left_ankle_pitch", "right_ankle_pitch", "left_shoulder_roll",
+            "right_shoulder_roll", "left_ankle_roll", "right_ankle_roll", "left_shoulder_yaw", "right_shoulder_yaw",
+            "left_elbow", "right_elbow", "left_wrist_roll", "right_wrist_roll", "left_wrist_pitch",
+            "right_wrist_pitch", "left_wrist_yaw", "right_wrist_yaw")
+"""IsaacLab's G1 joint order, as the deployment reference's g1.py body list gives it (written out here)."""
+IL = np.array([JOINT_NAMES.index(n + "_joint") for n in ISAACLAB])  # our index of IsaacLab joint i
+
+DECODER = ["token_state", "his_base_angular_velocity_10frame_step1", "his_body_joint_positions_10frame_step1",
+           "his_body_joint_velocities_10frame_step1", "his_last_actions_10frame_step1", "his_gravity_dir_10frame_step1"]
+ENCODERS = {
+    "release": (["encoder_mode_4", "motion_joint_positions_10frame_step5", "motion_joint_velocities_10frame_step5",
+                 "motion_root_z_position_10frame_step5", "motion_root_z_position", "motion_anchor_orientation",
+                 "motion_anchor_orientation_10frame_step5", "motion_joint_positions_lowerbody_10frame_step5",
+                 "motion_joint_velocities_lowerbody_10frame_step5", "vr_3point_local_target",
+                 "vr_3point_local_orn_target", "smpl_joints_10frame_step1", "smpl_anchor_orientation_10frame_step1",
+                 "motion_joint_positions_wrists_10frame_step1"],
+                ["encoder_mode_4", "motion_joint_positions_10frame_step5", "motion_joint_velocities_10frame_step5",
+                 "motion_anchor_orientation_10frame_step5"], 1762),
+    "low_latency": (["encoder_mode_4", "motion_joint_positions_10frame_step1", "motion_joint_velocities_10frame_step1",
+                     "motion_anchor_orientation_10frame_step1", "motion_anchor_orientation",
+                     "motion_joint_positions_lowerbody_10frame_step1", "motion_joint_velocities_lowerbody_10frame_step1",
+                     "vr_3point_local_target", "vr_3point_local_orn_target", "smpl_joints_4frame_step1",
+                     "smpl_anchor_orientation_4frame_step1", "motion_joint_positions_wrists_4frame_step1"],
+                    ["encoder_mode_4", "motion_joint_positions_10frame_step1", "motion_joint_velocities_10frame_step1",
+                     "motion_anchor_orientation_10frame_step1"], 1247),
+    "sonic_v1_1": (["encoder_mode_4", "motion_joint_positions_10frame_step5", "motion_joint_velocities_10frame_step5",
+                    "motion_anchor_orientation_heading_10frame_step5", "motion_anchor_orientation_heading",
+                    "motion_joint_positions_lowerbody_10frame_step5", "motion_joint_velocities_lowerbody_10frame_step5",
+                    "vr_3point_local_target", "vr_3point_local_orn_target", "smpl_joints_10frame_step1",
+                    "smpl_anchor_orientation_heading_10frame_step1", "motion_joint_positions_wrists_10frame_step1"],
+                   ["encoder_mode_4", "motion_joint_positions_10frame_step5", "motion_joint_velocities_10frame_step5",
+                    "motion_anchor_orientation_heading_10frame_step5"], 1751),
+}
+
+
+def _mlp(path, n_in, n_out, in_name, out_name, seed, gain=0.05, batch=1):
+    """An ONNX file x -> gain * tanh(x W + b), random weights, fixed batch 1 as SONIC exports."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(seed)
+    w = numpy_helper.from_array((rng.standard_normal((n_in, n_out)) / np.sqrt(n_in)).astype(np.float32), "W")
+    b = numpy_helper.from_array(rng.standard_normal(n_out).astype(np.float32) * 0.1, "B")
+    g = numpy_helper.from_array(np.array(gain, np.float32), "G")
+    nodes = [helper.make_node("MatMul", [in_name, "W"], ["xw"]), helper.make_node("Add", ["xw", "B"], ["z"]),
+             helper.make_node("Tanh", ["z"], ["t"]), helper.make_node("Mul", ["t", "G"], [out_name])]
+    graph = helper.make_graph(nodes, path.stem, [helper.make_tensor_value_info(in_name, TensorProto.FLOAT, [batch, n_in])],
+                              [helper.make_tensor_value_info(out_name, TensorProto.FLOAT, [batch, n_out])], [w, b, g])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.save(model, str(path))
+
+
+def write_sonic(d, layout="release", enc_in="obs_dict", dec_out="action", dec_width=994, act=29):
+    import yaml
+
+    enc, g1, n = ENCODERS[layout]
+    d.mkdir(parents=True, exist_ok=True)
+    cfg = {"observations": [{"name": x, "enabled": True} for x in DECODER],
+           "encoder": {"dimension": 64, "encoder_observations": [{"name": x, "enabled": True} for x in enc],
+                       "encoder_modes": [{"name": "g1", "mode_id": 0, "required_observations": g1},
+                                         {"name": "smpl", "mode_id": 2, "required_observations": ["encoder_mode_4"]}]}}
+    (d / "observation_config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    _mlp(d / "model_encoder.onnx", n, 64, enc_in, "encoded_tokens", 1, gain=1.0)
+    _mlp(d / "model_decoder.onnx", dec_width, act, "obs_dict", dec_out, 2)
+    return d
+
+
+@pytest.fixture(scope="module")
+def sonic_dir(tmp_path_factory):
+    return write_sonic(tmp_path_factory.mktemp("sonic") / "release")
+
+
+def test_layouts_are_detected_and_named(tmp_path):
+    from softtrack.policy.sonic import load_sonic
+
+    for layout in ENCODERS:
+        t = load_sonic(f"sonic:{write_sonic(tmp_path / layout, layout)}")
+        assert t.layout == layout and t.config.encoder_size == ENCODERS[layout][2] and t.config.decoder_size == 994
+        assert set(t.info()["teacher_files"]) == {"model_encoder.onnx", "model_decoder.onnx", "observation_config.yaml"}
+
+
+def test_files_that_do_not_fit_are_refused_in_one_line(tmp_path):
+    from softtrack.policy.sonic import SonicInputError, load_sonic
+
+    cases = {"encoder input named obs": dict(enc_in="obs"), "decoder returns actions": dict(dec_out="actions"),
+             "decoder 993 wide": dict(dec_width=993), "28 actions": dict(act=28)}
+    for i, (what, kw) in enumerate(cases.items()):
+        d = write_sonic(tmp_path / f"bad{i}", **kw)
+        with pytest.raises(SonicInputError) as e:
+            load_sonic(f"sonic:{d}")
+        assert "\n" not in str(e.value), what
+    d = write_sonic(tmp_path / "nocfg")
+    (d / "observation_config.yaml").unlink()
+    with pytest.raises(SonicInputError, match="missing observation_config.yaml"):
+        load_sonic(f"sonic:{d}")
+    with pytest.raises(SonicInputError, match="no such folder"):
+        load_sonic(f"sonic:{tmp_path / 'nowhere'}")
+
+
+def test_the_drive_is_sonics_own_armature_rule():
+    """kp = armature (2 pi 10)^2, kd = 2 * 2 * armature (2 pi 10), scale = 0.25 effort / kp, the 7520-22 at the hip
+    pitch (policy_parameters.hpp): computed here from the published armatures."""
+    from softtrack.policy.sonic import sonic_drive
+
+    w = 2 * np.pi * 10
+    d = sonic_drive()
+    hp = JOINT_NAMES.index("left_hip_pitch_joint")
+    assert d.kp[hp] == pytest.approx(0.025101925 * w * w, rel=1e-8) and d.action_scale[hp] == pytest.approx(
+        0.25 * 139 / (0.025101925 * w * w), rel=1e-8)
+    ank = JOINT_NAMES.index("right_ankle_roll_joint")
+    assert d.kp[ank] == pytest.approx(2 * 0.003609725 * w * w, rel=1e-8)
+    assert d.kd[ank] == pytest.approx(2 * 4 * 0.003609725 * w, rel=1e-8)
+    assert d.action_scale[ank] == pytest.approx(0.25 * 25 / (0.003609725 * w * w), rel=1e-8)
+    assert d.default_pos[JOINT_NAMES.index("right_shoulder_roll_joint")] == -0.2
+
+
+class _Recording:
+    def __init__(self, session):
+        self.session, self.feeds, self.outs = session, [], []
+
+    def run(self, names, feeds):
+        out = self.session.run(names, feeds)
+        self.feeds.append(feeds["obs_dict"].copy())
+        self.outs.append(out[0].copy())
+        return out
+
+
+def _state(rng, n):
+    from softtrack.teacher import OBS_SIZE
+
+    q = Rotation.random(n, random_state=rng.integers(1 << 30)).as_quat(scalar_first=True)
+    qpos = np.concatenate([rng.standard_normal((n, 3)), q, rng.standard_normal((n, 29))], axis=1)
+    return qpos, rng.standard_normal((n, OBS_SIZE)).astype(np.float32), rng.standard_normal((n, 3)) * 0.05
+
+
+@pytest.mark.parametrize("layout", ["release", "sonic_v1_1"])
+def test_every_term_reaches_the_files_as_the_deployment_reference_builds_it(tmp_path, layout):
+    from softtrack.env.reference import ReferenceBank
+    from softtrack.eval.policies import PolicyInput, SonicTeacherPolicy
+    from softtrack.motion.library import resolve_clips
+    from softtrack.policy.sonic import load_sonic
+    from softtrack.teacher import OBS_SLICES as S
+
+    teacher = load_sonic(f"sonic:{write_sonic(tmp_path / layout, layout)}")
+    teacher.encoder, teacher.decoder = _Recording(teacher.encoder), _Recording(teacher.decoder)
+    refs = ReferenceBank(resolve_clips(("dev:dev0_5s", "dev:dev1_8s")))
+    policy = SonicTeacherPolicy(teacher)
+    policy.start(2)
+    rng = np.random.default_rng(4)
+    rows = np.array([refs.offset[0] + 10, refs.offset[1] + refs.last[1] - 12])  # env 1 runs past its clip's end
+    steps, actions = [], []
+    for t in range(3):
+        qpos, obs, noise = _state(rng, 2)
+        inp = PolicyInput(obs, noise, qpos, np.zeros((2, 35)), refs, rows + t, np.zeros((2, 3)))
+        actions.append(policy(inp))
+        steps.append((qpos, obs, noise, rows + t))
+    step5 = 5
+    heading = layout == "sonic_v1_1"
+    anchor0 = 601 if layout == "release" else 584
+    for t, (qpos, obs, noise, r) in enumerate(steps):
+        for e in range(2):
+            enc = teacher.encoder.feeds[2 * t + e][0]
+            want = np.zeros_like(enc)
+            robot = Rotation.from_quat(qpos[e, 3:7], scalar_first=True)
+            if heading:
+                robot = Rotation.from_euler("z", robot.as_euler("ZYX")[0])
+            for k in range(10):
+                f = min(r[e] + step5 * k, refs.offset[e] + refs.last[e])
+                want[4 + 29 * k:4 + 29 * (k + 1)] = refs.command[f, IL]
+                want[294 + 29 * k:294 + 29 * (k + 1)] = refs.command[f, 29 + IL]
+                rel = (robot.inv() * Rotation.from_quat(refs.root_quat[f], scalar_first=True)).as_matrix()
+                want[anchor0 + 6 * k:anchor0 + 6 * (k + 1)] = rel[:, :2].reshape(-1)
+            np.testing.assert_allclose(enc, want, atol=2e-6, err_msg=f"{layout} encoder, step {t}, env {e}")
+            dec = teacher.decoder.feeds[2 * t + e][0]
+            np.testing.assert_array_equal(dec[:64], teacher.encoder.outs[2 * t + e][0])  # the token
+            for start, width, value in ((64, 3, lambda s: s[1][e, S["base_ang_vel"]]),
+                                        (94, 29, lambda s: s[1][e, S["dof_pos"]][IL]),
+                                        (384, 29, lambda s: s[1][e, S["dof_vel"]][IL]),
+                                        (674, 29, lambda s: s[1][e, S["actions"]][IL]),
+                                        (964, 3, lambda s: Rotation.from_quat(s[0][e, 3:7], scalar_first=True).inv()
+                                         .apply([0.0, 0.0, -1.0]) + s[2][e])):
+                block = dec[start:start + 10 * width].reshape(10, width)
+                for k in range(10):  # oldest first; before the episode's first tick, its first tick repeated
+                    src = steps[max(0, t - 9 + k)]
+                    np.testing.assert_allclose(block[k], value(src), atol=1e-6,
+                                               err_msg=f"decoder block at {start}, frame {k}, step {t}, env {e}")
+            raw = teacher.decoder.outs[2 * t + e][0]
+            np.testing.assert_array_equal(actions[t][e, IL], raw)  # IsaacLab joint i -> our joint IL[i]
+    # a new episode starts its history again
+    policy.reset(1)
+    qpos, obs, noise = _state(rng, 2)
+    policy(PolicyInput(obs, noise, qpos, np.zeros((2, 35)), refs, rows, np.zeros((2, 3))))
+    block = teacher.decoder.feeds[-1][0][94:94 + 290].reshape(10, 29)
+    np.testing.assert_allclose(block, np.repeat(obs[1, S["dof_pos"]][IL][None], 10, 0), atol=1e-6)
+
+
+def test_evaluate_runs_the_written_files_and_names_them(sonic_dir, tmp_path, capsys):
+    from softtrack.cli import main
+
+    out = tmp_path / "ev"
+    code = main(["evaluate", "--teacher", f"sonic:{sonic_dir}", "--families", "ground", "sand", "--duration", "2",
+                 "--soil", "surrogate", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err[-2000:]
+    cfg = json.loads((out / "config.json").read_text())
+    ident = cfg["teacher_identity"]
+    assert ident["teacher_layout"] == "release" and ident["teacher_convention"] == "sonic"
+    from softtrack.hashing import sha256_file
+
+    assert ident["teacher_files"] == {f: sha256_file(sonic_dir / f) for f in
+                                      ("model_encoder.onnx", "model_decoder.onnx", "observation_config.yaml")}
+    ev = json.loads((out / "evaluation.json").read_text())
+    assert ev["policy"]["teacher_convention"] == "sonic" and set(ev["families"]) == {"ground", "sand"}
+    assert sum(f["robot_seconds"] for f in ev["families"].values()) > 0
+    # the planner cannot run over it, and says so before writing anything
+    code = main(["evaluate", "--teacher", f"sonic:{sonic_dir}", "--policy", "planner", "--out", str(tmp_path / "p")])
+    assert code == 2 and "--policy teacher only" in capsys.readouterr().err and not (tmp_path / "p").exists()

@@ -240,3 +240,16 @@ def test_evaluate_runs_the_written_files_and_names_them(sonic_dir, tmp_path, cap
     # the planner cannot run over it, and says so before writing anything
     code = main(["evaluate", "--teacher", f"sonic:{sonic_dir}", "--policy", "planner", "--out", str(tmp_path / "p")])
     assert code == 2 and "--policy teacher only" in capsys.readouterr().err and not (tmp_path / "p").exists()
+
+
+def test_assets_checks_a_folder_and_other_commands_refuse_sonic(sonic_dir, tmp_path, capsys):
+    from softtrack.cli import main
+
+    assert main(["assets", "--sonic", str(sonic_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "layout release" in out and "obs_dict [1, 1762]" in out and "action [1, 29]" in out
+    assert main(["assets", "--sonic", str(tmp_path / "none")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    for cmd in (["train", "--out", str(tmp_path / "t")], ["distill", "--out", str(tmp_path / "d")]):
+        assert main([*cmd, "--teacher", f"sonic:{sonic_dir}"]) == 2
+        assert "evaluate --policy teacher` only" in capsys.readouterr().err and not (tmp_path / cmd[-1]).exists()

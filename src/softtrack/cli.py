@@ -56,6 +56,10 @@ class AssetsConfig:
     default teacher's embedded reference clip into the cache (once)."""
     force: bool = False
     """With --fetch: re-fetch every file even if it verifies."""
+    sonic: Path | None = None
+    """Check a folder of GEAR-SONIC files (model_encoder.onnx, model_decoder.onnx, observation_config.yaml; never
+    downloaded by softtrack: docs/teachers.md says how to get them): names, widths, dtypes and the layout, for
+    --teacher sonic:DIR."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,17 @@ class ClipsConfig:
 def _assets(cfg: AssetsConfig) -> int:
     from softtrack import assets
 
+    if cfg.sonic is not None:
+        from softtrack.policy.sonic import SONIC_HINT, expected_shapes, load_sonic
+
+        t = load_sonic(f"sonic:{cfg.sonic}")  # a SonicInputError is the one-line refusal
+        print(f"GEAR-SONIC layout {t.layout} in {t.directory}")
+        for f, io in expected_shapes(t.config).items():
+            print(f"  {f}: " + ", ".join(f"{k} {v}" for k, v in io.items()) + f"  sha256 {t.hashes[f][:16]}")
+        print(f"  observation_config.yaml: sha256 {t.hashes['observation_config.yaml'][:16]}; g1 mode "
+              f"{t.config.g1_mode_id}: {', '.join(t.config.g1_required)}")
+        print(f"use: softtrack evaluate --teacher sonic:{cfg.sonic}  ({SONIC_HINT})")
+        return 0
     status = assets.fetch(force=cfg.force) if cfg.fetch else assets.check()
     bad = [s for s in status if not s.ok]
     print(f"asset cache: {assets.cache_root()}")
@@ -452,6 +467,10 @@ HANDLERS = {DemoConfig: _demo, EvaluateConfig: _evaluate, AssetsConfig: _assets,
 
 
 def dispatch(cfg) -> int:
+    teacher = getattr(cfg, "teacher", None)
+    if isinstance(teacher, str) and teacher.startswith("sonic:") and not isinstance(cfg, EvaluateConfig):
+        raise InputError(f"--teacher {teacher}: GEAR-SONIC runs in `softtrack evaluate --policy teacher` only; this "
+                         "command calls the teacher as a stateless function of its 154 inputs (docs/teachers.md)")
     return HANDLERS[type(cfg)](cfg)
 
 

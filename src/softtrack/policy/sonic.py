@@ -86,6 +86,10 @@ LAYOUTS = {1762: "release", 1247: "low_latency", 1751: "sonic_v1_1"}
 """Encoder input width -> the published layout it is (docs/teachers.md); the configuration decides the terms."""
 
 
+SONIC_HINT = ("the weights are NVIDIA's, under the NVIDIA Open Model License, on the Hugging Face hub as "
+              "nvidia/GEAR-SONIC; download a layout's folder there yourself: docs/teachers.md")
+
+
 class SonicInputError(InputError):
     """A sonic:DIR that lacks a file, or whose files do not fit SONIC's deployment contract."""
 
@@ -405,8 +409,7 @@ def load_sonic(spec: str) -> SonicTeacher:
     d = Path(spec[len(PREFIX):]).expanduser()
     where = f"--teacher {spec}"
     if not d.is_dir():
-        raise SonicInputError(f"{where}: no such folder (it must hold {', '.join(FILES)}; docs/teachers.md says how "
-                              "to get them)")
+        raise SonicInputError(f"{where}: no such folder (it must hold {', '.join(FILES)}; {SONIC_HINT})")
     missing = [f for f in FILES if not (d / f).is_file()]
     if missing:
         raise SonicInputError(f"{where}: missing {', '.join(missing)} (a SONIC layout folder holds {', '.join(FILES)})")

@@ -48,8 +48,17 @@ coverage: assets
 	@$(BIN)/python -m coverage json -q -o .test-results/coverage.json && \
 	  echo "line coverage of src/softtrack: $$($(BIN)/python -m coverage report --format=total)% (.test-results/coverage.json)"
 
-test-slow: assets
-	$(BIN)/python -m pytest -m slow -q -n $(PYTEST_WORKERS) --dist loadgroup --durations=10 --junitxml=.test-results/slow.xml
+# The slow checks; holosoma-inference's loader runs in its own venv (.venv-holosoma): it is not in .[test]
+# because it brings the robot side's pin, wandb, evdev, netifaces and zmq (docs/ecosystem.md).
+HOLOSOMA_VENV := .venv-holosoma
+$(HOLOSOMA_VENV)/.installed-stamp:
+	$(PYTHON) -m venv $(HOLOSOMA_VENV)
+	$(HOLOSOMA_VENV)/bin/python -m pip install --disable-pip-version-check -q holosoma-inference==0.1.3
+	touch $@
+
+test-slow: assets $(HOLOSOMA_VENV)/.installed-stamp
+	SOFTTRACK_HOLOSOMA_PYTHON=$(HOLOSOMA_VENV)/bin/python $(BIN)/python -m pytest -m slow -q -n $(PYTEST_WORKERS) \
+	  --dist loadgroup --durations=10 --junitxml=.test-results/slow.xml
 
 bench: assets
 	$(BIN)/python benchmarks/run_all.py --device $(DEVICE)

@@ -151,17 +151,26 @@ def test_a_loop_built_from_the_metadata_alone_tracks_every_dev_clip_to_its_end(e
         assert res["root_rmse_m"] == pytest.approx(ev["root_rmse_m"], abs=1e-4), (clip.name, res, ev["root_rmse_m"])
 
 
+@pytest.mark.slow
 def test_holosoma_inference_loader_accepts_the_file(exported):
     """holosoma-inference's generic policy loader (BasePolicy.setup_policy: onnxruntime session, every metadata
     value json.loads-ed, kp/kd read) takes the file. Its WBT policy class does not run it: that loop feeds only
-    `obs` and `time_step` and reads the teacher's embedded motion outputs (docs/ecosystem.md)."""
-    base = pytest.importorskip(
-        "holosoma_inference.policies.base",
-        reason="holosoma-inference 0.1.3 is not installed in this environment: it is not in .[test] because it pulls "
-               "the robot side's pin, wandb, evdev, netifaces and zmq (docs/ecosystem.md runs its loader in its own venv)")
-    policy = object.__new__(base.BasePolicy)  # the loader alone, without a robot connection
-    base.BasePolicy.setup_policy(policy, str(exported))
-    assert policy.onnx_kp.shape == (29,) and "history" in policy.onnx_input_names
+    `obs` and `time_step` and reads the teacher's embedded motion outputs (docs/ecosystem.md). It runs in
+    holosoma-inference's own venv (`make test-slow` builds .venv-holosoma and names its python in
+    SOFTTRACK_HOLOSOMA_PYTHON): the package is not in .[test] (it pulls the robot side's pin, wandb, evdev,
+    netifaces and zmq). Mutation tried: text metadata values written without JSON quoting fail it (the loader
+    json.loads every value)."""
+    import os
+    import subprocess
+
+    py = os.environ.get("SOFTTRACK_HOLOSOMA_PYTHON")
+    if not py:
+        pytest.skip("needs holosoma-inference's venv: run `make test-slow` (it builds .venv-holosoma)")
+    code = ("import sys; from holosoma_inference.policies.base import BasePolicy; o = object.__new__(BasePolicy); "
+            "BasePolicy.setup_policy(o, sys.argv[1]); print(list(o.onnx_kp.shape), 'history' in o.onnx_input_names)")
+    r = subprocess.run([py, "-c", code, str(exported)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.strip().splitlines()[-1] == "[29] True", r.stdout
 
 
 def test_export_refuses_unknown_policy(tmp_path, capsys):

@@ -253,3 +253,51 @@ def test_assets_checks_a_folder_and_other_commands_refuse_sonic(sonic_dir, tmp_p
     for cmd in (["train", "--out", str(tmp_path / "t")], ["distill", "--out", str(tmp_path / "d")]):
         assert main([*cmd, "--teacher", f"sonic:{sonic_dir}"]) == 2
         assert "evaluate --policy teacher` only" in capsys.readouterr().err and not (tmp_path / cmd[-1]).exists()
+
+
+def write_sonic_motion(d, clip):
+    """A clip written as GEAR-SONIC's deployment reference reads motions (written here from that description):
+    CSVs with a header line, joints in IsaacLab order, bodies pelvis then torso_link (IsaacLab body 0 and 9)."""
+    d.mkdir(parents=True, exist_ok=True)
+    bodies = [clip.body_index("pelvis"), clip.body_index("torso_link")]
+
+    def csv(name, a, head):
+        np.savetxt(d / name, a, delimiter=",", header=",".join(f"{head}_{i}" for i in range(a.shape[1])),
+                   comments="", fmt="%.9f")
+
+    csv("joint_pos.csv", clip.joint_pos[:, IL], "joint")
+    csv("joint_vel.csv", clip.joint_vel[:, IL], "joint_vel")
+    csv("body_pos.csv", clip.body_pos_w[:, bodies].reshape(len(clip.joint_pos), -1), "body_pos")
+    csv("body_quat.csv", clip.body_quat_w[:, bodies].reshape(len(clip.joint_pos), -1), "body_quat")
+    (d / "metadata.txt").write_text(f"Body part indexes:\n[0 9]\nTotal timesteps: {len(clip.joint_pos)}\n")
+    return d
+
+
+def test_a_sonic_motion_folder_loads_as_the_clip_it_was_written_from(tmp_path, capsys):
+    """The dev clip written in SONIC's motion format and read back through --clips: joints back in our order,
+    every body's pose from forward kinematics equal to the clip's own (which came from the same kinematics), and
+    it evaluates with the holosoma teacher (mutations tried: the IsaacLab columns read in our order; the torso
+    read as the pelvis)."""
+    from softtrack.cli import main
+    from softtrack.motion.library import resolve_clips
+
+    (clip,) = resolve_clips(("dev:dev0_5s",))
+    root = tmp_path / "motions"
+    write_sonic_motion(root / "dev0_sonic", clip)
+    (back,) = resolve_clips((str(root),))
+    assert back.name == "dev0_sonic" and back.fps == 50.0 and back.num_frames == clip.num_frames
+    np.testing.assert_allclose(back.joint_pos, clip.joint_pos, atol=1e-8)
+    for b in ("pelvis", "torso_link", "left_ankle_roll_link", "right_wrist_yaw_link"):
+        np.testing.assert_allclose(back.body_pos_w[:, back.body_index(b)], clip.body_pos_w[:, clip.body_index(b)],
+                                   atol=1e-6, err_msg=b)
+        np.testing.assert_allclose(np.abs(np.sum(back.body_quat_w[:, back.body_index(b)] *
+                                                 clip.body_quat_w[:, clip.body_index(b)], -1)), 1.0, atol=1e-6)
+    (tmp_path / "bad").mkdir()
+    with pytest.raises(Exception, match="neither a GEAR-SONIC motion"):
+        resolve_clips((str(tmp_path / "bad"),))
+    out = tmp_path / "ev"
+    code = main(["evaluate", "--clips", str(root / "dev0_sonic"), "--families", "ground", "--duration", "0.5",
+                 "--out", str(out)])
+    assert code == 0, capsys.readouterr().err[-2000:]
+    ev = json.loads((out / "evaluation.json").read_text())
+    assert ev["families"]["ground"]["robot_seconds"] > 0

@@ -70,6 +70,14 @@ DRIVE_GROUPS: tuple[DriveGroup, ...] = (
     DriveGroup("wrist_pitch_yaw", 0.00425, 5.0, 22.0, r"_wrist_(pitch|yaw)_joint$"),
 )
 
+MUJOCO_OF_ISAACLAB = (0, 6, 12, 1, 7, 13, 2, 8, 14, 3, 9, 15, 22, 4, 10, 16, 23, 5, 11, 17, 24, 18, 25, 19, 26, 20,
+                      27, 21, 28)
+"""IsaacLab's G1 joint order (GEAR-SONIC's, its motion files' and Isaac Lab tasks'): entry i is the index in
+JOINT_NAMES (the MuJoCo order) of IsaacLab joint i (GR00T-WholeBodyControl, gear_sonic_deploy/.../
+policy_parameters.hpp ``mujoco_to_isaaclab``)."""
+ISAACLAB_OF_MUJOCO = tuple(MUJOCO_OF_ISAACLAB.index(m) for m in range(29))
+"""For each joint of JOINT_NAMES, its IsaacLab index (that file's ``isaaclab_to_mujoco``)."""
+
 DEFAULT_POSE: dict[str, float] = {
     "left_hip_pitch_joint": -0.312, "left_knee_joint": 0.669, "left_ankle_pitch_joint": -0.363,
     "right_hip_pitch_joint": -0.312, "right_knee_joint": 0.669, "right_ankle_pitch_joint": -0.363,

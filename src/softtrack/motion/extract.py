@@ -57,7 +57,6 @@ def clip_from_teacher(teacher=None) -> MotionClip:
     data = mujoco.MjData(model)
     from softtrack.robot import JOINT_NAMES
     qadr = np.array([model.jnt_qposadr[model.joint(j).id] for j in JOINT_NAMES])
-    dadr = np.array([model.jnt_dofadr[model.joint(j).id] for j in JOINT_NAMES])
     torso = model.body("torso_link").id
     # pelvis pose from the torso pose
     root_p, root_q = np.zeros((T, 3)), np.zeros((T, 4))
@@ -69,7 +68,25 @@ def clip_from_teacher(teacher=None) -> MotionClip:
         p_pt, q_pt = data.xpos[torso].copy(), data.xquat[torso].copy()
         root_q[t] = quat_mul(torso_q[t], quat_conj(q_pt))
         root_p[t] = torso_p[t] - quat_apply(root_q[t], p_pt)
-    dt = 1.0 / TEACHER_FPS
+    return clip_from_root_and_joints(
+        EMBEDDED_NAME, TEACHER_FPS, root_p, root_q, jp, jv,
+        {"extracted_from": str(teacher.path.name), "teacher_sha256": teacher.sha256, "frames": T,
+         "method": "ONNX time_step queries + MuJoCo forward kinematics (pelvis from torso pose)"})
+
+
+def clip_from_root_and_joints(name: str, fps: float, root_p, root_q, jp, jv, source: dict) -> MotionClip:
+    """A validated clip from a pelvis trajectory (positions m, quaternions wxyz) and joint angles and velocities
+    (JOINT_NAMES order): root velocities by central differences, every body's pose and velocity by MuJoCo
+    forward kinematics of the G1 model."""
+    from softtrack.host.scene import build_model
+    from softtrack.robot import JOINT_NAMES
+
+    model, _ = build_model()
+    data = mujoco.MjData(model)
+    qadr = np.array([model.jnt_qposadr[model.joint(j).id] for j in JOINT_NAMES])
+    dadr = np.array([model.jnt_dofadr[model.joint(j).id] for j in JOINT_NAMES])
+    T = len(jp)
+    dt = 1.0 / fps
     root_v = np.gradient(root_p, dt, axis=0)
     root_w = angular_velocity_from_quats(root_q, dt)
     nb = model.nbody - 1
@@ -88,12 +105,9 @@ def clip_from_teacher(teacher=None) -> MotionClip:
             mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
             bw[t, b - 1], bv[t, b - 1] = v6[:3], v6[3:]
     names = tuple(model.body(b).name for b in range(1, model.nbody))
-    clip = MotionClip(
-        name=EMBEDDED_NAME, fps=TEACHER_FPS, joint_pos=jp, joint_vel=jv, body_names=names,
-        body_pos_w=bp, body_quat_w=bq, body_lin_vel_w=bv, body_ang_vel_w=bw,
-        source={"extracted_from": str(teacher.path.name), "teacher_sha256": teacher.sha256, "frames": T,
-                "method": "ONNX time_step queries + MuJoCo forward kinematics (pelvis from torso pose)"},
-    )
+    clip = MotionClip(name=name, fps=float(fps), joint_pos=np.asarray(jp, float), joint_vel=np.asarray(jv, float),
+                      body_names=names, body_pos_w=bp, body_quat_w=bq, body_lin_vel_w=bv, body_ang_vel_w=bw,
+                      source=source)
     return validate_clip(clip)
 
 

@@ -161,11 +161,19 @@ def resolve_clips(spec: tuple[str, ...], teacher: str = DEFAULT_TEACHER) -> list
                 raise ClipError(f"--clips {s!r}: the {set_name} set has no window {window!r}; "
                                 f"it has {', '.join(c.name for c in windows)}")
             clips.extend(found)
+        elif Path(s).is_dir():  # GEAR-SONIC's motion format: one folder, or a folder of motion folders
+            from softtrack.motion.sonic_motion import load_sonic_motion, sonic_motion_dirs
+
+            dirs = sonic_motion_dirs(Path(s))
+            if not dirs:
+                raise ClipError(f"--clips {s!r}: a folder, but neither a GEAR-SONIC motion (joint_pos.csv, "
+                                "joint_vel.csv, body_pos.csv, body_quat.csv) nor a folder of them")
+            clips.extend(load_sonic_motion(d) for d in dirs)
         elif s.endswith(".npz") or Path(s).exists():
             clips.append(load_clip(s))
         else:
-            raise ClipError(f"--clips {s!r} is neither a window set ({', '.join(WINDOW_SETS)}), a SET:WINDOW "
-                            "nor an npz file")
+            raise ClipError(f"--clips {s!r} is neither a window set ({', '.join(WINDOW_SETS)}), a SET:WINDOW, "
+                            "an npz file nor a GEAR-SONIC motion folder")
         clips[first:] = [c.retimed(rate) for c in clips[first:]]
     names = [c.name for c in clips]
     if len(set(names)) != len(names):

@@ -46,7 +46,7 @@ import numpy as np
 
 from softtrack.errors import InputError
 from softtrack.hashing import sha256_file
-from softtrack.robot import JOINT_NAMES
+from softtrack.robot import ISAACLAB_OF_MUJOCO, JOINT_NAMES, MUJOCO_OF_ISAACLAB
 from softtrack.robot import Drive as RobotDrive
 from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix
 
@@ -56,13 +56,8 @@ TOKEN_SIZE = 64
 DECODER_SIZE = 994
 G1_MODE = "g1"
 
-# DEP/include/policy_parameters.hpp: mujoco_to_isaaclab[i] is the MuJoCo index of IsaacLab joint i
-MUJOCO_OF_ISAACLAB = (0, 6, 12, 1, 7, 13, 2, 8, 14, 3, 9, 15, 22, 4, 10, 16, 23, 5, 11, 17, 24, 18, 25, 19, 26, 20,
-                      27, 21, 28)
 ISAACLAB_JOINT_NAMES = tuple(JOINT_NAMES[m] for m in MUJOCO_OF_ISAACLAB)
 """SONIC's (IsaacLab's) joint order; ours (robot.JOINT_NAMES) is the MuJoCo order of the same file."""
-ISAACLAB_OF_MUJOCO = tuple(int(i) for i in np.argsort(MUJOCO_OF_ISAACLAB))
-"""For each of our joints, its IsaacLab index (DEP/include/policy_parameters.hpp isaaclab_to_mujoco)."""
 
 # DEP/include/policy_parameters.hpp: motor armatures (kg m^2), effort limits (N m), gain rule
 ARMATURE = {"5020": 0.003609725, "7520_14": 0.010177520, "7520_22": 0.025101925, "4010": 0.00425}

@@ -295,6 +295,9 @@ def test_a_sonic_motion_folder_loads_as_the_clip_it_was_written_from(tmp_path, c
     (tmp_path / "bad").mkdir()
     with pytest.raises(Exception, match="neither a GEAR-SONIC motion"):
         resolve_clips((str(tmp_path / "bad"),))
+    # softtrack clips lists what is on disk, each motion validated
+    assert main(["clips", "--teacher", "holosoma-ppo", "--paths", str(root)]) == 0
+    assert f"dev0_sonic (sonic): {clip.duration:.2f} s at 50 fps" in capsys.readouterr().out
     out = tmp_path / "ev"
     code = main(["evaluate", "--clips", str(root / "dev0_sonic"), "--families", "ground", "--duration", "0.5",
                  "--out", str(out)])

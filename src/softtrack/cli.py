@@ -73,6 +73,9 @@ class ClipsConfig:
     """Recompute the teacher's windows file from the selection rule (developers; needs --teacher)."""
     json: Path | None = None
     """Also write the listing as JSON to this file."""
+    paths: tuple[Path, ...] = ()
+    """Also list the motions under these files and folders (npz clips and GEAR-SONIC motion folders, searched
+    recursively), each validated as --clips would load it."""
 
 
 def _assets(cfg: AssetsConfig) -> int:
@@ -114,7 +117,7 @@ def _clips(cfg: ClipsConfig) -> int:
             print("--write-windows needs --teacher NAME", file=sys.stderr)
             return 2
         print(f"wrote {write_windows(cfg.teacher)}")
-    listing = clip_listing(cfg.teacher)
+    listing = clip_listing(cfg.teacher, cfg.paths)
     for t in listing["teachers"]:
         print(f"teacher {t['teacher']}: {t['about']}")
         m = t["motion"]
@@ -130,6 +133,16 @@ def _clips(cfg: ClipsConfig) -> int:
         for c in listing["wheel_clips"]:
             print(f"  {c['name']}: {c['duration_s']:.2f} s, mean planar speed {c['mean_planar_speed_mps']:.3f} m/s, "
                   f"{c['source']}\n    {c['path']}\n    suits: {c['suits']}")
+    if cfg.paths:
+        print(f"motions on disk under {', '.join(map(str, cfg.paths))} (--clips PATH):")
+        for c in listing["disk_clips"]:
+            if "error" in c:
+                print(f"  {c['name']} ({c['format']}): not usable: {c['error']}\n    {c['path']}")
+            else:
+                print(f"  {c['name']} ({c['format']}): {c['duration_s']:.2f} s at {c['fps']:g} fps, mean planar speed "
+                      f"{c['mean_planar_speed_mps']:.3f} m/s\n    {c['path']}")
+        if not listing["disk_clips"]:
+            print("  none found")
     if cfg.json is not None:
         from softtrack.provenance import write_json
 

@@ -42,7 +42,39 @@ def teacher_clip_sets(name: str) -> dict:
             **{s: doc[s] for s in WINDOW_SETS}}
 
 
-def clip_listing(teacher: str | None = None) -> dict:
+def _summary(c, path: Path, fmt: str) -> dict:
+    return {"name": c.name, "path": str(path), "format": fmt, "frames": c.num_frames, "fps": c.fps,
+            "duration_s": round(c.duration, 3),
+            "mean_planar_speed_mps": round(mean_planar_speed(c, 0.0, c.duration - 1.0 / c.fps), 4)}
+
+
+def disk_clips(paths) -> list[dict]:
+    """Every motion under PATHS (npz clips and GEAR-SONIC motion folders, searched recursively), each loaded
+    with the validation --clips applies: its summary, or what is wrong with it (``error``)."""
+    from softtrack.motion.sonic_motion import is_sonic_motion, load_sonic_motion
+
+    found: list[tuple[Path, str]] = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise ClipError(f"--paths {p}: no such file or folder")
+        if p.is_file():
+            found.append((p, "npz"))
+            continue
+        for d in sorted([p, *p.rglob("*")]):
+            if d.is_dir() and is_sonic_motion(d):
+                found.append((d, "sonic"))
+            elif d.is_file() and d.suffix == ".npz":
+                found.append((d, "npz"))
+    out = []
+    for path, fmt in found:
+        try:
+            out.append(_summary(load_sonic_motion(path) if fmt == "sonic" else load_clip(path), path, fmt))
+        except ClipError as e:
+            out.append({"name": path.stem, "path": str(path), "format": fmt, "error": str(e)})
+    return out
+
+
+def clip_listing(teacher: str | None = None, paths=()) -> dict:
     known = list(teacher_registry()["teachers"])
     if teacher is not None and teacher not in known:
         raise ClipError(f"--teacher {teacher!r}: clip sets exist for the registered teachers only ({', '.join(known)})")
@@ -56,7 +88,8 @@ def clip_listing(teacher: str | None = None) -> dict:
                       "duration_s": round(c.duration, 3),
                       "mean_planar_speed_mps": round(mean_planar_speed(c, 0.0, c.duration - 1.0 / c.fps), 4),
                       "suits": suits})
-    return {"teachers": [teacher_clip_sets(n) for n in names], "wheel_clips": wheel}
+    return {"teachers": [teacher_clip_sets(n) for n in names], "wheel_clips": wheel,
+            "disk_clips": disk_clips(paths) if paths else []}
 
 
 def write_windows(teacher: str) -> Path:

@@ -304,3 +304,25 @@ def test_a_sonic_motion_folder_loads_as_the_clip_it_was_written_from(tmp_path, c
     assert code == 0, capsys.readouterr().err[-2000:]
     ev = json.loads((out / "evaluation.json").read_text())
     assert ev["families"]["ground"]["robot_seconds"] > 0
+
+
+def test_a_split_over_a_set_of_motions(tmp_path, capsys):
+    """Three motions on disk split by the windows' rule (dev the fastest, reserved the next, train the rest), each
+    set loaded back with --clips FILE:SET; a motion changed after the split is refused."""
+    from softtrack.cli import main
+    from softtrack.motion.library import mean_planar_speed, resolve_clips
+
+    clips = resolve_clips(("dev",))
+    speed = {c.name: mean_planar_speed(c, 0.0, c.duration - 1.0 / c.fps) for c in clips}
+    for c in clips:
+        write_sonic_motion(tmp_path / "set" / c.name, c)
+    split = tmp_path / "split.json"
+    assert main(["clips", "--teacher", "holosoma-ppo", "--paths", str(tmp_path / "set"), "--write-split",
+                 str(split)]) == 0
+    capsys.readouterr()
+    order = sorted(speed, key=lambda n: -speed[n])
+    for set_name, want in (("dev", order[:1]), ("reserved", order[1:2]), ("train", order[2:])):
+        assert [c.name for c in resolve_clips((f"{split}:{set_name}",))] == want, set_name
+    (tmp_path / "set" / order[0] / "joint_pos.csv").write_text("changed\n" + "0," * 28 + "0\n")
+    with pytest.raises(Exception, match="changed since the split"):
+        resolve_clips((f"{split}:dev",))

@@ -76,6 +76,9 @@ class ClipsConfig:
     paths: tuple[Path, ...] = ()
     """Also list the motions under these files and folders (npz clips and GEAR-SONIC motion folders, searched
     recursively), each validated as --clips would load it."""
+    write_split: Path | None = None
+    """With --paths: write a split file (JSON) of those motions into dev / reserved / train by the windows' rule
+    (the fastest fifth dev, the next fifth reserved); then --clips FILE:dev (or :train, :reserved) loads a set."""
 
 
 def _assets(cfg: AssetsConfig) -> int:
@@ -143,6 +146,17 @@ def _clips(cfg: ClipsConfig) -> int:
                       f"{c['mean_planar_speed_mps']:.3f} m/s\n    {c['path']}")
         if not listing["disk_clips"]:
             print("  none found")
+    if cfg.write_split is not None:
+        if not cfg.paths:
+            print("--write-split needs --paths", file=sys.stderr)
+            return 2
+        from softtrack.motion.library import split_document
+        from softtrack.provenance import write_json
+
+        doc = split_document(cfg.paths, listing["disk_clips"])
+        write_json(cfg.write_split, doc)
+        print(f"wrote {cfg.write_split}: " + ", ".join(f"{k} {len(doc[k])}" for k in ("dev", "reserved", "train"))
+              + f" motions; load one set with --clips {cfg.write_split}:dev")
     if cfg.json is not None:
         from softtrack.provenance import write_json
 

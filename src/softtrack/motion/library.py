@@ -88,6 +88,65 @@ def choose_windows(clip: MotionClip) -> dict:
     return {"dev": dev, "reserved": reserved, "train": train}
 
 
+SET_FRACTION = 0.2
+"""A motion set's dev and reserved sets each take this share of its motions (at least one each)."""
+
+
+def motion_set_split(motions: list[dict]) -> dict:
+    """dev / reserved / train over a set of whole motions (``disk_clips`` entries), by the windows' rule:
+    dev = the fastest (mean planar pelvis speed), reserved = the next as many, train = the rest."""
+    usable = sorted((m for m in motions if "error" not in m), key=lambda m: (-m["mean_planar_speed_mps"], m["path"]))
+    if len(usable) < 3:
+        raise ClipError(f"a split needs at least 3 usable motions (one per set), {len(usable)} found")
+    k = max(1, round(SET_FRACTION * len(usable)))
+    return {"dev": usable[:k], "reserved": usable[k:2 * k], "train": usable[2 * k:]}
+
+
+def motion_hash(path: Path) -> str:
+    """SHA256 of an npz clip, or of a motion folder's CSV files and metadata (names and contents, in order)."""
+    import hashlib
+
+    from softtrack.hashing import sha256_file
+
+    path = Path(path)
+    if path.is_file():
+        return sha256_file(path)
+    h = hashlib.sha256()
+    for f in sorted(p for p in path.iterdir() if p.is_file() and p.suffix in (".csv", ".txt")):
+        h.update(f.name.encode() + b"\0" + bytes.fromhex(sha256_file(f)))
+    return h.hexdigest()
+
+
+def split_document(paths, motions: list[dict]) -> dict:
+    sets = motion_set_split(motions)
+    return {"about": "dev / reserved / train over a set of motions (softtrack clips --paths ... --write-split); "
+                     "load a set with --clips FILE:dev (each motion checked against its SHA256)",
+            "source": [str(p) for p in paths],
+            "rule": f"dev = the fastest {SET_FRACTION:.0%} of the usable motions by mean planar pelvis speed (at least "
+                    "one), reserved = the next as many, train = the rest (the windows' rule over whole motions)",
+            **{k: [{"name": m["name"], "path": str(Path(m["path"]).resolve()), "format": m["format"],
+                    "sha256": motion_hash(Path(m["path"])), "duration_s": m["duration_s"],
+                    "mean_planar_speed_mps": m["mean_planar_speed_mps"]} for m in v] for k, v in sets.items()}}
+
+
+def split_set(path: Path, set_name: str) -> list[MotionClip]:
+    """The clips of one set of a split file, each checked against its recorded SHA256."""
+    from softtrack.motion.sonic_motion import load_sonic_motion
+
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise ClipError(f"--clips {path}:{set_name}: not a readable split file ({e})") from e
+    if set_name not in WINDOW_SETS or set_name not in doc:
+        raise ClipError(f"--clips {path}:{set_name}: a split file has the sets {', '.join(WINDOW_SETS)}")
+    clips = []
+    for m in doc[set_name]:
+        if motion_hash(Path(m["path"])) != m["sha256"]:
+            raise ClipError(f"--clips {path}:{set_name}: {m['path']} changed since the split was written")
+        clips.append(load_sonic_motion(Path(m["path"])) if m["format"] == "sonic" else load_clip(m["path"]))
+    return clips
+
+
 def windows_document(clip: MotionClip, teacher: str = DEFAULT_TEACHER) -> dict:
     return {
         "about": f"Named windows over the reference embedded in the teacher {teacher}; regenerate with "
@@ -161,6 +220,8 @@ def resolve_clips(spec: tuple[str, ...], teacher: str = DEFAULT_TEACHER) -> list
                 raise ClipError(f"--clips {s!r}: the {set_name} set has no window {window!r}; "
                                 f"it has {', '.join(c.name for c in windows)}")
             clips.extend(found)
+        elif s.rpartition(":")[0].endswith(".json") and Path(s.rpartition(":")[0]).is_file():  # a split's set
+            clips.extend(split_set(Path(s.rpartition(":")[0]), s.rpartition(":")[2]))
         elif Path(s).is_dir():  # GEAR-SONIC's motion format: one folder, or a folder of motion folders
             from softtrack.motion.sonic_motion import load_sonic_motion, sonic_motion_dirs
 

@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DEVICE ?= cpu
 
-.PHONY: demo test coverage test-slow bench leaderboard assets system-deps clean-venv
+.PHONY: demo test coverage test-slow bench leaderboard mutate assets system-deps clean-venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -69,6 +69,15 @@ bench: assets
 WORKERS ?= 1
 leaderboard: assets
 	$(BIN)/python scripts/leaderboard.py --workers $(WORKERS)
+
+# Mutation testing of the modules that decide results (scripts/mutate.py, cosmic-ray; docs/testing.md): a fixed
+# draw of PER_MODULE mutants per module, each against its module's own tests, in scratch copies side by side.
+# About 45 minutes here with the defaults; run it before a change to those modules lands.
+PER_MODULE ?= 40
+MUTATE_WORKERS ?= 2
+mutate: assets
+	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[test,mutate]'
+	$(BIN)/python scripts/mutate.py --per-module $(PER_MODULE) --workers $(MUTATE_WORKERS)
 
 clean-venv:
 	rm -rf $(VENV)

@@ -75,3 +75,47 @@ def test_action_accounting_decomposes_command_variation_and_skips_resets():
     big = T.copy()
     big[2, 0, 0] = 50.0  # the +-20 clip is active: the remainder shows it
     assert abs(action_accounting(big, R, ep)["clip_remainder"]) > 1.0
+
+
+def test_every_summary_field_of_a_pool_by_hand():
+    """Two clips' sums with every kind of episode end, pooled: each field of the summary against the value
+    written out here (failures and their criteria, reference ends with and without a full reference and 1 s of
+    contact, time limits, ages, tilts, contact time, the mean local body error, robot seconds)."""
+    from softtrack.env.terminations import resolve
+
+    def end(crit, ref_end, time_limit):
+        return resolve({"anchor_pos": np.array(crit[0]), "anchor_ori_full": np.array(crit[1])},
+                       np.array(ref_end), np.array(time_limit))
+
+    a, b = M.TrackingStats(control_dt=0.02), M.TrackingStats(control_dt=0.02)
+    for e in (0.1, 0.3):
+        a.add_step(e ** 2, 4 * e ** 2, e)
+    for e in (0.2, 0.2, 0.5):
+        b.add_step(e ** 2, 0.0, 2 * e)
+    a.add_end(end(([True], [False]), [False], [False]), 0, True, 1.25, tilt_rad=0.5)  # a failure, anchor_pos
+    a.add_end(end(([False], [False]), [True], [False]), 0, True, 5.0, contact_s=1.0)  # full reference, contact
+    b.add_end(end(([False], [False]), [True], [False]), 0, True, 4.0, contact_s=0.5)  # full reference, little contact
+    b.add_end(end(([False], [False]), [True], [False]), 0, False, 3.0, contact_s=2.0)  # a reference end, not full
+    b.add_end(end(([False], [False]), [False], [True]), 0, True, 10.0)  # a time limit
+    b.add_end(end(([True], [True]), [False], [False]), 0, False, 0.5, tilt_rad=1.0)  # a failure, both criteria
+    b.add_end(end(([False], [False]), [False], [False]), 0, True, 1.0)  # not an end: nothing counted
+    b.soil_contact_s, a.soil_contact_s = 0.7, 0.3
+    s = M.pool([a, b]).summary()
+    n = 5
+    assert s["control_steps"] == n and s["robot_seconds"] == pytest.approx(n * 0.02)
+    assert s["root_rmse_m"] == pytest.approx(np.sqrt((0.01 + 0.09 + 0.04 + 0.04 + 0.25) / n))
+    assert s["planar_velocity_rmse_mps"] == pytest.approx(np.sqrt(4 * (0.01 + 0.09) / n))
+    assert s["mean_local_body_error_m"] == pytest.approx((0.1 + 0.3 + 0.4 + 0.4 + 1.0) / n)
+    assert s["task_failures"] == 2 and s["failures_by_criterion"]["anchor_pos"] == 2
+    assert s["failures_by_criterion"]["anchor_ori_full"] == 1
+    assert s["reference_ends"] == 3 and s["full_references"] == 2 and s["full_references_with_contact"] == 1
+    assert s["time_limits"] == 1 and s["episodes_ended"] == 6
+    assert s["failure_ages_s"] == [1.25, 0.5] and s["failure_tilts_rad"] == [0.5, 1.0]
+    assert s["soil_contact_s"] == pytest.approx(1.0)
+    assert s["failure_ages_s"] == [round(x, 4) for x in (1.25, 0.5)]
+    c = M.TrackingStats(control_dt=0.02)
+    c.add_end(end(([False], [False]), [False], [False]), 0, True, 0.12345678)
+    c.failure_ages_s.append(0.12345678)
+    assert c.summary()["failure_ages_s"] == [0.1235]  # ages to 0.1 ms
+    empty = M.TrackingStats(control_dt=0.02).summary()
+    assert np.isnan(empty["root_rmse_m"]) and np.isnan(empty["mean_local_body_error_m"])

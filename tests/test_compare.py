@@ -123,6 +123,35 @@ def test_distills_readout_is_compares_own_numbers(compared, tmp_path):
     assert ro["student_pooled_soil_failures"] == doc["pooled_soil_failures"]["candidate"]
     assert ro["reduction"] == doc["pooled_soil_failures"]["reduction"] and ro["ci95"] == doc["pooled_soil_failures"]["ci95"]
     assert ro["comparison"]["families"] == json.loads(json.dumps(doc["families"]))
+    # the gate verdicts at seed 23, recomputed here from the protocol's own evaluation files
+    full = json.loads((tmp_path / "d" / "comparison.json").read_text())
+    ev23 = {p: json.loads((tmp_path / "d" / "protocol" / f"{p}_s23" / "evaluation.json").read_text())["families"]
+            for p in ("teacher", "student-soil-residual-v2")}
+    want = usefulness_gates(ev23["teacher"], ev23["student-soil-residual-v2"], full["gate_thresholds"])
+    assert [g["pass"] for g in full["gates"]] == [g["pass"] for g in want]
+    assert full["gates_passed"] == sum(g["pass"] for g in want) and full["all_gates_pass"] == all(g["pass"] for g in want)
+    assert full["pooled_soil_failures"] == {"teacher": pooled_soil_failures(ev23["teacher"]),
+                                            "student": pooled_soil_failures(ev23["student-soil-residual-v2"])}
+    assert full["next"].startswith("none: the candidate fails a gate") == (not full["all_gates_pass"])
+    assert ro["passes_bar"] is False  # v2 has more failures than the teacher
+    # run again: every finished evaluation is reused (not rerun), an unfinished one is run again over it
+    keep = tmp_path / "d" / "protocol" / "teacher_s24" / "evaluation.json"
+    redo = tmp_path / "d" / "protocol" / "student-soil-residual-v2_s25"
+    before = keep.stat().st_mtime_ns
+    (redo / "receipt.json").unlink()
+    again = run_protocol(cfg, shipped_policy_path("soil-residual-v2"), progress=False)
+    assert keep.stat().st_mtime_ns == before and (redo / "receipt.json").is_file()
+    assert again["readout"]["reduction"] == ro["reduction"] and again["gates"] == full["gates"]
+
+
+def test_the_readouts_bar_by_hand():
+    """At least 20 % fewer pooled soil failures and an interval above zero (mutations tried: > for >=, or for and,
+    the bar's value)."""
+    from softtrack.distill.protocol import readout_passes
+
+    assert readout_passes(0.20, True) and readout_passes(0.5, True)
+    assert not readout_passes(0.1999, True) and not readout_passes(0.5, False) and not readout_passes(None, True)
+    assert not readout_passes(-0.3, True)
 
 
 def test_an_interrupted_compare_resumes_without_rerunning_what_finished(compared, tmp_path):

@@ -9,6 +9,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from softtrack.env.tracking_env import EnvConfig
 from softtrack.gym.rsl_rl_adapter import RslRlVecEnv, make_runner, runner_config
+from softtrack.rl.config import PPOConfig
 
 
 def test_rsl_rl_trains_two_iterations(tmp_path):
@@ -17,7 +18,12 @@ def test_rsl_rl_trains_two_iterations(tmp_path):
     env = RslRlVecEnv(cfg, num_envs=4, seed=3)
     obs = env.get_observations()
     assert set(obs.keys()) == {"policy", "critic"} and obs["policy"].shape == (4, 967)
-    runner = make_runner(env, tmp_path, runner_config(steps_per_env=8, epochs=2, minibatches=2))
+    assert env.max_episode_length == 500  # the 10 s episode at the 50 Hz control rate (section 8)
+    runner = make_runner(env, tmp_path, runner_config(PPOConfig(steps_per_rollout=8, epochs=2, minibatches=2)))
+    sizes = [(m.in_features, m.out_features) for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)]
+    assert sizes == [(967, 128), (128, 128), (128, 29)]  # the residual branch's widths
+    with torch.no_grad():  # the output layer at zero: the first policy's mean is the teacher's (zero correction)
+        assert torch.count_nonzero(runner.alg.actor(obs)) == 0
     before = {k: v.clone() for k, v in runner.alg.actor.state_dict().items()}
     critic_before = {k: v.clone() for k, v in runner.alg.critic.state_dict().items()}
     runner.learn(2)
@@ -34,6 +40,21 @@ def test_rsl_rl_trains_two_iterations(tmp_path):
     assert steps == [0, 1]  # one value per iteration
     assert np.isfinite([e.value for e in events.Scalars("Reward/total")]).all()
     assert "model_1.pt" in {p.name for p in tmp_path.glob("model_*.pt")}  # the model after the last iteration
+
+
+def test_rsl_rls_ppo_is_softtracks_ppo():
+    """Every PPO number rsl_rl gets is softtrack's own (rl.config.PPOConfig, the report's section 9), read here
+    field by field from a config whose every value differs from the defaults (mutations tried: a field mapped
+    from another, a constant in place of a field)."""
+    ppo = PPOConfig(steps_per_rollout=7, epochs=3, minibatches=2, gamma=0.97, lam=0.9, clip=0.15, value_coef=0.7,
+                    entropy_coef=0.003, action_std=0.2, actor_lr=3e-4, critic_grad_norm=0.6, max_kl=0.05)
+    c = runner_config(ppo)
+    a = c["algorithm"]
+    assert c["num_steps_per_env"] == 7 and c["actor"]["distribution_cfg"]["init_std"] == 0.2
+    assert (a["num_learning_epochs"], a["num_mini_batches"], a["learning_rate"], a["gamma"], a["lam"], a["clip_param"],
+            a["value_loss_coef"], a["entropy_coef"], a["max_grad_norm"], a["desired_kl"]) == (
+        3, 2, 3e-4, 0.97, 0.9, 0.15, 0.7, 0.003, 0.6, 0.05)
+    assert a["schedule"] == "fixed" and c["check_for_nan"] is True  # softtrack's learning rate is fixed; NaN stops
 
 
 def test_train_learner_rsl_rl_refuses_a_softtrack_checkpoint(tmp_path):
@@ -76,3 +97,19 @@ def test_the_adapter_hands_rsl_rl_the_train_envs_own_rewards_and_episode_ends():
         seen["term"] += int(term2.sum())
         seen["trunc"] += int(trunc2.sum())
     assert seen["term"] > 0 and seen["trunc"] > 0, seen  # both kinds of episode end happened
+
+
+def test_train_learner_rsl_rl_trains_into_an_existing_folder(tmp_path):
+    """`softtrack train --learner rsl_rl` through run_training: two iterations into an empty folder that already
+    exists; it reports the transitions collected (iterations x steps x environments) and the last model."""
+    import json
+
+    from softtrack.rl.config import TrainConfig
+    from softtrack.rl.train import run_training
+
+    out = tmp_path / "r"
+    out.mkdir()
+    r = run_training(TrainConfig(learner="rsl_rl", envs=2, rollouts=2, out=out,
+                                 ppo=PPOConfig(steps_per_rollout=4, epochs=1, minibatches=1)))
+    assert r["transitions"] == 2 * 4 * 2 and r["final_checkpoint"].endswith("model_1.pt")
+    assert json.loads((out / "config.json").read_text())["runner"]["num_steps_per_env"] == 4

@@ -326,3 +326,32 @@ def test_a_split_over_a_set_of_motions(tmp_path, capsys):
     (tmp_path / "set" / order[0] / "joint_pos.csv").write_text("changed\n" + "0," * 28 + "0\n")
     with pytest.raises(Exception, match="changed since the split"):
         resolve_clips((f"{split}:dev",))
+
+
+def test_a_retargeters_qpos_becomes_the_clip_it_samples():
+    """The dev clip's pelvis and joints sampled at 25 fps as a (T, 36) qpos, as holosoma-retargeting writes it,
+    come back at 50 fps through motion.retarget: the joints are the linear interpolation of the samples
+    (computed here with np.interp), the pelvis orientation the samples' slerp, the bodies near the original's
+    (mutations tried: the quaternion read as xyzw; the joints not resampled)."""
+    from softtrack.motion.library import resolve_clips
+    from softtrack.motion.retarget import clip_from_qpos
+
+    (clip,) = resolve_clips(("dev:dev0_5s",))
+    src = np.arange(0, clip.num_frames, 2)  # 25 fps
+    qpos = np.concatenate([clip.root_pos[src], clip.root_quat[src], clip.joint_pos[src]], axis=1)
+    back = clip_from_qpos("dev0_rt", qpos, 25.0, {"test": True})
+    t = np.arange(back.num_frames) / 50.0
+    assert back.fps == 50.0 and back.num_frames == src[-1] + 1
+    want = np.stack([np.interp(t, src / 50.0, clip.joint_pos[src, j]) for j in range(29)], axis=1)
+    np.testing.assert_allclose(back.joint_pos, want, atol=1e-9)
+    np.testing.assert_allclose(back.joint_vel[1:-1], (want[2:] - want[:-2]) / 0.04, atol=1e-6)
+    odd = np.arange(1, back.num_frames - 1, 2)  # between two samples: the slerp's midpoint
+    mid = Rotation.from_quat(clip.root_quat[src], scalar_first=True)
+    for k in odd[:20]:
+        a, b = mid[k // 2], mid[k // 2 + 1]
+        half = a * Rotation.from_rotvec((a.inv() * b).as_rotvec() / 2)
+        assert (half.inv() * Rotation.from_quat(back.root_quat[k], scalar_first=True)).magnitude() < 1e-6
+    n = back.num_frames
+    for body in ("left_ankle_roll_link", "torso_link"):
+        np.testing.assert_allclose(back.body_pos_w[:, back.body_index(body)],
+                                   clip.body_pos_w[:n, clip.body_index(body)], atol=0.03, err_msg=body)

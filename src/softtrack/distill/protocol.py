@@ -25,6 +25,13 @@ from softtrack.provenance import finished_run, write_json
 from softtrack.study.compare import compare_policy, load_evaluation, report_gates
 from softtrack.study.gates import pooled_soil_failures, soil_families, usefulness_gates
 
+READOUT_BAR = 0.20
+"""The readout's bar: pooled soil failures at least this fraction below the teacher's, interval above zero."""
+
+
+def readout_passes(reduction: float | None, above_zero: bool) -> bool:
+    return bool(reduction is not None and reduction >= READOUT_BAR and above_zero)
+
 
 def family_numbers(ev: dict) -> dict:
     keep = ("task_failures", "root_rmse_m", "planar_velocity_rmse_mps", "full_references",
@@ -61,7 +68,7 @@ def run_protocol(cfg: DistillConfig, candidate: Path, progress: bool = True) -> 
         readout.update({"teacher_pooled_soil_failures": pf["baseline"], "student_pooled_soil_failures": pf["candidate"],
                         "reduction": pf["reduction"], "ci95": pf["ci95"], "draws": pf["draws"],
                         "above_zero": pf["above_zero"], "comparison": c})
-        readout["passes_bar"] = bool(pf["reduction"] is not None and pf["reduction"] >= 0.20 and pf["above_zero"])
+        readout["passes_bar"] = readout_passes(pf["reduction"], pf["above_zero"])
     all_pass = all(v["pass"] for v in gates)
     doc = {"what": "the distilled student against the frozen teacher (the student's labels came from the privileged "
                    "planner on training windows only)", "candidate": str(candidate), "gate_seed": cfg.gate_seed,

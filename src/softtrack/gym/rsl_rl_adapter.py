@@ -77,27 +77,32 @@ def _asdict(cfg) -> dict:
     return asdict(cfg)
 
 
-def runner_config(steps_per_env: int = 24, epochs: int = 5, minibatches: int = 4, learning_rate: float = 1e-3,
-                  action_std: float = 0.10, hidden=(256, 128)) -> dict:
-    """rsl_rl's OnPolicyRunner configuration (its PPO, MLP actor and critic) for this environment."""
-    mlp = {"class_name": "MLPModel", "hidden_dims": list(hidden), "activation": "elu", "obs_normalization": False}
+def runner_config(ppo) -> dict:
+    """rsl_rl's OnPolicyRunner configuration (its PPO, MLP actor and critic) from softtrack's PPO settings ``ppo``
+    (an rl.config.PPOConfig: the report's section-9 values, one place for each): steps per rollout, epochs,
+    minibatches, learning rate (fixed), discount, GAE lambda, clip, entropy and value coefficients, gradient
+    norm and the fixed action std; the actor and critic MLPs have the residual branch's widths
+    (policy.residual.HIDDEN). rsl_rl's own choices: ELU, no observation normalization."""
+    from softtrack.policy.residual import HIDDEN
+
+    mlp = {"class_name": "MLPModel", "hidden_dims": list(HIDDEN), "activation": "elu", "obs_normalization": False}
     return {
-        "num_steps_per_env": steps_per_env, "save_interval": 50, "check_for_nan": True, "logger": "tensorboard",
-        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
-        "actor": {**mlp, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": action_std}},
+        "num_steps_per_env": ppo.steps_per_rollout, "save_interval": 50, "check_for_nan": True,
+        "logger": "tensorboard", "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "actor": {**mlp, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": ppo.action_std}},
         "critic": dict(mlp),
-        "algorithm": {"class_name": "PPO", "num_learning_epochs": epochs, "num_mini_batches": minibatches,
-                      "learning_rate": learning_rate, "schedule": "adaptive", "desired_kl": 0.01, "gamma": 0.99,
-                      "lam": 0.95, "clip_param": 0.2, "entropy_coef": 0.0, "value_loss_coef": 1.0,
-                      "max_grad_norm": 1.0},
+        "algorithm": {"class_name": "PPO", "num_learning_epochs": ppo.epochs, "num_mini_batches": ppo.minibatches,
+                      "learning_rate": ppo.actor_lr, "schedule": "fixed", "desired_kl": ppo.max_kl,
+                      "gamma": ppo.gamma, "lam": ppo.lam, "clip_param": ppo.clip, "entropy_coef": ppo.entropy_coef,
+                      "value_loss_coef": ppo.value_coef, "max_grad_norm": ppo.critic_grad_norm},
     }
 
 
-def make_runner(env: RslRlVecEnv, out: Path | None, train_cfg: dict | None = None):
+def make_runner(env: RslRlVecEnv, out: Path | None, train_cfg: dict):
     """rsl_rl's OnPolicyRunner on ``env``, its actor's output layer at zero (the teacher is the start)."""
     from rsl_rl.runners import OnPolicyRunner
 
-    runner = OnPolicyRunner(env, train_cfg or runner_config(), None if out is None else str(out), device="cpu")
+    runner = OnPolicyRunner(env, train_cfg, None if out is None else str(out), device="cpu")
     last = [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
         last.weight.zero_()
@@ -105,23 +110,24 @@ def make_runner(env: RslRlVecEnv, out: Path | None, train_cfg: dict | None = Non
     return runner
 
 
-def train_rsl_rl(cfg: EnvConfig, envs: int, iterations: int, out: Path, seed: int = 0,
-                 teacher: str = DEFAULT_TEACHER, steps_per_env: int = 24) -> dict:
-    """Train with rsl_rl's OnPolicyRunner for ``iterations``; logs and model_*.pt in ``out``."""
+def train_rsl_rl(cfg: EnvConfig, envs: int, iterations: int, out: Path, ppo, seed: int = 0,
+                 teacher: str = DEFAULT_TEACHER) -> dict:
+    """Train with rsl_rl's OnPolicyRunner for ``iterations`` with softtrack's PPO settings ``ppo``; logs and
+    model_*.pt in ``out``."""
     from softtrack.provenance import git_revision, write_json
 
     torch.manual_seed(seed)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env = RslRlVecEnv(cfg, envs, seed, teacher)
-    train_cfg = runner_config(steps_per_env)
+    train_cfg = runner_config(ppo)
     write_json(out / "config.json", {"learner": "rsl_rl", "rsl_rl_lib": _version(), "envs": envs, "seed": seed,
                                      "iterations": iterations, "teacher": teacher, "env": env.cfg,
                                      "runner": train_cfg, "git": git_revision()})
     runner = make_runner(env, out, train_cfg)
     runner.learn(iterations)
     models = sorted(out.glob("model_*.pt"))
-    return {"out": str(out), "iterations": iterations, "transitions": iterations * steps_per_env * envs,
+    return {"out": str(out), "iterations": iterations, "transitions": iterations * ppo.steps_per_rollout * envs,
             "model": str(models[-1]) if models else None}
 
 

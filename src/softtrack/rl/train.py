@@ -403,7 +403,7 @@ def _train_rsl_rl(cfg: TrainConfig) -> dict:
     if finished_run(Path(cfg.out)) or (Path(cfg.out).is_dir() and any(Path(cfg.out).glob("model_*.pt"))):
         if not cfg.force:
             raise TrainInputError(f"--out {cfg.out} holds a finished run; give another --out or --force")
-    r = train_rsl_rl(cfg.env, cfg.envs, cfg.rollouts, cfg.out, cfg.seed, cfg.teacher, cfg.ppo.steps_per_rollout)
+    r = train_rsl_rl(cfg.env, cfg.envs, cfg.rollouts, cfg.out, cfg.ppo, cfg.seed, cfg.teacher)
     return {"final_checkpoint": r["model"], "final_sha256": sha256_file(Path(r["model"])), "rollouts": cfg.rollouts,
             "transitions": r["transitions"]}
 

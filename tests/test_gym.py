@@ -141,13 +141,20 @@ def test_make_vec_steps_100_random_corrections(vec):
 def test_single_view_passes_check_env():
     env = gymnasium.make(ID).unwrapped  # the plain gymnasium.Env (no passive checker wrapper)
     check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=2)
+    obs, rew, term, trunc, info = env.step(env.action_space.sample())
+    assert obs["policy"].shape == (ACTOR_SIZE,) and np.ndim(info["failed"]) == 0 and isinstance(rew, float)
     env.close()
 
 
 def test_full_action_mode_applies_the_command_as_given():
-    env = softtrack.gym.vector.TrackingVectorEnv(2, "ground", "rigid", action_mode="full", seed=0)
-    env.reset(seed=0)
-    assert np.isclose(env.single_action_space.high, 20.0).all()
+    from softtrack.gym.vector import TrackingVectorEnv
+
+    mode = "".join(["fu", "ll"])  # a mode read from a file is not an interned literal
+    env = TrackingVectorEnv(2, "ground", "rigid", action_mode=mode, seed=0)
+    env.reset(seed=[0, 1])  # a list of seeds: its first
+    assert env._seed == 0
+    assert np.isclose(env.single_action_space.high, 20.0).all() and np.isclose(env.single_action_space.low, -20.0).all()
     mean = env.env.obs["teacher_mean"].copy()
     np.testing.assert_array_equal(env.full_action(mean), mean)  # the teacher's own action, nothing added
     env.step(mean)

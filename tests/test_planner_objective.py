@@ -43,6 +43,7 @@ def test_a_trial_scores_the_kernels_of_its_state_and_a_falling_one_the_penalty(t
     w.host.gather(w.host.buffers)
     score = w.step(teacher.act(w.observation()))
     assert score[1] == -cfg.failure_penalty and w.failed[1] and not w.failed[0]
+    assert w.failed_at.tolist() == [-1, 1]  # trial 1 failed at its first step, trial 0 not at all
     clip = r.tasks[0].clip
     frame = int(r.core.frame[0]) + 1
     pel = clip.body_index("pelvis")
@@ -88,3 +89,45 @@ def test_candidate_0_is_zero_and_candidate_1_the_plan_shifted_by_the_interval(te
     p0, p1, p2 = p.plan[:, 0], p.plan[:, 1], p.plan[:, 2]
     np.testing.assert_allclose(cand[1], np.stack([(p0 + p1) / 2, (p1 + p2) / 2, p2], axis=1), atol=1e-12)
     assert not np.allclose(cand[2], cand[1])  # the rest: the shifted plan plus noise
+    # ... noise of --planner.noise-scale per knot and leg action (mutation tried: the scale added, not multiplied)
+    wide = PlannerPolicy(teacher, PlannerConfig(samples=256, horizon=9, knots=3, interval=2, noise_scale=0.3))
+    wide.start(2)
+    wide.plan = p.plan
+    c = wide.candidates()
+    assert abs((c[2:] - c[1]).std() - 0.3) < 0.02 and abs((c[2:] - c[1]).mean()) < 0.02
+    assert wide.bound == 1.0  # a leg action's whole bound, the residual's 0.25 + 0.75 (policy/residual.py)
+
+
+def test_four_knots_interpolate_on_their_last_segment():
+    """Four knots over a 10-step horizon sit at steps 0, 3, 6, 9; step 7 is a third of the way from the third to
+    the fourth (mutation tried: the last segment's index from knots % 2)."""
+    w = knot_weights(np.array([7, 9]), 10, 4)
+    np.testing.assert_allclose(w, [[0, 0, 2 / 3, 1 / 3], [0, 0, 0, 1]], atol=1e-12)
+
+
+def test_the_orientation_kernel_and_a_second_step_by_the_reports_widths(teacher):
+    """With --planner.orientation-weight 1 a trial's score adds exp(-angle^2 / 0.40^2) of its pelvis
+    against the reference (section 7's tracking_anchor_ori width; the angle by scipy here); the second step is
+    scored against the reference two frames on (mutations tried: the kernel divided in, its width cubed, the
+    trial clock advanced by 2 or not at all)."""
+    from scipy.spatial.transform import Rotation
+
+    r = small_runner(teacher, "rigid", "ground")
+    for _ in range(5):
+        r.step()
+    base, ori = PlannerConfig(), PlannerConfig(orientation_weight=1.0)
+    scores = []
+    for cfg in (base, ori):
+        w = TrialWorld(r, 1, cfg)
+        w.load()
+        w.step(teacher.act(w.observation()))
+        scores.append(w.step(teacher.act(w.observation()))[0])
+        q = Rotation.from_quat(w.host.datas[0].qpos[3:7], scalar_first=True)
+    clip = r.tasks[0].clip
+    frame = int(r.core.frame[0]) + 2
+    ref = Rotation.from_quat(clip.body_quat_w[frame, clip.body_index("pelvis")], scalar_first=True)
+    angle = (ref.inv() * q).magnitude()
+    assert scores[1] - scores[0] == pytest.approx(math.exp(-angle ** 2 / 0.40 ** 2), rel=1e-9)
+    p = w.host.datas[0].qpos[0:3]
+    ref_p = clip.body_pos_w[frame, clip.body_index("pelvis")] + r.core.ref_offset[0]
+    assert (p[2] - ref_p[2]) ** 2 < 0.45 ** 2  # (the height kernel's own check is the one-step test)

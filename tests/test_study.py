@@ -351,3 +351,15 @@ def test_the_study_page_says_in_words_when_no_depth_was_admitted_and_no_tests_we
     text = tests_text({"outcome": "not run", "note": "no test outcome recorded"})
     assert "()" not in text and "no test outcome was recorded" in text
     assert tests_text({"outcome": "passed", "passed": 3, "failed": 0}) == "passed (3 passed, 0 failed)"
+
+
+def test_gate_defaults_and_closed_thresholds_by_hand():
+    """Gate 5 at its default minimum of one full reference with contact per soil family (two pass too, none
+    fails); admission's tracking check records its 0.0 threshold when it fails closed."""
+    fam = {"robot_seconds": 10.0, "task_failures": 0, "soil_contact_s": 5.0, "root_rmse_m": 0.2,
+           "planar_velocity_rmse_mps": 0.2}
+    assert G.gate_full_reference_contact({"sand": {**fam, "full_references_with_contact": 1}})["pass"]
+    assert G.gate_full_reference_contact({"sand": {**fam, "full_references_with_contact": 2}})["pass"]
+    assert not G.gate_full_reference_contact({"sand": {**fam, "full_references_with_contact": 0}})["pass"]
+    v = G.gate_tracking_retained({"sand": fam}, {"mud": fam})
+    assert not v["pass"] and v["threshold"] == 0.0 and v["note"].startswith("fails closed")

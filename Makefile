@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DEVICE ?= cpu
 
-.PHONY: demo test coverage test-slow bench leaderboard mutate assets system-deps clean-venv
+.PHONY: demo test coverage test-slow bench leaderboard mutate retarget assets system-deps clean-venv
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -78,6 +78,19 @@ MUTATE_WORKERS ?= 2
 mutate: assets
 	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[test,mutate]'
 	$(BIN)/python scripts/mutate.py --per-module $(PER_MODULE) --workers $(MUTATE_WORKERS)
+
+# A G1 motion retargeted from human motion by holosoma-retargeting, in its own venv (.venv-retarget: torch 2.13.0
+# CPU, the package, mujoco 3.11.0: newer mujoco leaves its joints at zero), written as a clip under runs/retarget
+# (scripts/retarget_holosoma.py; about 5 minutes on one core, 2 GB of venv).
+RETARGET_VENV := .venv-retarget
+$(RETARGET_VENV)/.installed-stamp:
+	$(PYTHON) -m venv $(RETARGET_VENV)
+	$(RETARGET_VENV)/bin/python -m pip install --disable-pip-version-check -q torch==2.13.0
+	$(RETARGET_VENV)/bin/python -m pip install --disable-pip-version-check -q holosoma-retargeting==0.1.0 mujoco==3.11.0
+	touch $@
+
+retarget: assets $(RETARGET_VENV)/.installed-stamp
+	$(BIN)/python scripts/retarget_holosoma.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -22,13 +22,15 @@ What is sampled, and why (so the rate is read as what it is):
 Mutants run in ``--workers`` scratch copies of the tracked tree (``git ls-files``), side by side, never in
 this checkout; Python writes no bytecode there, so no stale cache hides a mutant. Written: ``--out``
 (default docs/data/mutation.json, atomically): per module the mutants found, left out, drawn, killed and
-surviving, and each survivor's diff. The whole run is about 40 minutes here with the defaults.
+surviving, each survivor's diff and the commit it ran at; a module run again replaces its own entry.
+The whole run is about 20-30 minutes here with the defaults.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import json
 import os
 import random
 import shutil
@@ -59,7 +61,8 @@ MODULES = {
                             "tests/test_planner.py::test_cli_planner_mppi_records_its_options_and_says_privileged",
                             "tests/test_distill.py::test_student_centred_labels_perturb_the_students_correction",
                             "tests/test_distill.py::test_a_chained_label_is_the_mean_of_independent_planners_sharing_"
-                            "one_trial_world"],
+                            "one_trial_world",
+                            "tests/test_mpc.py::test_robust_scoring_runs_k_times_m_trials_and_pools_them"],
     "planner/trials.py": ["tests/test_planner_objective.py",
                           "tests/test_planner.py::test_clone_and_replay_is_bit_exact",
                           "tests/test_planner.py::test_clone_detects_a_changed_state",
@@ -240,11 +243,14 @@ def main(argv=None) -> int:
     for s in summary.values():
         run = s["killed"] + s["survived"]
         s["killed_fraction"] = s["killed"] / run if run else None
-    doc = {"what": "mutation testing of the modules that decide results (scripts/mutate.py, cosmic-ray)",
-           "seed": args.seed, "per_module": args.per_module, "wall_s": round(time.perf_counter() - t0, 1),
-           "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
-                                    text=True).stdout.strip(),
-           "modules": summary}
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    wall = round(time.perf_counter() - t0, 1)
+    for s in summary.values():
+        s.update({"commit": commit, "seed": args.seed, "per_module": args.per_module, "run_wall_s": wall})
+    old = json.loads(args.out.read_text()).get("modules", {}) if args.out.is_file() else {}
+    doc = {"what": "mutation testing of the modules that decide results (scripts/mutate.py, cosmic-ray); a module "
+                   "run again replaces its entry, the others are kept with their own commit",
+           "modules": {**old, **summary}}
     sys.path.insert(0, str(ROOT / "src"))
     from softtrack.provenance import write_json
 

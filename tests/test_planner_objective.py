@@ -131,3 +131,20 @@ def test_the_orientation_kernel_and_a_second_step_by_the_reports_widths(teacher)
     p = w.host.datas[0].qpos[0:3]
     ref_p = clip.body_pos_w[frame, clip.body_index("pelvis")] + r.core.ref_offset[0]
     assert (p[2] - ref_p[2]) ** 2 < 0.45 ** 2  # (the height kernel's own check is the one-step test)
+
+
+def test_center_on_is_the_corrections_inverse_tanh_at_every_knot(teacher):
+    """A student's leg correction c becomes the plan's centre arctanh(c / 1.0) at every knot, clipped to
+    +-arctanh(0.995) (mutations tried: the bound added, the lower clip at zero, the knots repeated on the wrong
+    axis); the other joints are not read."""
+    p = PlannerPolicy(teacher, PlannerConfig(samples=4, horizon=9, knots=3))
+    p.start(2)
+    corr = np.zeros((2, 29))
+    legs = p.legs
+    corr[:, legs] = np.linspace(-0.999, 0.6, 24).reshape(2, 12)
+    corr[:, 12:] = 5.0  # arms and waist: never read
+    p.center_on(corr)
+    want = np.arctanh(np.clip(corr[:, legs], -0.995, 0.995))
+    assert p._center.shape == (2, 3, 12)
+    for k in range(3):
+        np.testing.assert_allclose(p._center[:, k], want, rtol=1e-12)

@@ -35,6 +35,10 @@ def test_registered_ids_and_spaces(vec):
     assert vec.observation_space["critic"].shape == (4, CRITIC_SIZE)
     hi = vec.single_action_space.high
     assert hi.shape == (29,) and np.isclose(hi.max(), 1.0) and np.isclose(hi.min(), 0.25)  # the residual's bound
+    np.testing.assert_array_equal(vec.single_action_space.low, -hi)
+    from softtrack.gym.vector import id_config
+
+    assert id_config("".join(["tr", "ain"]), "surrogate").families == vec.unwrapped.cfg.__class__().families
     assert vec.unwrapped.cfg.families == ("sand",) and vec.unwrapped.cfg.soil.backend == "surrogate"
 
 
@@ -116,6 +120,8 @@ def test_episode_ends_through_the_door_are_the_train_envs_own():
             np.testing.assert_array_equal(info["final_obs"]["critic"][i], r.terminal_critic[i], err_msg=msg)
             assert not np.array_equal(info["final_obs"]["critic"][i], obs["critic"][i])  # not the reset state
             assert (info["episode_step"][i] == 0).all(), msg  # reset in the same step
+        for k, v in info["termination_criteria"].items():  # each criterion: a bool, true only where it ended one
+            assert v.dtype == bool and not (v & ~r.failed).any() and np.array_equal(v, r.criteria[k] & r.failed), k
         seen["failed"] += int(r.failed.sum())
         seen["trunc"] += int(trunc.sum())
         assert not (term & trunc).any()

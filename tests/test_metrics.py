@@ -96,6 +96,7 @@ def test_every_summary_field_of_a_pool_by_hand():
     a.add_end(end(([False], [False]), [True], [False]), 0, True, 5.0, contact_s=1.0)  # full reference, contact
     b.add_end(end(([False], [False]), [True], [False]), 0, True, 4.0, contact_s=0.5)  # full reference, little contact
     b.add_end(end(([False], [False]), [True], [False]), 0, False, 3.0, contact_s=2.0)  # a reference end, not full
+    b.add_end(end(([False], [False]), [True], [False]), 0, True, 6.0, contact_s=3.0)  # full reference, contact
     b.add_end(end(([False], [False]), [False], [True]), 0, True, 10.0)  # a time limit
     b.add_end(end(([True], [True]), [False], [False]), 0, False, 0.5, tilt_rad=1.0)  # a failure, both criteria
     b.add_end(end(([False], [False]), [False], [False]), 0, True, 1.0)  # not an end: nothing counted
@@ -108,14 +109,15 @@ def test_every_summary_field_of_a_pool_by_hand():
     assert s["mean_local_body_error_m"] == pytest.approx((0.1 + 0.3 + 0.4 + 0.4 + 1.0) / n)
     assert s["task_failures"] == 2 and s["failures_by_criterion"]["anchor_pos"] == 2
     assert s["failures_by_criterion"]["anchor_ori_full"] == 1
-    assert s["reference_ends"] == 3 and s["full_references"] == 2 and s["full_references_with_contact"] == 1
-    assert s["time_limits"] == 1 and s["episodes_ended"] == 6
+    assert s["reference_ends"] == 4 and s["full_references"] == 3 and s["full_references_with_contact"] == 2
+    assert s["time_limits"] == 1 and s["episodes_ended"] == 7
     assert s["failure_ages_s"] == [1.25, 0.5] and s["failure_tilts_rad"] == [0.5, 1.0]
     assert s["soil_contact_s"] == pytest.approx(1.0)
     assert s["failure_ages_s"] == [round(x, 4) for x in (1.25, 0.5)]
     c = M.TrackingStats(control_dt=0.02)
     c.add_end(end(([False], [False]), [False], [False]), 0, True, 0.12345678)
     c.failure_ages_s.append(0.12345678)
-    assert c.summary()["failure_ages_s"] == [0.1235]  # ages to 0.1 ms
+    c.failure_tilts_rad.append(0.12345678)
+    assert c.summary()["failure_ages_s"] == [0.1235] and c.summary()["failure_tilts_rad"] == [0.1235]
     empty = M.TrackingStats(control_dt=0.02).summary()
     assert np.isnan(empty["root_rmse_m"]) and np.isnan(empty["mean_local_body_error_m"])

@@ -113,3 +113,13 @@ def test_train_learner_rsl_rl_trains_into_an_existing_folder(tmp_path):
                                  ppo=PPOConfig(steps_per_rollout=4, epochs=1, minibatches=1)))
     assert r["transitions"] == 2 * 4 * 2 and r["final_checkpoint"].endswith("model_1.pt")
     assert json.loads((out / "config.json").read_text())["runner"]["num_steps_per_env"] == 4
+
+
+def test_the_last_model_is_the_highest_iteration(tmp_path):
+    """model_100 after model_50 and model_9 (a sort by name would pick model_9; found by mutation testing)."""
+    from softtrack.gym.rsl_rl_adapter import last_model
+
+    assert last_model(tmp_path) is None
+    for it in (9, 50, 100):
+        (tmp_path / f"model_{it}.pt").write_bytes(b"")
+    assert last_model(tmp_path).name == "model_100.pt"

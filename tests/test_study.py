@@ -363,3 +363,21 @@ def test_gate_defaults_and_closed_thresholds_by_hand():
     assert not G.gate_full_reference_contact({"sand": {**fam, "full_references_with_contact": 0}})["pass"]
     v = G.gate_tracking_retained({"sand": fam}, {"mud": fam})
     assert not v["pass"] and v["threshold"] == 0.0 and v["note"].startswith("fails closed")
+
+
+def test_gate_inputs_and_tolerances_by_hand():
+    """A failure count given as a bool is not a number (the gate fails closed); gate 3 within a tolerance of
+    0.01 passes a 0.005 m rise and fails a 0.02 m one; at their defaults gate 2 allows no ground failure and gate 3
+    no rise at all (an equal candidate passes)."""
+    fam = {"robot_seconds": 10.0, "task_failures": 3, "soil_contact_s": 5.0, "root_rmse_m": 0.2,
+           "planar_velocity_rmse_mps": 0.2, "full_references_with_contact": 1}
+    closed = G.gate_families_failure_reduction("soil_failure_reduction", {"sand": fam},
+                                               {"sand": {**fam, "task_failures": True}}, 0.2)
+    assert not closed["pass"] and closed["note"].startswith("fails closed")
+    up = {"sand": {**fam, "root_rmse_m": 0.205}}
+    assert G.gate_no_rmse_regression({"sand": fam}, up, 0.01)["pass"]
+    assert not G.gate_no_rmse_regression({"sand": fam}, {"sand": {**fam, "root_rmse_m": 0.22}}, 0.01)["pass"]
+    assert G.gate_no_rmse_regression({"sand": fam}, {"sand": dict(fam)})["pass"]
+    assert not G.gate_no_rmse_regression({"sand": fam}, up)["pass"]
+    assert not G.gate_ground_failures({"ground": {**fam, "task_failures": 1}})["pass"]
+    assert G.gate_ground_failures({"ground": {**fam, "task_failures": 0}})["pass"]

@@ -126,9 +126,16 @@ def train_rsl_rl(cfg: EnvConfig, envs: int, iterations: int, out: Path, ppo, see
                                      "runner": train_cfg, "git": git_revision()})
     runner = make_runner(env, out, train_cfg)
     runner.learn(iterations)
-    models = sorted(out.glob("model_*.pt"))
+    last = last_model(out)
     return {"out": str(out), "iterations": iterations, "transitions": iterations * ppo.steps_per_rollout * envs,
-            "model": str(models[-1]) if models else None}
+            "model": None if last is None else str(last)}
+
+
+def last_model(out: Path) -> Path | None:
+    """rsl_rl's newest model_<iteration>.pt in ``out``, by iteration number (model_100 after model_50, which a
+    sort by name puts last)."""
+    models = [(int(p.stem.split("_")[1]), p) for p in Path(out).glob("model_*.pt") if p.stem.split("_")[1].isdigit()]
+    return max(models)[1] if models else None
 
 
 def _version() -> str:

@@ -16,8 +16,9 @@ What is sampled, and why (so the rate is read as what it is):
   mutant by construction).
 - The export module is mutated only within its graph's builder (``DeployGraph``): the rest is file
   writing and metadata, checked by other tests.
-- From what is left, ``--per-module`` mutants (default 40) are drawn per module with a fixed generator
-  (``--seed``); ``--per-module 0`` runs every one (hours here).
+- From what is left, ``--per-module`` mutants (default 40) are drawn per module with a generator seeded by
+  (``--seed``, the module), so a module's draw does not depend on which others run; ``--per-module 0`` runs
+  every one (hours here).
 
 Mutants run in ``--workers`` scratch copies of the tracked tree (``git ls-files``), side by side, never in
 this checkout; Python writes no bytecode there, so no stale cache hides a mutant. Written: ``--out``
@@ -181,9 +182,9 @@ def main(argv=None) -> int:
         ap.error("cosmic-ray is not installed: `make mutate` installs it (pip install -e '.[mutate]')")
     from rich.progress import Progress
 
-    rng = random.Random(args.seed)
     plan, summary = [], {}
     for rel in args.modules:
+        rng = random.Random(f"{args.seed}:{rel}")  # each module's draw its own: the same whatever else runs
         found = find_mutants(rel)
         notes = annotation_spans(ROOT / "src/softtrack" / rel)
         keep = [m for m in found if not left_out(m.operator_name) and not in_annotation(m, notes)]

@@ -148,3 +148,40 @@ def test_center_on_is_the_corrections_inverse_tanh_at_every_knot(teacher):
     assert p._center.shape == (2, 3, 12)
     for k in range(3):
         np.testing.assert_allclose(p._center[:, k], want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["argmax", "mppi"])
+def test_the_planners_plan_and_counts_follow_its_recorded_trials(teacher, mode):
+    """Three planning steps on mud, every candidate's score and failure recorded: the plan kept is the argmax
+    candidate (argmax) or the MPPI-weighted mean of the candidates (mppi), and the run's counts (kept candidates,
+    trials whose zero or kept candidate failed, trial steps) are those of the recorded trials (mutations tried:
+    mppi taken for argmax, the counts' axes, their starting values)."""
+    from conftest import small_runner
+
+    r = small_runner(teacher, "surrogate", "mud")
+    cfg = PlannerConfig(samples=4, horizon=3, interval=1, knots=2, mode=mode, temperature=0.5, noise_scale=1.0)
+    p = PlannerPolicy(teacher, cfg, seed=5)
+    p.bind(r)
+    p.start(1)
+    p.trials = []
+    r.policy = p
+    plans = []
+    for _ in range(3):
+        r.step()
+        plans.append(p.plan.copy())
+    best = [int(np.argmax(score[:, 0])) for _, score, _ in p.trials]
+    for (cand, score, _), plan, b in zip(p.trials, plans, best):
+        want = cand[b, 0] if mode == "argmax" else np.einsum("k,kj->j", mppi_weights(score, 0.5)[:, 0], cand[:, 0])
+        np.testing.assert_allclose(plan.reshape(-1), want, rtol=1e-5, atol=1e-6)
+    s = p.summary()
+    kept = np.bincount(best, minlength=4)
+    assert s["kept_candidate_counts"] == {"zero": kept[0], "warm_start": kept[1], "sampled": int(kept[2:].sum())}
+    assert s["trials_zero_candidate_failed"] == sum(int(f[0, 0]) for _, _, f in p.trials)
+    assert s["trials_kept_candidate_failed"] == sum(int(f[b, 0]) for (_, _, f), b in zip(p.trials, best))
+    assert s["planning_steps"] == 3 and s["trial_env_steps"] == 3 * 4 * 3 and s["planning_s_per_step"] > 0
+    assert s["planning_s_per_step"] == pytest.approx(s["planning_wall_s"] / 3)
+
+
+def test_two_knots_interpolate_between_the_ends():
+    """Two knots over a 5-step horizon: step 1 a quarter of the way (mutation tried: two knots taken as one)."""
+    np.testing.assert_allclose(knot_weights(np.array([0, 1, 4]), 5, 2), [[1, 0], [0.75, 0.25], [0, 1]], atol=1e-12)

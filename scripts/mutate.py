@@ -72,7 +72,9 @@ MODULES = {
                           "tests/test_planner.py::test_planner_changes_actions_and_stays_in_the_bound",
                           "tests/test_planner.py::test_a_large_effort_weight_keeps_the_zero_correction",
                           "tests/test_planner.py::test_the_planner_acts_in_mpm_with_a_surrogate_model_soil_that_"
-                          "follows_it"],
+                          "follows_it",
+                          "tests/test_mpc.py::test_the_trials_start_from_the_estimate_with_the_observation_draws",
+                          "tests/test_mpc.py::test_a_trial_replays_the_world_only_when_the_model_is_the_world"],
     "gym/vector.py": ["tests/test_gym.py"],
     "gym/rsl_rl_adapter.py": ["tests/test_rsl_rl.py"],
     "eval/metrics.py": ["tests/test_metrics.py", "tests/test_compare.py::test_time_to_first_failure_adds_the_episodes_"

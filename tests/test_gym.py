@@ -161,6 +161,7 @@ def test_full_action_mode_applies_the_command_as_given():
     env.reset(seed=[0, 1])  # a list of seeds: its first
     assert env._seed == 0
     assert np.isclose(env.single_action_space.high, 20.0).all() and np.isclose(env.single_action_space.low, -20.0).all()
+    assert env.single_action_space.shape == (29,) and env.action_space.shape == (2, 29)
     mean = env.env.obs["teacher_mean"].copy()
     np.testing.assert_array_equal(env.full_action(mean), mean)  # the teacher's own action, nothing added
     env.step(mean)

@@ -67,6 +67,9 @@ def test_mppi_weights_by_hand():
     np.testing.assert_allclose(got[:, 0], e / e.sum(), rtol=1e-12)
     e = np.exp(np.array([0.0, 0.0, -1.0]) / 0.5)
     np.testing.assert_allclose(got[:, 1], e / e.sum(), rtol=1e-12)
+    frac = np.array([[0.3], [1.1], [0.7]])  # scores that are not whole multiples of the temperature
+    e = np.exp(frac[:, 0] / 0.5)
+    np.testing.assert_allclose(mppi_weights(frac, 0.5)[:, 0], e / e.sum(), rtol=1e-12)
 
 
 def test_knots_interpolate_linearly_between_their_times():
@@ -170,6 +173,8 @@ def test_the_planners_plan_and_counts_follow_its_recorded_trials(teacher, mode):
         r.step()
         plans.append(p.plan.copy())
     best = [int(np.argmax(score[:, 0])) for _, score, _ in p.trials]
+    noise = np.concatenate([(cand[2:] - cand[1]).ravel() for cand, _, _ in p.trials])  # each environment's stream
+    assert 0.7 < noise.std() < 1.3, noise.std()  # --planner.noise-scale 1.0
     for (cand, score, _), plan, b in zip(p.trials, plans, best):
         want = cand[b, 0] if mode == "argmax" else np.einsum("k,kj->j", mppi_weights(score, 0.5)[:, 0], cand[:, 0])
         np.testing.assert_allclose(plan.reshape(-1), want, rtol=1e-5, atol=1e-6)

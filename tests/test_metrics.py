@@ -97,6 +97,7 @@ def test_every_summary_field_of_a_pool_by_hand():
     b.add_end(end(([False], [False]), [True], [False]), 0, True, 4.0, contact_s=0.5)  # full reference, little contact
     b.add_end(end(([False], [False]), [True], [False]), 0, False, 3.0, contact_s=2.0)  # a reference end, not full
     b.add_end(end(([False], [False]), [True], [False]), 0, True, 6.0, contact_s=3.0)  # full reference, contact
+    b.add_end(end(([False], [False]), [True], [False]), 0, True, 6.0, contact_s=1.0 - 5e-10)  # 1 s as summed
     b.add_end(end(([False], [False]), [False], [True]), 0, True, 10.0)  # a time limit
     b.add_end(end(([True], [True]), [False], [False]), 0, False, 0.5, tilt_rad=1.0)  # a failure, both criteria
     b.add_end(end(([False], [False]), [False], [False]), 0, True, 1.0)  # not an end: nothing counted
@@ -109,8 +110,8 @@ def test_every_summary_field_of_a_pool_by_hand():
     assert s["mean_local_body_error_m"] == pytest.approx((0.1 + 0.3 + 0.4 + 0.4 + 1.0) / n)
     assert s["task_failures"] == 2 and s["failures_by_criterion"]["anchor_pos"] == 2
     assert s["failures_by_criterion"]["anchor_ori_full"] == 1
-    assert s["reference_ends"] == 4 and s["full_references"] == 3 and s["full_references_with_contact"] == 2
-    assert s["time_limits"] == 1 and s["episodes_ended"] == 7
+    assert s["reference_ends"] == 5 and s["full_references"] == 4 and s["full_references_with_contact"] == 3
+    assert s["time_limits"] == 1 and s["episodes_ended"] == 8
     assert s["failure_ages_s"] == [1.25, 0.5] and s["failure_tilts_rad"] == [0.5, 1.0]
     assert s["soil_contact_s"] == pytest.approx(1.0)
     assert s["failure_ages_s"] == [round(x, 4) for x in (1.25, 0.5)]

@@ -381,3 +381,18 @@ def test_gate_inputs_and_tolerances_by_hand():
     assert not G.gate_no_rmse_regression({"sand": fam}, up)["pass"]
     assert not G.gate_ground_failures({"ground": {**fam, "task_failures": 1}})["pass"]
     assert G.gate_ground_failures({"ground": {**fam, "task_failures": 0}})["pass"]
+
+
+def test_gate_comparisons_at_their_edges():
+    """Edges a constructed family sits on: a missing candidate count fails gate 1 closed on its own; gate 2 with a
+    one-failure allowance passes none and one; admission's tracking check passes an equal RMSE (only a larger one
+    is worse) and records its 0.0 threshold."""
+    assert G.gate_failure_reduction("g", 3, None, 0.2)["note"].startswith("fails closed")
+    assert G.gate_failure_reduction("g", None, 3, 0.2)["note"].startswith("fails closed")
+    fam = {"robot_seconds": 10.0, "task_failures": 0, "root_rmse_m": 0.2}
+    assert G.gate_ground_failures({"ground": fam}, maximum=1)["pass"]
+    assert G.gate_ground_failures({"ground": {**fam, "task_failures": 1}}, maximum=1)["pass"]
+    assert not G.gate_ground_failures({"ground": {**fam, "task_failures": 2}}, maximum=1)["pass"]
+    same = G.gate_tracking_retained({"sand": fam}, {"sand": dict(fam)})
+    assert same["pass"] and same["threshold"] == 0.0
+    assert not G.gate_tracking_retained({"sand": fam}, {"sand": {**fam, "root_rmse_m": 0.21}})["pass"]

@@ -100,7 +100,8 @@ def test_a_policy_with_state_resumes_exactly(tmp_path, policy):
     full, d = tmp_path / "full", tmp_path / "int"
     r = _run(_args(full, *extra))
     assert r.returncode == 0, r.stderr
-    r = _interrupt(_args(d, *extra, "--checkpoint-every-s", "0.05"), d, signal.SIGINT, 0.2)
+    # the signal right after the first resume point: on an idle machine the 2 s residual run ends within 0.2 s of it
+    r = _interrupt(_args(d, *extra, "--checkpoint-every-s", "0.05"), d, signal.SIGINT, 0.0)
     assert r.returncode == 128 + signal.SIGINT, r.stderr
     r = _run([*EVALUATE, "--resume", str(d)])
     assert r.returncode == 0, r.stderr

@@ -135,8 +135,8 @@ def test_without_a_warm_start_and_with_common_noise_a_correction_is_a_function_o
     a, b = old(inp), fresh(inp)
     assert np.abs(old.parts[-1][1]).max() > 0  # it corrected something
     assert np.array_equal(a, b) == (warm_start == "none")
-    if warm_start == "none":
-        assert old.summary()["kept_candidate_counts"]["warm_start"] == 0
+    counts, steps = old.summary()["kept_candidate_counts"], old.summary()["planning_steps"]
+    assert counts["zero"] + counts["warm_start"] + counts["sampled"] == steps == 6  # one kept candidate per step
 
 
 def test_a_large_effort_weight_keeps_the_zero_correction(teacher):

@@ -48,7 +48,8 @@ from softtrack.errors import InputError
 from softtrack.hashing import sha256_file
 from softtrack.robot import ISAACLAB_OF_MUJOCO, JOINT_NAMES, MUJOCO_OF_ISAACLAB
 from softtrack.robot import Drive as RobotDrive
-from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix
+from softtrack.rotations import yaw_of
+from softtrack.teacher import motion_ref_ori_b
 
 PREFIX = "sonic:"
 FILES = ("model_encoder.onnx", "model_decoder.onnx", "observation_config.yaml")
@@ -229,19 +230,16 @@ def from_isaaclab(x: np.ndarray) -> np.ndarray:
 
 def yaw_quat(q: np.ndarray) -> np.ndarray:
     """The rotation about z by the heading of q (wxyz; the x axis's direction in the ground plane)."""
-    w, x, y, z = (q[..., i] for i in range(4))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    yaw = yaw_of(q)
     out = np.zeros_like(q)
     out[..., 0], out[..., 3] = np.cos(yaw / 2), np.sin(yaw / 2)
     return out
 
 
 def anchor_two_columns(robot_quat: np.ndarray, ref_quat: np.ndarray, heading: bool) -> np.ndarray:
-    """(N, 6): first two columns, row by row, of R(conj(robot) * ref); ``heading``: the robot's yaw only."""
-    base = yaw_quat(robot_quat) if heading else robot_quat
-    rel = quat_mul(quat_conj(base), ref_quat)
-    rel = rel / np.linalg.norm(rel, axis=-1, keepdims=True)
-    return quat_to_matrix(rel)[..., :, :2].reshape(*rel.shape[:-1], 6)
+    """(N, 6): first two columns, row by row, of R(conj(robot) * ref) (the holosoma teacher's motion_ref_ori_b
+    term, of the pelvis here); ``heading``: the robot's yaw only."""
+    return motion_ref_ori_b(yaw_quat(robot_quat) if heading else robot_quat, ref_quat)
 
 
 def encoder_observation(cfg: SonicConfig, ref_joint_pos, ref_joint_vel, ref_pelvis_quat, rows, last_rows,

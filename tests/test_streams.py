@@ -1,7 +1,8 @@
-"""Random streams follow the episode, not the environment's index: every stream of an evaluation (observation
-corruption, placement, reset noise, the planner's candidates) is drawn from (seed, family, clip, episode), so
-one family run alone, in the four-family panel or in the panel in another order gives the same episodes
-(real `softtrack evaluate` runs: the ONNX teacher, the shipped residual, the surrogate soil)."""
+"""Random streams follow the episode, not the environment's index: every stream of an evaluation is the
+environment's own (observation corruption, placement, reset noise and the planner's candidates from (seed, family,
+clip, episode); the MPC's state-estimate and load-sensor noise from (seed, family, clip), one stream over the robot's
+episodes), so one family run alone, in the four-family panel or in the panel in another order gives the same
+episodes (real `softtrack evaluate` runs: the ONNX teacher, the shipped residual, the MPC, the surrogate soil)."""
 
 from __future__ import annotations
 
@@ -24,12 +25,17 @@ def _family(tmp_path, name, families, *extra):
     return fam, sorted((e["clip"], e["episode"], json.dumps(e, sort_keys=True)) for e in eps if e["family"] == "mud")
 
 
-@pytest.mark.parametrize("policy, panels", [
-    ("teacher", [("mud",), ("ground", "sand", "mud", "mixed_rocks"), ("mixed_rocks", "mud", "sand", "ground")]),
-    ("soil-residual-v2", [("mud",), ("sand", "mud")]),
+MPC_SMALL = ("--planner.samples", "3", "--planner.horizon", "4", "--planner.interval", "4")
+
+
+@pytest.mark.parametrize("policy, panels, extra", [
+    ("teacher", [("mud",), ("ground", "sand", "mud", "mixed_rocks"), ("mixed_rocks", "mud", "sand", "ground")], ()),
+    ("soil-residual-v2", [("mud",), ("sand", "mud")], ()),
+    ("mpc", [("mud",), ("sand", "mud")], MPC_SMALL),  # its estimate's and its load sensors' noise too
 ])
-def test_a_family_gives_the_same_episodes_whatever_runs_beside_it(tmp_path, policy, panels):
-    got = [_family(tmp_path, f"p{i}", fams, "--policy", policy, "--duration", "3") for i, fams in enumerate(panels)]
+def test_a_family_gives_the_same_episodes_whatever_runs_beside_it(tmp_path, policy, panels, extra):
+    got = [_family(tmp_path, f"p{i}", fams, "--policy", policy, "--duration", "3", *extra)
+           for i, fams in enumerate(panels)]
     first_fam, first_eps = got[0]
     assert first_fam["task_failures"] > 0 and first_eps  # the teacher fails on mud: the streams matter
     for fam, eps in got[1:]:

@@ -46,7 +46,9 @@ class StateEstimate:
         self.da = np.arange(nv)[h.dof_adr]
         self.default = h.robot.default_pos
         self.dt = h.control_dt
-        self.rng = np.random.default_rng([int(seed), ESTIMATE_STREAM])
+        keys = getattr(runner, "keys", None) or [(e,) for e in range(runner.n)]
+        # each robot's own stream, from (seed, its family and clip): its noise is the same whatever runs beside it
+        self.rngs = [np.random.default_rng([int(seed), ESTIMATE_STREAM, *key]) for key in keys]
         self.term = AnchorPosTermination(runner.n, runner.core.term_cfg)
         self.drift = np.zeros((runner.n, 3))  # base position error (m), integrated velocity noise
         self.yaw_drift = np.zeros(runner.n)  # heading error (rad), integrated gyro noise
@@ -69,7 +71,7 @@ class StateEstimate:
             qpos[:, self.qa] = obs[:, S["dof_pos"]] + self.default
             qvel[:, self.da] = obs[:, S["dof_vel"]]
             qvel[:, 3:6] = gyro
-            noise_v = self.sigma_v * self.rng.standard_normal((len(qpos), 3))
+            noise_v = self.sigma_v * np.stack([r.standard_normal(3) for r in self.rngs])
             qvel[:, 0:3] += noise_v
             self.drift += self.dt * noise_v
             qpos[:, 0:3] += self.drift

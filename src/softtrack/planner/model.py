@@ -72,7 +72,9 @@ def whole_patch(spec):
 class SoilModel:
     """The MPC's model soil over the soil environments of a coupling (module docstring)."""
 
-    def __init__(self, coupling, cfg: MPCConfig, dt: float, seed: int):
+    def __init__(self, coupling, cfg: MPCConfig, dt: float, seed: int, keys=None):
+        """``keys``: the stream key of each of the coupling's soil environments (EnvTask.stream_key): each robot's
+        load-sensor error and noise are then its own (the same whatever runs beside it); None: one stream."""
         self.cfg, self.coupling = cfg, coupling
         prior, info = load_materials(cfg.prior)
         self.prior = {k: prior.get(k, SurrogateMaterial()) for k in SOIL_MATERIALS}
@@ -95,9 +97,15 @@ class SoilModel:
         self.foot_of_point = np.full(len(owner), -1)
         for f, b in enumerate(self.feet):
             self.foot_of_point[owner == b] = f
-        rng = np.random.default_rng([int(seed), LOAD_STREAM])
-        self.rng = rng
-        self.gain = 1.0 + rng.uniform(-cfg.load_gain_error, cfg.load_gain_error, (n, 2, 1))
+        keys = list(keys) if keys is not None else None
+        if keys is None:
+            rng = np.random.default_rng([int(seed), LOAD_STREAM])
+            self.rngs = None
+            self.rng = rng
+            self.gain = 1.0 + rng.uniform(-cfg.load_gain_error, cfg.load_gain_error, (n, 2, 1))
+        else:  # robot i: its sensor's gain error, then its noise, from (seed, its family and clip)
+            self.rngs = [np.random.default_rng([int(seed), LOAD_STREAM, *k]) for k in keys]
+            self.gain = 1.0 + np.stack([r.uniform(-cfg.load_gain_error, cfg.load_gain_error, (2, 1)) for r in self.rngs])
         self.contact_ticks = np.zeros((n, 2), np.int64)  # per robot, ticks with a foot on sand / on mud
         self.updates = np.zeros(n, np.int64)
         self.ticks = 0
@@ -171,7 +179,9 @@ class SoilModel:
         """(N, 2 feet, 3) each foot's soil force as the robot measures it (the world's soil wrench, noisy)."""
         W = self.coupling.last_wrench  # (n_soil_envs, B, 6) of this tick, same order as the model's worlds
         true = W[:, self.feet, 0:3]
-        return true * self.gain + self.cfg.load_noise * self.rng.standard_normal(true.shape)
+        noise = (self.rng.standard_normal(true.shape) if self.rngs is None else
+                 np.stack([r.standard_normal(true.shape[1:]) for r in self.rngs]))
+        return true * self.gain + self.cfg.load_noise * noise
 
     def _identify(self) -> None:
         cfg = self.cfg

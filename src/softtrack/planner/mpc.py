@@ -52,7 +52,10 @@ class MPCPolicy(PlannerPolicy):
         self.runner = runner
         M = self.mpc.robust_models
         coupling = runner.coupling
-        self.soil_model = SoilModel(coupling, self.mpc, runner.host.dt, self.seed) if coupling is not None else None
+        keys = getattr(runner, "keys", None)
+        self.soil_model = (SoilModel(coupling, self.mpc, runner.host.dt, self.seed,
+                                     None if keys is None else [keys[e] for e in coupling.soil_envs])
+                           if coupling is not None else None)
         self.world = TrialWorld(runner, self.cfg.samples * M, self.cfg, soil_model=self.soil_model, models=M)
         self.estimate = StateEstimate(runner, self.mpc.estimate, self.mpc.velocity_noise, self.seed)
         self.keys = getattr(runner, "keys", None)

@@ -161,7 +161,7 @@ def _state(rng, n):
 @pytest.mark.parametrize("layout", ["release", "sonic_v1_1"])
 def test_every_term_reaches_the_files_as_the_deployment_reference_builds_it(tmp_path, layout):
     from softtrack.env.reference import ReferenceBank
-    from softtrack.eval.policies import PolicyInput, SonicTeacherPolicy
+    from softtrack.eval.policies import PolicyInput, TeacherPolicy, observe_teacher
     from softtrack.motion.library import resolve_clips
     from softtrack.policy.sonic import load_sonic
     from softtrack.teacher import OBS_SLICES as S
@@ -169,15 +169,19 @@ def test_every_term_reaches_the_files_as_the_deployment_reference_builds_it(tmp_
     teacher = load_sonic(f"sonic:{write_sonic(tmp_path / layout, layout)}")
     teacher.encoder, teacher.decoder = _Recording(teacher.encoder), _Recording(teacher.decoder)
     refs = ReferenceBank(resolve_clips(("dev:dev0_5s", "dev:dev1_8s")))
-    policy = SonicTeacherPolicy(teacher)
-    policy.start(2)
+    policy, view = TeacherPolicy(teacher), teacher.observer(2)
+
+    def call(inp):  # as the evaluation loop does: the teacher's view builds its input, then the policy acts
+        inp.teacher_input = observe_teacher(view, inp)
+        return policy(inp)
+
     rng = np.random.default_rng(4)
     rows = np.array([refs.offset[0] + 10, refs.offset[1] + refs.last[1] - 12])  # env 1 runs past its clip's end
     steps, actions = [], []
     for t in range(3):
         qpos, obs, noise = _state(rng, 2)
         inp = PolicyInput(obs, noise, qpos, np.zeros((2, 35)), refs, rows + t, np.zeros((2, 3)))
-        actions.append(policy(inp))
+        actions.append(call(inp))
         steps.append((qpos, obs, noise, rows + t))
     step5 = 5
     heading = layout == "sonic_v1_1"
@@ -212,9 +216,9 @@ def test_every_term_reaches_the_files_as_the_deployment_reference_builds_it(tmp_
             raw = teacher.decoder.outs[2 * t + e][0]
             np.testing.assert_array_equal(actions[t][e, IL], raw)  # IsaacLab joint i -> our joint IL[i]
     # a new episode starts its history again
-    policy.reset(1)
+    view.reset([1])
     qpos, obs, noise = _state(rng, 2)
-    policy(PolicyInput(obs, noise, qpos, np.zeros((2, 35)), refs, rows, np.zeros((2, 3))))
+    call(PolicyInput(obs, noise, qpos, np.zeros((2, 35)), refs, rows, np.zeros((2, 3))))
     block = teacher.decoder.feeds[-1][0][94:94 + 290].reshape(10, 29)
     np.testing.assert_allclose(block, np.repeat(obs[1, S["dof_pos"]][IL][None], 10, 0), atol=1e-6)
 
@@ -237,12 +241,9 @@ def test_evaluate_runs_the_written_files_and_names_them(sonic_dir, tmp_path, cap
     ev = json.loads((out / "evaluation.json").read_text())
     assert ev["policy"]["teacher_convention"] == "sonic" and set(ev["families"]) == {"ground", "sand"}
     assert sum(f["robot_seconds"] for f in ev["families"].values()) > 0
-    # the planner cannot run over it, and says so before writing anything
-    code = main(["evaluate", "--teacher", f"sonic:{sonic_dir}", "--policy", "planner", "--out", str(tmp_path / "p")])
-    assert code == 2 and "--policy teacher only" in capsys.readouterr().err and not (tmp_path / "p").exists()
 
 
-def test_assets_checks_a_folder_and_other_commands_refuse_sonic(sonic_dir, tmp_path, capsys):
+def test_assets_checks_a_folder_and_export_refuses_sonic(sonic_dir, tmp_path, capsys):
     from softtrack.cli import main
 
     assert main(["assets", "--sonic", str(sonic_dir)]) == 0
@@ -250,9 +251,76 @@ def test_assets_checks_a_folder_and_other_commands_refuse_sonic(sonic_dir, tmp_p
     assert "layout release" in out and "obs_dict [1, 1762]" in out and "action [1, 29]" in out
     assert main(["assets", "--sonic", str(tmp_path / "none")]) == 2
     assert "no such folder" in capsys.readouterr().err
-    for cmd in (["train", "--out", str(tmp_path / "t")], ["distill", "--out", str(tmp_path / "d")]):
-        assert main([*cmd, "--teacher", f"sonic:{sonic_dir}"]) == 2
-        assert "evaluate --policy teacher` only" in capsys.readouterr().err and not (tmp_path / cmd[-1]).exists()
+    assert main(["export", str(tmp_path / "x.pt"), "--teacher", f"sonic:{sonic_dir}",
+                 "--out", str(tmp_path / "x.onnx")]) == 2
+    assert "not in it" in capsys.readouterr().err and not (tmp_path / "x.onnx").exists()
+
+
+def _view_inputs(teacher, n=3, steps=4, seed=9):
+    """The teacher's own input over a few recorded states, built by its view as the loops build it."""
+    from softtrack.env.reference import ReferenceBank
+    from softtrack.eval.policies import PolicyInput, observe_teacher
+    from softtrack.motion.library import resolve_clips
+
+    refs = ReferenceBank(resolve_clips(("dev",))[:n])
+    view, rng, out = teacher.observer(n), np.random.default_rng(seed), []
+    for t in range(steps):
+        qpos, obs, noise = _state(rng, n)
+        out.append(observe_teacher(view, PolicyInput(obs, noise, qpos, np.zeros((n, 35)), refs,
+                                                     refs.offset + 3 * t, np.zeros((n, 3)))))
+    return np.concatenate(out)
+
+
+def test_the_pytorch_mirror_computes_what_the_onnx_sessions_compute(sonic_dir):
+    """SONIC's two files interpreted in PyTorch (residual training, distillation) give the actions of its ONNX
+    sessions (one row at a time, as the files take batch 1) for a whole batch of its view's inputs, in our joint
+    order (mutations tried: the mirror's actions left in IsaacLab order; the token taken from the first 64 inputs
+    instead of the encoder)."""
+    import torch
+
+    from softtrack.policy.sonic import load_sonic
+
+    teacher = load_sonic(f"sonic:{sonic_dir}")
+    x = _view_inputs(teacher)
+    assert x.shape == (12, teacher.observation_size) and teacher.observation_size == 1762 + 930
+    with torch.no_grad():
+        mirror = teacher.torch_module()(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(mirror, teacher.act(x), atol=2e-6)
+    assert np.abs(teacher.act(x)).max() > 1e-3  # not a map that gives zero for everything
+
+
+def test_the_planner_plans_over_sonic_with_its_histories_in_every_trial(sonic_dir):
+    """A real evaluation loop with SONIC's view and the planner: each planning step's trials start from the real
+    environment's decoder histories (this step's included) and push their own steps after them (mutation tried:
+    the trials' views not loaded, so each starts a fresh history)."""
+    from softtrack.env.reference import EnvTask
+    from softtrack.eval.rollout import TrackingRunner
+    from softtrack.motion.library import window_set
+    from softtrack.planner.config import PlannerConfig
+    from softtrack.planner.sampling import PlannerPolicy
+    from softtrack.policy.sonic import load_sonic
+    from softtrack.soil.config import SoilConfig
+    from softtrack.soil.setup import build_world
+    from softtrack.terrain.map import build_map
+    from softtrack.terrain.placement import PlacementConfig, Placer
+
+    teacher = load_sonic(f"sonic:{sonic_dir}")
+    cfg = PlannerConfig(samples=3, horizon=4, interval=2)
+    placer = Placer(build_map(0), PlacementConfig(), seed=23)
+    host, coupling = build_world(SoilConfig(backend="surrogate"), ["sand"], placer, drive=teacher.drive)
+    policy = PlannerPolicy(teacher, cfg, seed=23)
+    runner = TrackingRunner([EnvTask("sand", window_set("dev")[0])], policy, seed=23, host=host, placer=placer,
+                            coupling=coupling, teacher_view=teacher.observer(1))
+    for _ in range(5):  # plans at steps 1, 3 and 5
+        runner.step()
+        if policy.since == 1:  # this step planned: the trials pushed horizon - 1 steps after the real history
+            real, trial = runner.teacher_view.history.buf, policy.world.view.history.buf
+            lag = cfg.horizon - 1
+            for k in real:
+                for c in range(cfg.samples):
+                    np.testing.assert_array_equal(trial[k][c, :-lag], real[k][0, lag:], err_msg=k)
+                assert not np.array_equal(trial[k][0, -1], real[k][0, -1]), k  # the trial's own last step
+    assert policy.plans == 3
 
 
 def write_sonic_motion(d, clip):
@@ -355,3 +423,32 @@ def test_a_retargeters_qpos_becomes_the_clip_it_samples():
     for body in ("left_ankle_roll_link", "torso_link"):
         np.testing.assert_allclose(back.body_pos_w[:, back.body_index(body)],
                                    clip.body_pos_w[:n, clip.body_index(body)], atol=0.03, err_msg=body)
+
+
+def test_train_distill_and_the_mpc_run_over_sonic(sonic_dir, tmp_path, capsys):
+    """Every command but export runs over the written files at the smallest size: PPO of the residual over SONIC's
+    PyTorch mirror (its rollout buffer holds SONIC's input), the checkpoint evaluated over the same files (and
+    refused over the holosoma teacher), distillation's planner labels and readout, and the MPC."""
+    from softtrack.cli import main
+
+    teacher = f"sonic:{sonic_dir}"
+    assert main(["train", "--teacher", teacher, "--soil", "rigid", "--rollouts", "1", "--envs", "2",
+                 "--env.families", "ground", "--env.clips", "dev", "--out", str(tmp_path / "t")]) == 0
+    ck = tmp_path / "t" / "checkpoints" / "final.pt"
+    cfg = json.loads((tmp_path / "t" / "config.json").read_text())
+    assert cfg["teacher_identity"]["teacher_layout"] == "release" and cfg["teacher_identity"]["teacher_files"]
+    assert main(["evaluate", "--teacher", teacher, "--policy", str(ck), "--families", "ground", "--duration", "0.3",
+                 "--out", str(tmp_path / "r")]) == 0
+    assert main(["evaluate", "--policy", str(ck), "--families", "ground", "--duration", "0.3",
+                 "--out", str(tmp_path / "r2")]) == 2
+    assert "was trained over teacher" in capsys.readouterr().err
+    assert main(["distill", "--teacher", teacher, "--out", str(tmp_path / "d"), "--families", "mud", "--clips",
+                 "train:train00@1.5", "train:train08@1.5", "--seconds", "0.3", "--rounds", "1", "--planner.samples",
+                 "3", "--planner.horizon", "4", "--epochs", "2", "--readout-seeds", "24", "--eval-duration", "0.3",
+                 "--eval-families", "mud"]) == 0
+    assert json.loads((tmp_path / "d" / "comparison.json").read_text())["readout"]["seeds"] == [24]
+    assert main(["evaluate", "--teacher", teacher, "--policy", "mpc", "--families", "sand", "--duration", "0.3",
+                 "--planner.samples", "3", "--planner.horizon", "4", "--soil", "surrogate",
+                 "--out", str(tmp_path / "m")]) == 0
+    ev = json.loads((tmp_path / "m" / "evaluation.json").read_text())
+    assert ev["policy"]["teacher_convention"] == "sonic" and ev["policy"]["policy"] == "mpc"

@@ -495,9 +495,9 @@ HANDLERS = {DemoConfig: _demo, EvaluateConfig: _evaluate, AssetsConfig: _assets,
 
 def dispatch(cfg) -> int:
     teacher = getattr(cfg, "teacher", None)
-    if isinstance(teacher, str) and teacher.startswith("sonic:") and not isinstance(cfg, EvaluateConfig):
-        raise InputError(f"--teacher {teacher}: GEAR-SONIC runs in `softtrack evaluate --policy teacher` only; this "
-                         "command calls the teacher as a stateless function of its 154 inputs (docs/teachers.md)")
+    if isinstance(teacher, str) and teacher.startswith("sonic:") and isinstance(cfg, ExportConfig):
+        raise InputError(f"--teacher {teacher}: `softtrack export` writes one graph over the 154 canonical inputs; "
+                         "GEAR-SONIC's encoder, decoder and histories are not in it (docs/teachers.md)")
     return HANDLERS[type(cfg)](cfg)
 
 

@@ -82,6 +82,49 @@ def build_observation(prev_action, base_ang_vel_b, joint_pos_rel, joint_vel, ref
     return np.clip(obs, -OBS_CLIP, OBS_CLIP)
 
 
+class CanonicalView:
+    """What a teacher reads at a control step, for a teacher whose input is the canonical 154 values (every ONNX
+    adapter of policy/teachers.py): the observation itself, nothing kept between steps.
+
+    A teacher's *view* is the one place its own input is built from what the loop observed; the loops (the
+    evaluation's, the training environment's, the planner's trials) hold one per environment batch and pass its
+    output to the teacher, which is then a function of that input alone (``act``, its PyTorch mirror). The
+    interface (GEAR-SONIC's view, policy/sonic.py, has state: its histories):
+
+    - ``size``: the width of the teacher's input;
+    - ``observe(canonical, pelvis_quat, gravity, refs, rows, last_rows)``: this step's input (N, size), once per
+      step (a stateful view pushes the step into its histories); ``canonical`` (N, 154) as the loop built it
+      (corrupted or not), ``pelvis_quat`` (N, 4) wxyz, ``gravity`` (N, 3) the gravity direction in the pelvis
+      frame as observed, ``refs`` the reference tables (command, root_quat), ``rows``/``last_rows`` (N,) each
+      environment's row now and its clip's last row;
+    - ``reset(envs)`` at an episode start, ``state()``/``load_state(s)`` for exact resume;
+    - ``replica(src)``: a view of ``len(src)`` environments, and ``load_from(view, src)``: environment i takes
+      the state of ``view``'s environment ``src[i]`` (the planner's trials)."""
+
+    size = OBS_SIZE
+
+    def __init__(self, n: int = 0):
+        self.n = n
+
+    def observe(self, canonical, pelvis_quat=None, gravity=None, refs=None, rows=None, last_rows=None):
+        return canonical
+
+    def reset(self, envs) -> None:
+        pass
+
+    def state(self):
+        return None
+
+    def load_state(self, s) -> None:
+        pass
+
+    def replica(self, src) -> "CanonicalView":
+        return CanonicalView(len(src))
+
+    def load_from(self, view, src) -> None:
+        pass
+
+
 @dataclass
 class OnnxTeacher:
     """onnxruntime session on a teacher file: a pinned asset (checked against its SHA256 at load) or,
@@ -214,9 +257,11 @@ def _ops():
     }
 
 
-def teacher_graph(path: Path, sha256: str | None = None) -> tuple[list[dict], dict]:
-    """The file's ``obs -> actions`` path as plain data: (steps, constants). A step is {op, inputs, output,
-    attrs} in graph order; constants are the tensors the steps read. Refused (TeacherIntegrityError) when
+def teacher_graph(path: Path, sha256: str | None = None, names: tuple[str, str] = ("obs", "actions")
+                  ) -> tuple[list[dict], dict]:
+    """The file's ``obs -> actions`` path (``names``: another input and output name) as plain data: (steps,
+    constants). A step is {op, inputs, output, attrs} in graph order; constants are the tensors the steps read.
+    Refused (TeacherIntegrityError) when
     the path uses an operator not listed above or another input.
 
     Reading the graph needs the ``onnx`` package (about 2 s to import here); with the file's ``sha256`` the
@@ -227,7 +272,7 @@ def teacher_graph(path: Path, sha256: str | None = None) -> tuple[list[dict], di
         try:
             with np.load(cache, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
-                if meta["sha256"] == sha256:
+                if meta["sha256"] == sha256 and meta.get("io", ["obs", "actions"]) == list(names):
                     return meta["steps"], {name: z[f"c{k}"] for k, name in enumerate(meta["consts"])}
         except (OSError, ValueError, KeyError):
             pass  # an unreadable entry is recomputed and replaced
@@ -241,22 +286,23 @@ def teacher_graph(path: Path, sha256: str | None = None) -> tuple[list[dict], di
     for n in g.node:
         if n.op_type == "Constant":
             consts[n.output[0]] = numpy_helper.to_array(n.attribute[0].t)
-    needed, stack = [], ["actions"]
+    x_name, y_name = names
+    needed, stack = [], [y_name]
     seen = set()
     while stack:  # the nodes the actions depend on
         name = stack.pop()
-        if name in seen or name in consts or name == "obs" or name == "":
+        if name in seen or name in consts or name == x_name or name == "":
             continue
         seen.add(name)
         if name not in producer:
-            raise TeacherIntegrityError(f"{Path(path).name}: its actions depend on input {name!r}, not only `obs`")
+            raise TeacherIntegrityError(f"{Path(path).name}: its {y_name} depend on input {name!r}, not only `{x_name}`")
         node = producer[name]
         needed.append(node)
         stack.extend(node.input)
     order = [n for n in g.node if n in needed and n.op_type != "Constant"]
     unknown = sorted({n.op_type for n in order} - set(_ops()))
     if unknown:
-        raise TeacherIntegrityError(f"{Path(path).name}: operators {unknown} on the obs -> actions path are not "
+        raise TeacherIntegrityError(f"{Path(path).name}: operators {unknown} on the {x_name} -> {y_name} path are not "
                                     "supported by the PyTorch mirror")
     steps = [{"op": n.op_type, "inputs": list(n.input), "output": n.output[0],
               "attrs": {a.name: _plain(onnx.helper.get_attribute_value(a)) for a in n.attribute}} for n in order]
@@ -268,7 +314,7 @@ def teacher_graph(path: Path, sha256: str | None = None) -> tuple[list[dict], di
         from softtrack.provenance import atomic_write_bytes
 
         try:
-            meta = json.dumps({"sha256": sha256, "consts": used, "steps": steps})
+            meta = json.dumps({"sha256": sha256, "io": list(names), "consts": used, "steps": steps})
         except TypeError:
             return steps, used_consts  # an attribute JSON cannot hold: not cached
         buf = io.BytesIO()
@@ -286,13 +332,14 @@ def _plain(v):
     return v
 
 
-def torch_teacher_from_onnx(path: Path, sha256: str | None = None):
-    """A torch.nn.Module computing the file's ``actions`` from ``obs`` for any batch size: the
+def torch_teacher_from_onnx(path: Path, sha256: str | None = None, names: tuple[str, str] = ("obs", "actions")):
+    """A torch.nn.Module computing the file's ``actions`` from ``obs`` (``names``: other names) for any batch size: the
     graph's nodes on that path (``teacher_graph``), interpreted with torch operators, its tensors as
     frozen buffers."""
     import torch
 
-    steps, consts = teacher_graph(path, sha256)
+    steps, consts = teacher_graph(path, sha256, names)
+    x_name, y_name = names
     ops = _ops()
     # operator inputs that configure rather than compute (kept as Python values)
     static_inputs = {"Slice": (1, 2, 3, 4), "ReduceMean": (1,)}
@@ -321,7 +368,7 @@ def torch_teacher_from_onnx(path: Path, sha256: str | None = None):
                 self._steps.append((st["op"], ops[st["op"]], args, kwargs, st["output"]))
 
         def forward(self, obs):
-            env = {"obs": obs}
+            env = {x_name: obs}
             for op_type, fn, args, kwargs, out in self._steps:
                 vals = []
                 for a in args:
@@ -335,7 +382,7 @@ def torch_teacher_from_onnx(path: Path, sha256: str | None = None):
                     env[out] = fn(vals[0], kwargs.get("min"), kwargs.get("max"))
                 else:
                     env[out] = fn(*vals, **kwargs)
-            return env["actions"]
+            return env[y_name]
 
     module = TorchTeacher()
     for p in module.parameters():

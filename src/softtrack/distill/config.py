@@ -37,7 +37,7 @@ class DistillConfig:
     """Continue an interrupted run in --out: finished label chunks, fits and evaluations are kept (their
     hashes checked), the rest is done. The options must equal the registered ones (plan.json)."""
     teacher: str = DEFAULT_TEACHER
-    """The frozen tracking teacher (a registered name or an ONNX file, as `softtrack evaluate --teacher`)."""
+    """The frozen tracking teacher (a registered name, an ONNX file or sonic:DIR, as `softtrack evaluate --teacher`)."""
     clips: tuple[str, ...] = ("train@1.5",)
     """Clips to label: the training window set or its windows (train, train:NAME), optionally @RATE (played
     faster: the dev clips move at 0.63-0.81 m/s, the training windows at 0.04-0.46). Dev and reserved

@@ -12,6 +12,7 @@ critic observation of the pre-reset successor state, computed on cloned historie
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -35,7 +36,7 @@ from softtrack.rotations import quat_conj, quat_mul, quat_to_matrix, yaw_of
 from softtrack.soil.config import SoilConfig
 from softtrack.soil.coupling import FOOT_LINK_PATTERN
 from softtrack.soil.mpm import MPMConfig
-from softtrack.teacher import OBS_SIZE
+from softtrack.teacher import OBS_SIZE, CanonicalView
 from softtrack.teacher import OBS_SLICES as S
 from softtrack.terrain.families import Family
 from softtrack.terrain.placement import PlacementConfig
@@ -133,9 +134,11 @@ class TrackingEnv:
     """
 
     def __init__(self, cfg: EnvConfig, n_envs: int, teacher_mean, seed: int = 0, clips: list[MotionClip] | None = None,
-                 drive=None, part: tuple[int, int] | None = None):
-        """``teacher_mean``: callable (N, 154) float32 -> (N, 29), the frozen teacher's mean action in our
-        joint order; ``drive``: the teacher's PD drive (robot.Drive; None: the report's); ``part``
+                 drive=None, part: tuple[int, int] | None = None, teacher_view=None):
+        """``teacher_mean``: callable (N, teacher input) float32 -> (N, 29), the frozen teacher's mean action in
+        our joint order, on the input ``teacher_view`` builds (the teacher's ``observer(n_envs)``; None: the
+        canonical 154 values, softtrack.teacher.CanonicalView); ``drive``: the teacher's PD drive (robot.Drive;
+        None: the report's); ``part``
         (offset, total): these ``n_envs`` are environments offset .. offset + n_envs - 1 of ``total``
         split over processes (families and random streams by global index; needs per-env streams)."""
         from softtrack.motion.library import resolve_clips
@@ -147,6 +150,7 @@ class TrackingEnv:
         self.cfg, self.n = cfg, n_envs
         n = n_envs
         self.teacher_mean = teacher_mean
+        self.teacher_view = CanonicalView(n) if teacher_view is None else teacher_view
         self.rng = np.random.default_rng(seed)
         offset, total = part if part is not None else (0, n)
         if part is not None and cfg.streams == "shared":
@@ -218,6 +222,7 @@ class TrackingEnv:
         self.prev_applied[envs] = 0.0
         self.history.reset(envs)
         self._clean_history.reset(envs)
+        self.teacher_view.reset(envs)
 
     # the core's episode state, by name (tests, snapshots)
     clip_of = property(lambda self: self.core.clip_of)
@@ -309,6 +314,8 @@ class TrackingEnv:
         proprio = np.concatenate([noisy["base_ang_vel"], noisy["joint_pos"], noisy["joint_vel"]], axis=1)
         ref_ori = np.einsum("nki,nkj->nij", st.torso_xmat, self.refs.torso_rot_2col[rows]).reshape(-1, 6)
         write_teacher_observation(teacher_obs, proprio, self.refs.command[rows], ref_ori + noisy.pop("anchor_ori"))
+        teacher_obs = self.teacher_view.observe(teacher_obs, st.root_quat, noisy["gravity"], self.refs, rows,
+                                                self.refs.offset[self.core.clip_of] + self.core.last)
         self.history.push(noisy)
         self._clean_history.push(sample)
         mean = np.asarray(self.teacher_mean(teacher_obs), np.float32)
@@ -380,6 +387,7 @@ class TrackingEnv:
         snap = {"core": self.core.snapshot(), "rng": self.rng.bit_generator.state,
                 "env_rngs": None if self.env_rngs is None else [r.bit_generator.state for r in self.env_rngs],
                 "history": self.history.state(), "clean_history": self._clean_history.state(),
+                "teacher_view": copy.deepcopy(self.teacher_view.state()),
                 "episode_starts": list(self.episode_starts), "obs": {k: v.copy() for k, v in self.obs.items()}}
         for k in ("prev_action", "prev_applied"):
             snap[k] = getattr(self, k).copy()
@@ -392,6 +400,7 @@ class TrackingEnv:
             r.bit_generator.state = st
         self.history.load_state(snap["history"])
         self._clean_history.load_state(snap["clean_history"])
+        self.teacher_view.load_state(copy.deepcopy(snap["teacher_view"]))
         self.episode_starts = list(snap["episode_starts"])
         self.obs = {k: v.copy() for k, v in snap["obs"].items()}
         for k in ("prev_action", "prev_applied"):

@@ -50,7 +50,8 @@ class EvaluateConfig:
     teacher: str = DEFAULT_TEACHER
     """The frozen tracking teacher: a registered name (holosoma-ppo, holosoma-fastsac; `softtrack clips`
     lists their clip sets) or the path of an ONNX export in the holosoma or mjlab convention
-    (policy/teachers.py). A residual checkpoint must have been trained over the same teacher file."""
+    (policy/teachers.py), or sonic:DIR, a folder with your copy of GEAR-SONIC's files (docs/teachers.md). A
+    residual checkpoint must have been trained over the same teacher file."""
     families: tuple[Family, ...] = ("ground",)
     """Terrain families: ground, sand, mud, sand_mud, mixed_rocks."""
     clips: tuple[str, ...] = ("dev",)
@@ -130,13 +131,6 @@ def make_policy(name: str, teacher_spec: str | None = None, device: str = "cpu",
     from softtrack.policy.teachers import load_teacher
 
     teacher = load_teacher(teacher_spec)
-    if teacher.convention == "sonic":
-        if name != "teacher":
-            raise EvaluationInputError(f"--teacher {teacher_spec} runs with --policy teacher only (the planner, the "
-                                       "MPC and residuals need a stateless teacher with a PyTorch mirror)")
-        from softtrack.eval.policies import SonicTeacherPolicy
-
-        return SonicTeacherPolicy(teacher, record=True), {"policy": "teacher", **teacher.info()}, teacher
     if name == "teacher":
         return TeacherPolicy(teacher, record=True), {"policy": "teacher", **teacher.info()}, teacher
     if name == "planner":
@@ -196,9 +190,9 @@ def prepare(cfg: EvaluateConfig, given=None):
             raise EvaluationInputError(f"--policy {cfg.policy} takes no --action-noise-std")
     policy, policy_info, teacher = given or make_policy(cfg.policy, cfg.teacher, cfg.soil.device, cfg.planner, cfg.seed,
                                                         cfg.mpc)
-    # a SONIC teacher tracks any G1 motion: the window sets are the default teacher's dance
-    clips = resolve_clips(cfg.clips, teacher.name if teacher.registered else
-                          (DEFAULT_TEACHER if teacher.convention == "sonic" else cfg.teacher))
+    from softtrack.policy.teachers import windows_teacher
+
+    clips = resolve_clips(cfg.clips, windows_teacher(teacher, cfg.teacher))
     if not (cfg.action_noise_std >= 0 and np.isfinite(cfg.action_noise_std)):
         raise EvaluationInputError(f"--action-noise-std must be >= 0, got {cfg.action_noise_std}")
     if cfg.action_noise_std > 0:
@@ -273,11 +267,9 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
     record_soil = record_soil or cfg.record_soil
     families, clips, policy, policy_info, teacher = prepare(cfg, given)
     run = RunDir(cfg.out, "evaluate", cfg)
-    if teacher.convention == "sonic":  # files the user pointed at: their layout and SHA256s beside the settings
-        import json
+    from softtrack.policy.teachers import record_identity
 
-        written = json.loads((run.path / "config.json").read_text())
-        write_json(run.path / "config.json", {**written, "teacher_identity": teacher.info()})
+    record_identity(run.path / "config.json", teacher)
     tasks = make_tasks(families, clips)
     terrain = build_map(cfg.terrain_seed)
     placer = Placer(terrain, cfg.placement, seed=cfg.seed, keys=[t.stream_key for t in tasks])
@@ -301,7 +293,8 @@ def run_evaluation(cfg: EvaluateConfig, progress: bool = True, record_soil: bool
             runner = TrackingRunner(tasks, policy, cfg.terminations, ResetNoise() if cfg.reset_noise else None,
                                     cfg.seed, host=host, on_episode_end=episode_end,
                                     placer=placer, coupling=coupling,
-                                    obs_noise=ObservationNoise() if cfg.obs_noise else None, depth=cfg.soil.depth)
+                                    obs_noise=ObservationNoise() if cfg.obs_noise else None, depth=cfg.soil.depth,
+                                    teacher_view=teacher.observer(len(tasks)))
             if resume_state is not None:
                 runner.restore(resume_state["runner"])
             if cfg.record or cfg.video:

@@ -4,7 +4,7 @@ A policy is a callable ``policy(inp: PolicyInput) -> (N, 29) actions``; it is ha
 never the loop that steps the environments. One with per-environment state (the residual's history)
 also has ``start(n_envs)`` and ``reset(env)``, which the loop calls.
 
-- ``TeacherPolicy``: the frozen teacher's mean action on its 154 values.
+- ``TeacherPolicy``: the frozen teacher's mean action on its input (the 154 values, or GEAR-SONIC's).
 - ``NoisyPolicy``: any of these with training's exploration noise added (a diagnostic: what the
   stochastic policy that PPO collects with costs against its own mean).
 - ``ResidualPolicy``: a checkpoint from `softtrack train` (the frozen ONNX teacher + the bounded
@@ -30,17 +30,20 @@ class PolicyInput:
     """Everything an evaluation policy may use at one control step, all environments at once.
 
     ``teacher``: (N, 154) float32, the teacher's observation (layout softtrack.teacher.OBS_SLICES),
-    corrupted as in training. ``gravity_noise``: (N, 3), this step's projected-gravity corruption
+    corrupted as in training; ``teacher_input``: the teacher's own input as its view built it from those
+    (softtrack.teacher.CanonicalView: the same array for every ONNX teacher). ``gravity_noise``: (N, 3), this
+    step's projected-gravity corruption
     (zero without observation noise). ``qpos`` (N, nq) and ``qvel`` (N, nv): the robot's generalized
     state (free joint first: pelvis position m and quaternion wxyz; world linear m/s and
     pelvis-frame angular rad/s). ``ref_anchor_pos`` (N, 3) m and ``ref_anchor_vel`` (N, 3) m/s: the
     reference pelvis at this frame (placement offset included), computed only when read.
     """
 
-    __slots__ = ("teacher", "gravity_noise", "qpos", "qvel", "_refs", "_rows", "_offset")
+    __slots__ = ("teacher", "teacher_input", "gravity_noise", "qpos", "qvel", "_refs", "_rows", "_offset")
 
-    def __init__(self, teacher, gravity_noise, qpos, qvel, refs, rows, ref_offset):
+    def __init__(self, teacher, gravity_noise, qpos, qvel, refs, rows, ref_offset, teacher_input=None):
         self.teacher, self.gravity_noise, self.qpos, self.qvel = teacher, gravity_noise, qpos, qvel
+        self.teacher_input = teacher if teacher_input is None else teacher_input
         self._refs, self._rows, self._offset = refs, rows, ref_offset
 
     @property
@@ -81,9 +84,17 @@ class PolicyInput:
         return np.concatenate(parts, axis=1)
 
 
+def observe_teacher(view, inp: PolicyInput) -> np.ndarray:
+    """The teacher's own input at this step from what ``inp`` holds (a stateful view, GEAR-SONIC's, pushes the step
+    into its histories): the canonical values, the pelvis orientation, the gravity direction as observed (with
+    this step's corruption) and the reference rows."""
+    q = inp.qpos[:, 3:7]
+    return view.observe(inp.teacher, q, O.gravity_in_body(q) + inp.gravity_noise, inp.refs, inp.rows, inp.last_rows)
+
+
 class TeacherPolicy:
-    """Mean action of the frozen teacher (a policy.teachers.Teacher: its ONNX session behind its
-    adapter), in our joint order."""
+    """Mean action of the frozen teacher (a policy.teachers.Teacher, its ONNX session behind its adapter, or
+    policy.sonic.SonicTeacher) on the input its view built, in our joint order."""
 
     def __init__(self, teacher, record: bool = False):
         self.teacher = teacher
@@ -97,58 +108,7 @@ class TeacherPolicy:
             self.parts[:] = snap["parts"]
 
     def __call__(self, inp: PolicyInput) -> np.ndarray:
-        a = self.teacher.act(inp.teacher)
-        if self.parts is not None:
-            self.parts.append((a.copy(), np.zeros_like(a)))
-        return a
-
-
-class SonicTeacherPolicy:
-    """GEAR-SONIC (policy.sonic.SonicTeacher) as the teacher: per step its encoder's G1-mode input from the
-    reference's future frames and the robot's pelvis orientation, its decoder's histories from the same corrupted
-    proprioception the 154-value teacher sees (pelvis angular velocity, joint angles relative to the default pose,
-    joint velocities, the previous action) and the gravity direction with this step's corruption; its action
-    mapped from IsaacLab to our joint order."""
-
-    def __init__(self, teacher, record: bool = False):
-        self.teacher = teacher
-        self.parts = [] if record else None
-        self.history = None
-
-    def start(self, n_envs: int) -> None:
-        from softtrack.policy.sonic import History
-
-        self.history = History(n_envs, self.teacher.config.history)
-
-    def reset(self, env: int) -> None:
-        self.history.reset([env])
-
-    def snapshot(self) -> dict:
-        return {"parts": None if self.parts is None else list(self.parts), "history": self.history.state()}
-
-    def restore(self, snap: dict) -> None:
-        if self.parts is not None:
-            self.parts[:] = snap["parts"]
-        self.history.load_state(snap["history"])
-
-    def observations(self, inp: PolicyInput) -> np.ndarray:
-        """The encoder's input for this step; pushes this step into the decoder's histories."""
-        from softtrack.policy.sonic import encoder_observation, to_isaaclab
-
-        obs, q = inp.teacher, inp.qpos[:, 3:7]
-        self.history.push({"his_base_angular_velocity": obs[:, S["base_ang_vel"]],
-                           "his_body_joint_positions": to_isaaclab(obs[:, S["dof_pos"]]),
-                           "his_body_joint_velocities": to_isaaclab(obs[:, S["dof_vel"]]),
-                           "his_last_actions": to_isaaclab(obs[:, S["actions"]]),
-                           "his_gravity_dir": O.gravity_in_body(q) + inp.gravity_noise})
-        refs = inp.refs
-        return encoder_observation(self.teacher.config, refs.command[:, :29], refs.command[:, 29:58], refs.root_quat,
-                                   inp.rows, inp.last_rows, q)
-
-    def __call__(self, inp: PolicyInput) -> np.ndarray:
-        from softtrack.policy.sonic import from_isaaclab
-
-        a = from_isaaclab(self.teacher.step(self.observations(inp), self.history))
+        a = self.teacher.act(inp.teacher_input)
         if self.parts is not None:
             self.parts.append((a.copy(), np.zeros_like(a)))
         return a
@@ -224,7 +184,7 @@ class ResidualPolicy:
                            "base_ang_vel": obs[:, S["base_ang_vel"]], "joint_pos": obs[:, S["dof_pos"]],
                            "joint_vel": obs[:, S["dof_vel"]],
                            "prev_action": np.clip(obs[:, S["actions"]], -O.PROPRIO_CLIP, O.PROPRIO_CLIP)})
-        mean = self.teacher.act(obs) + self._offset_vec
+        mean = self.teacher.act(inp.teacher_input) + self._offset_vec
         feedback = O.feedback_features(qpos[:, 0:3], qpos[:, 3:7], qvel[:, 0:3], inp.ref_anchor_pos, inp.ref_anchor_vel)
         return O.actor_observation(self.history.flat(), mean, feedback), mean
 

@@ -30,10 +30,10 @@ from softtrack.env.tracking_error import (
     squared_root_error,
 )
 from softtrack.eval.metrics import TrackingStats
-from softtrack.eval.policies import PolicyInput
+from softtrack.eval.policies import PolicyInput, observe_teacher
 from softtrack.host.mujoco_host import MujocoHost, ResetNoise
 from softtrack.robot import TEACHER_REF_BODY, TRACKED_BODIES
-from softtrack.teacher import OBS_CLIP, OBS_SIZE
+from softtrack.teacher import OBS_CLIP, OBS_SIZE, CanonicalView
 from softtrack.teacher import OBS_SLICES as S
 
 
@@ -95,12 +95,14 @@ class TrackingRunner:
                  term_cfg: TerminationConfig = TerminationConfig(), reset_noise: ResetNoise | None = None,
                  seed: int = 0, host: MujocoHost | None = None,
                  on_episode_end: Callable[[dict], None] | None = None, placer=None, coupling=None,
-                 obs_noise: ObservationNoise | None = None, depth: float = 0.14):
+                 obs_noise: ObservationNoise | None = None, depth: float = 0.14, teacher_view=None):
         """``obs_noise``: section 6's observation corruption (evaluation keeps it on, as the report's
         recorded configuration did); ``depth``: the soil bed depth, for moving an environment to another tile
         at a reset. Every random stream (corruption, reset noise, and the placer's when it was given the
         tasks' keys) is drawn from (seed, the environment's family and clip, its episode), restarted at every
-        episode: the same policy, family, clip and seed give the same episodes whatever else runs."""
+        episode: the same policy, family, clip and seed give the same episodes whatever else runs.
+        ``teacher_view``: the teacher's view of these environments (its ``observer(n)``; None: the canonical 154
+        values, softtrack.teacher.CanonicalView), which builds the teacher's input each step."""
         self.tasks = tasks
         self.obs_noise = obs_noise
         self.seed = int(seed)
@@ -134,6 +136,7 @@ class TrackingRunner:
         self._proprio_offset = np.concatenate([np.zeros(3), self.robot.default_pos, np.zeros(29)])
         self.prev_action = self._obs[:, S["actions"]]  # previous raw action, kept in place in the observation
         self.gravity_noise = np.zeros((n, 3))  # this step's gravity corruption, for a residual's history
+        self.teacher_view = CanonicalView(n) if teacher_view is None else teacher_view
         if hasattr(policy, "bind"):  # a privileged policy (planner.sampling) that plans on this loop's simulator
             policy.bind(self)
         if hasattr(policy, "start"):  # a policy with its own per-environment state (the residual's history)
@@ -159,6 +162,7 @@ class TrackingRunner:
                 "episode_stats": [copy.deepcopy(s) for s in self.episode_stats],
                 "log": {"len": lg.len, "arrays": {k: v[:lg.len].copy() for k, v in lg.arrays.items()}},
                 "obs": self._obs.copy(), "gravity_noise": self.gravity_noise.copy(),
+                "teacher_view": copy.deepcopy(self.teacher_view.state()),
                 "buf": {k: v.copy() for k, v in self._buf.items()}}
 
     def restore(self, snap: dict) -> None:
@@ -176,6 +180,7 @@ class TrackingRunner:
         self.log.len, self.log._cap = n, cap
         self._obs[:] = snap["obs"]  # prev_action is a view into it
         self.gravity_noise = snap["gravity_noise"].copy()
+        self.teacher_view.load_state(copy.deepcopy(snap["teacher_view"]))
         self._buf = {k: v.copy() for k, v in snap["buf"].items()}
         self.steps_done = snap["steps_done"]
 
@@ -190,6 +195,7 @@ class TrackingRunner:
         """Environment e restarts its clip at reference time zero on a free tile of its family."""
         self.started_at_zero[e] = True
         self.prev_action[e] = 0.0
+        self.teacher_view.reset([e])
         if hasattr(self.policy, "reset"):
             self.policy.reset(e)
         k = int(self.ep_index[e])
@@ -220,10 +226,13 @@ class TrackingRunner:
             np.einsum("nki,nkj->nij", robot_torso, self.refs.torso_rot_2col[rows]).reshape(-1, 6), noise)
 
     def policy_input(self) -> PolicyInput:
-        """This step's observations for the policy (the teacher's 154 values built first)."""
+        """This step's observations for the policy (the teacher's 154 values built first, then the teacher's own
+        input by its view)."""
         rows = self.refs.offset + self.core.frame
         obs, b = self.observation(rows), self._buf
-        return PolicyInput(obs, self.gravity_noise, b["qpos"], b["qvel"], self.refs, rows, self.core.ref_offset)
+        inp = PolicyInput(obs, self.gravity_noise, b["qpos"], b["qvel"], self.refs, rows, self.core.ref_offset)
+        inp.teacher_input = observe_teacher(self.teacher_view, inp)
+        return inp
 
     def step(self) -> None:
         self.steps_done += 1

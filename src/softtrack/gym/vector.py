@@ -9,9 +9,9 @@ Spaces (per environment; the vector env's are these batched over ``num_envs``):
 
 - observation: a Dict of float32 Boxes, the env's observation groups: ``policy`` (967: the
   residual's input, env/observations.py: history, teacher mean, feedback; within +-10), ``critic``
-  (the privileged noiseless group, observations.CRITIC_LAYOUT; unbounded), ``teacher`` (154: the
-  teacher's own input, teacher.OBS_SLICES; within +-100) and ``teacher_mean`` (29: the frozen
-  teacher's action this step; unbounded).
+  (the privileged noiseless group, observations.CRITIC_LAYOUT; unbounded), ``teacher`` (the teacher's
+  own input: 154, teacher.OBS_SLICES, within +-100; GEAR-SONIC's view, policy/sonic.py, wider and
+  unbounded) and ``teacher_mean`` (29: the frozen teacher's action this step; unbounded).
 - action (``action_mode``): ``correction`` (default): the residual's correction, added to the
   teacher's mean inside (the teacher is applied by the environment), bounded like the residual's
   (1.0 on the twelve leg joints, 0.25 elsewhere, normalized units); ``full``: the whole normalized
@@ -84,6 +84,7 @@ def make_tracking_env(cfg: EnvConfig, n: int, seed: int, teacher_spec: str = DEF
     import torch
 
     from softtrack.motion.library import resolve_clips
+    from softtrack.policy.teachers import windows_teacher
 
     teacher, module = _teacher(teacher_spec)
 
@@ -91,8 +92,9 @@ def make_tracking_env(cfg: EnvConfig, n: int, seed: int, teacher_spec: str = DEF
         with torch.no_grad():
             return module(torch.from_numpy(obs)).numpy()
 
-    clips = resolve_clips(cfg.clips, teacher.name if teacher.registered else teacher_spec)
-    env = TrackingEnv(cfg, n, teacher_mean, seed=seed, clips=clips, drive=teacher.drive)
+    clips = resolve_clips(cfg.clips, windows_teacher(teacher, teacher_spec))
+    env = TrackingEnv(cfg, n, teacher_mean, seed=seed, clips=clips, drive=teacher.drive,
+                      teacher_view=teacher.observer(n))
     return env, teacher, teacher_mean
 
 
@@ -103,8 +105,12 @@ def correction_bound() -> np.ndarray:
     return (BASE_BOUND + EXTRA_BOUND * G1Spec().leg_mask).astype(np.float32)
 
 
-def single_spaces(action_mode: ActionMode) -> tuple[spaces.Dict, spaces.Box]:
-    obs = spaces.Dict({k: spaces.Box(-BOUNDS.get(k, np.inf), BOUNDS.get(k, np.inf), (d,), np.float32)
+def single_spaces(action_mode: ActionMode, teacher_size: int = OBS_SIZE) -> tuple[spaces.Dict, spaces.Box]:
+    """``teacher_size``: the width of the teacher's own input (154; GEAR-SONIC's view is wider and unclipped)."""
+    canonical = teacher_size == OBS_SIZE
+    obs = spaces.Dict({k: spaces.Box(-BOUNDS.get(k, np.inf) if k != "teacher" or canonical else -np.inf,
+                                     BOUNDS.get(k, np.inf) if k != "teacher" or canonical else np.inf,
+                                     (teacher_size if k == "teacher" else d,), np.float32)
                        for k, _, d in GROUPS})
     if action_mode == "correction":
         b = correction_bound()
@@ -128,7 +134,8 @@ class TrackingVectorEnv(VectorEnv):
         id's); ``seed``: the seed used when ``reset`` is called without one."""
         self.cfg = id_config(family, backend, env_config)
         self.num_envs, self.action_mode, self.teacher_spec = int(num_envs), action_mode, teacher
-        self.single_observation_space, self.single_action_space = single_spaces(action_mode)
+        self.single_observation_space, self.single_action_space = single_spaces(
+            action_mode, _teacher(teacher)[0].observation_size)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._seed = seed

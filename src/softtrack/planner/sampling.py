@@ -133,8 +133,8 @@ class PlannerPolicy:
         return out
 
     def __call__(self, inp, mean: np.ndarray | None = None) -> np.ndarray:
-        """``mean``: the teacher's mean for ``inp.teacher`` when the caller already has it (distillation)."""
-        mean = self.teacher.act(inp.teacher) if mean is None else mean
+        """``mean``: the teacher's mean for ``inp.teacher_input`` when the caller already has it (distillation)."""
+        mean = self.teacher.act(inp.teacher_input) if mean is None else mean
         if self.since >= self.cfg.interval:
             if self.world is None:
                 raise RuntimeError("PlannerPolicy needs bind(runner) before it is called")
@@ -184,7 +184,7 @@ class PlannerPolicy:
         score = np.zeros(K * M * N)
         first = np.tile(mean, (K * M, 1))  # the real environment's teacher action, on its real observation
         for t in range(cfg.horizon):
-            base = first if t == 0 else self.teacher.act(w.observation())
+            base = first if t == 0 else self.teacher.act(w.teacher_input())
             corr = self.correction(flat, t)
             score += w.step(base + corr)
             if cfg.effort_weight > 0:

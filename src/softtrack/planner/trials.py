@@ -26,12 +26,13 @@ from __future__ import annotations
 import numpy as np
 
 from softtrack.env.core import write_teacher_observation
+from softtrack.env.observations import gravity_in_body
 from softtrack.env.rewards import KernelWidths
 from softtrack.env.terminations import AnchorPosTermination, anchor_ori_error_sq, anchor_ori_full, tile_boundary
 from softtrack.host.mujoco_host import MujocoHost
 from softtrack.planner.config import PlannerConfig, PlannerInputError
 from softtrack.planner.model import whole_patch
-from softtrack.teacher import OBS_CLIP, OBS_SIZE
+from softtrack.teacher import OBS_CLIP, OBS_SIZE, CanonicalView
 from softtrack.teacher import OBS_SLICES as S
 
 
@@ -112,6 +113,8 @@ class TrialWorld:
         self.core, self.refs = core, runner.refs
         self.term = AnchorPosTermination(n * k, core.term_cfg)
         self.obs = np.zeros((n * k, OBS_SIZE), np.float32)
+        view = getattr(runner, "teacher_view", None)
+        self.view = (view or CanonicalView(n)).replica(self.src)  # the teacher's view of every trial
         self.prev_action = self.obs[:, S["actions"]]
         self.frame = np.zeros(n * k, np.int64)
         self.age_steps = np.zeros(n * k, np.int64)
@@ -151,6 +154,8 @@ class TrialWorld:
         self.tile_lo, self.tile_hi = core.tile_lo[src], core.tile_hi[src]
         self.term.over_s[:] = (core.anchor_term.over_s if estimate is None else estimate[2])[src]
         self.prev_action[:] = r.prev_action[src]
+        if getattr(r, "teacher_view", None) is not None:
+            self.view.load_from(r.teacher_view, src)  # its histories as the real environment's teacher saw them
         self.failed[:] = False
         self.failed_at[:] = -1
         self.host.diverged[:] = False
@@ -167,6 +172,14 @@ class TrialWorld:
         return write_teacher_observation(
             self.obs, b["qstate"][:, self._proprio_idx] - self._proprio_offset, self.refs.command[rows],
             np.einsum("nki,nkj->nij", torso, self.refs.torso_rot_2col[rows]).reshape(-1, 6))
+
+    def teacher_input(self) -> np.ndarray:
+        """The teacher's own input for every trial: its view (pushed once per trial step) of the noise-free
+        observation."""
+        q = self.host.buffers["qpos"][:, 3:7]
+        rows = self.rows()
+        return self.view.observe(self.observation(), q, gravity_in_body(q), self.refs, rows,
+                                 self.refs.offset[self.clip] + self.last)
 
     def step(self, action: np.ndarray) -> np.ndarray:
         """One control step of every trial; returns each trial's score for it."""

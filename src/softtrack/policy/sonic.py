@@ -302,11 +302,63 @@ class History:
         self.fresh = s["fresh"].copy()
 
 
+def history_block(cfg: SonicConfig, history: History) -> np.ndarray:
+    """(N, 930): each history term's block (oldest first), in the configuration's order: the decoder's input
+    after the token."""
+    return np.concatenate([history.buf[t.base].reshape(history.n, -1) for t in cfg.decoder
+                           if t.base != "token_state"], axis=1)
+
+
 def decoder_observation(cfg: SonicConfig, token: np.ndarray, history: History) -> np.ndarray:
     """(N, 994) float32: the token, then each history term's block (oldest first), in the configuration's
     order."""
-    parts = [token if t.base == "token_state" else history.buf[t.base].reshape(history.n, -1) for t in cfg.decoder]
-    return np.concatenate(parts, axis=1).astype(np.float32)
+    return np.concatenate([token, history_block(cfg, history)], axis=1).astype(np.float32)
+
+
+class SonicView:
+    """GEAR-SONIC's view (softtrack.teacher.CanonicalView's interface): per step the encoder's G1-mode input from
+    the reference's future frames and the robot's pelvis orientation, and the decoder's histories pushed from the
+    loop's canonical values (pelvis angular velocity, joint angles relative to the default pose, joint
+    velocities, the previous action, all as the loop observed them: corrupted where it corrupts) and the gravity
+    direction as observed. Its output, (N, encoder size + 930): the encoder's input, then the decoder's input
+    after the token; SonicTeacher.act and its PyTorch mirror are functions of it alone."""
+
+    def __init__(self, cfg: SonicConfig, n: int):
+        self.cfg, self.n = cfg, n
+        self.history = History(n, cfg.history)
+
+    @property
+    def size(self) -> int:
+        return self.cfg.encoder_size + self.cfg.decoder_size - TOKEN_SIZE
+
+    def observe(self, canonical, pelvis_quat, gravity, refs, rows, last_rows) -> np.ndarray:
+        from softtrack.teacher import OBS_SLICES as S
+
+        self.history.push({"his_base_angular_velocity": canonical[:, S["base_ang_vel"]],
+                           "his_body_joint_positions": to_isaaclab(canonical[:, S["dof_pos"]]),
+                           "his_body_joint_velocities": to_isaaclab(canonical[:, S["dof_vel"]]),
+                           "his_last_actions": to_isaaclab(canonical[:, S["actions"]]),
+                           "his_gravity_dir": gravity})
+        enc = encoder_observation(self.cfg, refs.command[:, :29], refs.command[:, 29:58], refs.root_quat,
+                                  np.asarray(rows), np.asarray(last_rows), pelvis_quat)
+        return np.concatenate([enc, history_block(self.cfg, self.history)], axis=1).astype(np.float32)
+
+    def reset(self, envs) -> None:
+        self.history.reset(envs)
+
+    def state(self) -> dict:
+        return self.history.state()
+
+    def load_state(self, s: dict) -> None:
+        self.history.load_state(s)
+
+    def replica(self, src) -> "SonicView":
+        return SonicView(self.cfg, len(src))
+
+    def load_from(self, view: "SonicView", src) -> None:
+        src = np.asarray(src)
+        self.history.buf = {k: v[src].copy() for k, v in view.history.buf.items()}
+        self.history.fresh = view.history.fresh[src].copy()
 
 
 # ---- the files ------------------------------------------------------------------------------------------
@@ -335,8 +387,9 @@ def _session(path: Path, want_in: str, want_out: str, size: int | None, out_size
 
 @dataclass
 class SonicTeacher:
-    """GEAR-SONIC's encoder and decoder from a user's folder, as softtrack's teacher (evaluation only: see
-    docs/teachers.md). Its identity in every run directory: the layout and each file's SHA256."""
+    """GEAR-SONIC's encoder and decoder from a user's folder, as softtrack's teacher (docs/teachers.md): a
+    function of the input its view (``observer``) builds, through its ONNX sessions (``act``) or their PyTorch
+    mirror (``torch_module``). Its identity in every run directory: the layout and each file's SHA256."""
     directory: Path
     layout: str
     config: SonicConfig
@@ -379,21 +432,49 @@ class SonicTeacher:
             if sha256_file(self.directory / f) != h:
                 raise TeacherIntegrityError(f"SONIC file {self.directory / f} changed during the run")
 
-    def step(self, enc_obs: np.ndarray, history: History) -> np.ndarray:
-        """Raw actions (N, 29), IsaacLab order: the encoder's token, then the decoder, one environment at a
-        time (the published files take batch 1)."""
-        n = len(enc_obs)
-        tokens = np.concatenate([self.encoder.run(None, {"obs_dict": enc_obs[i:i + 1]})[0] for i in range(n)])
-        dec = decoder_observation(self.config, tokens.reshape(n, -1), history)
-        return np.concatenate([self.decoder.run(None, {"obs_dict": dec[i:i + 1]})[0] for i in range(n)])
+    @property
+    def observation_size(self) -> int:
+        """The width of its input as its view builds it: the encoder's, then the decoder's after the token."""
+        return self.config.encoder_size + self.config.decoder_size - TOKEN_SIZE
 
-    def act(self, canonical):
-        raise SonicInputError("the SONIC teacher needs the reference's future and its own histories: it runs as "
-                              "`softtrack evaluate --policy teacher --teacher sonic:DIR` only (docs/teachers.md)")
+    def observer(self, n_envs: int) -> SonicView:
+        return SonicView(self.config, n_envs)
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        """Mean action (N, 29) in our joint order from its view's input (N, observation_size): the encoder's
+        token, then the decoder, one environment at a time (the published files take batch 1)."""
+        x = np.asarray(x, np.float32)
+        n, e = len(x), self.config.encoder_size
+        tokens = np.concatenate([self.encoder.run(None, {"obs_dict": x[i:i + 1, :e]})[0] for i in range(n)])
+        dec = np.concatenate([tokens.reshape(n, -1), x[:, e:]], axis=1)
+        raw = np.concatenate([self.decoder.run(None, {"obs_dict": dec[i:i + 1]})[0] for i in range(n)])
+        return from_isaaclab(raw)
 
     def torch_module(self):
-        raise SonicInputError("the SONIC teacher has no PyTorch mirror here: residual training, the planner and "
-                              "distillation need one; it runs in `softtrack evaluate --policy teacher` only")
+        """The same map as ``act`` in PyTorch, batched: both files' graphs interpreted with torch operators
+        (softtrack.teacher.torch_teacher_from_onnx; an operator it does not know is refused by name)."""
+        import torch
+
+        from softtrack.teacher import torch_teacher_from_onnx
+
+        enc = torch_teacher_from_onnx(self.directory / FILES[0], self.hashes[FILES[0]], ("obs_dict", "encoded_tokens"))
+        dec = torch_teacher_from_onnx(self.directory / FILES[1], self.hashes[FILES[1]], ("obs_dict", "action"))
+        width, order = self.config.encoder_size, list(ISAACLAB_OF_MUJOCO)
+
+        class SonicMirror(torch.nn.Module):
+            def __init__(self):
+                super().__init__()
+                self.encoder, self.decoder = enc, dec
+                self.register_buffer("order", torch.as_tensor(order, dtype=torch.long))
+
+            def forward(self, x):
+                token = self.encoder(x[..., :width]).reshape(*x.shape[:-1], TOKEN_SIZE)
+                return self.decoder(torch.cat([token, x[..., width:]], dim=-1)).index_select(-1, self.order)
+
+        module = SonicMirror()
+        for p in module.parameters():
+            p.requires_grad_(False)
+        return module
 
 
 def load_sonic(spec: str) -> SonicTeacher:
@@ -429,5 +510,5 @@ def is_sonic(spec: str | None) -> bool:
     return bool(spec) and str(spec).startswith(PREFIX)
 
 
-__all__ = ["PREFIX", "SonicTeacher", "load_sonic", "is_sonic", "sonic_drive", "encoder_observation",
+__all__ = ["PREFIX", "SonicTeacher", "SonicView", "load_sonic", "is_sonic", "sonic_drive", "encoder_observation",
            "decoder_observation", "History", "read_config", "ISAACLAB_JOINT_NAMES"]

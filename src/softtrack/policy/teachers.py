@@ -54,6 +54,7 @@ from softtrack.teacher import (
     DEFAULT_TEACHER,
     OBS_SIZE,
     OBS_SLICES,
+    CanonicalView,
     OnnxTeacher,
     known_teacher,
     teacher_asset,
@@ -107,6 +108,14 @@ class Teacher:
     @property
     def sha256(self) -> str:
         return self.session.sha256
+
+    observation_size = OBS_SIZE
+    """The width of the teacher's input as its view builds it (the canonical 154 values)."""
+
+    def observer(self, n_envs: int) -> CanonicalView:
+        """The view that builds this teacher's input for ``n_envs`` environments (softtrack.teacher.CanonicalView:
+        the canonical values themselves)."""
+        return CanonicalView(n_envs)
 
     def teacher_input(self, canonical: np.ndarray) -> np.ndarray:
         """The file's own input (N, input_size) from the canonical (N, 154) values."""
@@ -397,6 +406,25 @@ def mjlab_adapter(session: OnnxTeacher, name: str) -> Teacher:
 
 
 ADAPTERS = {"holosoma": (HOLOSOMA_KEYS, holosoma_adapter), "mjlab": (MJLAB_KEYS, mjlab_adapter)}
+
+
+def windows_teacher(teacher, spec: str | None) -> str:
+    """Whose window sets (``--clips dev|train|reserved``) a run over this teacher uses: a registered teacher's
+    own; GEAR-SONIC (a generalist) the default teacher's dance; any other file the name it was given by."""
+    if teacher.registered:
+        return teacher.name
+    return DEFAULT_TEACHER if teacher.convention == "sonic" else (spec or DEFAULT_TEACHER)
+
+
+def record_identity(config_json: Path, teacher) -> None:
+    """Files the user pointed at (GEAR-SONIC's folder): their layout and SHA256s written beside the settings in a
+    run's config.json (``teacher_identity``); a registered or single-file teacher's hash is in the run already."""
+    if teacher.convention != "sonic":
+        return
+    from softtrack.provenance import write_json
+
+    written = json.loads(Path(config_json).read_text())
+    write_json(Path(config_json), {**written, "teacher_identity": teacher.info()})
 
 
 def load_teacher(spec: str | None = None) -> Teacher:

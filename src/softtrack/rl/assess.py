@@ -25,7 +25,7 @@ TRACKING_TERMS = ("tracking_anchor_pos", "tracking_anchor_ori", "tracking_relati
 def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: int, seed: int = 0,
                       obs_noise: bool = True) -> dict:
     from softtrack.policy.checkpoint import build_actor, load_checkpoint
-    from softtrack.policy.teachers import load_teacher
+    from softtrack.policy.teachers import load_teacher, windows_teacher
 
     ck = load_checkpoint(checkpoint)
     teacher = load_teacher(ck.get("teacher"))  # checkpoints before teachers were selectable: the default
@@ -37,7 +37,8 @@ def assess_checkpoint(checkpoint: Path, env_cfg: EnvConfig, n_envs: int, steps: 
     from softtrack.motion.library import resolve_clips
 
     env = TrackingEnv(env_cfg, n_envs, lambda o: actor.teacher_mean(torch.from_numpy(o)).numpy(), seed=seed,
-                      clips=resolve_clips(env_cfg.clips, teacher.name), drive=teacher.drive)
+                      clips=resolve_clips(env_cfg.clips, windows_teacher(teacher, ck.get("teacher"))), drive=teacher.drive,
+                      teacher_view=teacher.observer(n_envs))
     tracking, root_sq, failures, steps_done = 0.0, 0.0, 0, 0
     for _ in range(steps):
         o = env.obs

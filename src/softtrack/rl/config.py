@@ -115,7 +115,8 @@ class TrainConfig:
     """Rollouts between periodic checkpoints (and resume points)."""
     teacher: str = DEFAULT_TEACHER
     """The frozen tracking teacher under the residual: a registered name (holosoma-ppo, holosoma-fastsac)
-    or the path of an ONNX export in the holosoma or mjlab convention (policy/teachers.py); window-set
+    or the path of an ONNX export in the holosoma or mjlab convention (policy/teachers.py), or sonic:DIR (your
+    GEAR-SONIC folder: docs/teachers.md); window-set
     --env.clips are that teacher's clip sets."""
     teacher_ankle_offset: float = 0.0
     """Diagnostic handicap: add this constant to the teacher's ankle-pitch outputs (learning tests)."""

@@ -67,7 +67,7 @@ class Trainer:
         """``run``: the run directory (None on every torchrun process but the first, which alone
         writes); ``ranks``: the processes splitting the environments (None: this one alone)."""
         from softtrack.motion.library import resolve_clips
-        from softtrack.policy.teachers import load_teacher
+        from softtrack.policy.teachers import load_teacher, windows_teacher
 
         cfg = effective(cfg)
         self.cfg, self.run, self.progress = cfg, run, progress
@@ -111,9 +111,9 @@ class Trainer:
         self.ppo = PPO(self.actor, self.critic, cfg.ppo, self.ranks)
         self.explored_host = None if self.ppo.explored is None else self.ppo.explored.cpu()
         self.gen = torch.Generator().manual_seed(cfg.seed)
-        clips = resolve_clips(cfg.env.clips, self.teacher.name if self.teacher.registered else cfg.teacher)
+        clips = resolve_clips(cfg.env.clips, windows_teacher(self.teacher, cfg.teacher))
         self.env = TrackingEnv(cfg.env, n_local, self._teacher_mean, seed=cfg.seed, clips=clips,
-                               drive=self.teacher.drive,
+                               drive=self.teacher.drive, teacher_view=self.teacher.observer(n_local),
                                part=None if self.ranks.world == 1 else (self.offset, cfg.envs))
         self.rollout = 0
         self.transitions = 0
@@ -144,7 +144,8 @@ class Trainer:
     def collect(self) -> tuple[dict, dict]:
         cfg, env = self.cfg.ppo, self.env
         T, N = cfg.steps_per_rollout, self.env.n
-        keys = {"teacher_obs": 154, "actor_obs": ACTOR_SIZE, "critic_obs": CRITIC_SIZE, "actions": 29, "mean": 29}
+        keys = {"teacher_obs": self.teacher.observation_size, "actor_obs": ACTOR_SIZE, "critic_obs": CRITIC_SIZE,
+                "actions": 29, "mean": 29}
         buf = {k: torch.zeros(T, N, d) for k, d in keys.items()}
         buf["log_prob"], buf["rewards"] = torch.zeros(T, N), torch.zeros(T, N)
         buf["done"], buf["truncated"] = torch.zeros(T, N), torch.zeros(T, N)
@@ -445,6 +446,10 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
     run = RunDir(cfg.out, "train", cfg) if ranks.main else None  # the first process alone writes
     progress = progress and ranks.main
     trainer = Trainer(cfg, run, progress, init, ranks)
+    if run is not None:
+        from softtrack.policy.teachers import record_identity
+
+        record_identity(run.path / "config.json", trainer.teacher)
     if resume_state is not None:
         trainer.load_resume(resume_state)
         for log in ("train.jsonl", "checkpoints.jsonl"):

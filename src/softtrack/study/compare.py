@@ -83,7 +83,7 @@ class CompareConfig:
     seeds: str = "24-31"
     """Evaluation seeds: a list and ranges, e.g. 24-31, 23,24 or 24-26,30."""
     teacher: str = DEFAULT_TEACHER
-    """The frozen tracking teacher under every policy (a registered name or an ONNX path, as for evaluate)."""
+    """The frozen tracking teacher under every policy (a registered name, an ONNX path or sonic:DIR, as for evaluate)."""
     families: tuple[Family, ...] = ("ground", "sand", "mud", "mixed_rocks")
     """Terrain families (the protocol's four by default)."""
     clips: tuple[str, ...] = ("dev",)

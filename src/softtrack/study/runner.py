@@ -39,7 +39,7 @@ class StudyConfig:
     soil: Literal["rigid", "surrogate", "mpm"] | None = None
     """Override the plan's soil backend (e.g. `surrogate` to run the report plan on a CPU); recorded."""
     teacher: str | None = None
-    """Override the plan's teacher (a registered name or an ONNX export's path; default: the plan's, else
+    """Override the plan's teacher (a registered name, an ONNX export's path or sonic:DIR; default: the plan's, else
     holosoma-ppo); registered with the file's SHA256 and passed to every phase and evaluation."""
     parallel: bool = False
     """Run the arms' processes at the same time (independent processes; on 2 cores, slower)."""

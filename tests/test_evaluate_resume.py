@@ -48,7 +48,8 @@ def _same_results(a: Path, b: Path, drop=()) -> None:
         if name == "evaluation.json" and drop:
             ja, jb = (json.loads((d / name).read_text()) for d in (a, b))
             for k in drop:
-                ja.get("planner", {}).pop(k, None), jb.get("planner", {}).pop(k, None)
+                for part in ("planner", "mpc"):
+                    ja.get(part, {}).pop(k, None), jb.get(part, {}).pop(k, None)
             assert ja == jb
         else:
             assert (a / name).read_bytes() == (b / name).read_bytes(), name
@@ -91,11 +92,14 @@ def test_killed_anywhere_and_resumed_it_ends_byte_identical(tmp_path):
     assert not (d / "resume.pkl").exists()  # finished: nothing left to continue
 
 
-@pytest.mark.parametrize("policy", ["soil-residual-v2", "planner"])
+@pytest.mark.parametrize("policy", ["soil-residual-v2", "planner", "mpc"])
 def test_a_policy_with_state_resumes_exactly(tmp_path, policy):
-    """The residual's observation history and the planner's warm-started plan are part of the resume point."""
+    """The residual's observation history, the planner's warm-started plan and the MPC's state (its estimate's
+    streams, drift and height counter; its model soil's heightfield, identified scales, covariance and load-sensor
+    streams) are part of the resume point. Mutations tried for the MPC (each fails the comparison): the model's
+    theta/P left out of the snapshot; the estimate's drift not restored; the load sensors' streams not restored."""
     extra = ["--policy", policy, "--duration", "2"]
-    if policy == "planner":
+    if policy in ("planner", "mpc"):
         extra += ["--planner.samples", "4", "--planner.horizon", "6"]
     full, d = tmp_path / "full", tmp_path / "int"
     r = _run(_args(full, *extra))
@@ -110,11 +114,11 @@ def test_a_policy_with_state_resumes_exactly(tmp_path, policy):
 
 
 def test_a_run_that_cannot_snapshot_keeps_a_partial_evaluation(tmp_path):
-    """The MPC's model has no snapshot: SIGTERM still leaves the episodes so far, marked partial, and says why
-    there is no resume point."""
-    d = tmp_path / "mpc"
-    argv = _args(d, "--policy", "mpc", "--planner.samples", "2", "--planner.horizon", "4", "--duration", "4",
-                 "--checkpoint-every-s", "0.05")
+    """MPM soil has no snapshot (newton's implicit solver keeps warm-start fields it does not expose): SIGTERM still
+    leaves the episodes so far, marked partial, and says why there is no resume point."""
+    d = tmp_path / "mpm"
+    argv = [*EVALUATE, "--soil", "mpm", "--voxel", "0.08", "--depth", "0.06", "--families", "mud", "--clips",
+            "dev:dev0_5s", "--duration", "2", "--checkpoint-every-s", "0.05", "--out", str(d)]
     log = tmp_path / "err.txt"
     with open(log, "w") as f:
         p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=f, text=True)
@@ -127,7 +131,7 @@ def test_a_run_that_cannot_snapshot_keeps_a_partial_evaluation(tmp_path):
     err = log.read_text()
     assert p.returncode == 128 + signal.SIGTERM, err
     part = json.loads((d / "evaluation.json").read_text())["partial"]
-    assert part["resume"] is None and "no snapshot" in part["why_no_resume"]
+    assert part["resume"] is None and "cannot snapshot" in part["why_no_resume"]
     assert "cannot be resumed" in err and not (d / "resume.pkl").exists()
 
 

@@ -98,8 +98,8 @@ class EvaluateConfig:
     checkpoint_every_s: float = 60.0
     """Wall-clock seconds between resume points (OUT/resume.pkl, its SHA256 in OUT/resume.json, written atomically),
     and one when interrupted (SIGTERM, SIGINT: then a partial evaluation.json, marked partial, with the episodes
-    ended so far). 0: a resume point only when interrupted. Not possible on MPM soil, for --policy mpc or while
-    recording (their state has no snapshot): those write the partial evaluation only."""
+    ended so far). 0: a resume point only when interrupted. Not possible on MPM soil or while recording (their
+    state has no snapshot): those write the partial evaluation only."""
     resume: Path | None = None
     """Continue the interrupted evaluation in this folder from its last resume point, with its recorded settings
     (leave the other options out; --host-threads and --checkpoint-every-s may change). It ends byte-identical to

@@ -60,6 +60,20 @@ class StateEstimate:
         self.yaw_drift[env] = 0.0
         self.term.reset([env])
 
+    def snapshot(self) -> dict:
+        return {"rngs": [r.bit_generator.state for r in self.rngs], "over_s": self.term.over_s.copy(),
+                "drift": self.drift.copy(), "yaw_drift": self.yaw_drift.copy(),
+                "qpos": None if self.qpos is None else self.qpos.copy(),
+                "qvel": None if self.qvel is None else self.qvel.copy()}
+
+    def restore(self, snap: dict) -> None:
+        for r, st in zip(self.rngs, snap["rngs"], strict=True):
+            r.bit_generator.state = st
+        self.term.over_s[:] = snap["over_s"]
+        self.drift[:], self.yaw_drift[:] = snap["drift"], snap["yaw_drift"]
+        self.qpos = None if snap["qpos"] is None else snap["qpos"].copy()
+        self.qvel = None if snap["qvel"] is None else snap["qvel"].copy()
+
     def update(self, inp, ref_pos: np.ndarray, age_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """This control step's estimate (qpos (N, nq), qvel (N, nv)); also steps the estimate's own
         sustained-height counter against the reference pelvis ``ref_pos`` at episode age ``age_s``."""

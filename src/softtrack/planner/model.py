@@ -35,6 +35,7 @@ estimate times exp(spread (2m / (M - 1) - 1)) on its stiffness and damping scale
 
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import asdict, replace
 
@@ -154,6 +155,22 @@ class SoilModel:
 
     def reset(self, env_ids) -> None:
         self.soil.reset(env_ids)
+
+    # ---- exact resume ----------------------------------------------------------------------------
+    _STATE = ("theta", "P", "gain", "contact_ticks", "updates", "ticks", "_res_sq", "_res_n", "log")
+
+    def snapshot(self) -> dict:
+        rngs = [self.rng] if self.rngs is None else self.rngs
+        return {"soil": self.soil.snapshot(), "rngs": [r.bit_generator.state for r in rngs],
+                **{k: copy.deepcopy(getattr(self, k)) for k in self._STATE}}
+
+    def restore(self, snap: dict) -> None:
+        for k in self._STATE:
+            setattr(self, k, copy.deepcopy(snap[k]))
+        for r, st in zip([self.rng] if self.rngs is None else self.rngs, snap["rngs"], strict=True):
+            r.bit_generator.state = st
+        self.soil.restore(snap["soil"])
+        self.soil.set_world_materials(np.arange(self.n), self.materials(np.ones(1)))
 
     # ---- identification ------------------------------------------------------------------------
     def regressors(self) -> tuple[np.ndarray, np.ndarray]:

@@ -67,7 +67,19 @@ class MPCPolicy(PlannerPolicy):
         self.estimate_steps = 0
 
     def snapshot(self) -> dict:
-        raise NotImplementedError("the MPC's soil model and state estimate have no snapshot")
+        """The planner's state, the estimate's (its streams, drift, counter), the model soil's (its heightfield,
+        identification and sensor streams) and the logged estimate errors: an exact resume."""
+        return {**super().snapshot(), "estimate": self.estimate.snapshot(),
+                "soil_model": None if self.soil_model is None else self.soil_model.snapshot(),
+                "estimate_errors": (self.estimate_error_sum.copy(), self.estimate_error_max.copy(), self.estimate_steps)}
+
+    def restore(self, snap: dict) -> None:
+        super().restore(snap)
+        self.estimate.restore(snap["estimate"])
+        if self.soil_model is not None:
+            self.soil_model.restore(snap["soil_model"])
+        s, m, self.estimate_steps = snap["estimate_errors"]
+        self.estimate_error_sum, self.estimate_error_max = s.copy(), m.copy()
 
     def reset(self, env: int) -> None:
         super().reset(env)

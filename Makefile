@@ -49,23 +49,26 @@ coverage: assets
 	  echo "line coverage of src/softtrack: $$($(BIN)/python -m coverage report --format=total)% (.test-results/coverage.json)"
 
 # The slow checks; holosoma-inference's loader runs in its own venv (.venv-holosoma): it is not in .[test]
-# because it brings the robot side's pin, wandb, evdev, netifaces and zmq (docs/ecosystem.md).
+# because it brings the robot side's pin, wandb, evdev, netifaces and zmq (docs/ecosystem.md); the retargeter in
+# .venv-retarget (below: its mujoco pin differs from ours).
 HOLOSOMA_VENV := .venv-holosoma
+RETARGET_VENV := .venv-retarget
 $(HOLOSOMA_VENV)/.installed-stamp:
 	$(PYTHON) -m venv $(HOLOSOMA_VENV)
 	$(HOLOSOMA_VENV)/bin/python -m pip install --disable-pip-version-check -q holosoma-inference==0.1.3
 	touch $@
 
-test-slow: assets $(HOLOSOMA_VENV)/.installed-stamp
-	SOFTTRACK_HOLOSOMA_PYTHON=$(HOLOSOMA_VENV)/bin/python $(BIN)/python -m pytest -m slow -q -n $(PYTEST_WORKERS) \
+test-slow: assets $(HOLOSOMA_VENV)/.installed-stamp $(RETARGET_VENV)/.installed-stamp
+	SOFTTRACK_HOLOSOMA_PYTHON=$(HOLOSOMA_VENV)/bin/python SOFTTRACK_RETARGET_VENV=$(CURDIR)/$(RETARGET_VENV) \
+	  $(BIN)/python -m pytest -m slow -q -n $(PYTEST_WORKERS) \
 	  --dist loadgroup --durations=10 --junitxml=.test-results/slow.xml
 
 bench: assets
 	$(BIN)/python benchmarks/run_all.py --device $(DEVICE)
 
-# docs/leaderboard.md through `softtrack compare` over seeds 24-31, the planner over 24-26 (WORKERS side by side); the
+# docs/leaderboard.md through `softtrack compare` over seeds 24-31, the planner too (WORKERS side by side); the
 # evaluations stay in runs/leaderboard, so a second run only adds what is missing. The planner row takes
-# about 20 minutes per seed on one core here, the others seconds.
+# 15-20 minutes per seed on one core here (about 2.3 hours for eight), the others seconds.
 WORKERS ?= 1
 leaderboard: assets
 	$(BIN)/python scripts/leaderboard.py --workers $(WORKERS)
@@ -82,7 +85,6 @@ mutate: assets
 # A G1 motion retargeted from human motion by holosoma-retargeting, in its own venv (.venv-retarget: torch 2.13.0
 # CPU, the package, mujoco 3.11.0: newer mujoco leaves its joints at zero), written as a clip under runs/retarget
 # (scripts/retarget_holosoma.py; about 5 minutes on one core, 2 GB of venv).
-RETARGET_VENV := .venv-retarget
 $(RETARGET_VENV)/.installed-stamp:
 	$(PYTHON) -m venv $(RETARGET_VENV)
 	$(RETARGET_VENV)/bin/python -m pip install --disable-pip-version-check -q torch==2.13.0

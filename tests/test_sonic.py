@@ -452,3 +452,40 @@ def test_train_distill_and_the_mpc_run_over_sonic(sonic_dir, tmp_path, capsys):
                  "--out", str(tmp_path / "m")]) == 0
     ev = json.loads((tmp_path / "m" / "evaluation.json").read_text())
     assert ev["policy"]["teacher_convention"] == "sonic" and ev["policy"]["policy"] == "mpc"
+
+
+@pytest.mark.slow
+def test_make_retarget_writes_a_clip_that_is_listed_and_evaluates(tmp_path, capsys):
+    """holosoma-retargeting's own retargeter (its venv, `make test-slow` builds .venv-retarget and names its python
+    in SOFTTRACK_RETARGET_VENV) on its OMOMO demo motion, through scripts/retarget_holosoma.py: the clip it writes is
+    listed by `softtrack clips --paths` and evaluated by the holosoma teacher through `--clips PATH` on ground (the
+    teacher may fail on it; the data path must not). About 3 minutes on one core. Mutation tried: the script
+    passing the retargeter's rate halved to clip_from_qpos fails it (the clip lasts twice the motion)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from softtrack import cli
+
+    venv = os.environ.get("SOFTTRACK_RETARGET_VENV")
+    if not venv:
+        pytest.skip("needs holosoma-retargeting's venv: run `make test-slow` (it builds .venv-retarget)")
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "retarget"
+    r = subprocess.run([sys.executable, str(root / "scripts" / "retarget_holosoma.py"), "--out", str(out),
+                        "--venv", venv], capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stderr[-3000:]
+    clip = out / "sub3_largebox_003.npz"
+    prov = json.loads((out / "sub3_largebox_003.json").read_text())
+    raw = prov["retargeter"]
+    assert prov["clip"]["fps"] == 50 and prov["clip"]["duration_s"] > 6.0
+    # the clip lasts what the retargeter's motion lasts (its frames at its own rate)
+    assert abs(prov["clip"]["duration_s"] - (raw["frames"] - 1) / raw["fps"]) <= 0.02, prov
+    capsys.readouterr()
+    assert cli.main(["clips", "--paths", str(out)]) == 0
+    assert "sub3_largebox_003" in capsys.readouterr().out
+    ev = tmp_path / "ev"
+    assert cli.main(["evaluate", "--clips", str(clip), "--families", "ground", "--duration", "2", "--out", str(ev)]) == 0
+    fam = json.loads((ev / "evaluation.json").read_text())["families"]["ground"]
+    assert fam["control_steps"] > 0 and np.isfinite(fam["root_rmse_m"])

@@ -43,6 +43,14 @@ def _interrupt(argv, run_dir: Path, sig: int, delay_s: float) -> subprocess.Comp
     return subprocess.CompletedProcess(argv, p.returncode, out, err)
 
 
+def _point(d: Path) -> bytes:
+    """The run's resume point record now (b"" once a finished run has removed it)."""
+    try:
+        return (d / "resume.json").read_bytes()
+    except FileNotFoundError:
+        return b""
+
+
 def _same_results(a: Path, b: Path, drop=()) -> None:
     for name in RESULT_FILES:
         if name == "evaluation.json" and drop:
@@ -57,7 +65,9 @@ def _same_results(a: Path, b: Path, drop=()) -> None:
 
 def test_killed_anywhere_and_resumed_it_ends_byte_identical(tmp_path):
     """First a SIGTERM (a partial evaluation, marked partial; exit status 143), then SIGKILLs at random points
-    (no handler runs: the last periodic resume point counts), each followed by --resume, until it finishes."""
+    (no handler runs: the last periodic resume point counts), each followed by --resume, until it finishes. Each
+    kill comes at a random moment after the resumed run wrote a resume point of its own (a fixed delay let an
+    unloaded machine finish before the first kill)."""
     full = tmp_path / "full"
     r = _run(_args(full, "--duration", "6"))
     assert r.returncode == 0, r.stderr
@@ -74,8 +84,12 @@ def test_killed_anywhere_and_resumed_it_ends_byte_identical(tmp_path):
     for _ in range(6):
         resumed = [*EVALUATE, "--resume", str(d), "--checkpoint-every-s", "0.1"]
         if kills < 3:
+            before = _point(d)
             p = subprocess.Popen(resumed, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            time.sleep(rng.uniform(2.0, 4.0))  # start-up is about 2 s here
+            t0 = time.time()  # killed once it has written a resume point of its own, at a random moment after that
+            while p.poll() is None and _point(d) == before and time.time() - t0 < 300:
+                time.sleep(0.01)
+            time.sleep(rng.uniform(0.0, 0.3))
             if p.poll() is None:
                 p.send_signal(signal.SIGKILL)
                 kills += 1

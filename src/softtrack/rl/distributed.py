@@ -150,9 +150,12 @@ class Ranks:
 
             raise TrainingGuardError(f"{what}: the {self.world} processes hold different weights ({every})")
 
-    def close(self) -> None:
+    def close(self, finished: bool = False) -> None:
+        """``finished``: every rank ended its training, so they meet at a barrier and destroy the group together."""
         if self.world > 1:
             import torch.distributed as dist
 
             if dist.is_initialized():
+                if finished:
+                    dist.barrier()
                 dist.destroy_process_group()

@@ -481,7 +481,7 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
         if run is not None:
             run.finish(status, **kw)
 
-    tb = None
+    tb, finished = None, False
     try:
         try:
             from tensorboardX import SummaryWriter
@@ -492,6 +492,7 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
             tb = None
         with open(run.path / "train.jsonl" if run is not None else os.devnull, "a") as log_file:
             final_sha = trainer.train(log_file, tb)
+        finished = True
     except Interrupted as e:
         finish("interrupted", signal=e.signum, rollout=trainer.rollout, resume_note=trainer.resume_note, **info)
         if run is not None:
@@ -511,14 +512,18 @@ def run_training(cfg: TrainConfig, progress: bool = True) -> dict:
             tb.close()
         for s, h in previous.items():
             signal.signal(s, h)
-        ranks.close()
+        ranks.close(finished)
     from softtrack.soil.coupling import isolation_receipt
 
     info["isolation"] = isolation_receipt(trainer.env.coupling)
     result = {"final_checkpoint": str(Path(cfg.out) / "checkpoints" / "final.pt"), "final_sha256": final_sha,
               "rollouts": trainer.rollout, "transitions": trainer.transitions, "resume_note": trainer.resume_note, **info}
     if run is None:  # another torchrun process: the first one writes the run directory
-        return {**result, "rank": ranks.rank}
+        # it ends here, without the interpreter's teardown: gloo's worker threads, torn down with it after the
+        # group was destroyed, aborted that process now and then ("terminate called without an active
+        # exception", 2 of 8 two-rank runs here), though its training had ended and rank 0 had written everything
+        sys.stdout.flush(), sys.stderr.flush()
+        os._exit(0)
     write_json(run.path / "result.json", result)
     run.finish("ok", **result)
     return result

@@ -91,7 +91,8 @@ class CanonicalView:
     output to the teacher, which is then a function of that input alone (``act``, its PyTorch mirror). The
     interface (GEAR-SONIC's view, policy/sonic.py, has state: its histories):
 
-    - ``size``: the width of the teacher's input;
+    - ``size``: the width of the teacher's input; ``canonical_only``: True where the input is the canonical values
+      themselves (the loops then skip building the rest, which is on their hot paths: the planner's trials);
     - ``observe(canonical, pelvis_quat, gravity, refs, rows, last_rows)``: this step's input (N, size), once per
       step (a stateful view pushes the step into its histories); ``canonical`` (N, 154) as the loop built it
       (corrupted or not), ``pelvis_quat`` (N, 4) wxyz, ``gravity`` (N, 3) the gravity direction in the pelvis
@@ -102,6 +103,7 @@ class CanonicalView:
       the state of ``view``'s environment ``src[i]`` (the planner's trials)."""
 
     size = OBS_SIZE
+    canonical_only = True
 
     def __init__(self, n: int = 0):
         self.n = n

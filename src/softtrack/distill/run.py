@@ -176,14 +176,12 @@ def checkpoint(cfg: DistillConfig, teacher, actor, r: int, chunks: list[dict], f
 
 def run_distill(cfg: DistillConfig, progress: bool = True) -> dict:
     from softtrack.motion.library import resolve_clips
-    from softtrack.policy.teachers import load_teacher, windows_teacher
+    from softtrack.policy.teachers import load_teacher, record_identity, windows_teacher
 
     cfg.check()
     teacher = load_teacher(cfg.teacher)
     clips = resolve_clips(cfg.clips, windows_teacher(teacher, cfg.teacher))
     state = register(cfg, clips)
-    from softtrack.policy.teachers import record_identity
-
     record_identity(cfg.out / "config.json", teacher)
     say = print if progress else (lambda *a, **k: None)
     actor = build_actor(teacher.torch_module(), seed=cfg.seed)  # round 0's student is the teacher itself

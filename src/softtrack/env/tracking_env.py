@@ -314,8 +314,9 @@ class TrackingEnv:
         proprio = np.concatenate([noisy["base_ang_vel"], noisy["joint_pos"], noisy["joint_vel"]], axis=1)
         ref_ori = np.einsum("nki,nkj->nij", st.torso_xmat, self.refs.torso_rot_2col[rows]).reshape(-1, 6)
         write_teacher_observation(teacher_obs, proprio, self.refs.command[rows], ref_ori + noisy.pop("anchor_ori"))
-        teacher_obs = self.teacher_view.observe(teacher_obs, st.root_quat, noisy["gravity"], self.refs, rows,
-                                                self.refs.offset[self.core.clip_of] + self.core.last)
+        if not self.teacher_view.canonical_only:
+            teacher_obs = self.teacher_view.observe(teacher_obs, st.root_quat, noisy["gravity"], self.refs, rows,
+                                                    self.refs.offset[self.core.clip_of] + self.core.last)
         self.history.push(noisy)
         self._clean_history.push(sample)
         mean = np.asarray(self.teacher_mean(teacher_obs), np.float32)

@@ -88,6 +88,8 @@ def observe_teacher(view, inp: PolicyInput) -> np.ndarray:
     """The teacher's own input at this step from what ``inp`` holds (a stateful view, GEAR-SONIC's, pushes the step
     into its histories): the canonical values, the pelvis orientation, the gravity direction as observed (with
     this step's corruption) and the reference rows."""
+    if view.canonical_only:
+        return inp.teacher
     q = inp.qpos[:, 3:7]
     return view.observe(inp.teacher, q, O.gravity_in_body(q) + inp.gravity_noise, inp.refs, inp.rows, inp.last_rows)
 

@@ -176,6 +176,8 @@ class TrialWorld:
     def teacher_input(self) -> np.ndarray:
         """The teacher's own input for every trial: its view (pushed once per trial step) of the noise-free
         observation."""
+        if self.view.canonical_only:
+            return self.observation()
         q = self.host.buffers["qpos"][:, 3:7]
         rows = self.rows()
         return self.view.observe(self.observation(), q, gravity_in_body(q), self.refs, rows,

@@ -323,6 +323,8 @@ class SonicView:
     direction as observed. Its output, (N, encoder size + 930): the encoder's input, then the decoder's input
     after the token; SonicTeacher.act and its PyTorch mirror are functions of it alone."""
 
+    canonical_only = False
+
     def __init__(self, cfg: SonicConfig, n: int):
         self.cfg, self.n = cfg, n
         self.history = History(n, cfg.history)

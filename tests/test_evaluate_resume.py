@@ -1,7 +1,7 @@
 """Interrupted evaluations: SIGTERM / SIGINT leave a partial evaluation marked partial and a resume point;
 `--resume DIR` continues from the last resume point and ends byte-identical to the uninterrupted run, however
 often and wherever the run was killed (real `softtrack evaluate` processes, the real teacher, residual and
-planner, the surrogate soil)."""
+planner, the surrogate soil and Newton MPM)."""
 
 from __future__ import annotations
 
@@ -127,12 +127,29 @@ def test_a_policy_with_state_resumes_exactly(tmp_path, policy):
     _same_results(full, d, drop=("planning_s_per_step", "planning_wall_s"))  # this machine's wall time
 
 
+def test_an_mpm_evaluation_resumes_exactly(tmp_path):
+    """Newton MPM soil (the CPU's fixed grid): the particles and the implicit solver's warm starts are in the resume
+    point, so an MPM run interrupted and resumed ends byte-identical too (tests/test_soil_mpm.py has the mutation:
+    the warm starts left out)."""
+    mpm = [*EVALUATE, "--soil", "mpm", "--voxel", "0.08", "--depth", "0.06", "--families", "mud", "--clips",
+           "dev:dev0_5s", "--seed", "24", "--duration", "0.6"]
+    full, d = tmp_path / "full", tmp_path / "int"
+    r = _run([*mpm, "--out", str(full)])
+    assert r.returncode == 0, r.stderr
+    r = _interrupt([*mpm, "--checkpoint-every-s", "0.05", "--out", str(d)], d, signal.SIGINT, 0.0)
+    assert r.returncode == 128 + signal.SIGINT, r.stderr
+    assert json.loads((d / "evaluation.json").read_text())["partial"]["resume"] is not None
+    r = _run([*EVALUATE, "--resume", str(d)])
+    assert r.returncode == 0, r.stderr
+    assert json.loads((d / "receipt.json").read_text())["resumed_from_step"] > 0
+    _same_results(full, d)
+
+
 def test_a_run_that_cannot_snapshot_keeps_a_partial_evaluation(tmp_path):
-    """MPM soil has no snapshot (newton's implicit solver keeps warm-start fields it does not expose): SIGTERM still
-    leaves the episodes so far, marked partial, and says why there is no resume point."""
-    d = tmp_path / "mpm"
-    argv = [*EVALUATE, "--soil", "mpm", "--voxel", "0.08", "--depth", "0.06", "--families", "mud", "--clips",
-            "dev:dev0_5s", "--duration", "2", "--checkpoint-every-s", "0.05", "--out", str(d)]
+    """A recording run has no resume point (its recorder's buffers are not in one): SIGTERM still leaves the
+    episodes so far, marked partial, and says why there is no resume point."""
+    d = tmp_path / "rec"
+    argv = [*_args(d, "--duration", "4", "--checkpoint-every-s", "0.05", "--record")]
     log = tmp_path / "err.txt"
     with open(log, "w") as f:
         p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=f, text=True)
@@ -145,7 +162,7 @@ def test_a_run_that_cannot_snapshot_keeps_a_partial_evaluation(tmp_path):
     err = log.read_text()
     assert p.returncode == 128 + signal.SIGTERM, err
     part = json.loads((d / "evaluation.json").read_text())["partial"]
-    assert part["resume"] is None and "cannot snapshot" in part["why_no_resume"]
+    assert part["resume"] is None and "recording" in part["why_no_resume"]
     assert "cannot be resumed" in err and not (d / "resume.pkl").exists()
 
 

@@ -28,12 +28,16 @@ def small_world(material="sand", depth=0.14, origin=(0.0, 0.0)):
                      bed=bed_for_depth(depth), patch_x=(-0.3, 0.3), patch_y=(-0.3, 0.3))
 
 
-def drop_boxes(soil, masses, steps, z0=0.052, lift_after=None, origins=None):
-    """Rotation-locked boxes under gravity and the material force; returns heights and forces per tick."""
+def drop_boxes(soil, masses, steps, z0=0.052, lift_after=None, origins=None, boxes=None):
+    """Rotation-locked boxes under gravity and the material force; returns heights and forces per tick.
+    ``boxes``: a dict the boxes' heights, speeds and forces start from and are left in (to go on later)."""
     n = len(masses)
     masses = np.asarray(masses, float)
     off = np.zeros((n, 3)) if origins is None else np.c_[origins, np.zeros(n)]
-    z, vz, F = np.full(n, z0), np.zeros(n), np.zeros(n)
+    if boxes is not None and "z" in boxes:
+        z, vz, F = boxes["z"], boxes["vz"], boxes["F"]
+    else:
+        z, vz, F = np.full(n, z0), np.zeros(n), np.zeros(n)
     zs, Fs = [], []
     for k in range(steps):
         vz += DT * (F / masses - 9.81)
@@ -44,6 +48,8 @@ def drop_boxes(soil, masses, steps, z0=0.052, lift_after=None, origins=None):
         F = W[:, 0, 2]
         zs.append(z.copy())
         Fs.append(W[:, 0].copy())
+    if boxes is not None:
+        boxes.update(z=z.copy(), vz=vz.copy(), F=F.copy())
     return np.array(zs), np.array(Fs)
 
 
@@ -117,6 +123,35 @@ def test_selective_reset_leaves_other_worlds_unchanged():
     assert after[0] == before[0] and after[2] == before[2] and after[1] != before[1]
     assert np.array_equal(soil.state.particle_q.numpy()[slice(*soil.world_particles[1])], initial)
     assert np.all(soil.wrench[1] == 0) and np.any(soil.wrench[0] != 0)
+
+
+def test_a_snapshot_restored_into_a_fresh_soil_goes_on_exactly():
+    """The resume point of an MPM run: particles, the solver's stress and collider-impulse warm starts and the
+    colliders' last poses. A fresh soil restored from the snapshot (through pickle, as resume.pkl) steps on byte
+    for byte; restored without the warm starts it does not (the mutation this test guards against)."""
+    import copy
+    import pickle
+
+    masses = [10.0, 30.0]
+    make = lambda: MPMSoil([small_world(), small_world("mud")], [box_body(10.0)], cpu_profile(0.08))  # noqa: E731
+    soil, boxes = make(), {}
+    drop_boxes(soil, masses, 20, boxes=boxes)
+    snap, at = pickle.loads(pickle.dumps(soil.snapshot())), copy.deepcopy(boxes)
+    _, F_on = drop_boxes(soil, masses, 20, boxes=boxes)
+    fresh = make()
+    fresh.restore(snap)
+    _, F_resumed = drop_boxes(fresh, masses, 20, boxes=copy.deepcopy(at))
+    assert np.array_equal(F_on, F_resumed)
+    assert fresh.world_digests([0, 1]) == soil.world_digests([0, 1]) and fresh.tick == soil.tick
+    cold = make()
+    cold.restore({**snap, "arrays": {k: v for k, v in snap["arrays"].items() if not k.startswith("warm.")}})
+    _, F_cold = drop_boxes(cold, masses, 20, boxes=copy.deepcopy(at))
+    assert not np.array_equal(F_on, F_cold)
+    from dataclasses import replace
+
+    gimp = MPMSoil([small_world()], [box_body(10.0)], replace(cpu_profile(0.08), integration_scheme="gimp"))
+    with pytest.raises(NotImplementedError, match="GIMP"):
+        gimp.snapshot()
 
 
 def test_nan_pose_stops_naming_the_link():

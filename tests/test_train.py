@@ -86,18 +86,25 @@ def test_bad_arguments_fail_before_anything_is_written(tmp_path):
     assert not any((tmp_path / d).exists() for d in ("x", "y", "z", "w"))
 
 
-def _train_cmd(out: Path, rollouts: int = 3) -> list[str]:
+MPM_SOIL = ("--soil", "mpm", "--voxel", "0.08", "--depth", "0.06", "--env.families", "mud", "sand")
+
+
+def _train_cmd(out: Path, rollouts: int = 3, soil=("--soil", "surrogate")) -> list[str]:
     # the cpu profile's small critic (the report's writes 46 MB per checkpoint): resume is the same code
-    return SOFTTRACK + ["train", "--soil", "surrogate", "--rollouts", str(rollouts), "--envs", "2",
+    return SOFTTRACK + ["train", *soil, "--rollouts", str(rollouts), "--envs", "2",
                         "--checkpoint-every", "16", "--profile", "cpu", "--torch-threads", "1", "--out", str(out)]
 
 
-@pytest.mark.long
-def test_sigterm_checkpoint_and_resume_end_bit_identical(tmp_path):
+@pytest.mark.parametrize("soil", [pytest.param(("--soil", "surrogate"), marks=pytest.mark.long, id="surrogate"),
+                                  pytest.param(MPM_SOIL, marks=pytest.mark.slow, id="mpm")])
+def test_sigterm_checkpoint_and_resume_end_bit_identical(tmp_path, soil):
+    """Newton MPM (the CPU's fixed grid) as well: its particles and solver warm starts are in resume.pt (about
+    3 minutes here, so a slow check; tests/test_evaluate_resume.py runs the same snapshot in the default suite)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    a = subprocess.run(_train_cmd(tmp_path / "a"), capture_output=True, text=True, env=env, timeout=600)
+    a = subprocess.run(_train_cmd(tmp_path / "a", soil=soil), capture_output=True, text=True, env=env, timeout=900)
     assert a.returncode == 0, a.stderr[-2000:]
-    p = subprocess.Popen(_train_cmd(tmp_path / "b"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    p = subprocess.Popen(_train_cmd(tmp_path / "b", soil=soil), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=env)
     log = tmp_path / "b" / "train.jsonl"
     t0 = time.time()
     while not (log.exists() and log.read_text().count("\n") >= 1):
@@ -110,7 +117,7 @@ def test_sigterm_checkpoint_and_resume_end_bit_identical(tmp_path):
     receipt = json.loads((tmp_path / "b" / "receipt.json").read_text())
     assert receipt["exit_status"] == "interrupted" and receipt["rollout"] < 3
     c = subprocess.run(SOFTTRACK + ["train", "--resume", str(tmp_path / "b")], capture_output=True, text=True,
-                       env=env, timeout=600)
+                       env=env, timeout=900)
     assert c.returncode == 0, c.stderr[-2000:]
     ra = json.loads((tmp_path / "a" / "result.json").read_text())
     rb = json.loads((tmp_path / "b" / "result.json").read_text())

@@ -103,7 +103,7 @@ class EnvCore:
 
     def snapshot(self) -> dict:
         """The episode state, the host's, the placer's and the soil's (NotImplementedError where a soil
-        backend cannot snapshot its state: MPM)."""
+        backend cannot snapshot its state: MPM on a sparse grid or with GIMP)."""
         snap = {k: getattr(self, k).copy() for k in self.STATE}
         snap["anchor_over_s"] = self.anchor_term.over_s.copy()
         snap["host"] = self.host.snapshot()

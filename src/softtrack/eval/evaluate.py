@@ -98,8 +98,8 @@ class EvaluateConfig:
     checkpoint_every_s: float = 60.0
     """Wall-clock seconds between resume points (OUT/resume.pkl, its SHA256 in OUT/resume.json, written atomically),
     and one when interrupted (SIGTERM, SIGINT: then a partial evaluation.json, marked partial, with the episodes
-    ended so far). 0: a resume point only when interrupted. Not possible on MPM soil or while recording (their
-    state has no snapshot): those write the partial evaluation only."""
+    ended so far). 0: a resume point only when interrupted. Not possible while recording, nor on MPM soil on a
+    sparse grid (CUDA; the CPU's fixed grid resumes): those write the partial evaluation only."""
     resume: Path | None = None
     """Continue the interrupted evaluation in this folder from its last resume point, with its recorded settings
     (leave the other options out; --host-threads and --checkpoint-every-s may change). It ends byte-identical to
@@ -221,6 +221,7 @@ class Interruption:
         self.last = time.monotonic()
         self.saved_at_step: int | None = None
         self.why_not: str | None = None if resumable else "recording runs have no resume point"
+        self.said = False
 
     def __enter__(self):
         self._requests = stop_requests(lambda signum: setattr(self, "signum", signum))
@@ -231,14 +232,19 @@ class Interruption:
         return self._requests.__exit__(*exc)
 
     def save(self, runner) -> None:
-        if not self.resumable or self.saved_at_step == runner.steps_done:
+        if self.resumable and self.saved_at_step == runner.steps_done:
             return
-        try:
-            snap = runner.snapshot()
-        except NotImplementedError as e:  # MPM soil, the MPC: no resume point, said once
-            self.resumable, self.why_not = False, str(e)
-            self.note(f"note: no resume points for this run ({e}); an interruption keeps a partial evaluation only",
-                      file=sys.stderr)
+        snap = None
+        if self.resumable:
+            try:
+                snap = runner.snapshot()
+            except NotImplementedError as e:  # MPM on a sparse grid (CUDA), a planner recording its trials
+                self.resumable, self.why_not = False, str(e)
+        if snap is None:  # said once, at the first resume point it could not write
+            if not self.said:
+                self.said = True
+                self.note(f"note: no resume points for this run ({self.why_not}); an interruption keeps a partial "
+                          "evaluation only", file=sys.stderr)
             return
         from softtrack.eval import resume
 

@@ -150,7 +150,7 @@ class TrackingRunner:
     def snapshot(self) -> dict:
         """Everything a later step depends on: the world (host, placement, soil), the random streams, the
         episode bookkeeping, the metrics log so far and the policy's own state. NotImplementedError where a
-        part cannot snapshot (MPM soil, the MPC's model)."""
+        part cannot snapshot (MPM on a sparse grid, a planner recording its trials)."""
         if not hasattr(self.policy, "snapshot"):
             raise NotImplementedError(f"the policy ({type(self.policy).__name__}) cannot snapshot its state")
         lg = self.log

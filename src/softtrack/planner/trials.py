@@ -8,7 +8,8 @@ elastic layer, previous sample points), the reference frame and placement offset
 and the sustained-height counter of the anchor termination. The teacher is stateless apart from
 its previous action, which sits in the observation and is cloned with it.
 
-On a soil that cannot be cloned (Newton MPM: no exact snapshot of its particles) the trials run on a
+On a soil that is not cloned into trial worlds (Newton MPM: K copies of every material world per control step
+would cost K MPM solves; its snapshot serves resume points only) the trials run on a
 **model soil**: a surrogate (``model_preset``, else the calibrated default) over the same tiles that the
 coupling steps after every real tick with the real robot's link states, moves and resets with the real
 worlds, and whose wrenches are thrown away (``ModelSoil``). Its heightfield is then what the surrogate

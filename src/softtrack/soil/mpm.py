@@ -313,8 +313,7 @@ class MPMSoil:
         old = self.worlds[i]
         self.worlds[i] = spec
         self.offset[i] = [spec.origin_xy[0], spec.origin_xy[1], 0.0]
-        layout = lambda w: (tuple(w.strips), tuple(w.rocks), w.bed, tuple(w.patch_x), tuple(w.patch_y))  # noqa: E731
-        if layout(old) == layout(spec):
+        if _layout(old) == _layout(spec):
             return
         q, qd = self.state.particle_q.numpy(), self.state.particle_qd.numpy()
         keep = {e: (q[a:b].copy(), qd[a:b].copy()) for e, (a, b) in enumerate(self.world_particles) if e != i}
@@ -400,6 +399,79 @@ class MPMSoil:
             self.solver.reset(self.state)  # every world: a full reset (also the only kind a single world has)
         else:
             self.solver.reset(self.state, world_mask=wp.array(mask, dtype=wp.bool, device=self.device))
+
+    # ---- exact resume: the particles, the solver's warm start and the coupling's last exchange -------------
+    # What newton's implicit solver carries from one step to the next (newton 1.8, solver_implicit_mpm.py): the
+    # state's arrays (particles, their APIC gradient, elastic strain, Jp, stress and transform, the collider
+    # bodies) and its LastStepData: the stress and collider-impulse warm starts (fields on the grid) and the
+    # colliders' previous poses. On a fixed or dense grid those fields keep one geometry for the solver's life,
+    # so their values are the whole of it; a sparse grid (CUDA) is rebuilt around the particles every step and
+    # newton does not expose a way to rebuild it as it was, and GIMP keeps a per-particle history keyed to the
+    # state object itself: those two refuse.
+    _WARM_FIELDS = ("ws_impulse_field", "ws_stress_field")
+    _WARM_ARRAYS = ("body_q_prev", "impulse_keys", "impulse_nodes", "impulse_values")
+
+    def _why_no_snapshot(self) -> str | None:
+        if self.cfg.grid_type == "sparse":
+            return "a sparse grid is rebuilt around the particles every step and newton does not expose it"
+        if self.cfg.integration_scheme == "gimp":
+            return "GIMP's per-particle stress history is keyed to newton's state object"
+        return None
+
+    def snapshot(self) -> dict:
+        """Everything a later material step depends on (exact resume on a fixed or dense grid)."""
+        why = self._why_no_snapshot()
+        if why is not None:
+            raise NotImplementedError(f"MPM soil cannot snapshot its state for an exact resume ({why})")
+        wp = self._wp
+        arrays = {f"state.{k}": v.numpy().copy() for k, v in vars(self.state).items() if isinstance(v, wp.array)}
+        mpm_attrs = getattr(self.state, "mpm", None)
+        if mpm_attrs is not None:
+            arrays.update({f"mpm.{k}": v.numpy().copy() for k, v in vars(mpm_attrs).items() if isinstance(v, wp.array)})
+        last = self.solver._last_step_data  # private in newton 1.8: the solver's memory of the last step
+        for k in self._WARM_FIELDS:
+            f = getattr(last, k)
+            if f is not None:
+                arrays[f"warm.{k}"] = f.dof_values.numpy().copy()
+        for k in self._WARM_ARRAYS:
+            a = getattr(last, k)
+            if a is not None:
+                arrays[f"warm.{k}"] = a.numpy().copy()
+        return {"worlds": list(self.worlds), "offset": self.offset.copy(), "tick": self.tick, "rebuilds": self.rebuilds,
+                "wrench": self.wrench.copy(), "force_norm": self.force_norm.copy(), "mass": self._mass_now.copy(),
+                "arrays": arrays}
+
+    def restore(self, snap: dict) -> None:
+        """Back to ``snap`` (from this soil or a fresh one built with the same settings). A world on a tile of
+        another layout than now rebuilds the model first, as ``retile`` does."""
+        worlds = list(snap["worlds"])
+        rebuild = [_layout(a) for a in worlds] != [_layout(b) for b in self.worlds]
+        self.worlds = worlds
+        self.offset = snap["offset"].copy()
+        if rebuild:
+            self._build()
+        last = self.solver._last_step_data
+        for name, value in snap["arrays"].items():
+            part, k = name.split(".", 1)
+            if part == "state":
+                target = getattr(self.state, k, None)
+            elif part == "mpm":
+                target = getattr(self.state.mpm, k, None)
+            else:
+                target = getattr(last, k, None)
+                target = target.dof_values if k in self._WARM_FIELDS and target is not None else target
+            if target is None:
+                if part == "state":  # made by the step itself (e.g. collider_ids): the next step writes it first
+                    continue
+                raise ValueError(f"MPM resume point holds {name} but this solver has no such field: "
+                                 "it was made with other settings")
+            if value.shape[:target.ndim] != tuple(target.shape):  # a vec3 array's shape is (n,), its values' (n, 3)
+                raise ValueError(f"MPM resume point: {name} holds {value.shape[:target.ndim]} values, this solver "
+                                 f"{tuple(target.shape)}: it was made with other settings")
+            target.assign(value)
+        self.tick, self.rebuilds = snap["tick"], snap["rebuilds"]
+        self.wrench, self.force_norm = snap["wrench"].copy(), snap["force_norm"].copy()
+        self._set_collider_mass(snap["mass"])
 
     def world_digest(self, env: int) -> str:
         return self.world_digests([env])[0]
@@ -493,6 +565,11 @@ class MPMSoil:
         out = np.zeros((self.model.body_count, 3))
         out[self.body_index.reshape(-1)] = com.reshape(-1, 3)
         return out
+
+
+def _layout(w: WorldSpec) -> tuple:
+    """What a world's particles and colliders are made from, its tile's position aside."""
+    return tuple(w.strips), tuple(w.rocks), w.bed, tuple(w.patch_x), tuple(w.patch_y)
 
 
 def _body_inverse_inertia(body: ColliderBody) -> np.ndarray:

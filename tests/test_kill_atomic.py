@@ -2,6 +2,7 @@
 whole file: the previous complete one or the new complete one, never a torn one. Real processes
 killed at random points (seeded), then every file is parsed."""
 
+import contextlib
 import json
 import signal
 import subprocess
@@ -99,3 +100,29 @@ def test_atomic_files_get_the_umask_mode_like_a_plain_write(tmp_path):
     mode = lambda p: (tmp_path / p).stat().st_mode & 0o777  # noqa: E731
     assert mode("a.json") == mode("b.json") == 0o644
     assert mode("c.json") == 0o600
+
+
+@pytest.mark.parametrize("dies_after", [0, 1, 2])
+def test_a_resume_point_and_its_record_verify_wherever_a_kill_falls(tmp_path, monkeypatch, dies_after):
+    """A resume point is two files (resume.pkl, resume.json with its SHA256); a kill after any number of the second
+    save's writes leaves a pair that loads, the old point or the new one. The old order (file first, record second)
+    fails at dies_after=1: a new file that the old record refuses (seen once as a flaky kill-anywhere test)."""
+    from softtrack import provenance
+    from softtrack.eval import resume
+
+    snap = lambda step: {"steps_done": step}  # noqa: E731
+    resume.save(tmp_path, None, snap(10), [])
+    real, writes = provenance.atomic_write_bytes, []
+
+    def dying_write(path, data):
+        if len(writes) == dies_after:
+            raise KeyboardInterrupt  # as a SIGKILL would: nothing after this write happens
+        writes.append(path)
+        real(path, data)
+
+    monkeypatch.setattr(provenance, "atomic_write_bytes", dying_write)
+    with pytest.raises(KeyboardInterrupt) if dies_after < 2 else contextlib.nullcontext():
+        resume.save(tmp_path, None, snap(20), [])
+    monkeypatch.setattr(provenance, "atomic_write_bytes", real)
+    loaded = resume.load(tmp_path)["runner"]["steps_done"]
+    assert loaded == (20 if dies_after == 2 else 10)

@@ -85,6 +85,28 @@ def write_json(path: Path, obj) -> None:
     atomic_write_text(path, json.dumps(_jsonable(obj), indent=1, allow_nan=True) + "\n")
 
 
+def write_verified(path: Path, data: bytes, record_path: Path, record: dict) -> str:
+    """Write ``data`` to ``path`` and a record of its SHA256 to ``record_path`` (a resume point and the JSON that
+    vouches for it), so that a kill at any moment leaves a pair that verifies (``verified``): the record comes
+    first, naming the new file's digest and the digest of the file it is about to replace; then the file.
+    Killed in between, the old file is still there and the record vouches for it too. (The other order left,
+    after a kill between the two writes, a new file that its old record refused.) Returns the new digest."""
+    from softtrack.hashing import sha256_bytes
+
+    path = Path(path)
+    digest = sha256_bytes(data)
+    previous = sha256_file(path) if path.is_file() else None
+    write_json(record_path, {**record, "sha256": digest, "previous_sha256": previous})
+    atomic_write_bytes(path, data)
+    return digest
+
+
+def verified(path: Path, record: dict) -> bool:
+    """Whether the file at ``path`` is one that its record (from ``write_verified``) vouches for."""
+    ok = {record.get("sha256"), record.get("previous_sha256")} - {None}
+    return Path(path).is_file() and sha256_file(path) in ok
+
+
 def save_figure(fig, path: Path, **kwargs) -> None:
     """A matplotlib figure, rendered in memory and written atomically."""
     buf = io.BytesIO()

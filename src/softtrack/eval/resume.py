@@ -1,5 +1,6 @@
 """Resume points of an evaluation: OUT/resume.pkl (the runner's snapshot, the episodes ended so far and the
-settings) with its SHA256 in OUT/resume.json, both written atomically.
+settings) with its SHA256 in OUT/resume.json, both written atomically, the record first (a kill between the two
+writes leaves the previous resume point, which the record still vouches for: ``provenance.write_verified``).
 
 resume.pkl holds our own Python objects (random states, dataclasses), so it is unpickled in full, and only
 after its SHA256 matches the one resume.json recorded when it was written: a changed or truncated file is
@@ -14,8 +15,7 @@ from dataclasses import fields, replace
 from pathlib import Path
 
 from softtrack.errors import InputError
-from softtrack.hashing import sha256_bytes, sha256_file
-from softtrack.provenance import atomic_write_bytes, jsonable, write_json
+from softtrack.provenance import jsonable, verified, write_verified
 
 FORMAT = "softtrack-evaluate-resume-v1"
 # settings that say how a run goes, not what it computes: a resumed run may change them
@@ -29,9 +29,8 @@ class ResumeInputError(InputError):
 def save(out: Path, cfg, runner_snapshot: dict, episodes: list[dict]) -> None:
     data = pickle.dumps({"format": FORMAT, "config": cfg, "runner": runner_snapshot, "episodes": list(episodes)},
                         protocol=pickle.HIGHEST_PROTOCOL)
-    atomic_write_bytes(Path(out) / "resume.pkl", data)
-    write_json(Path(out) / "resume.json", {"format": FORMAT, "sha256": sha256_bytes(data),
-                                           "steps_done": runner_snapshot["steps_done"]})
+    write_verified(Path(out) / "resume.pkl", data, Path(out) / "resume.json",
+                   {"format": FORMAT, "steps_done": runner_snapshot["steps_done"]})
 
 
 def load(run_dir: Path) -> dict:
@@ -43,7 +42,7 @@ def load(run_dir: Path) -> dict:
         meta = json.loads(meta_path.read_text())
     except (OSError, ValueError) as e:
         raise ResumeInputError(f"--resume {run_dir}: resume.json is missing or unreadable ({e}); start a new run") from None
-    if meta.get("format") != FORMAT or sha256_file(path) != meta.get("sha256"):
+    if meta.get("format") != FORMAT or not verified(path, meta):
         raise ResumeInputError(f"--resume {run_dir}: resume.pkl does not match the SHA256 in resume.json (changed or "
                                "truncated); start a new run") from None
     return pickle.loads(path.read_bytes())

@@ -14,7 +14,7 @@ import torch
 from softtrack.errors import InputError
 from softtrack.hashing import sha256_bytes, sha256_file
 from softtrack.policy.residual import ResidualActor
-from softtrack.provenance import atomic_write_bytes
+from softtrack.provenance import atomic_write_bytes, verified
 
 CHECKPOINT_FORMAT = "softtrack-residual-v1"
 RESUME_FORMAT = "softtrack-resume-v1"
@@ -38,12 +38,17 @@ def _own_strings(obj):
     return obj
 
 
-def save_bytes(obj, path: Path) -> str:
-    """torch.save to memory, then an atomic write; returns the file's SHA256. The same contents give
-    the same bytes however their strings were made (``_own_strings``)."""
+def to_bytes(obj) -> bytes:
+    """torch.save to memory. The same contents give the same bytes however their strings were made
+    (``_own_strings``)."""
     buf = io.BytesIO()
     torch.save(_own_strings(obj), buf)
-    data = buf.getvalue()
+    return buf.getvalue()
+
+
+def save_bytes(obj, path: Path) -> str:
+    """``to_bytes``, then an atomic write; returns the file's SHA256."""
+    data = to_bytes(obj)
     atomic_write_bytes(path, data)
     return sha256_bytes(data)
 
@@ -81,7 +86,7 @@ def load_resume_state(run_dir: Path) -> dict:
     except (OSError, ValueError) as e:
         raise CheckpointError(f"--resume {run_dir}: resume.json is missing or unreadable ({e}); the resume point "
                               "cannot be verified, start a new run") from None
-    if meta.get("format") != RESUME_FORMAT or sha256_file(path) != meta.get("sha256"):
+    if meta.get("format") != RESUME_FORMAT or not verified(path, meta):
         raise CheckpointError(f"--resume {run_dir}: resume.pt does not match the SHA256 recorded in resume.json "
                               "(changed or truncated); start a new run") from None
     return torch.load(path, map_location="cpu", weights_only=False)

@@ -32,6 +32,7 @@ from softtrack.policy.checkpoint import (
     load_checkpoint,
     load_resume_state,
     save_bytes,
+    to_bytes,
 )
 from softtrack.policy.critic import Critic
 from softtrack.policy.residual import check_start_preserved, parameter_count
@@ -42,6 +43,7 @@ from softtrack.provenance import (
     claim_run_dir,
     finished_run,
     write_json,
+    write_verified,
 )
 from softtrack.rl.config import REPORT_CRITIC_HIDDEN, TrainConfig, effective
 from softtrack.rl.distributed import Ranks
@@ -291,8 +293,8 @@ class Trainer:
                  "residual": self.actor.residual_state(), "critic": self.critic.state_dict(),
                  "optimizer": self.ppo.optimizer.state_dict(), "generator": self.gen.get_state(),
                  "torch_rng": torch.get_rng_state(), "env": env_state}
-        sha = save_bytes(state, self.run.path / "resume.pt")
-        write_json(self.run.path / "resume.json", {"format": RESUME_FORMAT, "sha256": sha, "rollout": self.rollout})
+        write_verified(self.run.path / "resume.pt", to_bytes(state), self.run.path / "resume.json",
+                       {"format": RESUME_FORMAT, "rollout": self.rollout})
         return True
 
     def load_resume(self, state: dict) -> None:

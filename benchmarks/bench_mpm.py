@@ -83,7 +83,7 @@ def main(device: str = "cpu") -> dict:
     print(f"coupled tick (host + link states + MPM + wrenches): {c * 1e3:.1f} ms, of which {outside * 1e3:.2f} ms outside "
           f"the solver step: overhead {overhead * 100:.1f} % (target <= 10 %): {'PASS' if overhead <= 0.10 else 'FAIL'}; "
           f"a separately timed bare MPM step: {b * 1e3:.1f} ms ({(c / b - 1) * 100:+.1f} %, solver variation included)")
-    # four worlds: one solve vs four sequential solves
+    # four worlds: one solve (--mpm.solve joint) vs four sequential solves (what --mpm.solve per-world steps)
     _, batch, _ = _setup(4, tiles, device=device)
     singles = [_setup(1, [t], device=device)[1] for t in tiles]
     for s in [batch, *singles]:

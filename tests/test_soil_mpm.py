@@ -113,6 +113,33 @@ def test_one_world_alone_equals_the_same_world_in_a_batch():
     assert np.abs(Fm[-10:, 0, 2].mean() - F1[-10:, 0, 2].mean()) < 0.05 * 20.0 * 9.81
 
 
+def test_per_world_solves_give_a_world_the_same_numbers_whatever_runs_beside_it():
+    """--mpm.solve per-world: a sand world beside neighbours carrying other loads steps exactly as it does alone; in
+    the joint solve the same world's force differs by up to 23 N within 30 ticks (its shared tolerance: the
+    mutation, make_mpm_soil always joint, fails here). A reset of a neighbour and a snapshot restored into a fresh
+    soil keep that."""
+    import copy
+    from dataclasses import replace
+
+    from softtrack.soil.mpm import make_mpm_soil
+
+    cfg = replace(cpu_profile(0.08), solve="per-world")
+    worlds = [small_world(), small_world(), small_world("mud")]
+    masses = [20.0, 5.0, 40.0]
+    alone = make_mpm_soil([small_world()], [box_body(20.0)], cfg)
+    _, F1 = drop_boxes(alone, [20.0], 30)
+    beside, boxes = make_mpm_soil(worlds, [box_body(20.0)], cfg), {}
+    _, F3 = drop_boxes(beside, masses, 20, boxes=boxes)
+    beside.reset([2])
+    fresh = make_mpm_soil(worlds, [box_body(20.0)], cfg)
+    fresh.restore(beside.snapshot())
+    _, F3b = drop_boxes(fresh, masses, 10, boxes=copy.deepcopy(boxes))
+    _, F3a = drop_boxes(beside, masses, 10, boxes=boxes)
+    assert np.array_equal(np.concatenate([F3[:, 0], F3a[:, 0]]), F1[:, 0])
+    assert np.array_equal(F3a, F3b)
+    assert beside.describe()["solve"] == "per-world" and beside.wrench.shape == (3, 1, 6)
+
+
 def test_selective_reset_leaves_other_worlds_unchanged():
     soil = MPMSoil([small_world() for _ in range(3)], [box_body(20.0)], cpu_profile(0.08))
     drop_boxes(soil, [20.0] * 3, 20)

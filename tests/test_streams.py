@@ -41,3 +41,20 @@ def test_a_family_gives_the_same_episodes_whatever_runs_beside_it(tmp_path, poli
     for fam, eps in got[1:]:
         assert eps == first_eps
         assert fam == first_fam  # failures, RMSEs, placement, action accounting
+
+
+@pytest.mark.slow
+def test_an_mpm_world_solved_on_its_own_is_the_same_whatever_runs_beside_it(tmp_path):
+    """Newton MPM with --mpm.solve per-world: sand alone and sand beside mud give the same family summary to the
+    last digit (with the default joint solve the sand's root RMSE moved from 0.0951 to 0.0916 m over 1 s here: the
+    shared tolerance). About 2 minutes on this CPU, so a slow check."""
+    mpm = ("--soil", "mpm", "--voxel", "0.08", "--depth", "0.06", "--clips", "dev:dev0_5s", "--duration", "1",
+           "--mpm.solve", "per-world")
+    got = []
+    for name, families in (("alone", ("sand",)), ("beside", ("mud", "sand"))):
+        out = tmp_path / name
+        r = subprocess.run([*EVALUATE[:4], "--seed", "24", "--families", *families, *mpm, "--out", str(out)],
+                           capture_output=True, text=True, timeout=1200)
+        assert r.returncode == 0, r.stderr[-3000:]
+        got.append(json.loads((out / "evaluation.json").read_text())["families"]["sand"])
+    assert got[0] == got[1] and got[0]["robot_seconds"] > 0

@@ -84,7 +84,12 @@ class MPMConfig:
     air_drag: float = 1.0
     """Numerical drag of the background air (Newton's air_drag; the report's 1)."""
     separate_worlds: bool = True
-    """One isolated material world per environment inside one solve."""
+    """One isolated material world per environment inside one solve (with --mpm.solve joint)."""
+    solve: Literal["joint", "per-world"] = "joint"
+    """joint: every environment's world in one Newton solve (fast on a GPU; the rheology solver stops when all
+    worlds together meet the tolerance, and a model rebuild restarts every world's warm start, so a world's
+    numbers depend slightly on its neighbours); per-world: one solver per world, stepped in turn (the report's
+    section 3: worker worlds one by one), so a world's numbers are the same whatever runs beside it."""
     collider_mass: Literal["isolated", "articulated"] = "isolated"
     """`isolated` link mass/inertia (the report's approximation) or `articulated` effective mass."""
     collider_margin_m: float = 0.0
@@ -510,7 +515,7 @@ class MPMSoil:
 
     def describe(self) -> dict:
         cfg = asdict(self.cfg)
-        return {"backend": "mpm", "engine": "newton.solvers.SolverImplicitMPM", "config": cfg,
+        return {"backend": "mpm", "engine": "newton.solvers.SolverImplicitMPM", "config": cfg, "solve": "joint",
                 "requested_config": asdict(self.requested_cfg), "device": self.device, "config_notes": self.config_notes,
                 "graph_capture": self.graph,
                 "worlds": self.n_envs, "particles_per_world": self.particle_counts, "model_rebuilds": self.rebuilds,
@@ -567,6 +572,103 @@ class MPMSoil:
         return out
 
 
+class PerWorldMPMSoil:
+    """The SoilBackend of ``MPMSoil`` with one Newton solver per environment's world, stepped in turn
+    (``--mpm.solve per-world``): each world meets the solver's tolerance on its own and rebuilds on its own,
+    so a world's particles and forces are the same whatever other worlds run beside it."""
+
+    name = "mpm"
+
+    def __init__(self, worlds: list[WorldSpec], bodies: list[ColliderBody], cfg: MPMConfig = MPMConfig(),
+                 dt: float = 0.005, device: str = "cpu"):
+        if not worlds:
+            raise ValueError("MPM soil needs at least one soil particle (ground-only tiles have none)")
+        self.parts = [MPMSoil([w], bodies, cfg, dt=dt, device=device) for w in worlds]
+        first = self.parts[0]
+        self.requested_cfg, self.cfg, self.dt, self.device, self.bodies = cfg, first.cfg, dt, device, bodies
+        self.config_notes, self.graph = first.config_notes, first.graph
+        self.n_envs, self.n_bodies, self.body_names = len(worlds), len(bodies), first.body_names
+
+    @property
+    def worlds(self) -> list[WorldSpec]:
+        return [p.worlds[0] for p in self.parts]
+
+    @property
+    def particle_counts(self) -> list[int]:
+        return [p.particle_counts[0] for p in self.parts]
+
+    @property
+    def tick(self) -> int:
+        return self.parts[0].tick
+
+    @property
+    def rebuilds(self) -> int:
+        return sum(p.rebuilds for p in self.parts)
+
+    @property
+    def wrench(self) -> np.ndarray:
+        return np.concatenate([p.wrench for p in self.parts])
+
+    @property
+    def force_norm(self) -> np.ndarray:
+        return np.concatenate([p.force_norm for p in self.parts])
+
+    def step(self, links: LinkStates, inv_inertia_world: np.ndarray | None = None,
+             collider_mass: np.ndarray | None = None) -> np.ndarray:
+        one = lambda a, e: None if a is None else np.broadcast_to(a, (self.n_envs, *np.shape(a)[1:]))[e:e + 1]  # noqa: E731
+        out = []
+        for e, p in enumerate(self.parts):
+            mine = LinkStates(links.pos[e:e + 1], links.quat[e:e + 1], links.com_vel[e:e + 1], links.ang_vel[e:e + 1])
+            out.append(p.step(mine, one(inv_inertia_world, e), one(collider_mass, e)))
+        return np.concatenate(out)
+
+    def contact_force(self) -> np.ndarray:
+        return self.force_norm
+
+    def reset(self, env_ids) -> None:
+        for e in np.atleast_1d(env_ids):
+            self.parts[int(e)].reset([0])
+
+    def retile(self, i: int, spec: WorldSpec) -> None:
+        self.parts[i].retile(0, spec)
+
+    def world_digest(self, env: int) -> str:
+        return self.parts[env].world_digest(0)
+
+    def world_digests(self, envs) -> list[str]:
+        return [self.parts[e].world_digest(0) for e in envs]
+
+    def surface_window(self, i: int, lo_xy: np.ndarray, n: int, cell: float) -> np.ndarray:
+        return self.parts[i].surface_window(0, lo_xy, n, cell)
+
+    def particles_finite(self) -> bool:
+        return all(p.particles_finite() for p in self.parts)
+
+    def world_inverse_inertia(self, quat_wxyz: np.ndarray) -> np.ndarray:
+        return self.parts[0].world_inverse_inertia(quat_wxyz)
+
+    def describe(self) -> dict:
+        d = self.parts[0].describe()
+        return {**d, "solve": "per-world", "worlds": self.n_envs, "particles_per_world": self.particle_counts,
+                "model_rebuilds": self.rebuilds}
+
+    def snapshot(self) -> dict:
+        return {"parts": [p.snapshot() for p in self.parts]}
+
+    def restore(self, snap: dict) -> None:
+        if "parts" not in snap or len(snap["parts"]) != len(self.parts):
+            raise ValueError("MPM resume point: not from a per-world solve of as many worlds")
+        for p, part in zip(self.parts, snap["parts"]):
+            p.restore(part)
+
+
+def make_mpm_soil(worlds: list[WorldSpec], bodies: list[ColliderBody], cfg: MPMConfig = MPMConfig(),
+                  dt: float = 0.005, device: str = "cpu"):
+    """The MPM backend ``cfg.solve`` names: one joint solve (MPMSoil) or one solver per world (PerWorldMPMSoil)."""
+    cls = PerWorldMPMSoil if cfg.solve == "per-world" else MPMSoil
+    return cls(worlds, bodies, cfg, dt=dt, device=device)
+
+
 def _layout(w: WorldSpec) -> tuple:
     """What a world's particles and colliders are made from, its tile's position aside."""
     return tuple(w.strips), tuple(w.rocks), w.bed, tuple(w.patch_x), tuple(w.patch_y)
@@ -580,4 +682,4 @@ def _body_inverse_inertia(body: ColliderBody) -> np.ndarray:
     return R @ np.diag(1.0 / np.asarray(body.inertia, float)) @ R.T
 
 
-__all__ = ["MPMConfig", "MPMSoil", "cpu_profile", "static_boxes"]
+__all__ = ["MPMConfig", "MPMSoil", "PerWorldMPMSoil", "cpu_profile", "make_mpm_soil", "static_boxes"]

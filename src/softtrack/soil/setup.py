@@ -64,9 +64,9 @@ def build_world(soil: SoilConfig, families: list[str], placer, host_threads: int
 
         material = SurrogateSoil(worlds, bodies, soil.surrogate, dt=host.dt, device=soil.device)
     else:
-        from softtrack.soil.mpm import MPMSoil
+        from softtrack.soil.mpm import make_mpm_soil
 
-        material = MPMSoil(worlds, bodies, soil.mpm, dt=host.dt, device=soil.device)
+        material = make_mpm_soil(worlds, bodies, soil.mpm, dt=host.dt, device=soil.device)
     coupling = HostSoilCoupling(host, material, soil_envs, bodies, collider_mass=soil.mpm.collider_mass, record=record)
     coupling.corridor_m = soil.corridor_m if soil.backend == "mpm" else 0.0
     host.on_tick = coupling

@@ -126,3 +126,28 @@ def test_a_resume_point_and_its_record_verify_wherever_a_kill_falls(tmp_path, mo
     monkeypatch.setattr(provenance, "atomic_write_bytes", real)
     loaded = resume.load(tmp_path)["runner"]["steps_done"]
     assert loaded == (20 if dies_after == 2 else 10)
+
+
+def test_a_file_its_record_did_not_vouch_for_is_not_vouched_for_by_the_next(tmp_path, monkeypatch):
+    """A changed resume.pkl, then a save killed between its record and its file: the new record names only the new
+    file, not the changed one it found there, so --resume refuses (it used to hash whatever file was there)."""
+    from softtrack import provenance
+    from softtrack.eval import resume
+
+    resume.save(tmp_path, None, {"steps_done": 10}, [])
+    (tmp_path / "resume.pkl").write_bytes(b"not the point that was written")
+    real = provenance.atomic_write_bytes
+    calls = []
+
+    def dying_write(path, data):
+        if calls:
+            raise KeyboardInterrupt
+        calls.append(path)
+        real(path, data)
+
+    monkeypatch.setattr(provenance, "atomic_write_bytes", dying_write)
+    with pytest.raises(KeyboardInterrupt):
+        resume.save(tmp_path, None, {"steps_done": 20}, [])
+    monkeypatch.setattr(provenance, "atomic_write_bytes", real)
+    with pytest.raises(resume.ResumeInputError, match="does not match the SHA256"):
+        resume.load(tmp_path)

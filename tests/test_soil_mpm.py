@@ -137,7 +137,10 @@ def test_per_world_solves_give_a_world_the_same_numbers_whatever_runs_beside_it(
     _, F3a = drop_boxes(beside, masses, 10, boxes=boxes)
     assert np.array_equal(np.concatenate([F3[:, 0], F3a[:, 0]]), F1[:, 0])
     assert np.array_equal(F3a, F3b)
-    assert beside.describe()["solve"] == "per-world" and beside.wrench.shape == (3, 1, 6)
+    d = beside.describe()
+    assert d["solve"] == "per-world" and beside.wrench.shape == (3, 1, 6)
+    assert set(d["materials"]) == {"sand", "mud"}  # every world's read-back, not the first world's
+    assert sum(m["particles"] for m in d["materials"].values()) == sum(beside.particle_counts)
 
 
 def test_selective_reset_leaves_other_worlds_unchanged():
@@ -179,6 +182,9 @@ def test_a_snapshot_restored_into_a_fresh_soil_goes_on_exactly():
     gimp = MPMSoil([small_world()], [box_body(10.0)], replace(cpu_profile(0.08), integration_scheme="gimp"))
     with pytest.raises(NotImplementedError, match="GIMP"):
         gimp.snapshot()
+    dense = MPMSoil([small_world()], [box_body(10.0)], replace(cpu_profile(0.08), grid_type="dense"))
+    with pytest.raises(NotImplementedError, match="dense grid is rebuilt"):  # its bounds move with the particles
+        dense.snapshot()
 
 
 def test_nan_pose_stops_naming_the_link():

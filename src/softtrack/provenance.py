@@ -93,9 +93,14 @@ def write_verified(path: Path, data: bytes, record_path: Path, record: dict) -> 
     after a kill between the two writes, a new file that its old record refused.) Returns the new digest."""
     from softtrack.hashing import sha256_bytes
 
-    path = Path(path)
+    path, record_path = Path(path), Path(record_path)
     digest = sha256_bytes(data)
-    previous = sha256_file(path) if path.is_file() else None
+    previous = None  # the file now there, only if its own record vouched for it (not an edited or stray file)
+    if path.is_file() and record_path.is_file():
+        with contextlib.suppress(OSError, ValueError):
+            old = json.loads(record_path.read_text())
+            if isinstance(old, dict) and verified(path, old):
+                previous = sha256_file(path)
     write_json(record_path, {**record, "sha256": digest, "previous_sha256": previous})
     atomic_write_bytes(path, data)
     return digest

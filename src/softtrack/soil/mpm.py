@@ -301,6 +301,7 @@ class MPMSoil:
                                    body_inv_inertia=wp.array(invI_all, dtype=wp.mat33, device=dev),
                                    body_com=wp.array(com_all, dtype=wp.vec3, device=dev))
         self.state = self.model.state()
+        self._state_arrays = {k for k, v in vars(self.state).items() if isinstance(v, wp.array)}  # not the step's own
         self.initial_q = self.state.particle_q.numpy().copy()
         self.initial_qd = self.state.particle_qd.numpy().copy()
         self.collider_body = self.solver.collider_body_index.numpy()
@@ -409,16 +410,19 @@ class MPMSoil:
     # What newton's implicit solver carries from one step to the next (newton 1.8, solver_implicit_mpm.py): the
     # state's arrays (particles, their APIC gradient, elastic strain, Jp, stress and transform, the collider
     # bodies) and its LastStepData: the stress and collider-impulse warm starts (fields on the grid) and the
-    # colliders' previous poses. On a fixed or dense grid those fields keep one geometry for the solver's life,
-    # so their values are the whole of it; a sparse grid (CUDA) is rebuilt around the particles every step and
-    # newton does not expose a way to rebuild it as it was, and GIMP keeps a per-particle history keyed to the
-    # state object itself: those two refuse.
+    # colliders' previous poses. On a fixed grid those fields keep one geometry for the solver's life, so their
+    # values are the whole of it; a dense or sparse grid is rebuilt around the particles every step (their bounds
+    # are hidden state) and GIMP keeps a per-particle history keyed to the state object itself: those refuse.
+    # Arrays the step makes on the state (collider_ids: one per active collider node) are left out: the next step
+    # writes them before reading them. A restored soil steps before any reset, as every loop here does (a masked
+    # reset clears warm starts on the nodes active at the last step).
     _WARM_FIELDS = ("ws_impulse_field", "ws_stress_field")
     _WARM_ARRAYS = ("body_q_prev", "impulse_keys", "impulse_nodes", "impulse_values")
 
     def _why_no_snapshot(self) -> str | None:
-        if self.cfg.grid_type == "sparse":
-            return "a sparse grid is rebuilt around the particles every step and newton does not expose it"
+        if self.cfg.grid_type != "fixed":
+            return (f"a {self.cfg.grid_type} grid is rebuilt around the particles every step (its bounds are state "
+                    "newton does not expose); the fixed grid resumes")
         if self.cfg.integration_scheme == "gimp":
             return "GIMP's per-particle stress history is keyed to newton's state object"
         return None
@@ -429,7 +433,8 @@ class MPMSoil:
         if why is not None:
             raise NotImplementedError(f"MPM soil cannot snapshot its state for an exact resume ({why})")
         wp = self._wp
-        arrays = {f"state.{k}": v.numpy().copy() for k, v in vars(self.state).items() if isinstance(v, wp.array)}
+        arrays = {f"state.{k}": v.numpy().copy() for k, v in vars(self.state).items()
+                  if isinstance(v, wp.array) and k in self._state_arrays}
         mpm_attrs = getattr(self.state, "mpm", None)
         if mpm_attrs is not None:
             arrays.update({f"mpm.{k}": v.numpy().copy() for k, v in vars(mpm_attrs).items() if isinstance(v, wp.array)})
@@ -466,8 +471,6 @@ class MPMSoil:
                 target = getattr(last, k, None)
                 target = target.dof_values if k in self._WARM_FIELDS and target is not None else target
             if target is None:
-                if part == "state":  # made by the step itself (e.g. collider_ids): the next step writes it first
-                    continue
                 raise ValueError(f"MPM resume point holds {name} but this solver has no such field: "
                                  "it was made with other settings")
             if value.shape[:target.ndim] != tuple(target.shape):  # a vec3 array's shape is (n,), its values' (n, 3)
@@ -615,11 +618,13 @@ class PerWorldMPMSoil:
 
     def step(self, links: LinkStates, inv_inertia_world: np.ndarray | None = None,
              collider_mass: np.ndarray | None = None) -> np.ndarray:
-        one = lambda a, e: None if a is None else np.broadcast_to(a, (self.n_envs, *np.shape(a)[1:]))[e:e + 1]  # noqa: E731
+        N, B = self.n_envs, self.n_bodies
+        inv = None if inv_inertia_world is None else np.broadcast_to(inv_inertia_world, (N, B, 3, 3))
+        mass = None if collider_mass is None else np.broadcast_to(collider_mass, (N, B))  # (B,) or (N, B), as MPMSoil
         out = []
         for e, p in enumerate(self.parts):
             mine = LinkStates(links.pos[e:e + 1], links.quat[e:e + 1], links.com_vel[e:e + 1], links.ang_vel[e:e + 1])
-            out.append(p.step(mine, one(inv_inertia_world, e), one(collider_mass, e)))
+            out.append(p.step(mine, None if inv is None else inv[e:e + 1], None if mass is None else mass[e:e + 1]))
         return np.concatenate(out)
 
     def contact_force(self) -> np.ndarray:
@@ -648,9 +653,16 @@ class PerWorldMPMSoil:
         return self.parts[0].world_inverse_inertia(quat_wxyz)
 
     def describe(self) -> dict:
-        d = self.parts[0].describe()
-        return {**d, "solve": "per-world", "worlds": self.n_envs, "particles_per_world": self.particle_counts,
-                "model_rebuilds": self.rebuilds}
+        parts = [p.describe() for p in self.parts]
+        materials: dict[str, dict] = {}
+        for d in parts:  # each world's read-back; the same material reads the same in every world
+            for name, entry in d["materials"].items():
+                if name in materials:
+                    materials[name]["particles"] += entry["particles"]
+                else:
+                    materials[name] = dict(entry)
+        return {**parts[0], "solve": "per-world", "worlds": self.n_envs, "particles_per_world": self.particle_counts,
+                "model_rebuilds": self.rebuilds, "materials": materials}
 
     def snapshot(self) -> dict:
         return {"parts": [p.snapshot() for p in self.parts]}

@@ -99,7 +99,7 @@ def _train_cmd(out: Path, rollouts: int = 3, soil=("--soil", "surrogate")) -> li
                                   pytest.param(MPM_SOIL, marks=pytest.mark.slow, id="mpm")])
 def test_sigterm_checkpoint_and_resume_end_bit_identical(tmp_path, soil):
     """Newton MPM (the CPU's fixed grid) as well: its particles and solver warm starts are in resume.pt (about
-    3 minutes here, so a slow check; tests/test_evaluate_resume.py runs the same snapshot in the default suite)."""
+    3 minutes here (155 s), so a slow check; tests/test_evaluate_resume.py runs the same snapshot in the default suite)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     a = subprocess.run(_train_cmd(tmp_path / "a", soil=soil), capture_output=True, text=True, env=env, timeout=900)
     assert a.returncode == 0, a.stderr[-2000:]

@@ -103,7 +103,15 @@ def test_richardson_extrapolation_matches_a_hand_computed_series():
 
 
 def test_the_shipped_one_centimetre_curve_is_a_cached_case(tmp_path):
+    from softtrack.hashing import sha256_json
+    from softtrack.probes.fidelity import case_configs, shipped_by_hash
+    from softtrack.probes.force_depth import case_settings
+
     cfg = FidelityConfig(materials=("sand",), depths=(0.14,), soles=("foot",), voxels=(0.01,), out=tmp_path / "f")
+    # first the keys: a setting added without its old value in LATER_MPM_FIELDS moves every shipped curve's key, and
+    # the run below would then compute a 1 cm MPM case for hours instead of failing
+    keys = [sha256_json(case_settings(fd, m, d)) for fd, m, d in case_configs(cfg)]
+    assert all(k in shipped_by_hash() for k in keys), "an MPM setting moved the shipped curves' keys: LATER_MPM_FIELDS"
     (case,) = _mine(run_fidelity(cfg, progress=False), in_this_run=True)
     assert case["source"] == "shipped"
     assert 250 < case["force_n_at"]["2cm"] < case["force_n_at"]["4cm"] < case["force_n_at"]["6cm"]

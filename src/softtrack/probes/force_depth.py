@@ -67,7 +67,8 @@ class ForceDepthConfig:
     """Warp device of the MPM soil: cpu, cuda or cuda:N (recorded in config.json and the receipt)."""
 
 
-LATER_MPM_FIELDS = {"particles_per_voxel": 2, "collider_margin_m": 0.0, "graph": "auto", "max_active_cells": 0}
+LATER_MPM_FIELDS = {"particles_per_voxel": 2, "collider_margin_m": 0.0, "graph": "auto", "max_active_cells": 0,
+                    "solve": "joint"}
 """MPM settings added after reference curves were shipped: they enter a case's key only when they differ
 from these values (the ones every earlier case ran with), so the shipped curves keep their keys."""
 

@@ -127,6 +127,7 @@ def test_a_policy_with_state_resumes_exactly(tmp_path, policy):
     _same_results(full, d, drop=("planning_s_per_step", "planning_wall_s"))  # this machine's wall time
 
 
+@pytest.mark.long
 def test_an_mpm_evaluation_resumes_exactly(tmp_path):
     """Newton MPM soil (the CPU's fixed grid): the particles and the implicit solver's warm starts are in the resume
     point, so an MPM run interrupted and resumed ends byte-identical too (tests/test_soil_mpm.py has the mutation:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from softtrack.hashing import sha256_file
+from softtrack.hashing import sha256_bytes, sha256_file
 
 PACKAGES = ("softtrack", "numpy", "scipy", "mujoco", "onnxruntime", "onnx", "torch", "warp-lang", "newton",
             "tyro", "rich", "matplotlib", "tensorboardX")
@@ -91,25 +91,26 @@ def write_verified(path: Path, data: bytes, record_path: Path, record: dict) -> 
     first, naming the new file's digest and the digest of the file it is about to replace; then the file.
     Killed in between, the old file is still there and the record vouches for it too. (The other order left,
     after a kill between the two writes, a new file that its old record refused.) Returns the new digest."""
-    from softtrack.hashing import sha256_bytes
-
     path, record_path = Path(path), Path(record_path)
     digest = sha256_bytes(data)
     previous = None  # the file now there, only if its own record vouched for it (not an edited or stray file)
     if path.is_file() and record_path.is_file():
         with contextlib.suppress(OSError, ValueError):
-            old = json.loads(record_path.read_text())
-            if isinstance(old, dict) and verified(path, old):
-                previous = sha256_file(path)
+            old, current = json.loads(record_path.read_text()), sha256_file(path)
+            if isinstance(old, dict) and current in _vouched(old):
+                previous = current
     write_json(record_path, {**record, "sha256": digest, "previous_sha256": previous})
     atomic_write_bytes(path, data)
     return digest
 
 
+def _vouched(record: dict) -> set[str]:
+    return {record.get("sha256"), record.get("previous_sha256")} - {None}
+
+
 def verified(path: Path, record: dict) -> bool:
     """Whether the file at ``path`` is one that its record (from ``write_verified``) vouches for."""
-    ok = {record.get("sha256"), record.get("previous_sha256")} - {None}
-    return Path(path).is_file() and sha256_file(path) in ok
+    return Path(path).is_file() and sha256_file(path) in _vouched(record)
 
 
 def save_figure(fig, path: Path, **kwargs) -> None:

@@ -428,7 +428,7 @@ class MPMSoil:
         return None
 
     def snapshot(self) -> dict:
-        """Everything a later material step depends on (exact resume on a fixed or dense grid)."""
+        """Everything a later material step depends on (exact resume on a fixed grid; others refuse)."""
         why = self._why_no_snapshot()
         if why is not None:
             raise NotImplementedError(f"MPM soil cannot snapshot its state for an exact resume ({why})")

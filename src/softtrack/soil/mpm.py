@@ -86,9 +86,10 @@ class MPMConfig:
     separate_worlds: bool = True
     """One isolated material world per environment inside one solve (with --mpm.solve joint)."""
     solve: Literal["joint", "per-world"] = "joint"
-    """joint: every environment's world in one Newton solve (fast on a GPU; the rheology solver stops when all
-    worlds together meet the tolerance, and a model rebuild restarts every world's warm start, so a world's
-    numbers depend slightly on its neighbours); per-world: one solver per world, stepped in turn (the report's
+    """joint: every environment's world in one batched Newton solve (per-world costs about 1.2x it for four worlds
+    on this CPU; no GPU has run either). Its rheology solver stops when all worlds together meet the tolerance,
+    and a model rebuild restarts every world's warm start, so a world's numbers depend slightly on its
+    neighbours. per-world: one solver per world, stepped in turn (the report's
     section 3: worker worlds one by one), so a world's numbers are the same whatever runs beside it."""
     collider_mass: Literal["isolated", "articulated"] = "isolated"
     """`isolated` link mass/inertia (the report's approximation) or `articulated` effective mass."""

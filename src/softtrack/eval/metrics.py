@@ -19,6 +19,19 @@ def rmse(sq_sum: float, n: int) -> float:
 
 
 FULL_REFERENCE_CONTACT_S = 1.0  # section 10.3 gate 5: a full reference with >= 1 s material contact
+AGE_EDGES_S = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+"""Lower edges (s) of the episode-age bins of the age-stratified errors (the last bin is open): a step of age a
+(seconds since its episode began, at the step's end) falls in the bin whose edges hold a in (lo, hi]. Not a
+report number: a diagnostic beside gate 3, whose RMSE pools steps of every age (``age_matched_rmse``)."""
+
+
+def age_bins(age_s: np.ndarray) -> np.ndarray:
+    """Bin index (AGE_EDGES_S) of each episode age (s)."""
+    return np.searchsorted(np.asarray(AGE_EDGES_S), np.asarray(age_s) - 1e-9, side="right") - 1
+
+
+def _zeros() -> list:
+    return [0.0] * len(AGE_EDGES_S)
 
 
 @dataclass
@@ -39,6 +52,9 @@ class TrackingStats:
     soil_contact_s: float = 0.0
     full_references_with_contact: int = 0  # full references with >= 1 s material contact (gate 5)
     failure_tilts_rad: list = field(default_factory=list)  # pelvis tilt from world vertical at failure
+    steps_by_age: list = field(default_factory=_zeros)  # control steps per episode-age bin (AGE_EDGES_S)
+    sq_root_by_age: list = field(default_factory=_zeros)  # squared root error summed per bin
+    sq_planar_vel_by_age: list = field(default_factory=_zeros)  # squared planar velocity error summed per bin
 
     def add_step(self, sq_root: float, sq_vel: float, local_err: float) -> None:
         self.steps += 1
@@ -79,7 +95,9 @@ class TrackingStats:
             failure_ages_s=self.failure_ages_s + other.failure_ages_s,
             soil_contact_s=self.soil_contact_s + other.soil_contact_s,
             full_references_with_contact=self.full_references_with_contact + other.full_references_with_contact,
-            failure_tilts_rad=self.failure_tilts_rad + other.failure_tilts_rad)
+            failure_tilts_rad=self.failure_tilts_rad + other.failure_tilts_rad,
+            **{k: [a + b for a, b in zip(getattr(self, k), getattr(other, k), strict=True)]
+               for k in ("steps_by_age", "sq_root_by_age", "sq_planar_vel_by_age")})
 
     def summary(self) -> dict:
         return {
@@ -98,7 +116,35 @@ class TrackingStats:
             "soil_contact_s": round(self.soil_contact_s, 9),
             "full_references_with_contact": self.full_references_with_contact,
             "failure_tilts_rad": [round(a, 4) for a in self.failure_tilts_rad],
+            "by_episode_age": {"edges_s": list(AGE_EDGES_S), "steps": [int(n) for n in self.steps_by_age],
+                               "sq_root_sum": [float(v) for v in self.sq_root_by_age],
+                               "sq_planar_vel_sum": [float(v) for v in self.sq_planar_vel_by_age],
+                               "root_rmse_m": [rmse(v, int(n)) for v, n in zip(self.sq_root_by_age, self.steps_by_age)],
+                               "planar_velocity_rmse_mps": [rmse(v, int(n)) for v, n in
+                                                            zip(self.sq_planar_vel_by_age, self.steps_by_age)]},
         }
+
+
+def age_matched_rmse(baseline: dict, candidate: dict) -> dict:
+    """The candidate's root and planar-velocity RMSE with its steps weighted to the baseline's episode ages
+    (direct standardization over the AGE_EDGES_S bins: each bin's mean squared error of the candidate, weighted by
+    the baseline's steps in that bin). Gate 3 pools steps of every age, so a policy whose episodes live longer is
+    judged on older, larger errors than one that falls early; this compares the two at the same ages. ``baseline``
+    and ``candidate``: family or clip summaries (``TrackingStats.summary()``). Bins where the candidate has no step
+    are left out; ``baseline_steps_covered`` says what share of the baseline's steps the rest weigh."""
+    b, c = baseline["by_episode_age"], candidate["by_episode_age"]
+    if b["edges_s"] != c["edges_s"]:
+        raise ValueError("the two summaries bin episode ages differently")
+    nb, nc = np.array(b["steps"], float), np.array(c["steps"], float)
+    ok = (nb > 0) & (nc > 0)
+    out = {"baseline_steps_covered": float(nb[ok].sum() / nb.sum()) if nb.sum() > 0 else float("nan")}
+    for key, name in (("sq_root_sum", "root_rmse_m"), ("sq_planar_vel_sum", "planar_velocity_rmse_mps")):
+        mse_c = np.divide(np.array(c[key]), nc, out=np.zeros(len(nc)), where=nc > 0)
+        mse_b = np.divide(np.array(b[key]), nb, out=np.zeros(len(nb)), where=nb > 0)
+        w = np.where(ok, nb, 0.0)
+        out[name] = float(np.sqrt((w * mse_c).sum() / w.sum())) if w.sum() > 0 else float("nan")
+        out[f"baseline_{name}"] = float(np.sqrt((w * mse_b).sum() / w.sum())) if w.sum() > 0 else float("nan")
+    return out
 
 
 def pool(stats: list[TrackingStats]) -> TrackingStats:

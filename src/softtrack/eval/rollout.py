@@ -29,7 +29,7 @@ from softtrack.env.tracking_error import (
     squared_planar_velocity_error,
     squared_root_error,
 )
-from softtrack.eval.metrics import TrackingStats
+from softtrack.eval.metrics import AGE_EDGES_S, TrackingStats, age_bins
 from softtrack.eval.policies import PolicyInput, observe_teacher
 from softtrack.host.mujoco_host import MujocoHost, ResetNoise
 from softtrack.robot import TEACHER_REF_BODY, TRACKED_BODIES
@@ -76,6 +76,16 @@ class StepLog:
         out["root_quat"] = out["qstate"][..., 3:7]
         out["root_vel"] = out["qstate"][..., self.nq:self.nq + 3]  # free joint: world-frame linear velocity
         return out
+
+
+def episode_ages(episode: np.ndarray) -> np.ndarray:
+    """(steps, N) episode index of each logged step -> its age in control steps at the step's end (1 for an
+    episode's first step)."""
+    idx = np.arange(len(episode))[:, None]
+    change = np.ones(episode.shape, bool)
+    change[1:] = episode[1:] != episode[:-1]
+    start = np.maximum.accumulate(np.where(change, idx, 0), axis=0)
+    return idx - start + 1
 
 
 OBS_STREAM, RESET_STREAM = 6, 7  # the streams of an environment's observation corruption and reset noise
@@ -283,6 +293,7 @@ class TrackingRunner:
     def stats(self) -> list[TrackingStats]:
         """Per-environment statistics: step sums from the log + episode ends."""
         err = self.step_errors()
+        bins = age_bins(episode_ages(err["episode"]) * self.host.control_dt)
         out = []
         for e, ep in enumerate(self.episode_stats):
             s = TrackingStats(**{**ep.__dict__, "failures_by_criterion": dict(ep.failures_by_criterion),
@@ -291,6 +302,10 @@ class TrackingRunner:
             s.sq_root_err = float(err["sq_root"][:, e].sum())
             s.sq_planar_vel_err = float(err["sq_planar_vel"][:, e].sum())
             s.local_body_err = float(err["local_body"][:, e].sum())
+            for k, v in (("steps_by_age", np.ones_like(err["sq_root"][:, e])), ("sq_root_by_age", err["sq_root"][:, e]),
+                         ("sq_planar_vel_by_age", err["sq_planar_vel"][:, e])):
+                setattr(s, k, np.bincount(bins[:, e], weights=v, minlength=len(AGE_EDGES_S)).tolist())
+            s.steps_by_age = [int(round(n)) for n in s.steps_by_age]
             if self.coupling is not None:
                 s.soil_contact_s = float(self.coupling.contact_ticks[e] * self.host.dt)
             out.append(s)

@@ -108,6 +108,39 @@ def test_the_trials_start_from_the_estimate_with_the_observation_draws(teacher):
     np.testing.assert_allclose(gravity_in_body(w.datas[0].qpos[3:7][None]), g, atol=1e-9)
 
 
+@pytest.mark.parametrize("part", ["joint_vel", "tilt"])
+def test_an_exact_part_of_the_estimate_is_the_worlds_and_the_rest_stays_noisy(teacher, part):
+    """--mpc.exact-parts (the estimate's price, part by part): the named part is the world's, every other part keeps
+    the very draws it has without the option (the noise streams do not move)."""
+    from softtrack.env.observations import gravity_in_body
+
+    est = {}
+    for parts in ((), (part,)):
+        r, p = mpc_runner(teacher, "mpm_voxel0.01_v2", mpc=MPCConfig(exact_parts=parts))
+        for _ in range(3):
+            r.step()
+        inp = r.policy_input()
+        q, v = p.estimate.update(inp, inp.ref_anchor_pos, r.core.ep_steps * r.host.control_dt)
+        est[parts] = (q[0].copy(), v[0].copy(), inp.qpos[0].copy(), inp.qvel[0].copy())
+    h = r.host
+    qa, da = np.arange(h.model.nq)[h.qpos_adr], np.arange(h.model.nv)[h.dof_adr]
+    (q0, v0, tq, tv), (q1, v1, tq1, _) = est[()], est[(part,)]
+    np.testing.assert_array_equal(tq, tq1)  # the same world (the estimate changes nothing the world does)
+    if part == "joint_vel":
+        assert np.abs(v0[da] - tv[da]).max() > 0.05 and np.array_equal(v1[da], tv[da])
+        np.testing.assert_array_equal(q1, q0)
+        np.testing.assert_array_equal(v1[:6], v0[:6])
+    else:
+        tilt = lambda qq: gravity_in_body(qq[None, 3:7])[0]  # noqa: E731
+        assert np.linalg.norm(tilt(q0) - tilt(tq)) > 1e-3 and np.linalg.norm(tilt(q1) - tilt(tq)) < 1e-9
+        np.testing.assert_array_equal(q1[qa], q0[qa])
+        np.testing.assert_array_equal(v1, v0)
+    with pytest.raises(PlannerInputError, match="exact-parts"):
+        MPCConfig(exact_parts=("elbows",)).check()
+    with pytest.raises(PlannerInputError, match="estimate noisy"):
+        MPCConfig(estimate="exact", exact_parts=("tilt",)).check()
+
+
 def test_with_everything_equal_the_mpc_is_the_oracle_planner(tmp_path):
     """Estimate exact, identification off, the model's prior equal to the world: the MPC's evaluation equals the
     oracle planner's bit for bit (measured: the fresh solver state changes nothing here), observation noise on."""

@@ -94,6 +94,10 @@ class PlannerConfig:
             load_materials(self.model_preset)
 
 
+ESTIMATE_PARTS = ("joint_pos", "joint_vel", "gyro", "tilt", "heading", "velocity")
+"""The parts of the MPC's noisy state estimate (planner/estimate.py), each of which --mpc.exact-parts can make exact."""
+
+
 @dataclass(frozen=True)
 class MPCConfig:
     """Model-predictive control: the planner's sampling and scoring (--planner.*) on a model that knows only what a
@@ -110,6 +114,11 @@ class MPCConfig:
     corrupted observation reads them, base tilt from the corrupted gravity, heading and base position drifting
     from integrated gyro and velocity noise, base velocity with --mpc.velocity-noise); `exact`: from the world's
     state (no drift, no noise; still no contact warm start and no world soil state)."""
+    exact_parts: tuple[Literal["joint_pos", "joint_vel", "gyro", "tilt", "heading", "velocity"], ...] = ()
+    """Parts of the noisy estimate read from the world's state instead (a diagnostic of what each part of the
+    estimate costs; empty for the MPC itself): `joint_pos`, `joint_vel` (the corrupted joint readings), `gyro` (the
+    base angular velocity), `tilt` (from the corrupted gravity), `heading` (the integrated gyro noise), `velocity`
+    (the base velocity noise and the position drift it integrates)."""
     velocity_noise: float = 0.1
     """Std (m/s per axis, each control step) of the base linear velocity estimate's error; the base position
     estimate integrates it from the episode's start (a drift)."""
@@ -157,6 +166,11 @@ class MPCConfig:
             raise PlannerInputError("--mpc.scale-min must be below 1 and --mpc.scale-max above it (the prior is 1)")
         if self.load_gain_error >= 1:
             raise PlannerInputError(f"--mpc.load-gain-error must be below 1, got {self.load_gain_error}")
+        bad = [p for p in self.exact_parts if p not in ESTIMATE_PARTS]
+        if bad:
+            raise PlannerInputError(f"--mpc.exact-parts: unknown part {bad[0]!r}; choose from {', '.join(ESTIMATE_PARTS)}")
+        if self.exact_parts and self.estimate != "noisy":
+            raise PlannerInputError("--mpc.exact-parts needs --mpc.estimate noisy (the exact estimate has no noisy part)")
         if not isinstance(self.robust_models, int) or self.robust_models < 1:
             raise PlannerInputError(f"--mpc.robust-models must be a positive integer, got {self.robust_models!r}")
         for name, allowed in (("estimate", ("noisy", "exact")), ("identify", ("rls", "off")),

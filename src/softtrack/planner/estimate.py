@@ -38,9 +38,12 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class StateEstimate:
     """The estimate of N environments' generalized state (qpos, qvel in MuJoCo's layout)."""
 
-    def __init__(self, runner, mode: str, velocity_noise: float, seed: int):
+    def __init__(self, runner, mode: str, velocity_noise: float, seed: int, exact_parts=()):
+        """``exact_parts``: parts of the noisy estimate taken from the world's state (MPCConfig.exact_parts; the
+        draws are made all the same, so every other part sees the same noise)."""
         h = runner.host
         self.mode, self.sigma_v = mode, float(velocity_noise)
+        self.exact = frozenset(exact_parts)
         nq, nv = h.model.nq, h.model.nv
         self.qa = np.arange(nq)[h.qpos_adr]
         self.da = np.arange(nv)[h.dof_adr]
@@ -82,19 +85,27 @@ class StateEstimate:
             obs = inp.teacher.astype(np.float64)
             gyro = obs[:, S["base_ang_vel"]]
             gyro_noise = gyro - qvel[:, 3:6]
-            qpos[:, self.qa] = obs[:, S["dof_pos"]] + self.default
-            qvel[:, self.da] = obs[:, S["dof_vel"]]
-            qvel[:, 3:6] = gyro
+            ex = self.exact
+            if "joint_pos" not in ex:
+                qpos[:, self.qa] = obs[:, S["dof_pos"]] + self.default
+            if "joint_vel" not in ex:
+                qvel[:, self.da] = obs[:, S["dof_vel"]]
+            if "gyro" not in ex:
+                qvel[:, 3:6] = gyro
             noise_v = self.sigma_v * np.stack([r.standard_normal(3) for r in self.rngs])
-            qvel[:, 0:3] += noise_v
-            self.drift += self.dt * noise_v
+            if "velocity" not in ex:
+                qvel[:, 0:3] += noise_v
+                self.drift += self.dt * noise_v
             qpos[:, 0:3] += self.drift
-            self.yaw_drift += self.dt * gyro_noise[:, 2]
+            if "heading" not in ex:
+                self.yaw_drift += self.dt * gyro_noise[:, 2]
             q = qpos[:, 3:7]
             g_true = gravity_in_body(q)
             g_seen = g_true + inp.gravity_noise
             g_seen /= np.linalg.norm(g_seen, axis=-1, keepdims=True)
             tilt = rotation_between(g_seen, g_true)  # E: body-frame error, E g_seen = g_true, so E^T g_true = g_seen
+            if "tilt" in ex:
+                tilt = np.tile([1.0, 0.0, 0.0, 0.0], (len(q), 1))
             half = 0.5 * self.yaw_drift
             yaw = np.stack([np.cos(half), np.zeros_like(half), np.zeros_like(half), np.sin(half)], axis=-1)
             q_est = quat_mul(yaw, quat_mul(q, tilt))

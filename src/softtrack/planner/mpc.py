@@ -57,7 +57,7 @@ class MPCPolicy(PlannerPolicy):
                                      None if keys is None else [keys[e] for e in coupling.soil_envs])
                            if coupling is not None else None)
         self.world = TrialWorld(runner, self.cfg.samples * M, self.cfg, soil_model=self.soil_model, models=M)
-        self.estimate = StateEstimate(runner, self.mpc.estimate, self.mpc.velocity_noise, self.seed)
+        self.estimate = StateEstimate(runner, self.mpc.estimate, self.mpc.velocity_noise, self.seed, self.mpc.exact_parts)
         self.keys = getattr(runner, "keys", None)
 
     def start(self, n: int) -> None:

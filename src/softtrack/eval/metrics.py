@@ -119,8 +119,9 @@ class TrackingStats:
             "by_episode_age": {"edges_s": list(AGE_EDGES_S), "steps": [int(n) for n in self.steps_by_age],
                                "sq_root_sum": [float(v) for v in self.sq_root_by_age],
                                "sq_planar_vel_sum": [float(v) for v in self.sq_planar_vel_by_age],
-                               "root_rmse_m": [rmse(v, int(n)) for v, n in zip(self.sq_root_by_age, self.steps_by_age)],
-                               "planar_velocity_rmse_mps": [rmse(v, int(n)) for v, n in
+                               "root_rmse_m": [rmse(v, int(n)) if n else None
+                                               for v, n in zip(self.sq_root_by_age, self.steps_by_age)],
+                               "planar_velocity_rmse_mps": [rmse(v, int(n)) if n else None for v, n in
                                                             zip(self.sq_planar_vel_by_age, self.steps_by_age)]},
         }
 

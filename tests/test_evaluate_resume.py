@@ -106,14 +106,17 @@ def test_killed_anywhere_and_resumed_it_ends_byte_identical(tmp_path):
     assert not (d / "resume.pkl").exists()  # finished: nothing left to continue
 
 
-@pytest.mark.parametrize("policy", ["soil-residual-v2", "planner", "mpc"])
+@pytest.mark.parametrize("policy", ["soil-residual-v2", "planner", "mpc",
+                                    pytest.param("mpc-bank", marks=pytest.mark.slow)])
 def test_a_policy_with_state_resumes_exactly(tmp_path, policy):
     """The residual's observation history, the planner's warm-started plan and the MPC's state (its estimate's
     streams, drift and height counter; its model soil's heightfield, identified scales, covariance and load-sensor
     streams) are part of the resume point. Mutations tried for the MPC (each fails the comparison): the model's
     theta/P left out of the snapshot; the estimate's drift not restored; the load sensors' streams not restored."""
     extra = ["--policy", policy, "--duration", "2"]
-    if policy in ("planner", "mpc"):
+    if policy == "mpc-bank":  # the bank's forms: their followers, scales, posterior and the view the trials load
+        extra = ["--policy", "mpc", "--mpc.identify", "bank", "--duration", "2"]
+    if policy in ("planner", "mpc", "mpc-bank"):
         extra += ["--planner.samples", "4", "--planner.horizon", "6"]
     full, d = tmp_path / "full", tmp_path / "int"
     r = _run(_args(full, *extra))

@@ -191,6 +191,56 @@ def test_rls_finds_a_scaled_soil_within_a_second_of_contact(teacher):
     assert len(sm.log) == 1 and sm.log[0]["t_s"] == 1.0
 
 
+def test_the_bank_holds_every_form_the_priors_terms_make():
+    from softtrack.planner.model import bank_forms
+
+    prior, _ = load_materials("mpm_voxel0.01_v2")  # both materials have relax_K and floor_length
+    forms = bank_forms(prior, ("relax", "floor"))
+    assert len(forms) == 16 and forms[0][0] == "the prior" and forms[0][1] == prior
+    assert len({tuple(sorted((k, v) for k, v in m.items())) for _, m in forms}) == 16  # all different
+    assert len(bank_forms(prior, ("relax",))) == 4
+    hand, _ = load_materials("handset")  # neither term: the bank is the prior alone
+    assert len(bank_forms(hand, ("relax", "floor"))) == 1
+    with pytest.raises(PlannerInputError, match="bank-terms"):
+        MPCConfig(bank_terms=("cohesion",)).check()
+
+
+@pytest.mark.parametrize("world, sand_form", [("cpu_voxel0.04", "sand without relax and floor"),
+                                              ("mpm_voxel0.01_v2", "the prior")])
+def test_the_bank_finds_the_form_of_the_sand_and_the_trials_use_it(teacher, world, sand_form):
+    """cpu_voxel0.04's sand has neither the shear relaxation nor the floor term the prior's has: within a second of
+    sand contact the bank's posterior is on the forms without them (whatever their mud: a sand tile says nothing of
+    it), and the trials' sand is that form; in the prior's own world it stays on the prior."""
+    r, p = mpc_runner(teacher, world, family="sand", mpc=MPCConfig(identify="bank"),
+                      planner=PlannerConfig(samples=1, horizon=2, interval=2))
+    for _ in range(50):
+        r.step()
+    sm = p.soil_model
+    assert sm.contact_ticks[0, 0] * sm.dt >= 0.8 and sm.contact_ticks[0, 1] == 0
+    post = sm.posterior()[:, 0]
+    on = [j for j, (name, _) in enumerate(sm.forms) if name.split(", mud")[0] == sand_form
+          or (sand_form == "the prior" and name.startswith("mud"))]
+    assert post[on].sum() > 0.95, [(sm.forms[j][0], round(post[j], 3)) for j in np.argsort(-post)[:4]]
+    chosen = sm.forms[int(sm.chosen[0])][1]["sand"]
+    chosen_relax = chosen.relax_K
+    assert (chosen.relax_K == 0) == (sand_form != "the prior")
+    trial = p.world.coupling.soil
+    col = trial._param_names.index("relax_K")
+    sand_row = trial.mat[0][sm.view._base_materials()[0] == 1][0]  # the trial world's sand row
+    assert trial._param_rows[sand_row, col] == chosen.relax_K
+    assert len(sm.log) == 1 and sm.log[0]["form"] == [int(sm.chosen[0])]
+    # the resume point holds the posterior and the choice: restored over a model forced back to the prior
+    snap, logw, chosen, height = sm.snapshot(), sm.logw.copy(), sm.chosen.copy(), sm.view.height.copy()
+    sm.logw[:] = 0.0
+    sm.theta[:] = 1.0
+    sm._select()
+    sm.restore(snap)
+    np.testing.assert_array_equal(sm.logw, logw)
+    np.testing.assert_array_equal(sm.chosen, chosen)
+    np.testing.assert_array_equal(sm.view.height, height)
+    assert sm.materials(np.ones(1))[0]["sand"].relax_K == chosen_relax
+
+
 def test_the_follower_force_is_linear_in_the_scales(teacher):
     """The identification's model: a world of the prior x s (all eight scales) stepped along the same link poses as
     the model gives each foot the force phi . s + rest, phi and rest read off the model at scale 1 (the property

@@ -122,10 +122,15 @@ class MPCConfig:
     velocity_noise: float = 0.1
     """Std (m/s per axis, each control step) of the base linear velocity estimate's error; the base position
     estimate integrates it from the episode's start (a drift)."""
-    identify: Literal["rls", "off"] = "rls"
+    identify: Literal["rls", "bank", "off"] = "rls"
     """`rls`: per robot and material, the scales of the model's stiffness, damping, friction and lateral resistance
-    estimated on line by recursive least squares from the feet's measured soil forces; `off`: the prior's parameters
-    throughout."""
+    estimated on line by recursive least squares from the feet's measured soil forces; `bank`: multiple-model
+    estimation over a bank of soil forms (the prior with --mpc.bank-terms switched off per material), each with its
+    own RLS scales, the trials on the most probable form; `off`: the prior's parameters throughout."""
+    bank_terms: tuple[Literal["relax", "floor"], ...] = ("relax", "floor")
+    """The prior's optional terms a bank form may switch off, each independently per material (`relax`: the shear
+    relaxation relax_K; `floor`: the finite-layer floor term floor_length): with both, 4 forms a material, 16 in
+    all (the prior first). Only with --mpc.identify bank."""
     load_noise: float = 20.0
     """Std (N) of the white noise on each component of each foot's measured soil force, per 5 ms tick."""
     load_gain_error: float = 0.05
@@ -173,7 +178,10 @@ class MPCConfig:
             raise PlannerInputError("--mpc.exact-parts needs --mpc.estimate noisy (the exact estimate has no noisy part)")
         if not isinstance(self.robust_models, int) or self.robust_models < 1:
             raise PlannerInputError(f"--mpc.robust-models must be a positive integer, got {self.robust_models!r}")
-        for name, allowed in (("estimate", ("noisy", "exact")), ("identify", ("rls", "off")),
+        bad = [t for t in self.bank_terms if t not in ("relax", "floor")]
+        if bad:
+            raise PlannerInputError(f"--mpc.bank-terms: unknown term {bad[0]!r}; choose from relax, floor")
+        for name, allowed in (("estimate", ("noisy", "exact")), ("identify", ("rls", "bank", "off")),
                               ("robust_score", ("mean", "worst"))):
             if getattr(self, name) not in allowed:
                 raise PlannerInputError(f"--mpc.{name.replace('_', '-')} must be one of {', '.join(allowed)}, "

@@ -141,6 +141,30 @@ def test_an_exact_part_of_the_estimate_is_the_worlds_and_the_rest_stays_noisy(te
         MPCConfig(estimate="exact", exact_parts=("tilt",)).check()
 
 
+def test_the_attitude_filter_tilts_less_wrong_than_one_gravity_reading(teacher):
+    """--mpc.estimate filtered: from the same corrupted gyro and gravity readings (the same draws), the filter's mean
+    tilt error is well under the raw reading's, and its resume state comes back; with a gain of 1 it is the raw
+    reading's tilt again (the mutation: no gyro, no averaging)."""
+    mean = {}
+    for mode, gain in (("noisy", 0.1), ("filtered", 0.1), ("filtered", 1.0)):
+        r, p = mpc_runner(teacher, "mpm_voxel0.01_v2", family="ground",
+                          mpc=MPCConfig(estimate=mode, tilt_gain=gain, identify="off"),
+                          planner=PlannerConfig(samples=1, horizon=2, interval=2))
+        for _ in range(60):
+            r.step()
+        mean[(mode, gain)] = p.summary()["estimate"]["mean_tilt_error_rad"][0]
+        if mode == "filtered" and gain == 0.1:
+            snap = p.estimate.snapshot()
+            q = p.estimate.q_hat.copy()
+            p.estimate.q_hat[:] = [1.0, 0.0, 0.0, 0.0]
+            p.estimate.restore(snap)
+            np.testing.assert_array_equal(p.estimate.q_hat, q)
+    assert mean[("filtered", 0.1)] < 0.5 * mean[("noisy", 0.1)], mean
+    assert mean[("filtered", 1.0)] == pytest.approx(mean[("noisy", 0.1)], rel=0.1), mean
+    with pytest.raises(PlannerInputError, match="tilt-gain"):
+        MPCConfig(estimate="filtered", tilt_gain=0.0).check()
+
+
 def test_with_everything_equal_the_mpc_is_the_oracle_planner(tmp_path):
     """Estimate exact, identification off, the model's prior equal to the world: the MPC's evaluation equals the
     oracle planner's bit for bit (measured: the fresh solver state changes nothing here), observation noise on."""

@@ -109,11 +109,15 @@ class MPCConfig:
     from and the identification scales. The calibrated default; a world equal to it is the model's own."""
     cell: float = 0.01
     """Heightfield cell (m) of the model soil."""
-    estimate: Literal["noisy", "exact"] = "noisy"
+    estimate: Literal["noisy", "filtered", "exact"] = "noisy"
     """`noisy`: the trials start from an estimate (joint angles and velocities and base angular velocity as the
     corrupted observation reads them, base tilt from the corrupted gravity, heading and base position drifting
     from integrated gyro and velocity noise, base velocity with --mpc.velocity-noise); `exact`: from the world's
-    state (no drift, no noise; still no contact warm start and no world soil state)."""
+    state (no drift, no noise; still no contact warm start and no world soil state); `filtered`: as noisy, with the
+    base orientation from an attitude filter over the corrupted gyro and gravity readings (--mpc.tilt-gain)."""
+    tilt_gain: float = 0.1
+    """With --mpc.estimate filtered: the share of the way the attitude filter's tilt moves toward the corrupted
+    gravity reading each control step (1: the reading itself, as `noisy`; smaller: more of the integrated gyro)."""
     exact_parts: tuple[Literal["joint_pos", "joint_vel", "gyro", "tilt", "heading", "velocity"], ...] = ()
     """Parts of the noisy estimate read from the world's state instead (a diagnostic of what each part of the
     estimate costs; empty for the MPC itself): `joint_pos`, `joint_vel` (the corrupted joint readings), `gyro` (the
@@ -174,6 +178,8 @@ class MPCConfig:
         bad = [p for p in self.exact_parts if p not in ESTIMATE_PARTS]
         if bad:
             raise PlannerInputError(f"--mpc.exact-parts: unknown part {bad[0]!r}; choose from {', '.join(ESTIMATE_PARTS)}")
+        if not (math.isfinite(self.tilt_gain) and 0 < self.tilt_gain <= 1):
+            raise PlannerInputError(f"--mpc.tilt-gain must be in (0, 1], got {self.tilt_gain}")
         if self.exact_parts and self.estimate != "noisy":
             raise PlannerInputError("--mpc.exact-parts needs --mpc.estimate noisy (the exact estimate has no noisy part)")
         if not isinstance(self.robust_models, int) or self.robust_models < 1:
@@ -181,7 +187,7 @@ class MPCConfig:
         bad = [t for t in self.bank_terms if t not in ("relax", "floor")]
         if bad:
             raise PlannerInputError(f"--mpc.bank-terms: unknown term {bad[0]!r}; choose from relax, floor")
-        for name, allowed in (("estimate", ("noisy", "exact")), ("identify", ("rls", "bank", "off")),
+        for name, allowed in (("estimate", ("noisy", "filtered", "exact")), ("identify", ("rls", "bank", "off")),
                               ("robust_score", ("mean", "worst"))):
             if getattr(self, name) not in allowed:
                 raise PlannerInputError(f"--mpc.{name.replace('_', '-')} must be one of {', '.join(allowed)}, "

@@ -57,13 +57,14 @@ class MPCPolicy(PlannerPolicy):
                                      None if keys is None else [keys[e] for e in coupling.soil_envs])
                            if coupling is not None else None)
         self.world = TrialWorld(runner, self.cfg.samples * M, self.cfg, soil_model=self.soil_model, models=M)
-        self.estimate = StateEstimate(runner, self.mpc.estimate, self.mpc.velocity_noise, self.seed, self.mpc.exact_parts)
+        self.estimate = StateEstimate(runner, self.mpc.estimate, self.mpc.velocity_noise, self.seed, self.mpc.exact_parts,
+                                       self.mpc.tilt_gain)
         self.keys = getattr(runner, "keys", None)
 
     def start(self, n: int) -> None:
         super().start(n)
-        self.estimate_error_sum = np.zeros((n, 2))
-        self.estimate_error_max = np.zeros((n, 2))
+        self.estimate_error_sum = np.zeros((n, 3))
+        self.estimate_error_max = np.zeros((n, 3))
         self.estimate_steps = 0
 
     def snapshot(self) -> dict:
@@ -91,7 +92,7 @@ class MPCPolicy(PlannerPolicy):
         est = self.estimate
         est.update(inp, inp.ref_anchor_pos, core.ep_steps * self.runner.host.control_dt)
         err = est.errors(inp)  # logged only
-        e2 = np.stack([err["position_m"], err["velocity_mps"]], axis=1)
+        e2 = np.stack([err["position_m"], err["velocity_mps"], err["tilt_rad"]], axis=1)
         self.estimate_error_sum += e2
         self.estimate_error_max = np.maximum(self.estimate_error_max, e2)
         self.estimate_steps += 1
@@ -111,7 +112,9 @@ class MPCPolicy(PlannerPolicy):
         out["estimate"] = {"mode": self.mpc.estimate,
                            "mean_position_error_m": (self.estimate_error_sum[:, 0] / steps).round(5).tolist(),
                            "max_position_error_m": self.estimate_error_max[:, 0].round(5).tolist(),
-                           "mean_velocity_error_mps": (self.estimate_error_sum[:, 1] / steps).round(5).tolist()}
+                           "mean_velocity_error_mps": (self.estimate_error_sum[:, 1] / steps).round(5).tolist(),
+                           "mean_tilt_error_rad": (self.estimate_error_sum[:, 2] / steps).round(5).tolist(),
+                           "max_tilt_error_rad": self.estimate_error_max[:, 2].round(5).tolist()}
         if self.soil_model is not None:
             out.update(self.soil_model.summary())
             out["soil_envs"] = list(self.runner.coupling.soil_envs)

@@ -3,7 +3,8 @@
     .venv/bin/python experiments/mpc_runs.py RUNS_DIR NAME [NAME ...]
 
 Each NAME is WHO_WORLD_sSEED[_FAMILIES]: WHO is teacher, planner (the oracle), mpcnoid (the MPC without
-identification) or mpc; WORLD a surrogate preset (default = mpm_voxel0.01_v2); FAMILIES `mud` for a mud-only
+identification), mpc, mpcbank (the bank of soil forms), mpcfilt (the attitude filter) or mpcbf (both); WORLD a
+surrogate preset (default = mpm_voxel0.01_v2); FAMILIES `mud` for a mud-only
 panel (else ground sand mud mixed_rocks). Every run is `softtrack evaluate ... --clips dev --duration 10` with the
 policy's defaults; a finished run (evaluation.json present) is skipped, an unfinished one restarted with --force.
 Appends `NAME rc=RC wall_s=S` to RUNS_DIR/walls.txt and `NAME: COMMAND` to RUNS_DIR/commands.txt.
@@ -18,6 +19,9 @@ import time
 from pathlib import Path
 
 PRESETS = {"default": "mpm_voxel0.01_v2"}
+EXTRA = {"mpcnoid": ["--mpc.identify", "off"], "mpcbank": ["--mpc.identify", "bank"],
+         "mpcfilt": ["--mpc.estimate", "filtered"], "mpcbf": ["--mpc.identify", "bank", "--mpc.estimate", "filtered"]}
+"""The MPC variants' options beside the defaults."""
 
 
 def command(runs: Path, name: str) -> list[str]:
@@ -30,12 +34,10 @@ def command(runs: Path, name: str) -> list[str]:
     else:
         world = "_".join(parts[1:-1])
     preset = PRESETS.get(world, world)
-    policy = {"teacher": "teacher", "planner": "planner", "mpc": "mpc", "mpcnoid": "mpc"}[who]
+    policy = "mpc" if who in EXTRA or who == "mpc" else {"teacher": "teacher", "planner": "planner"}[who]
     cmd = [".venv/bin/softtrack", "evaluate", "--policy", policy, "--soil", "surrogate", "--surrogate.preset", preset,
            "--families", *fams, "--clips", "dev", "--seed", str(seed), "--duration", "10", "--out", str(runs / name)]
-    if who == "mpcnoid":
-        cmd += ["--mpc.identify", "off"]
-    return cmd
+    return cmd + EXTRA.get(who, [])
 
 
 def main(argv=None) -> None:

@@ -1,12 +1,14 @@
 """Summarise the MPC study (docs/journal/2026-12-22-mpc.md) into one JSON file and print its tables.
 
-    .venv/bin/python experiments/mpc_summary.py runs/mpc docs/data/mpc_2026-12-22.json
+    .venv/bin/python experiments/mpc_summary.py runs/mpc docs/data/mpc_2026-12-22.json [WHO]
 
 RUNS_DIR holds the run directories experiments/mpc_runs.py writes (WHO_WORLD_sSEED[_mud]), its walls.txt and
 commands.txt. Per world and seed: each policy's families, the five gates against the teacher in the same world
 (the study's own functions, the `cpu` plan's thresholds), pooled soil failures; seeds 24-26 pooled per world and
 over the worlds the bar names (handset, cpu_voxel0.04, the x0.5 world); the MPC's identification against the
-world's true scale where one exists (the x0.5 and x2 worlds: the log after 3 s of soil contact).
+world's true scale where one exists (the x0.5 and x2 worlds: the log after 3 s of soil contact). WHO (default mpc)
+names the MPC variant (experiments/mpc_runs.py) the seeds 24-26 pooling and the bar read. Where both runs have the
+episode-age bins, each soil family's RMSE at the teacher's episode ages beside gate 3 (age_matched_rmse).
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ from importlib import resources
 from pathlib import Path
 
 from planner_summary import family_rows, gates, pool_seeds
+from softtrack.eval.metrics import age_matched_rmse
 
-WHO = ("teacher", "planner", "mpcnoid", "mpc")
+WHO = ("teacher", "planner", "mpcnoid", "mpc", "mpcbank", "mpcfilt", "mpcbf")
 POOLED_WORLDS = ("handset", "cpu_voxel0.04", "mpm_voxel0.01_v2_x0.5")
 SCALE_NAMES = tuple(f"{m}_{k}" for m in ("sand", "mud") for k in ("stiffness", "damping", "friction", "lateral"))
 UNIDENTIFIABLE = ("sand_damping", "mud_friction")  # sand has no rate term, the prior's mud no shear strength
@@ -98,7 +101,9 @@ def identification_figure(ev: dict, path: Path) -> None:
 
 
 def main(argv=None) -> None:
-    runs, out = map(Path, (argv or sys.argv[1:])[:2])
+    args = argv or sys.argv[1:]
+    runs, out = map(Path, args[:2])
+    variant = args[2] if len(args) > 2 else "mpc"
     g = tomllib.loads(resources.files("softtrack").joinpath("data", "plans", "cpu.toml").read_text())["gates"]
     walls, commands = {}, {}
     for line in (runs / "walls.txt").read_text().splitlines():
@@ -136,25 +141,31 @@ def main(argv=None) -> None:
         row = gates(tf, e["families"], g) if not mud else {
             "mud_failures": [t["families"]["mud"]["task_failures"], e["families"]["mud"]["task_failures"]],
             "mud_root_rmse_m": [t["families"]["mud"]["root_rmse_m"], e["families"]["mud"]["root_rmse_m"]]}
+        ages = {f: age_matched_rmse(tf[f], e["families"][f]) for f in fams
+                if f != "ground" and "by_episode_age" in tf[f] and "by_episode_age" in e["families"][f]}
+        if ages:
+            row["at_teacher_ages"] = ages
         doc["table"].setdefault(f"{world}_s{seed}", {})[who + ("_mud" if mud else "")] = row
     for world in sorted({parse(n)[1] for n in ev}):
-        seeds = [s for s in (24, 25, 26) if f"mpc_{world}_s{s}" in ev and f"teacher_{world}_s{s}" in ev]
+        seeds = [s for s in (24, 25, 26) if f"{variant}_{world}_s{s}" in ev and f"teacher_{world}_s{s}" in ev]
         if len(seeds) == 3:
             t = pool_seeds([ev[f"teacher_{world}_s{s}"] for s in seeds])
-            p = pool_seeds([ev[f"mpc_{world}_s{s}"] for s in seeds])
+            p = pool_seeds([ev[f"{variant}_{world}_s{s}"] for s in seeds])
             doc["pooled"][world] = {"seeds": seeds, **gates(t, p, g)}
     have = [w for w in POOLED_WORLDS if w in doc["pooled"]]
     if have:
         t = sum(doc["pooled"][w]["pooled_soil_failures"][0] for w in have)
         p = sum(doc["pooled"][w]["pooled_soil_failures"][1] for w in have)
         doc["pooled_bar"] = {"worlds": have, "complete": len(have) == len(POOLED_WORLDS), "teacher": t, "mpc": p,
+                             "variant": variant,
                              "fraction": p / t if t else None, "bar": "at most a third", "pass": p * 3 <= t}
     from softtrack.provenance import write_json
 
     write_json(out, doc)
     identification_figure(ev, out.with_suffix(".png"))
-    print("| world, seed | teacher | oracle planner | MPC, no identification | MPC |")
-    print("|---|---|---|---|---|")
+    cols = [w for w in WHO[1:] if any(w in row or w + "_mud" in row for row in doc["table"].values())]
+    print("| world, seed | teacher | " + " | ".join(cols) + " |")
+    print("|---" * (len(cols) + 2) + "|")
     for key, row in sorted(doc["table"].items()):
         def cell(who):
             r = row.get(who)
@@ -164,7 +175,7 @@ def main(argv=None) -> None:
             return f"{r['pooled_soil_failures'][1]} ({r['passed']}/5)"
         t = next(iter(row.values()))
         tv = t["pooled_soil_failures"][0] if "pooled_soil_failures" in t else f"mud {t['mud_failures'][0]}"
-        print(f"| {key} | {tv} | {cell('planner')} | {cell('mpcnoid')} | {cell('mpc')} |")
+        print(f"| {key} | {tv} | " + " | ".join(cell(w) for w in cols) + " |")
     print(json.dumps({"pooled": doc["pooled"], "pooled_bar": doc.get("pooled_bar")}, indent=1, default=str)[:3000])
 
 

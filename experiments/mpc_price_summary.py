@@ -17,17 +17,24 @@ from dataclasses import asdict
 from pathlib import Path
 
 from softtrack.eval.metrics import age_matched_rmse
-from softtrack.planner.config import MPCConfig
+from softtrack.planner.config import MPCConfig, PlannerConfig
+
+
+def _diff(have: dict, default: dict, prefix: str = "") -> dict:
+    return {prefix + k: v for k, v in have.items() if default.get(k) != (tuple(v) if isinstance(v, list) else v)}
 
 
 def describe(cfg: dict) -> str:
+    """The policy and every MPC or planner option of the run that is not the default."""
     pol = cfg["policy"]
-    if pol != "mpc":
-        return {"planner": "oracle planner (model = world, exact state)"}.get(pol, pol)
-    default = asdict(MPCConfig())
-    diff = {k: v for k, v in cfg["mpc"].items() if default.get(k) != (tuple(v) if isinstance(v, list) else v)}
-    return "MPC" + (" (" + ", ".join(f"{k}={' '.join(v) if isinstance(v, list) else v}" for k, v in
-                                      sorted(diff.items())) + ")" if diff else " (defaults)")
+    diff = _diff(cfg.get("planner") or {}, asdict(PlannerConfig()), "planner.") if pol in ("mpc", "planner") else {}
+    if pol == "mpc":
+        diff |= _diff(cfg["mpc"], asdict(MPCConfig()))
+    name = {"planner": "oracle planner (model = world, exact state)", "mpc": "MPC"}.get(pol, pol)
+    if pol not in ("mpc", "planner"):
+        return name
+    return name + (" (" + ", ".join(f"{k}={' '.join(v) if isinstance(v, list) else v}" for k, v in
+                                    sorted(diff.items())) + ")" if diff else " (defaults)")
 
 
 def load(d: Path) -> dict | None:
@@ -36,8 +43,10 @@ def load(d: Path) -> dict | None:
     ev = json.loads((d / "evaluation.json").read_text())
     cfg = json.loads((d / "config.json").read_text())
     rc = json.loads((d / "receipt.json").read_text())
+    same = (cfg["soil"]["surrogate"]["preset"], tuple(cfg["families"]), cfg["seed"], cfg["duration"],
+            json.dumps(cfg["clips"], sort_keys=True), cfg["obs_noise"])
     return {"name": d.name, "world": cfg["soil"]["surrogate"]["preset"], "families": cfg["families"],
-            "seed": cfg["seed"], "policy": cfg["policy"], "what": describe(cfg), "ev": ev,
+            "seed": cfg["seed"], "policy": cfg["policy"], "what": describe(cfg), "ev": ev, "same": same,
             "argv": rc.get("argv"), "revision": rc.get("git"), "wall_time_s": rc.get("wall_time_s")}
 
 
@@ -45,10 +54,15 @@ def main(argv=None) -> None:
     args = argv or sys.argv[1:]
     runs, out = Path(args[0]), Path(args[1])
     rows = [r for d in sorted(runs.iterdir()) if d.is_dir() and (r := load(d))]
-    teachers = {(r["world"], tuple(r["families"]), r["seed"]): r for r in rows if r["policy"] == "teacher"}
+    teachers = {}
+    for r in rows:  # the teacher of a run: the same world, families, seed, duration, clips and observation noise
+        if r["policy"] == "teacher":
+            if r["same"] in teachers:
+                raise SystemExit(f"two teacher runs of one setting: {teachers[r['same']]['name']} and {r['name']}")
+            teachers[r["same"]] = r
     doc = []
     for r in rows:
-        t = teachers.get((r["world"], tuple(r["families"]), r["seed"]))
+        t = teachers.get(r["same"])
         fams = {}
         for f in r["families"]:
             s = r["ev"]["families"][f]
@@ -64,9 +78,9 @@ def main(argv=None) -> None:
                                              for x in s["by_episode_age"]["root_rmse_m"]]
                 row["age_edges_s"] = s["by_episode_age"]["edges_s"]
             fams[f] = row
-        mpc = (r["ev"]["policy"].get("summary") or {}) if isinstance(r["ev"]["policy"], dict) else {}
+        m = r["ev"].get("mpc") or {}
         doc.append({k: r[k] for k in ("name", "world", "families", "seed", "what", "argv", "revision", "wall_time_s")}
-                   | {"per_family": fams, "bank_end": (r["ev"].get("mpc") or {}).get("bank") or mpc.get("bank")})
+                   | {"per_family": fams, "bank_end": m.get("bank"), "estimate": m.get("estimate")})
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps({"runs": doc}, indent=1) + "\n")
     tmp.replace(out)

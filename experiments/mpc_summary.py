@@ -44,6 +44,7 @@ def identification(ev: dict) -> dict | None:
     if not truth.get("truth"):
         return None
     envs = ev["mpc"].get("soil_envs", [])
+    log = ev["mpc"].get("identification_log", [])  # a bank's rows say each robot's form: the truth is the prior's
     out = []
     for i, env in enumerate(envs):
         row = {"env": env}
@@ -51,7 +52,8 @@ def identification(ev: dict) -> dict | None:
             if name in UNIDENTIFIABLE:
                 continue
             m = j // 4
-            after = [r["relative_error"][i][j] for r in truth["log"] if r["contact_s"][i][m] >= 3.0]
+            after = [r["relative_error"][i][j] for k, r in enumerate(truth["log"]) if r["contact_s"][i][m] >= 3.0
+                     and (k >= len(log) or log[k].get("form", [0] * len(envs))[i] == 0)]
             if after:
                 row[name] = {"first_after_3s": after[0], "max_abs_after_3s": max(abs(x) for x in after),
                              "logs_after_3s": len(after)}

@@ -54,6 +54,30 @@ def test_age_matched_rmse_weighs_the_candidate_by_the_baselines_ages():
     assert pooled["by_episode_age"]["steps"] == [3, 3, 0, 0, 0, 0, 0]
 
 
+def test_a_family_is_standardized_over_its_clips_and_ages():
+    """Two clips, one easy and one hard: the candidate spends its young steps on the easy one. Pooled over the family
+    within each age bin it would look better than the baseline; over (clip, age bin) strata it is the same."""
+    def family(clips):
+        out = {"clips": {k: _summary(v) for k, v in clips.items()}}
+        s = M.TrackingStats(control_dt=0.02)
+        for k, v in clips.items():
+            for b, (n, e) in v.items():
+                s.steps_by_age[b] += n
+                s.sq_root_by_age[b] += n * e ** 2
+                s.sq_planar_vel_by_age[b] += n * (2 * e) ** 2
+        out["by_episode_age"] = s.summary()["by_episode_age"]
+        return out
+
+    base = family({"easy": {0: (100, 0.02)}, "hard": {0: (100, 0.20)}})
+    cand = family({"easy": {0: (300, 0.02)}, "hard": {0: (10, 0.20)}})
+    am = M.age_matched_rmse(base, cand)
+    assert am["strata"] == "clip x age bin"
+    assert am["root_rmse_m"] == pytest.approx(am["baseline_root_rmse_m"])
+    pooled = M.age_matched_rmse({"by_episode_age": base["by_episode_age"]}, {"by_episode_age": cand["by_episode_age"]})
+    assert pooled["strata"] == "age bin" and pooled["root_rmse_m"] < 0.5 * am["root_rmse_m"]
+    assert M.age_matched_rmse(base, family({"easy": {1: (5, 0.1)}, "hard": {1: (5, 0.1)}}))["root_rmse_m"] is None
+
+
 def test_a_real_evaluation_bins_every_step_by_its_episodes_age():
     """The teacher on the near-frictionless sand of cpu_voxel0.04 falls about every half second: every logged step
     is in one bin, the bins' sums are the totals, and no step is older than the longest episode."""

@@ -160,6 +160,13 @@ def test_the_attitude_filter_tilts_less_wrong_than_one_gravity_reading(teacher):
             p.estimate.restore(snap)
             np.testing.assert_array_equal(p.estimate.q_hat, q)
     assert mean[("filtered", 0.1)] < 0.5 * mean[("noisy", 0.1)], mean
+    # a resume point of before the tilt error was logged (two error columns) still resumes
+    snap = p.snapshot()
+    s_, m_, k_ = snap["estimate_errors"]
+    snap["estimate_errors"] = (s_[:, :2], m_[:, :2], k_)
+    p.restore(snap)
+    r.step()
+    assert p.estimate_error_sum.shape == (1, 3)
     assert mean[("filtered", 1.0)] == pytest.approx(mean[("noisy", 0.1)], rel=0.1), mean
     with pytest.raises(PlannerInputError, match="tilt-gain"):
         MPCConfig(estimate="filtered", tilt_gain=0.0).check()
@@ -227,6 +234,8 @@ def test_the_bank_holds_every_form_the_priors_terms_make():
     assert len(bank_forms(hand, ("relax", "floor"))) == 1
     with pytest.raises(PlannerInputError, match="bank-terms"):
         MPCConfig(bank_terms=("cohesion",)).check()
+    with pytest.raises(PlannerInputError, match="twice"):
+        MPCConfig(bank_terms=("relax", "relax")).check()
 
 
 @pytest.mark.parametrize("world, sand_form", [("cpu_voxel0.04", "sand without relax and floor"),

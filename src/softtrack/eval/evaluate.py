@@ -425,8 +425,13 @@ def identification_truth(world: dict, mpc: MPCConfig, summary: dict) -> dict:
     for rec in summary.get("identification_log", []):
         sc = np.asarray(rec["scales"])
         rows.append({"t_s": rec["t_s"], "contact_s": rec["contact_s"],
-                     "relative_error": (sc / want - 1.0).round(5).tolist()})
-    return {"world": name, "truth": truth, "scale_names": summary.get("scale_names"), "log": rows}
+                     "relative_error": (sc / want - 1.0).round(5).tolist(),
+                     **({"form": rec["form"]} if "form" in rec else {})})
+    out = {"world": name, "truth": truth, "scale_names": summary.get("scale_names"), "log": rows}
+    if mpc.identify == "bank":
+        out["note"] = ("a bank's scales are its chosen form's: the truth holds for a robot's row where its form is 0 "
+                       "(the prior's own)")
+    return out
 
 
 def summarize(tasks, runner, families, cfg, policy_info) -> dict:

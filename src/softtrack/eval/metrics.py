@@ -132,19 +132,27 @@ def age_matched_rmse(baseline: dict, candidate: dict) -> dict:
     the baseline's steps in that bin). Gate 3 pools steps of every age, so a policy whose episodes live longer is
     judged on older, larger errors than one that falls early; this compares the two at the same ages. ``baseline``
     and ``candidate``: family or clip summaries (``TrackingStats.summary()``). Bins where the candidate has no step
-    are left out; ``baseline_steps_covered`` says what share of the baseline's steps the rest weigh."""
-    b, c = baseline["by_episode_age"], candidate["by_episode_age"]
-    if b["edges_s"] != c["edges_s"]:
+    are left out; ``baseline_steps_covered`` says what share of the baseline's steps the rest weigh. Family summaries
+    with the same clips are standardized over (clip, age bin) strata; None where nothing is left to weigh."""
+    cb, cc = baseline.get("clips"), candidate.get("clips")
+    parts = ([(cb[k]["by_episode_age"], cc[k]["by_episode_age"]) for k in sorted(cb)]
+             if cb and cc and set(cb) == set(cc) else [(baseline["by_episode_age"], candidate["by_episode_age"])])
+    if any(b["edges_s"] != c["edges_s"] for b, c in parts):
         raise ValueError("the two summaries bin episode ages differently")
-    nb, nc = np.array(b["steps"], float), np.array(c["steps"], float)
+    # a family with clips: strata are (clip, age bin), so the candidate's clip mix within a bin is the baseline's
+    nb = np.concatenate([np.array(b["steps"], float) for b, _ in parts])
+    nc = np.concatenate([np.array(c["steps"], float) for _, c in parts])
     ok = (nb > 0) & (nc > 0)
-    out = {"baseline_steps_covered": float(nb[ok].sum() / nb.sum()) if nb.sum() > 0 else float("nan")}
+    w = np.where(ok, nb, 0.0)
+    out = {"baseline_steps_covered": float(w.sum() / nb.sum()) if nb.sum() > 0 else None,
+           "strata": "clip x age bin" if len(parts) > 1 else "age bin"}
     for key, name in (("sq_root_sum", "root_rmse_m"), ("sq_planar_vel_sum", "planar_velocity_rmse_mps")):
-        mse_c = np.divide(np.array(c[key]), nc, out=np.zeros(len(nc)), where=nc > 0)
-        mse_b = np.divide(np.array(b[key]), nb, out=np.zeros(len(nb)), where=nb > 0)
-        w = np.where(ok, nb, 0.0)
-        out[name] = float(np.sqrt((w * mse_c).sum() / w.sum())) if w.sum() > 0 else float("nan")
-        out[f"baseline_{name}"] = float(np.sqrt((w * mse_b).sum() / w.sum())) if w.sum() > 0 else float("nan")
+        sc = np.concatenate([np.array(c[key]) for _, c in parts])
+        sb = np.concatenate([np.array(b[key]) for b, _ in parts])
+        mse_c = np.divide(sc, nc, out=np.zeros(len(nc)), where=nc > 0)
+        mse_b = np.divide(sb, nb, out=np.zeros(len(nb)), where=nb > 0)
+        out[name] = float(np.sqrt((w * mse_c).sum() / w.sum())) if w.sum() > 0 else None
+        out[f"baseline_{name}"] = float(np.sqrt((w * mse_b).sum() / w.sum())) if w.sum() > 0 else None
     return out
 
 

@@ -181,12 +181,15 @@ class MPCConfig:
         if not (math.isfinite(self.tilt_gain) and 0 < self.tilt_gain <= 1):
             raise PlannerInputError(f"--mpc.tilt-gain must be in (0, 1], got {self.tilt_gain}")
         if self.exact_parts and self.estimate != "noisy":
-            raise PlannerInputError("--mpc.exact-parts needs --mpc.estimate noisy (the exact estimate has no noisy part)")
+            raise PlannerInputError("--mpc.exact-parts needs --mpc.estimate noisy (the parts it names are the noisy "
+                                    "estimate's)")
         if not isinstance(self.robust_models, int) or self.robust_models < 1:
             raise PlannerInputError(f"--mpc.robust-models must be a positive integer, got {self.robust_models!r}")
         bad = [t for t in self.bank_terms if t not in ("relax", "floor")]
         if bad:
             raise PlannerInputError(f"--mpc.bank-terms: unknown term {bad[0]!r}; choose from relax, floor")
+        if len(set(self.bank_terms)) != len(self.bank_terms):
+            raise PlannerInputError(f"--mpc.bank-terms names a term twice: {' '.join(self.bank_terms)}")
         for name, allowed in (("estimate", ("noisy", "filtered", "exact")), ("identify", ("rls", "bank", "off")),
                               ("robust_score", ("mean", "worst"))):
             if getattr(self, name) not in allowed:

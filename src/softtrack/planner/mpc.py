@@ -80,6 +80,8 @@ class MPCPolicy(PlannerPolicy):
         if self.soil_model is not None:
             self.soil_model.restore(snap["soil_model"])
         s, m, self.estimate_steps = snap["estimate_errors"]
+        if s.shape[1] == 2:  # a resume point of before the tilt error was logged: its sum starts at the resume
+            s, m = (np.concatenate([a, np.zeros((len(a), 1))], axis=1) for a in (s, m))
         self.estimate_error_sum, self.estimate_error_max = s.copy(), m.copy()
 
     def reset(self, env: int) -> None:

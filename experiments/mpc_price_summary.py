@@ -72,7 +72,7 @@ def main(argv=None) -> None:
                    "clip_failures": {k: c["task_failures"] for k, c in s["clips"].items()}}
             if t is not None and "by_episode_age" in s and "by_episode_age" in t["ev"]["families"][f]:
                 am = age_matched_rmse(t["ev"]["families"][f], s)
-                row["at_teacher_ages"] = {k: round(v, 4) for k, v in am.items()}
+                row["at_teacher_ages"] = {k: round(v, 4) if isinstance(v, float) else v for k, v in am.items()}
             if "by_episode_age" in s:
                 row["root_rmse_by_age_m"] = [None if x is None or x != x else round(x, 4)
                                              for x in s["by_episode_age"]["root_rmse_m"]]
@@ -88,8 +88,8 @@ def main(argv=None) -> None:
         for f, row in d["per_family"].items():
             am = row.get("at_teacher_ages", {})
             print(f"{d['world']:>22} {f:>5} {d['what'][:70]:<70} {row['failures']:>3} {row['root_rmse_m']:.3f} "
-                  f"{row['planar_velocity_rmse_mps']:.3f} at teacher ages {am.get('root_rmse_m', float('nan')):.3f}"
-                  f" / {am.get('baseline_root_rmse_m', float('nan')):.3f}")
+                  f"{row['planar_velocity_rmse_mps']:.3f} at teacher ages {am.get('root_rmse_m') or float('nan'):.3f}"
+                  f" / {am.get('baseline_root_rmse_m') or float('nan'):.3f}")
 
 
 if __name__ == "__main__":
